@@ -1,0 +1,135 @@
+"""Analytic BRDF models, per RGB channel, in 1/sr.
+
+* :class:`Lambert` — f = ρ/π.
+* :class:`Microfacet` — the Cook–Torrance microfacet reflection term
+  f_s = D(h) F(wi·h) G2(wi, wo) / (4 cos θi cos θo) (Walter 2007 eq. 20;
+  Cook & Torrance 1982) plus an optional Lambertian term ρ/π and an optional
+  Kulla–Conty multiple-scattering lobe.
+
+``eval(wi, wo)`` takes unit vectors of shape (..., 3) in the local frame and
+returns (..., 3); the value is 0 unless both directions are strictly above the
+surface (cos θ > 0).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from gonio._numerics import as_float, float_dtype, huge
+from gonio.brdf import fresnel as fr
+from gonio.brdf.microfacet import MicrofacetDistribution
+from gonio.brdf.multiscatter import KullaConty
+from gonio.geometry import half_vector
+
+__all__ = ["Fresnel", "Lambert", "Microfacet"]
+
+
+def _rgb(v, name: str) -> np.ndarray:
+    a = np.broadcast_to(np.asarray(v, dtype=np.float64), (3,)).copy()
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be finite, got {a.tolist()}")
+    return a
+
+
+@dataclass(frozen=True)
+class Fresnel:
+    """A Fresnel term per RGB channel.
+
+    kind "dielectric": exact, real index ``eta``; "conductor": exact, complex
+    index ``eta`` + i ``k``; "schlick": Schlick's approximation with ``f0``.
+    """
+
+    kind: Literal["dielectric", "conductor", "schlick"]
+    eta: np.ndarray | None = None
+    k: np.ndarray | None = None
+    f0: np.ndarray | None = None
+
+    def __call__(self, cos_theta) -> np.ndarray:
+        """Reflectance for cosines of shape (...), returned as (..., 3)."""
+        c = np.asarray(cos_theta)[..., None]
+        dt = float_dtype(c)
+        if self.kind == "dielectric":
+            return fr.fresnel_dielectric(c, self.eta.astype(dt))
+        if self.kind == "conductor":
+            return fr.fresnel_conductor(c, self.eta.astype(dt), self.k.astype(dt))
+        return fr.fresnel_schlick(c, self.f0.astype(dt))
+
+    def average(self) -> np.ndarray:
+        """Cosine-weighted hemispherical average per channel (Kulla & Conty's F_avg)."""
+        return fr.hemispherical_average(lambda mu: self(mu[..., 0]))
+
+
+@dataclass(frozen=True)
+class Lambert:
+    """Lambertian reflector: f = albedo / π per channel."""
+
+    albedo: np.ndarray
+
+    def eval(self, wi, wo) -> np.ndarray:
+        wi = np.asarray(wi)
+        wo = np.asarray(wo)
+        dt = float_dtype(wi, wo)
+        up = (as_float(wi, dt)[..., 2] > 0) & (as_float(wo, dt)[..., 2] > 0)
+        return np.where(up[..., None], (self.albedo / np.pi).astype(dt), dt.type(0))
+
+
+@dataclass(frozen=True)
+class Microfacet:
+    """Microfacet specular reflection plus optional diffuse and multiple scattering.
+
+    Parameters
+    ----------
+    distribution : MicrofacetDistribution
+    fresnel : Fresnel
+    diffuse : (3,) Lambertian albedo added as diffuse/π (0 by default)
+    correlated : height-correlated G2 (True) or separable (False)
+    multiple_scattering : add the Kulla–Conty lobe; its albedo table is
+        computed here, once, and only when this is True.
+    """
+
+    distribution: MicrofacetDistribution
+    fresnel: Fresnel
+    diffuse: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    correlated: bool = True
+    multiple_scattering: bool = False
+    _ms: KullaConty | None = field(default=None, init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "diffuse", _rgb(self.diffuse, "diffuse"))
+        if self.multiple_scattering:
+            ms = KullaConty.build(self.distribution, self.fresnel.average(), self.correlated)
+            object.__setattr__(self, "_ms", ms)
+
+    def specular(self, wi, wo) -> np.ndarray:
+        """The single-scattering term D F G2 / (4 cos θi cos θo), shape (..., 3)."""
+        wi = np.asarray(wi)
+        wo = np.asarray(wo)
+        dt = float_dtype(wi, wo)
+        wi = as_float(wi, dt)
+        wo = as_float(wo, dt)
+        h = half_vector(wi, wo)
+        d = self.distribution.D(h)
+        v = self.distribution.visibility(wi, wo, self.correlated)
+        f = self.fresnel(np.sum(wi * h, axis=-1))
+        # D and V are finite by construction; their product may overflow only
+        # at the mirror configuration at grazing incidence, where the true
+        # value diverges like 1/cos θ: the largest finite value stands in.
+        with np.errstate(over="ignore"):
+            dv = d * v
+        return np.minimum(dv[..., None] * f, huge(dt)).astype(dt, copy=False)
+
+    def eval(self, wi, wo) -> np.ndarray:
+        """BRDF value in 1/sr, shape (..., 3)."""
+        wi = np.asarray(wi)
+        wo = np.asarray(wo)
+        dt = float_dtype(wi, wo)
+        out = self.specular(wi, wo)
+        if np.any(self.diffuse):
+            up = (as_float(wi, dt)[..., 2] > 0) & (as_float(wo, dt)[..., 2] > 0)
+            out = out + np.where(up[..., None], (self.diffuse / np.pi).astype(dt), dt.type(0))
+        if self._ms is not None:
+            out = out + self._ms.eval(wi, wo)
+        return np.minimum(out, huge(dt)).astype(dt, copy=False)

@@ -1,0 +1,33 @@
+"""Binned isotropic BRDF tables (MERL-compatible) and their file formats."""
+
+from gonio.table.core import BIN_EPS, MERL_SHAPE, BRDFTable, bin_angles, bin_index
+from gonio.table.formats import (
+    FORMATS,
+    MERL_SCALE,
+    read_csv,
+    read_merl,
+    read_npz,
+    read_table,
+    write_csv,
+    write_merl,
+    write_npz,
+    write_table,
+)
+
+__all__ = [
+    "BIN_EPS",
+    "BRDFTable",
+    "FORMATS",
+    "MERL_SCALE",
+    "MERL_SHAPE",
+    "bin_angles",
+    "bin_index",
+    "read_csv",
+    "read_merl",
+    "read_npz",
+    "read_table",
+    "write_csv",
+    "write_merl",
+    "write_npz",
+    "write_table",
+]

@@ -1,0 +1,321 @@
+"""Isotropic BRDF tables in half/difference angles, with per-bin statistics.
+
+The bins are those of the MERL database (Matusik et al. 2003), at any
+resolution (n_θh, n_θd, n_φd), MERL's being (90, 90, 180):
+
+* θh ∈ [0, π/2] with the square-root mapping: bin i starts at (i/n_θh)² π/2,
+  so bins are dense near the specular peak;
+* θd ∈ [0, π/2], linear: bin j starts at j (π/2)/n_θd;
+* φd ∈ [0, π), linear, after the reciprocity fold (φd < 0 → φd + π):
+  bin k starts at k π/n_φd.
+
+The angle a bin stands for is its start (the convention of the public tools
+that fill MERL tables from analytic models), and the index of an angle is
+floor(position in bins + :data:`BIN_EPS`): the small offset makes
+index → angle → index the identity for every bin even after the rounding of a
+round trip through direction vectors, which would otherwise drop a bin's own
+start angle into its neighbour about a third of the time. It moves every bin
+edge by 1e-9 of a bin width, far below any angular resolution. φd wraps (its
+domain is periodic: φd = π is φd = 0), θh and θd are clamped.
+
+Statistics. Per bin and channel a table keeps the sample count, the sum of
+weights W, the sum of squared weights W2, the weighted mean, the weighted sum
+of squared deviations M2, and the propagated variance numerator
+V = Σ wᵢ² σᵢ² of samples that carry their own variance σᵢ². Batches are
+accumulated and tables merged with the exact pairwise update of Chan, Golub &
+LeVeque ("Algorithms for Computing the Sample Variance", 1983; weighted form
+of D. H. D. West, CACM 22(9), 1979), so a table built from parts equals one
+built at once up to rounding. A bin with count 0 is unmeasured in that
+channel: its mean is not a value and is never exported as one.
+
+The standard error of a bin's mean is the larger of the scatter estimate
+sqrt(M2 / (W - W2/W) · W2/W²) (defined when the effective sample count
+W²/W2 exceeds 1) and the propagated one sqrt(V)/W.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from gonio.geometry import from_half_diff, to_half_diff
+
+__all__ = ["MERL_SHAPE", "BIN_EPS", "BRDFTable", "bin_index", "bin_angles"]
+
+MERL_SHAPE = (90, 90, 180)
+BIN_EPS = 1e-9
+_HALF_PI = 0.5 * math.pi
+_FIELDS = ("count", "sum_w", "sum_w2", "mean", "m2", "var_num")
+
+
+def _check_shape(shape) -> tuple[int, int, int]:
+    shape = tuple(int(n) for n in shape)
+    if len(shape) != 3 or any(n < 1 for n in shape):
+        raise ValueError(f"a table resolution is three positive bin counts (n_theta_h, n_theta_d, n_phi_d), got {shape}")
+    return shape
+
+
+def bin_index(theta_h, theta_d, phi_d, shape=MERL_SHAPE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Bin indices (i, j, k) of half/difference angles (radians), see the module docstring.
+
+    >>> [int(x) for x in bin_index(0.0, np.pi / 4, -0.1)]
+    [0, 45, 174]
+    """
+    nh, nd, nphi = _check_shape(shape)
+    th = np.clip(np.asarray(theta_h, dtype=np.float64), 0.0, _HALF_PI)
+    td = np.asarray(theta_d, dtype=np.float64)
+    pd = np.asarray(phi_d, dtype=np.float64)
+    i = np.floor(np.sqrt(th / _HALF_PI) * nh + BIN_EPS).astype(np.intp)
+    j = np.floor(td / _HALF_PI * nd + BIN_EPS).astype(np.intp)
+    pd = np.where(pd < 0.0, pd + math.pi, pd)
+    k = np.floor(pd / math.pi * nphi + BIN_EPS).astype(np.intp)
+    return np.clip(i, 0, nh - 1), np.clip(j, 0, nd - 1), np.mod(k, nphi)
+
+
+def bin_angles(shape=MERL_SHAPE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The angles the bins stand for, as three 1-D arrays (θh, θd, φd)."""
+    nh, nd, nphi = _check_shape(shape)
+    return (
+        (np.arange(nh) / nh) ** 2 * _HALF_PI,
+        np.arange(nd) * (_HALF_PI / nd),
+        np.arange(nphi) * (math.pi / nphi),
+    )
+
+
+@dataclass(frozen=True)
+class _Stats:
+    """Per-bin statistics of a batch or a table, flattened to 1-D over the bins touched."""
+
+    count: np.ndarray
+    sum_w: np.ndarray
+    sum_w2: np.ndarray
+    mean: np.ndarray
+    m2: np.ndarray
+    var_num: np.ndarray
+
+
+def _merge(a: _Stats, b: _Stats) -> _Stats:
+    """Exact pairwise merge (Chan et al. 1983, weighted): bins with W = 0 stay empty."""
+    w = a.sum_w + b.sum_w
+    has = w > 0
+    ws = np.where(has, w, 1.0)
+    delta = b.mean - a.mean
+    mean = np.where(has, a.mean + delta * (b.sum_w / ws), 0.0)
+    m2 = np.where(has, a.m2 + b.m2 + delta * delta * (a.sum_w * b.sum_w / ws), 0.0)
+    return _Stats(a.count + b.count, w, a.sum_w2 + b.sum_w2, mean, m2, a.var_num + b.var_num)
+
+
+class BRDFTable:
+    """An isotropic half/difference BRDF table with per-bin statistics, RGB.
+
+    Parameters
+    ----------
+    shape : (n_θh, n_θd, n_φd), MERL's (90, 90, 180) by default
+    metadata : a JSON-serialisable dict recorded with the table (its source,
+        the material, the software version, …)
+
+    Attributes
+    ----------
+    count, sum_w, sum_w2, mean, m2, var_num : arrays of shape shape + (3,)
+        See the module docstring. ``mean`` is meaningful only where ``measured``.
+    """
+
+    channels = 3
+
+    def __init__(self, shape=MERL_SHAPE, metadata: dict | None = None):
+        self.shape = _check_shape(shape)
+        full = self.shape + (self.channels,)
+        self.count = np.zeros(full, dtype=np.int64)
+        self.sum_w = np.zeros(full)
+        self.sum_w2 = np.zeros(full)
+        self.mean = np.zeros(full)
+        self.m2 = np.zeros(full)
+        self.var_num = np.zeros(full)
+        self.metadata = dict(metadata or {})
+        # Set by the MERL reader: the stored values the table was read from,
+        # written back verbatim while the table still holds exactly their values
+        # (see gonio.table.merl and docs/decisions/0004).
+        self._merl_stored: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ state
+    @property
+    def n_bins(self) -> int:
+        return int(np.prod(self.shape))
+
+    @property
+    def measured(self) -> np.ndarray:
+        """Boolean mask, shape shape + (3,): the bins measured in each channel."""
+        return self.count > 0
+
+    def coverage(self) -> float:
+        """Fraction of bins measured in every channel."""
+        return float(np.mean(np.all(self.measured, axis=-1)))
+
+    def std_error(self) -> np.ndarray:
+        """Standard error of each bin's mean, shape shape + (3,); 0 where unmeasured."""
+        w = self.sum_w
+        has = w > 0
+        ws = np.where(has, w, 1.0)
+        # Effective sample count W²/W2 > 1 ⇔ W² > W2: only then does the
+        # scatter estimate exist (a single sample has no scatter).
+        dof = w - self.sum_w2 / ws
+        ok = has & (dof > 1e-12 * ws)
+        var = np.where(ok, self.m2 / np.where(ok, dof, 1.0), 0.0)
+        scatter = var * self.sum_w2 / (ws * ws)
+        propagated = self.var_num / (ws * ws)
+        return np.where(has, np.sqrt(np.maximum(np.maximum(scatter, propagated), 0.0)), 0.0)
+
+    def _stats(self) -> _Stats:
+        return _Stats(*(getattr(self, f).reshape(-1) for f in _FIELDS))
+
+    def _set_stats(self, flat_idx, s: _Stats) -> None:
+        for f in _FIELDS:
+            getattr(self, f).reshape(-1)[flat_idx] = getattr(s, f)
+
+    def copy(self) -> BRDFTable:
+        t = BRDFTable(self.shape, self.metadata)
+        for f in _FIELDS:
+            getattr(t, f)[...] = getattr(self, f)
+        return t
+
+    # --------------------------------------------------------- accumulation
+    def add(self, index, values, weights=None, variances=None) -> None:
+        """Accumulate samples into their bins (streaming, exact merge).
+
+        Parameters
+        ----------
+        index : (i, j, k) integer arrays of shape (n,), e.g. from :func:`bin_index`
+        values : (n, 3) BRDF samples in 1/sr
+        weights : (n,) or (n, 3) non-negative weights (1 by default); a
+            weight of 0 leaves the sample out (e.g. a saturated channel)
+        variances : (n,) or (n, 3) variance of each sample, if known
+        """
+        i, j, k = (np.asarray(a, dtype=np.intp).reshape(-1) for a in index)
+        values = np.asarray(values, dtype=np.float64).reshape(len(i), self.channels)
+        if not np.all(np.isfinite(values)):
+            raise ValueError("sample values must be finite")
+        n = len(i)
+        w = np.ones((n, self.channels)) if weights is None else np.broadcast_to(
+            np.asarray(weights, dtype=np.float64).reshape(n, -1), (n, self.channels))
+        if not np.all(np.isfinite(w) & (w >= 0)):
+            raise ValueError("sample weights must be finite and non-negative")
+        var = np.zeros((n, self.channels)) if variances is None else np.broadcast_to(
+            np.asarray(variances, dtype=np.float64).reshape(n, -1), (n, self.channels))
+        if not np.all(np.isfinite(var) & (var >= 0)):
+            raise ValueError("sample variances must be finite and non-negative")
+        nh, nd, nphi = self.shape
+        if n and (i.min() < 0 or i.max() >= nh or j.min() < 0 or j.max() >= nd or k.min() < 0 or k.max() >= nphi):
+            raise ValueError(f"bin indices out of range for a table of shape {self.shape}")
+        keep = w > 0
+        flat = ((i * nd + j) * nphi + k)[:, None] * self.channels + np.arange(self.channels)
+        flat, values, w, var = flat[keep], values[keep], w[keep], var[keep]
+        if flat.size == 0:
+            return
+        uniq, inv = np.unique(flat, return_inverse=True)
+        m = len(uniq)
+        bw = np.bincount(inv, w, m)
+        bmean = np.bincount(inv, w * values, m) / bw
+        dev = values - bmean[inv]
+        batch = _Stats(
+            np.bincount(inv, None, m).astype(np.int64),
+            bw,
+            np.bincount(inv, w * w, m),
+            bmean,
+            np.bincount(inv, w * dev * dev, m),
+            np.bincount(inv, w * w * var, m),
+        )
+        cur = _Stats(*(getattr(self, f).reshape(-1)[uniq] for f in _FIELDS))
+        self._set_stats(uniq, _merge(cur, batch))
+
+    def merge(self, other: BRDFTable) -> BRDFTable:
+        """A new table holding the samples of both (exact merge); shapes must match."""
+        if other.shape != self.shape:
+            raise ValueError(f"cannot merge tables of shapes {self.shape} and {other.shape}")
+        out = BRDFTable(self.shape, self.metadata)
+        merged = _merge(self._stats(), other._stats())
+        out._set_stats(slice(None), merged)
+        return out
+
+    # ------------------------------------------------------- analytic fill
+    @classmethod
+    def from_material(cls, material, shape=MERL_SHAPE, metadata: dict | None = None, chunk: int = 1 << 18):
+        """A table filled with ``material.eval`` at every bin's angles (φh = 0).
+
+        Every bin is marked measured with one exact sample (standard error 0);
+        bins whose direction pair lies on or below the horizon hold the
+        model's value there, 0.
+        """
+        t = cls(shape, {"source": "analytic", "uncertainty": "exact", **(metadata or {})})
+        th, td, pd = bin_angles(t.shape)
+        nd, nphi = t.shape[1], t.shape[2]
+        flat_mean = t.mean.reshape(-1, cls.channels)
+        per_h = nd * nphi
+        rows = max(1, chunk // per_h)
+        for a in range(0, t.shape[0], rows):
+            TH, TD, PD = np.meshgrid(th[a : a + rows], td, pd, indexing="ij")
+            wi, wo = from_half_diff(TH, TD, PD)
+            flat_mean[a * per_h : (a + TH.shape[0]) * per_h] = material.eval(wi, wo).reshape(-1, cls.channels)
+        t.count[...] = 1
+        t.sum_w[...] = 1.0
+        t.sum_w2[...] = 1.0
+        return t
+
+    # --------------------------------------------------------------- lookup
+    def lookup(self, wi, wo, method: str = "nearest") -> tuple[np.ndarray, np.ndarray]:
+        """Table values at direction pairs.
+
+        Parameters
+        ----------
+        wi, wo : (..., 3) unit vectors, local frame
+        method : "nearest" (the bin the pair falls in) or "trilinear"
+            (between the angles the bins stand for; φd periodic; only measured
+            neighbours count, their weights renormalised)
+
+        Returns
+        -------
+        values : (..., 3) in 1/sr; 0 where either direction is below the
+            surface (the BRDF is 0 there) and where no value is known
+        valid : (..., 3) bool, False where no measured bin supplies a value
+        """
+        wi = np.asarray(wi, dtype=np.float64)
+        wo = np.asarray(wo, dtype=np.float64)
+        wi, wo = np.broadcast_arrays(wi, wo)
+        lead = wi.shape[:-1]
+        above = (wi[..., 2] > 0) & (wo[..., 2] > 0)
+        th, _, td, pd = to_half_diff(wi, wo)
+        measured = self.measured
+        if method == "nearest":
+            i, j, k = bin_index(th, td, pd, self.shape)
+            vals = self.mean[i, j, k]
+            valid = measured[i, j, k]
+        elif method == "trilinear":
+            nh, nd, nphi = self.shape
+            u = np.clip(np.sqrt(np.clip(th, 0, _HALF_PI) / _HALF_PI) * nh, 0, nh - 1)
+            v = np.clip(td / _HALF_PI * nd, 0, nd - 1)
+            pdf = np.where(pd < 0, pd + math.pi, pd)
+            x = np.mod(pdf / math.pi * nphi, nphi)
+            i0 = np.minimum(np.floor(u).astype(np.intp), max(nh - 2, 0))
+            j0 = np.minimum(np.floor(v).astype(np.intp), max(nd - 2, 0))
+            k0 = np.floor(x).astype(np.intp) % nphi
+            fu, fv, fx = u - i0, v - j0, x - np.floor(x)
+            acc = np.zeros(lead + (self.channels,))
+            wsum = np.zeros(lead + (self.channels,))
+            for di, wu in ((0, 1 - fu), (1, fu)):
+                ii = np.minimum(i0 + di, nh - 1)
+                for dj, wv in ((0, 1 - fv), (1, fv)):
+                    jj = np.minimum(j0 + dj, nd - 1)
+                    for dk, wx in ((0, 1 - fx), (1, fx)):
+                        kk = (k0 + dk) % nphi
+                        wgt = (wu * wv * wx)[..., None] * measured[ii, jj, kk]
+                        acc += wgt * self.mean[ii, jj, kk]
+                        wsum += wgt
+            # Guard: all eight neighbours unmeasured (or zero-weight): no value.
+            valid = wsum > 1e-12
+            vals = np.where(valid, acc / np.where(valid, wsum, 1.0), 0.0)
+        else:
+            raise ValueError(f"unknown lookup method {method!r}; expected 'nearest' or 'trilinear'")
+        vals = np.where(valid & above[..., None], vals, 0.0)
+        valid = valid | ~above[..., None]
+        return vals, valid
