@@ -170,19 +170,33 @@ def half_vector(wi, wo) -> np.ndarray:
     wo = _vec(wo)
     dt = np.result_type(wi, wo)
     s = wi + wo
+    # Where θd > 45° (|wi - wo| > |wi + wo|), make h exactly perpendicular to
+    # wi - wo: s·(wi - wo) = |wi|² - |wo|² is rounding noise of the inputs'
+    # lengths, but as θd → 90° (|s| = 2 cos θd → 0) that noise tilts h by
+    # eps / cos θd and wi reflected about the tilted h misses wo by as much.
+    # Below 45° the projection would cost more (eps / sin θd) than it saves.
+    d = wi - wo
+    dd = np.sum(d * d, axis=-1, keepdims=True)
+    ss = np.sum(s * s, axis=-1, keepdims=True)
+    sd = np.sum(s * d, axis=-1, keepdims=True)
+    proj = dd > ss
+    s = s - np.where(proj, sd / np.where(proj, dd, 1.0), 0.0) * d
     n2 = np.sum(s * s, axis=-1, keepdims=True)
     # Guard: the sum of two unit vectors is either of length > ~1e-8 or a
     # cancellation to rounding noise; below 64 ulp² of a unit vector treat it
     # as exactly opposite (its direction would be rounding noise).
     degenerate = n2 <= 64.0 * np.finfo(dt).eps ** 2
     if np.any(degenerate):
-        z = np.zeros_like(np.broadcast_to(wi, s.shape))
-        z[..., 2] = 1.0
-        perp = z - wi[..., 2:3] * wi
+        # n - (n·wi) wi, formed as wi × (n × wi): the cross products keep
+        # their relative accuracy when wi is within rounding of ±n, where the
+        # subtraction form cancels and leaves a vector not perpendicular to wi.
+        wb = np.broadcast_to(wi, s.shape)
+        a = np.stack((-wb[..., 1], wb[..., 0], np.zeros_like(wb[..., 0])), axis=-1)  # n × wi
+        perp = np.cross(wb, a)
         p2 = np.sum(perp * perp, axis=-1, keepdims=True)
-        x = np.zeros_like(z)
+        x = np.zeros_like(perp)
         x[..., 0] = 1.0
-        perp = np.where(p2 > 64.0 * np.finfo(dt).eps ** 2, perp, x)
+        perp = np.where(p2 > 0, perp, x)  # wi = ±n exactly: any perpendicular, +x
         s = np.where(degenerate, perp, s)
         n2 = np.sum(s * s, axis=-1, keepdims=True)
     return s / np.sqrt(n2)
@@ -199,10 +213,19 @@ def to_half_diff(wi, wo) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray
     Returns
     -------
     theta_h : θh in [0, π]
-    phi_h : φh in (-π, π]; 0 where θh = 0 (undefined there)
+    phi_h : φh in (-π, π]; 0 where θh = 0 (undefined there). Near θh = 0 φh
+        and φd are ill-conditioned (an error of eps/θh), though the pair
+        of vectors they give back is not: compare vectors there, not angles.
+        Likewise (θh, φh) carry an error of eps / cos θd near θd = 90°: h is
+        the direction of wi + wo = 2 cos θd h, and rounding of the inputs
+        moves it by that much. θd and the vectors round-trip to 1e-12.
     theta_d : θd in [0, π]
     phi_d : φd in (-π, π]; 0 where θd = 0 (undefined there). The reciprocity
         fold into [0, π) is the table's business, not this function's.
+
+    At θd = 90° (wo = -wi) the pair does not determine h; :func:`half_vector`
+    returns the perpendicular to wi nearest the normal, and the angles are
+    those of that h (from_half_diff of them gives the same wi and wo back).
 
     Examples
     --------
@@ -216,10 +239,12 @@ def to_half_diff(wi, wo) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray
     hx, hy, hz = h[..., 0], h[..., 1], h[..., 2]
     rho = np.hypot(hx, hy)
     theta_h = np.arctan2(rho, hz)
-    phi_h = np.arctan2(hy, hx)
+    # Guard: at the pole φh is arbitrary; take φh = 0. "At the pole" includes
+    # an h whose x and y are rounding noise of a sum (the mirror pair wi + wo
+    # leaves ~1e-17 there), else the noise would pick φh and, through it, φd.
+    has_rho = rho > 4.0 * np.finfo(h.dtype).eps
+    phi_h = np.where(has_rho, np.arctan2(hy, hx), 0.0)
     # cos/sin of φh and θh straight from h's components: no trig round trip.
-    # Guard: at the pole (rho = 0) φh is arbitrary; take φh = 0.
-    has_rho = rho > 0
     rho_safe = np.where(has_rho, rho, 1.0)
     cp = np.where(has_rho, hx / rho_safe, 1.0)
     sp = np.where(has_rho, hy / rho_safe, 0.0)
@@ -231,6 +256,9 @@ def to_half_diff(wi, wo) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray
     xd = ct * x1 - st * z1
     yd = y1
     zd = st * x1 + ct * z1
+    # θd and φd from the rotated wi, consistently with the h used: then
+    # from_half_diff gives the same pair back to rounding even where h itself
+    # is ill-determined (near θd = 90°, see Returns).
     theta_d = np.arctan2(np.hypot(xd, yd), zd)
     phi_d = np.arctan2(yd, xd)
     return theta_h, phi_h, theta_d, phi_d
@@ -246,7 +274,7 @@ def from_half_diff(theta_h, theta_d, phi_d, phi_h=0.0) -> tuple[np.ndarray, np.n
     Examples
     --------
     >>> wi, wo = from_half_diff(0.0, np.pi / 4, 0.0)
-    >>> np.round(wi, 12).tolist(), np.round(wo, 12).tolist()
+    >>> (np.round(wi, 12) + 0.0).tolist(), (np.round(wo, 12) + 0.0).tolist()
     ([0.707106781187, 0.0, 0.707106781187], [-0.707106781187, 0.0, 0.707106781187])
     """
     arrs = [np.asarray(a) for a in (theta_h, theta_d, phi_d, phi_h)]

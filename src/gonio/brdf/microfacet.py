@@ -281,7 +281,7 @@ class Beckmann(MicrofacetDistribution):
         # overflow to +inf only where D underflows to 0 anyway, and exp(-inf)
         # is 0 (no NaN: ln z is finite for z > 0).
         with np.errstate(over="ignore"):
-            e = q / (zs * zs)
+            e = (q / zs) / zs  # not q / zs²: zs² underflows to 0 for zs < 1e-154
             d = np.exp(-e - 4.0 * np.log(zs)) / (np.pi * ax * ay)
         return np.where(up, d, 0.0)
 

@@ -114,12 +114,13 @@ class Microfacet:
         d = self.distribution.D(h)
         v = self.distribution.visibility(wi, wo, self.correlated)
         f = self.fresnel(np.sum(wi * h, axis=-1))
-        # D and V are finite by construction; their product may overflow only
-        # at the mirror configuration at grazing incidence, where the true
-        # value diverges like 1/cos θ: the largest finite value stands in.
+        # D, F and V are finite by construction. (D F) V may overflow only at
+        # the mirror configuration at grazing incidence, where the true value
+        # diverges like 1/cos θ: the largest finite value stands in. D F comes
+        # first so that F = 0 gives 0, where D V could give inf · 0 = NaN.
         with np.errstate(over="ignore"):
-            dv = d * v
-        return np.minimum(dv[..., None] * f, huge(dt)).astype(dt, copy=False)
+            out = (d[..., None] * f) * v[..., None]
+        return np.minimum(out, huge(dt)).astype(dt, copy=False)
 
     def eval(self, wi, wo) -> np.ndarray:
         """BRDF value in 1/sr, shape (..., 3)."""

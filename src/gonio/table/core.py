@@ -243,23 +243,30 @@ class BRDFTable:
     def from_material(cls, material, shape=MERL_SHAPE, metadata: dict | None = None, chunk: int = 1 << 18):
         """A table filled with ``material.eval`` at every bin's angles (φh = 0).
 
-        Every bin is marked measured with one exact sample (standard error 0);
-        bins whose direction pair lies on or below the horizon hold the
-        model's value there, 0.
+        Each bin whose direction pair is above the surface gets one exact
+        sample (standard error 0). A bin whose pair lies on or below the
+        horizon stands for no physical configuration: it stays unmeasured
+        (negative in a MERL file), so that lookups and interpolation never
+        mistake it for a measured 0.
         """
         t = cls(shape, {"source": "analytic", "uncertainty": "exact", **(metadata or {})})
         th, td, pd = bin_angles(t.shape)
         nd, nphi = t.shape[1], t.shape[2]
         flat_mean = t.mean.reshape(-1, cls.channels)
+        flat_up = np.empty(t.n_bins, dtype=bool)
         per_h = nd * nphi
         rows = max(1, chunk // per_h)
         for a in range(0, t.shape[0], rows):
             TH, TD, PD = np.meshgrid(th[a : a + rows], td, pd, indexing="ij")
             wi, wo = from_half_diff(TH, TD, PD)
-            flat_mean[a * per_h : (a + TH.shape[0]) * per_h] = material.eval(wi, wo).reshape(-1, cls.channels)
-        t.count[...] = 1
-        t.sum_w[...] = 1.0
-        t.sum_w2[...] = 1.0
+            sl = slice(a * per_h, (a + TH.shape[0]) * per_h)
+            flat_mean[sl] = material.eval(wi, wo).reshape(-1, cls.channels)
+            flat_up[sl] = ((wi[..., 2] > 0) & (wo[..., 2] > 0)).reshape(-1)
+        up = flat_up.reshape(t.shape)[..., None]
+        t.count[...] = up
+        t.sum_w[...] = up
+        t.sum_w2[...] = up
+        t.mean[...] = np.where(up, t.mean, 0.0)
         return t
 
     # --------------------------------------------------------------- lookup
