@@ -157,8 +157,10 @@ def test_csv_round_trip_keeps_means_errors_and_counts(tmp_path):
     "text, words",
     [
         ("a,b,c\n", "header"),
-        ("{h}\n0,0,0,0,0,0,1,1,1,0,0,0,1,1\n", "line 2: 14 fields"),
-        ("{h}\n0,0,x,0,0,0,1,1,1,0,0,0,1,1,1\n", "line 2: bin index"),
+        ("{h}\n0,0,0,0,0,0,1,1,1,0,0,0,1,1\n", "fields per line, expected 15"),
+        ("{h}\n0,0,0,0,0,0,1,1,1,0,0,0,1,1,1\n0,0,1,0,0,0,1,1,1,0,0,0,1,1\n", "malformed CSV"),
+        ("{h}\n0,0,x,0,0,0,1,1,1,0,0,0,1,1,1\n", "malformed CSV"),
+        ("{h}\n0,0,0.5,0,0,0,1,1,1,0,0,0,1,1,1\n", "line 2: bin indices and counts must be integers"),
         ("{h}\n0,0,0,0,0,0,1,,1,0,0,0,1,1,1\n", "line 2: each channel"),
         ("{h}\n0,0,0,0,0,0,1,1,1,0,-1,0,1,1,1\n", "line 2: each channel"),
         ("{h}\n0,0,0,0,0,0,1,1,1,0,0,0,1,1,1\n0,0,0,0,0,0,1,1,1,0,0,0,1,1,1\n", "more than one line"),

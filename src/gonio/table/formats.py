@@ -214,24 +214,20 @@ def write_csv(table: BRDFTable, path) -> int:
     rows = np.nonzero(np.any(meas, axis=-1))
     th, td, pd = bin_angles(table.shape)
     i, j, k = rows
-    mean = table.mean[rows]
-    se = table.std_error()[rows]
-    cnt = table.count[rows]
     m = meas[rows]
+    # repr of a float is the shortest string that reads back to the same float.
+    mean = np.where(m, table.mean[rows], np.nan).T.tolist()
+    se = np.where(m, table.std_error()[rows], np.nan).T.tolist()
 
-    def col(x, fmt):
-        return np.char.mod(fmt, x)
+    def floats(xs):
+        return ["" if x != x else repr(x) for x in xs]  # x != x: an unmeasured channel
 
-    def masked(x):
-        return np.where(m, col(x, "%.17g"), "")
-
-    parts = [col(i, "%d"), col(j, "%d"), col(k, "%d"), col(th[i], "%.17g"), col(td[j], "%.17g"), col(pd[k], "%.17g")]
-    parts += [masked(mean)[:, c] for c in range(3)] + [masked(se)[:, c] for c in range(3)]
-    parts += [col(cnt[:, c], "%d") for c in range(3)]
-    body = parts[0]
-    for p in parts[1:]:
-        body = np.char.add(np.char.add(body, ","), p)
-    text = CSV_HEADER + "\n" + ("\n".join(body.tolist()) + "\n" if len(body) else "")
+    cols = [list(map(str, i.tolist())), list(map(str, j.tolist())), list(map(str, k.tolist()))]
+    cols += [list(map(repr, th[i].tolist())), list(map(repr, td[j].tolist())), list(map(repr, pd[k].tolist()))]
+    cols += [floats(c) for c in mean] + [floats(c) for c in se]
+    cols += [list(map(str, c)) for c in table.count[rows].T.tolist()]
+    lines = [CSV_HEADER] + [",".join(r) for r in zip(*cols)]
+    text = "\n".join(lines) + "\n"
     _atomic_write(path, lambda f: f.write(text.encode("ascii")))
     return 0
 
@@ -240,54 +236,45 @@ def read_csv(path, shape=None) -> BRDFTable:
     """Read a gonio CSV table. The resolution is MERL's unless ``shape`` says otherwise."""
     name = str(path)
     text = _read_bytes(path).decode("ascii", errors="replace")
-    lines = text.splitlines()
-    if not lines or lines[0].strip() != CSV_HEADER:
+    head, _, body = text.partition("\n")
+    if head.strip() != CSV_HEADER:
         raise InputError(name, "not a gonio table CSV: the first line must be the header " + CSV_HEADER)
     t = BRDFTable(shape or MERL_SHAPE, {"source": f"csv:{Path(path).name}", "uncertainty": "propagated"})
-    body = [ln for ln in lines[1:] if ln.strip()]
-    if not body:
+    if not body.strip():
         return t
-    fields = [ln.split(",") for ln in body]
-    widths = np.fromiter((len(f) for f in fields), dtype=np.intp, count=len(fields))
-    if (widths != 15).any():
-        n = int(np.argmax(widths != 15))
-        raise InputError(name, f"line {n + 2}: {widths[n]} fields, expected 15")
-    cells = np.array(fields, dtype=str)
-    empty = cells == ""
+    # An empty field (an unmeasured channel) becomes NaN for numpy's C parser;
+    # a NaN where a value is required is caught by the checks below.
+    while ",," in body:
+        body = body.replace(",,", ",nan,")
+    try:
+        a = np.loadtxt(io.StringIO(body), delimiter=",", dtype=np.float64, ndmin=2, comments=None)
+    except ValueError as e:
+        raise InputError(name, f"malformed CSV: {e} (rows count from 0 after the header)") from None
+    if a.shape[1] != 15:
+        raise InputError(name, f"{a.shape[1]} fields per line, expected 15")
 
-    def parse(cols, kind, what):
-        part = np.where(empty[:, cols], "nan", cells[:, cols])
-        try:
-            return part.astype(kind)
-        except ValueError:
-            for r in range(len(part)):  # find the offending line for the message
-                try:
-                    part[r].astype(kind)
-                except ValueError as e:
-                    raise InputError(name, f"line {r + 2}: {what}: {e}") from None
-            raise
+    def first_bad(mask):
+        return int(np.argmax(mask)) + 2  # line number in the file
 
-    if empty[:, [0, 1, 2, 12, 13, 14]].any():
-        n = int(np.argmax(empty[:, [0, 1, 2, 12, 13, 14]].any(axis=1)))
-        raise InputError(name, f"line {n + 2}: bin indices and counts must not be empty")
-    idx = parse(slice(0, 3), np.int64, "bin index")
-    cnt = parse(slice(12, 15), np.int64, "count")
-    mean = parse(slice(6, 9), np.float64, "mean")
-    se = parse(slice(9, 12), np.float64, "standard error")
+    ints = a[:, [0, 1, 2, 12, 13, 14]]
+    bad = ~np.all(np.isfinite(ints) & (ints == np.round(ints)), axis=1)
+    if bad.any():
+        raise InputError(name, f"line {first_bad(bad)}: bin indices and counts must be integers")
+    idx = a[:, :3].astype(np.int64)
+    cnt = a[:, 12:15].astype(np.int64)
+    mean, se = a[:, 6:9], a[:, 9:12]
     nh, nd, nphi = t.shape
     bad = ~((idx >= 0) & (idx < np.array([nh, nd, nphi]))).all(axis=1)
     if bad.any():
         n = int(np.argmax(bad))
         raise InputError(name, f"line {n + 2}: bin {tuple(idx[n].tolist())} outside a {t.shape} table")
-    has = ~empty[:, 6:9]
-    consistent = (has == ~empty[:, 9:12]) & (has == (cnt > 0)) & (cnt >= 0)
-    finite = ~has | (np.isfinite(mean) & np.isfinite(se) & (se >= 0))
-    bad = ~(consistent & finite).all(axis=1)
+    has = cnt > 0
+    ok = (cnt >= 0) & np.where(has, np.isfinite(mean) & np.isfinite(se) & (se >= 0), np.isnan(mean) & np.isnan(se))
+    bad = ~ok.all(axis=1)
     if bad.any():
-        n = int(np.argmax(bad))
         raise InputError(
             name,
-            f"line {n + 2}: each channel needs a finite mean, a standard error >= 0 and a count > 0, "
+            f"line {first_bad(bad)}: each channel needs a finite mean, a standard error >= 0 and a count > 0, "
             "or none of them and count 0",
         )
     i, j, k = idx.T

@@ -1,0 +1,46 @@
+"""Render benchmarks/results.json into the README's performance table.
+
+    python benchmarks/readme_table.py      # rewrites the block between the markers
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+BEGIN, END = "<!-- perf:begin -->", "<!-- perf:end -->"
+
+
+def render(results: dict) -> str:
+    b = results["brdf"]
+    lines = [
+        f"BRDF evaluation, {b['evaluation'][0]['pairs']:,} direction pairs (RGB per pair), best of {b['repeat']}, "
+        f"{b['cores']} cores, numpy {b['numpy']}:",
+        "",
+        "| model | float64, M pairs/s | float32, M pairs/s |",
+        "|---|---:|---:|",
+    ]
+    by = {}
+    for r in b["evaluation"]:
+        by.setdefault(r["case"], {})[r["dtype"]] = r["pairs_per_s"] / 1e6
+    for case, d in by.items():
+        lines.append(f"| {case} | {d.get('float64', float('nan')):.2f} | {d.get('float32', float('nan')):.2f} |")
+    lines += ["", "| operation | seconds | rate |", "|---|---:|---:|"]
+    for r in b["other"]:
+        rate = f"{r['pairs_per_s'] / 1e6:.2f} M/s" if "pairs_per_s" in r else ""
+        lines.append(f"| {r['case']} | {r['seconds']:.3f} | {rate} |")
+    return "\n".join(lines)
+
+
+def main():
+    results = json.loads((ROOT / "benchmarks" / "results.json").read_text())
+    readme = ROOT / "README.md"
+    text = readme.read_text()
+    a, b = text.index(BEGIN) + len(BEGIN), text.index(END)
+    readme.write_text(text[:a] + "\n" + render(results) + "\n" + text[b:])
+    print(f"updated {readme}")
+
+
+if __name__ == "__main__":
+    main()
