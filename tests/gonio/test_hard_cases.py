@@ -114,3 +114,21 @@ def test_geometry_is_finite_on_hard_pairs(dtype):
     for f in (g.cos_phi, g.sin_phi, g.tan2_theta, g.sin_theta, g.normalize):
         assert np.all(np.isfinite(f(wi)))
     assert np.all(np.isfinite(g.normalize(np.zeros((2, 3), dtype=dtype))))
+
+
+@pytest.mark.parametrize("dist", [GGX(0.2, 0.2), Beckmann(0.2, 0.2), GGX(0.5, 0.1)], ids=repr)
+def test_float32_agrees_with_float64_away_from_grazing(dist):
+    """float32 is a faithful evaluation, not merely a finite one: relative
+    agreement with float64 to 1e-4 wherever both cosines exceed 0.05."""
+    rng = np.random.default_rng(5)
+    w = rng.normal(size=(20000, 3))
+    w /= np.linalg.norm(w, axis=1, keepdims=True)
+    w[:, 2] = np.abs(w[:, 2])
+    wi, wo = w[:10000], w[10000:]
+    keep = (wi[:, 2] > 0.05) & (wo[:, 2] > 0.05)
+    for fres in FRESNELS:
+        m = Microfacet(dist, fres, diffuse=np.array([0.2, 0.0, 1.0]))
+        f64 = m.eval(wi[keep], wo[keep])
+        f32 = m.eval(wi[keep].astype(np.float32), wo[keep].astype(np.float32))
+        scale = np.maximum(np.abs(f64), 1e-6 * np.abs(f64).max())
+        assert np.max(np.abs(f32 - f64) / scale) < 1e-4, fres.kind

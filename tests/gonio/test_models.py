@@ -99,10 +99,11 @@ def test_energy_conservation_single_scattering(cls, alpha, theta):
 @pytest.mark.parametrize("ax, ay", [(0.3, 0.3), (0.6, 0.6), (1.0, 1.0), (0.7, 0.15)])
 @pytest.mark.parametrize("theta", [0.0, 0.6, 1.1, 1.35])
 def test_white_furnace_with_multiple_scattering(cls, ax, ay, theta):
-    """With F = 1 and the Kulla–Conty lobe the albedo is 1 within 2e-3."""
+    """With F = 1 and the Kulla–Conty lobe the albedo is 1 within 2e-3 (the
+    issue's bound; measured within 1.3e-4, so 1e-3 is asserted)."""
     m = Microfacet(cls(ax, ay), WHITE, multiple_scattering=True)
     e = directional_albedo(m.eval, sph(theta, 0.5))
-    assert e[0] == pytest.approx(1.0, abs=2e-3)
+    assert e[0] == pytest.approx(1.0, abs=1e-3)
     single = directional_albedo(Microfacet(cls(ax, ay), WHITE).eval, sph(theta, 0.5))[0]
     assert single < e[0]  # the lobe adds what single scattering lost
 

@@ -67,7 +67,8 @@ def fresnel_dielectric(cos_theta_i, eta) -> np.ndarray:
     ci = np.abs(ci)
     sin2_i = np.maximum(1.0 - ci * ci, 0.0)
     sin2_t = sin2_i / (eta * eta)
-    tir = sin2_t >= 1.0
+    # Total internal reflection (sin²θt ≥ 1): cos θt is clamped to 0, and then
+    # r∥ = r⊥ = 1 exactly, F = 1: the TIR limit needs no branch of its own.
     ct = safe_sqrt(1.0 - sin2_t)
     num_par = eta * ci - ct
     den_par = eta * ci + ct
@@ -75,14 +76,13 @@ def fresnel_dielectric(cos_theta_i, eta) -> np.ndarray:
     den_perp = ci + eta * ct
     # Guard: both denominators vanish only when ci = ct = 0, which happens
     # only for eta = 1 at exactly grazing incidence; there is no interface
-    # then and the limit is F = 0, not the TIR branch's 1.
+    # then and the limit is F = 0, not the TIR value 1.
     no_interface = (den_par == 0) | (den_perp == 0)
     safe_par = np.where(no_interface, 1.0, den_par)
     safe_perp = np.where(no_interface, 1.0, den_perp)
     r_par = num_par / safe_par
     r_perp = num_perp / safe_perp
     f = 0.5 * (r_par * r_par + r_perp * r_perp)
-    f = np.where(tir & ~(eta == 1.0), 1.0, f)
     f = np.where(no_interface | (eta == 1.0), 0.0, f)
     return np.clip(f, 0.0, 1.0)
 

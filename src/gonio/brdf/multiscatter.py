@@ -71,7 +71,9 @@ class AlbedoTable:
     def build(cls, dist: MicrofacetDistribution, correlated: bool = True, n_t: int = 65, n_phi: int = 17):
         t = np.linspace(0.0, 1.0, n_t)
         phi = np.array([0.0]) if dist.isotropic else np.linspace(0.0, 0.5 * np.pi, n_phi)
-        mu = t * t
+        # Node 0 stands for the grazing limit of E, not for E at exactly
+        # cos θ = 0, where the BRDF (and so the integrand) is defined as 0.
+        mu = np.maximum(t * t, 1e-7)
         st = np.sqrt(np.maximum(1.0 - mu * mu, 0.0))
         w = np.stack(
             np.broadcast_arrays(
