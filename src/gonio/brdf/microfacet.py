@@ -99,6 +99,14 @@ class MicrofacetDistribution(ABC):
         ax, ay = self._alphas(dtype)
         return z, (ax * x) ** 2 + (ay * y) ** 2
 
+    def _stretched(self, m):
+        """(mz, (mx/αx)² + (my/αy)², 1/(π αx αy)) in m's computation dtype."""
+        m = np.asarray(m)
+        dt = float_dtype(m)
+        x, y, z = _components(m, dt)
+        ax, ay = self._alphas(dt)
+        return z, (x / ax) ** 2 + (y / ay) ** 2, dt.type(1.0 / (np.pi * float(ax) * float(ay)))
+
     @abstractmethod
     def D(self, m) -> np.ndarray:
         """Distribution of normals D(m) in 1/sr, 0 for m in the lower hemisphere."""
@@ -239,15 +247,12 @@ class GGX(MicrofacetDistribution):
     """
 
     def D(self, m) -> np.ndarray:
-        m = np.asarray(m)
-        dt = float_dtype(m)
-        x, y, z = _components(m, dt)
-        ax, ay = self._alphas(dt)
-        s = (x / ax) ** 2 + (y / ay) ** 2 + z * z
-        # 1/(π αx αy) and (1/s)² apart: for αx, αy ≤ 1 and |m| = 1, s ≥ 1, so
-        # neither factor overflows, where the product form π αx αy s² could.
+        z, q, peak = self._stretched(m)
+        s = q + z * z
+        # peak = 1/(π αx αy) and (1/s)² apart: for αx, αy ≤ 1 and |m| = 1,
+        # s ≥ 1, so neither factor overflows, where π αx αy s² could.
         inv = np.where(s > 0, 1.0 / np.where(s > 0, s, 1.0), 0.0)
-        return np.where(z > 0, (1.0 / (np.pi * ax * ay)) * inv * inv, 0.0)
+        return np.where(z > 0, peak * inv * inv, 0.0)
 
     def _projected_lambda(self, z, A):
         # z Λ = (sqrt(z² + A) - z)/2 = A / (2 (sqrt(z² + A) + z)): the second
@@ -270,19 +275,15 @@ class Beckmann(MicrofacetDistribution):
     """
 
     def D(self, m) -> np.ndarray:
-        m = np.asarray(m)
-        dt = float_dtype(m)
-        x, y, z = _components(m, dt)
-        ax, ay = self._alphas(dt)
+        z, q, peak = self._stretched(m)
         up = z > 0
         zs = np.where(up, z, 1.0)
-        q = (x / ax) ** 2 + (y / ay) ** 2
         # In the log domain: exp(-q/z² - 4 ln z) / (π αx αy). Guard: q/z² may
         # overflow to +inf only where D underflows to 0 anyway, and exp(-inf)
         # is 0 (no NaN: ln z is finite for z > 0).
         with np.errstate(over="ignore"):
             e = (q / zs) / zs  # not q / zs²: zs² underflows to 0 for zs < 1e-154
-            d = np.exp(-e - 4.0 * np.log(zs)) / (np.pi * ax * ay)
+            d = np.exp(-e - 4.0 * np.log(zs)) * peak
         return np.where(up, d, 0.0)
 
     def _projected_lambda(self, z, A):
