@@ -117,6 +117,7 @@ def test_analytic_info_convert(capsys, tmp_path):
     assert code == 0
     assert "30 theta_h" in stdout and "analytic (gold-ggx)" in stdout and "coverage:" in stdout
     assert "R: BRDF" in stdout and "standard errors: exact" in stdout
+    assert "100.00 % of the" in stdout and "above the horizon" in stdout
     csv = tmp_path / "g.csv"
     code, stdout, _ = run(capsys, "table", "convert", str(out), str(csv))
     assert code == 0 and csv.read_text().count("\n") > 1000

@@ -199,3 +199,18 @@ def test_copy_is_independent():
     c = t.copy()
     c.add(([0], [0], [0]), [[1.0, 1.0, 1.0]])
     assert not t.measured.any() and c.measured[0, 0, 0].all()
+
+
+def test_above_horizon_mask_and_coverage_of_it():
+    from gonio.table import above_horizon
+
+    up = above_horizon(MERL_SHAPE)
+    th, td, pd = bin_angles()
+    # independent: the z components in angle form
+    TH, TD, PD = np.meshgrid(th, td, pd, indexing="ij")
+    ci = np.cos(TH) * np.cos(TD) - np.sin(TH) * np.sin(TD) * np.cos(PD)
+    co = np.cos(TH) * np.cos(TD) + np.sin(TH) * np.sin(TD) * np.cos(PD)
+    sure = np.minimum(np.abs(ci), np.abs(co)) > 1e-12
+    assert np.array_equal(up[sure], ((ci > 0) & (co > 0))[sure])
+    t = BRDFTable.from_material(Lambert(np.full(3, 0.5)))
+    assert t.coverage(up) == 1.0 and t.coverage() == pytest.approx(up.mean())

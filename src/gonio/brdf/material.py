@@ -37,7 +37,7 @@ from gonio.brdf.microfacet import ALPHA_MIN, distribution
 from gonio.brdf.models import Fresnel, Lambert, Microfacet
 from gonio.errors import InputError
 
-__all__ = ["load_material", "bundled_materials", "resolve_material", "ALPHA_MAX"]
+__all__ = ["load_material", "read_material_file", "bundled_materials", "resolve_material", "ALPHA_MAX"]
 
 #: Widest microfacet width accepted; beyond it the surface is no longer a
 #: height field a microfacet model describes (slopes of 10 mean facets at 84°).
@@ -125,12 +125,29 @@ class _Reader:
         return a
 
 
-def load_material(source: str | Path | Mapping):
+def read_material_file(path: str | Path) -> dict:
+    """The parsed TOML document of a material file (not yet validated)."""
+    name = str(path)
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise InputError(name, "no such file; give the path of a material .toml file") from None
+    except IsADirectoryError:
+        raise InputError(name, "is a directory; give the path of a material .toml file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(name, f"not valid TOML ({e})") from None
+    except OSError as e:
+        raise InputError(name, f"cannot be read ({e.strerror})") from None
+
+
+def load_material(source: str | Path | Mapping, name: str | None = None):
     """A material from a TOML file or from a mapping of the same structure.
 
     Parameters
     ----------
     source : path to a ``.toml`` file, or a mapping ``{"material": {...}}``
+    name : what error messages call a mapping's source (default "<mapping>")
 
     Returns
     -------
@@ -150,20 +167,9 @@ def load_material(source: str | Path | Mapping):
     0.5
     """
     if isinstance(source, Mapping):
-        doc, name = source, "<mapping>"
+        doc, name = source, name or "<mapping>"
     else:
-        name = str(source)
-        try:
-            with open(source, "rb") as f:
-                doc = tomllib.load(f)
-        except FileNotFoundError:
-            raise InputError(name, "no such file; give the path of a material .toml file") from None
-        except IsADirectoryError:
-            raise InputError(name, "is a directory; give the path of a material .toml file") from None
-        except tomllib.TOMLDecodeError as e:
-            raise InputError(name, f"not valid TOML ({e})") from None
-        except OSError as e:
-            raise InputError(name, f"cannot be read ({e.strerror})") from None
+        doc, name = read_material_file(source), str(source)
     extra = set(doc) - {"material"}
     if extra:
         raise InputError(name, f"unknown table(s) {sorted(extra)}; a material file holds only [material]")

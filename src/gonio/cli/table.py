@@ -4,15 +4,14 @@ from __future__ import annotations
 
 import argparse
 import time
-import tomllib
 from pathlib import Path
 
 import numpy as np
 
 from gonio import __version__
-from gonio.brdf.material import bundled_materials, load_material, resolve_material
+from gonio.brdf.material import bundled_materials, load_material, read_material_file, resolve_material
 from gonio.errors import InputError
-from gonio.table import MERL_SHAPE, BRDFTable, read_table, write_table
+from gonio.table import MERL_SHAPE, BRDFTable, above_horizon, read_table, write_table
 from gonio.table.formats import format_of
 
 _FORMAT_NAMES = {"merl": "MERL .binary", "npz": "gonio .npz", "csv": "gonio .csv"}
@@ -89,9 +88,9 @@ def cmd_analytic(args) -> int:
     if format_of(args.output) == "merl" and tuple(args.resolution) != MERL_SHAPE:
         raise InputError(args.output, f"a MERL .binary holds a {MERL_SHAPE} table; use .npz or .csv for {args.resolution}")
     path = resolve_material(args.material)
-    material = load_material(path)
-    with open(path, "rb") as f:
-        spec = tomllib.load(f)["material"]
+    doc = read_material_file(path)
+    material = load_material(doc, name=str(path))
+    spec = doc["material"]
     t0 = time.perf_counter()
     table = BRDFTable.from_material(
         material,
@@ -122,9 +121,11 @@ def _summary(table: BRDFTable) -> list[str]:
         src += f" ({md['material']['name']})"
     lines.append(f"source: {src}; standard errors: {md.get('uncertainty', 'unknown')}")
     per = meas.reshape(-1, 3).mean(axis=0) * 100
+    up = above_horizon(table.shape)
     lines.append(
         f"coverage: {table.coverage() * 100:.2f} % of bins measured in all channels "
-        f"(R {per[0]:.2f} %, G {per[1]:.2f} %, B {per[2]:.2f} %)"
+        f"(R {per[0]:.2f} %, G {per[1]:.2f} %, B {per[2]:.2f} %); "
+        f"{table.coverage(up) * 100:.2f} % of the {int(up.sum()):,} bins whose pair is above the horizon"
     )
     se = table.std_error()
     for c, name in enumerate("RGB"):

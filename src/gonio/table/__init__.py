@@ -1,6 +1,6 @@
 """Binned isotropic BRDF tables (MERL-compatible) and their file formats."""
 
-from gonio.table.core import BIN_EPS, MERL_SHAPE, BRDFTable, bin_angles, bin_index
+from gonio.table.core import BIN_EPS, MERL_SHAPE, BRDFTable, above_horizon, bin_angles, bin_index
 from gonio.table.formats import (
     FORMATS,
     MERL_SCALE,
@@ -20,6 +20,7 @@ __all__ = [
     "FORMATS",
     "MERL_SCALE",
     "MERL_SHAPE",
+    "above_horizon",
     "bin_angles",
     "bin_index",
     "read_csv",

@@ -42,7 +42,7 @@ import numpy as np
 
 from gonio.geometry import from_half_diff, to_half_diff
 
-__all__ = ["MERL_SHAPE", "BIN_EPS", "BRDFTable", "bin_index", "bin_angles"]
+__all__ = ["MERL_SHAPE", "BIN_EPS", "BRDFTable", "bin_index", "bin_angles", "above_horizon"]
 
 MERL_SHAPE = (90, 90, 180)
 BIN_EPS = 1e-9
@@ -82,6 +82,20 @@ def bin_angles(shape=MERL_SHAPE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         np.arange(nd) * (_HALF_PI / nd),
         np.arange(nphi) * (math.pi / nphi),
     )
+
+
+def above_horizon(shape=MERL_SHAPE) -> np.ndarray:
+    """Boolean mask of shape ``shape``: bins whose angles stand for a pair with
+    both directions above the surface (the only bins a measurement can fill).
+
+    With φh = 0, cos θi = cos θh cos θd - sin θh sin θd cos φd and
+    cos θo = cos θh cos θd + sin θh sin θd cos φd (the z components of
+    :func:`gonio.geometry.from_half_diff`, computed the same way).
+    """
+    th, td, pd = bin_angles(shape)
+    TH, TD, PD = np.meshgrid(th, td, pd, indexing="ij", sparse=True)
+    wi, wo = from_half_diff(TH, TD, PD)
+    return (wi[..., 2] > 0) & (wo[..., 2] > 0)
 
 
 @dataclass(frozen=True)
@@ -149,9 +163,14 @@ class BRDFTable:
         """Boolean mask, shape shape + (3,): the bins measured in each channel."""
         return self.count > 0
 
-    def coverage(self) -> float:
-        """Fraction of bins measured in every channel."""
-        return float(np.mean(np.all(self.measured, axis=-1)))
+    def coverage(self, mask: np.ndarray | None = None) -> float:
+        """Fraction of bins measured in every channel, among ``mask``'s bins
+        (all bins by default; e.g. ``above_horizon(table.shape)``)."""
+        full = np.all(self.measured, axis=-1)
+        if mask is None:
+            return float(np.mean(full))
+        n = int(np.count_nonzero(mask))
+        return float(np.count_nonzero(full & mask) / n) if n else 0.0
 
     def std_error(self) -> np.ndarray:
         """Standard error of each bin's mean, shape shape + (3,); 0 where unmeasured."""
@@ -253,16 +272,13 @@ class BRDFTable:
         th, td, pd = bin_angles(t.shape)
         nd, nphi = t.shape[1], t.shape[2]
         flat_mean = t.mean.reshape(-1, cls.channels)
-        flat_up = np.empty(t.n_bins, dtype=bool)
         per_h = nd * nphi
         rows = max(1, chunk // per_h)
         for a in range(0, t.shape[0], rows):
             TH, TD, PD = np.meshgrid(th[a : a + rows], td, pd, indexing="ij")
             wi, wo = from_half_diff(TH, TD, PD)
-            sl = slice(a * per_h, (a + TH.shape[0]) * per_h)
-            flat_mean[sl] = material.eval(wi, wo).reshape(-1, cls.channels)
-            flat_up[sl] = ((wi[..., 2] > 0) & (wo[..., 2] > 0)).reshape(-1)
-        up = flat_up.reshape(t.shape)[..., None]
+            flat_mean[a * per_h : (a + TH.shape[0]) * per_h] = material.eval(wi, wo).reshape(-1, cls.channels)
+        up = above_horizon(t.shape)[..., None]
         t.count[...] = up
         t.sum_w[...] = up
         t.sum_w2[...] = up
