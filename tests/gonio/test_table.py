@@ -214,3 +214,9 @@ def test_above_horizon_mask_and_coverage_of_it():
     assert np.array_equal(up[sure], ((ci > 0) & (co > 0))[sure])
     t = BRDFTable.from_material(Lambert(np.full(3, 0.5)))
     assert t.coverage(up) == 1.0 and t.coverage() == pytest.approx(up.mean())
+
+
+def test_bin_index_of_any_finite_angle_is_valid():
+    i, j, k = bin_index(np.array([-1e308, 1e308, 3.0]), np.array([1e308, -5.0, 2.0]), np.array([1e308, -1e308, 7.5]))
+    assert np.all((i >= 0) & (i < 90) & (j >= 0) & (j < 90) & (k >= 0) & (k < 180))
+    assert [int(x) for x in bin_index(0.1, 0.2, 0.3 + 4 * np.pi)] == [int(x) for x in bin_index(0.1, 0.2, 0.3)]

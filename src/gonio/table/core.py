@@ -64,12 +64,15 @@ def bin_index(theta_h, theta_d, phi_d, shape=MERL_SHAPE) -> tuple[np.ndarray, np
     [0, 45, 174]
     """
     nh, nd, nphi = _check_shape(shape)
+    # Clamped and folded before scaling, so that any finite angle gives a
+    # valid index (an unclamped 1e308 would overflow the integer cast).
     th = np.clip(np.asarray(theta_h, dtype=np.float64), 0.0, _HALF_PI)
-    td = np.asarray(theta_d, dtype=np.float64)
-    pd = np.asarray(phi_d, dtype=np.float64)
+    td = np.clip(np.asarray(theta_d, dtype=np.float64), 0.0, _HALF_PI)
+    # The reciprocity fold: φd < 0 → φd + π for φd in (-π, π], as MERL's
+    # definition says; mod π is the same there and covers any other φd.
+    pd = np.mod(np.asarray(phi_d, dtype=np.float64), math.pi)
     i = np.floor(np.sqrt(th / _HALF_PI) * nh + BIN_EPS).astype(np.intp)
     j = np.floor(td / _HALF_PI * nd + BIN_EPS).astype(np.intp)
-    pd = np.where(pd < 0.0, pd + math.pi, pd)
     k = np.floor(pd / math.pi * nphi + BIN_EPS).astype(np.intp)
     return np.clip(i, 0, nh - 1), np.clip(j, 0, nd - 1), np.mod(k, nphi)
 
@@ -317,8 +320,7 @@ class BRDFTable:
             nh, nd, nphi = self.shape
             u = np.clip(np.sqrt(np.clip(th, 0, _HALF_PI) / _HALF_PI) * nh, 0, nh - 1)
             v = np.clip(td / _HALF_PI * nd, 0, nd - 1)
-            pdf = np.where(pd < 0, pd + math.pi, pd)
-            x = np.mod(pdf / math.pi * nphi, nphi)
+            x = np.mod(np.mod(pd, math.pi) / math.pi * nphi, nphi)
             i0 = np.minimum(np.floor(u).astype(np.intp), max(nh - 2, 0))
             j0 = np.minimum(np.floor(v).astype(np.intp), max(nd - 2, 0))
             k0 = np.floor(x).astype(np.intp) % nphi
