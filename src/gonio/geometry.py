@@ -43,6 +43,7 @@ __all__ = [
     "sin_phi",
     "spherical_to_vector",
     "vector_to_spherical",
+    "dot",
     "normalize",
     "half_vector",
     "reflect",
@@ -142,10 +143,21 @@ def vector_to_spherical(w) -> tuple[np.ndarray, np.ndarray]:
     return np.arctan2(rho, w[..., 2]), np.arctan2(w[..., 1], w[..., 0])
 
 
+def dot(a, b) -> np.ndarray:
+    """a·b over the last axis, broadcasting (einsum: no (..., 3) temporary).
+
+    >>> float(dot([1.0, 2.0, 3.0], [4.0, 5.0, 6.0]))
+    32.0
+    """
+    a = np.asarray(a)
+    b = np.asarray(b)
+    return np.einsum("...i,...i->...", *np.broadcast_arrays(a, b))
+
+
 def normalize(v) -> np.ndarray:
     """v / |v|; a zero vector stays zero (there is no direction to give it)."""
     v = _vec(v)
-    n = np.sqrt(np.sum(v * v, axis=-1, keepdims=True))
+    n = np.sqrt(dot(v, v))[..., None]
     # Guard: |v| = 0 would give 0/0 = NaN.
     return np.where(n > 0, v / np.where(n > 0, n, 1.0), 0.0)
 
@@ -154,7 +166,7 @@ def reflect(w, m) -> np.ndarray:
     """Mirror reflection of ``w`` about the unit normal ``m``: 2 (w·m) m - w."""
     w = _vec(w)
     m = _vec(m)
-    return 2.0 * np.sum(w * m, axis=-1, keepdims=True) * m - w
+    return 2.0 * dot(w, m)[..., None] * m - w
 
 
 def half_vector(wi, wo) -> np.ndarray:
@@ -176,12 +188,12 @@ def half_vector(wi, wo) -> np.ndarray:
     # eps / cos θd and wi reflected about the tilted h misses wo by as much.
     # Below 45° the projection would cost more (eps / sin θd) than it saves.
     d = wi - wo
-    dd = np.sum(d * d, axis=-1, keepdims=True)
-    ss = np.sum(s * s, axis=-1, keepdims=True)
-    sd = np.sum(s * d, axis=-1, keepdims=True)
+    dd = dot(d, d)[..., None]
+    ss = dot(s, s)[..., None]
+    sd = dot(s, d)[..., None]
     proj = dd > ss
     s = s - np.where(proj, sd / np.where(proj, dd, 1.0), 0.0) * d
-    n2 = np.sum(s * s, axis=-1, keepdims=True)
+    n2 = dot(s, s)[..., None]
     # Guard: the sum of two unit vectors is either of length > ~1e-8 or a
     # cancellation to rounding noise; below 64 ulp² of a unit vector treat it
     # as exactly opposite (its direction would be rounding noise).
@@ -193,12 +205,12 @@ def half_vector(wi, wo) -> np.ndarray:
         wb = np.broadcast_to(wi, s.shape)
         a = np.stack((-wb[..., 1], wb[..., 0], np.zeros_like(wb[..., 0])), axis=-1)  # n × wi
         perp = np.cross(wb, a)
-        p2 = np.sum(perp * perp, axis=-1, keepdims=True)
+        p2 = dot(perp, perp)[..., None]
         x = np.zeros_like(perp)
         x[..., 0] = 1.0
         perp = np.where(p2 > 0, perp, x)  # wi = ±n exactly: any perpendicular, +x
         s = np.where(degenerate, perp, s)
-        n2 = np.sum(s * s, axis=-1, keepdims=True)
+        n2 = dot(s, s)[..., None]
     return s / np.sqrt(n2)
 
 

@@ -39,6 +39,7 @@ import numpy as np
 from scipy import special
 
 from gonio._numerics import as_float, float_dtype, tiny
+from gonio.geometry import dot
 
 __all__ = ["ALPHA_MIN", "MicrofacetDistribution", "GGX", "Beckmann", "distribution"]
 
@@ -58,10 +59,6 @@ def _components(w, dtype):
     if w.shape[-1:] != (3,):
         raise ValueError(f"expected directions of shape (..., 3), got shape {w.shape}")
     return w[..., 0], w[..., 1], w[..., 2]
-
-
-def _dot(a, b):
-    return np.sum(a * b, axis=-1)
 
 
 @dataclass(frozen=True)
@@ -155,7 +152,7 @@ class MicrofacetDistribution(ABC):
         # A = 0 (impossible for a unit vector); G1 = 0 there.
         g = np.where(up & (den > 0), zs / np.where(den > 0, den, 1.0), 0.0)
         if m is not None:
-            g = np.where(_dot(as_float(w, dt), as_float(m, dt)) > 0, g, 0.0)
+            g = np.where(dot(as_float(w, dt), as_float(m, dt)) > 0, g, 0.0)
         return g
 
     def _lambdas(self, wi, wo, dt):
@@ -188,7 +185,7 @@ class MicrofacetDistribution(ABC):
         g = np.where(ok, num / np.where(ok, den, 1.0), 0.0)
         if m is not None:
             m = as_float(m, dt)
-            g = np.where((_dot(as_float(wi, dt), m) > 0) & (_dot(as_float(wo, dt), m) > 0), g, 0.0)
+            g = np.where((dot(as_float(wi, dt), m) > 0) & (dot(as_float(wo, dt), m) > 0), g, 0.0)
         return np.clip(g, 0.0, 1.0)
 
     def visibility(self, wi, wo, correlated: bool = True) -> np.ndarray:

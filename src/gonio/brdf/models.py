@@ -22,7 +22,7 @@ from gonio._numerics import as_float, float_dtype, huge
 from gonio.brdf import fresnel as fr
 from gonio.brdf.microfacet import MicrofacetDistribution
 from gonio.brdf.multiscatter import KullaConty
-from gonio.geometry import half_vector
+from gonio.geometry import dot, half_vector
 
 __all__ = ["Fresnel", "Lambert", "Microfacet"]
 
@@ -113,7 +113,7 @@ class Microfacet:
         h = half_vector(wi, wo)
         d = self.distribution.D(h)
         v = self.distribution.visibility(wi, wo, self.correlated)
-        f = self.fresnel(np.sum(wi * h, axis=-1))
+        f = self.fresnel(dot(wi, h))
         # D, F and V are finite by construction. (D F) V may overflow only at
         # the mirror configuration at grazing incidence, where the true value
         # diverges like 1/cos θ: the largest finite value stands in. D F comes

@@ -49,7 +49,7 @@ def single_scatter_albedo(
     step = max(1, 400_000 // len(m))
     for a in range(0, len(wo), step):
         o = wo[a : a + step, None, :]
-        dot = np.sum(o * m[None], axis=-1)
+        dot = np.einsum("aki,ki->ak", o, m)  # (directions, nodes)
         wi = 2.0 * dot[..., None] * m[None] - o
         v = dist.visibility(wi, np.broadcast_to(o, wi.shape), correlated=correlated)
         g = np.where(dot > 0, 4.0 * wi[..., 2] * v * dot / m[None, :, 2], 0.0)
