@@ -200,6 +200,7 @@ class BRDFTable:
         t = BRDFTable(self.shape, self.metadata)
         for f in _FIELDS:
             getattr(t, f)[...] = getattr(self, f)
+        t._merl_stored = self._merl_stored  # never written to; the writer checks it still applies
         return t
 
     # --------------------------------------------------------- accumulation
