@@ -1,0 +1,80 @@
+"""A rig: a stage, a camera, a light and the kinematic model that relates them.
+
+The application opens a rig by name (``sim:gonio4``, ``sim:sphere`` or a rig
+file) and never imports a back end: the rig file's ``backend`` names an entry
+point of the ``gonio.backends`` group (``sim`` is the simulator's), whose
+function builds the devices from the validated rig file and, for simulated
+back ends, a scene.
+"""
+
+from __future__ import annotations
+
+from importlib.metadata import entry_points
+from pathlib import Path
+
+from gonio.errors import InputError
+from gonio.rigfile import RigFile, load_rig
+
+__all__ = ["Rig", "open_rig", "backends"]
+
+
+def backends() -> dict:
+    """The installed back ends, by name."""
+    return {ep.name: ep for ep in entry_points(group="gonio.backends")}
+
+
+class Rig:
+    """The devices of one rig and its kinematic model.
+
+    Use as a context manager: connecting connects every device, closing
+    switches the light off and closes them all.
+    """
+
+    def __init__(self, rigfile: RigFile, stage, camera, light, clock, extra=None):
+        self.file = rigfile
+        self.model = rigfile.model
+        self.stage = stage
+        self.camera = camera
+        self.light = light
+        self.clock = clock
+        self.extra = extra
+
+    def connect(self) -> None:
+        self.stage.connect()
+        self.camera.connect()
+        self.light.connect()
+
+    def close(self) -> None:
+        try:
+            if self.light.connected:
+                self.light.off()
+        finally:
+            for d in (self.light, self.camera, self.stage):
+                d.close()
+
+    def __enter__(self):
+        self.connect()
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def move(self, pose: dict[str, float]) -> dict[str, float]:
+        """Validate a pose against the model (limits, light–camera separation),
+        then move the stage; returns the positions read back."""
+        self.model.check_pose({**self.stage.positions(), **pose})
+        return self.stage.move(pose)
+
+
+def open_rig(spec: str | Path, scene: str | Path | None = None) -> Rig:
+    """The rig named by ``spec`` (not yet connected).
+
+    ``scene`` (simulated back ends) overrides the rig file's default scene.
+    """
+    rf = load_rig(spec)
+    eps = backends()
+    if rf.backend not in eps:
+        raise InputError(rf.source, f"unknown back end {rf.backend!r}; installed: {', '.join(sorted(eps)) or 'none'}",
+                         field="[rig].backend")
+    factory = eps[rf.backend].load()
+    return factory(rf, scene)

@@ -1,0 +1,110 @@
+"""The simulated rig: stage, light and camera around one scene, on one virtual clock.
+
+:func:`build` is the back end behind the ``sim`` entry point of the
+``gonio.backends`` group: it takes a validated rig file and scene and returns
+the devices. The world keeps what only the simulator knows — the true axis
+positions, a hidden sample misalignment, the lens distortion — and computes
+the radiance every pixel sees.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from drivers.clock import VirtualClock
+from drivers.devices import AxisLimits
+from simulator.camera import SimCamera
+from simulator.light import SimLight
+from simulator.scene import Scene
+from simulator.stage import SimAxis, SimStage
+
+__all__ = ["World", "SimDevices", "build"]
+
+
+@dataclass
+class _Build:
+    """Build-time settings the scene's effects may change (their configure hooks)."""
+
+    backlash: float = 0.0
+    position_sigma: float = 0.0
+    distortion: tuple = (0.0, 0.0)
+    misalignment: np.ndarray = field(default_factory=lambda: np.eye(3))
+    offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+
+class World:
+    """What the simulated camera looks at."""
+
+    def __init__(self, model, camera_model, scene: Scene, stage: SimStage, light: SimLight, build: _Build):
+        self.model = model
+        self.camera_model = camera_model
+        self.scene = scene
+        self.stage = stage
+        self.light = light
+        self.misalignment = build.misalignment
+        self.offset = build.offset
+        rays, _ = camera_model.rays()
+        self.cos_off_axis = np.einsum("...i,i->...", rays, camera_model.forward)
+        self._cache: tuple | None = None
+
+    def true_pose(self) -> dict[str, float]:
+        return self.stage.true_positions()
+
+    def geometry(self, pose=None):
+        """Pixel geometry at the true pose (cached while the pose is unchanged)."""
+        pose = self.true_pose() if pose is None else pose
+        key = tuple(sorted(pose.items()))
+        if self._cache is None or self._cache[0] != key:
+            rotation = None
+            if hasattr(self.model, "sample_rotation"):
+                rotation = self.misalignment @ self.model.sample_rotation(pose)
+            elif not np.array_equal(self.misalignment, np.eye(3)):
+                rotation = self.misalignment
+            g = self.model.pixel_geometry(pose, self.camera_model, rotation=rotation, offset=self.offset)
+            self._cache = (key, g)
+        return self._cache[1]
+
+    def radiance(self, channels: np.ndarray, t: float) -> np.ndarray:
+        """Radiance per pixel for its CFA colour, at rig time t (no effects)."""
+        g = self.geometry()
+        f = self.scene.material.eval(g.wi, g.wo)  # (h, w, 3)
+        fc = np.take_along_axis(f, channels[..., None].astype(np.intp), axis=-1)[..., 0]
+        intensity = self.scene.intensity[channels] * self.light.output(t)
+        cos_i = np.maximum(g.wi[..., 2], 0.0)
+        return np.where(g.hit, fc * intensity * cos_i / (g.light_distance**2), 0.0)
+
+
+@dataclass
+class SimDevices:
+    stage: SimStage
+    camera: SimCamera
+    light: SimLight
+    clock: VirtualClock
+    world: World
+
+
+def build(rig, scene: Scene, clock: VirtualClock | None = None) -> SimDevices:
+    """The simulated devices of a rig file and a scene (not connected yet)."""
+    clock = clock or VirtualClock()
+    b = _Build()
+    for eff in scene.effects:
+        eff.configure(b)
+    axes = {}
+    for i, (name, spec) in enumerate(rig.model.axes.items()):
+        axes[name] = SimAxis(
+            f"stage.{name}", AxisLimits(spec.min, spec.max), spec.max_speed, spec.acceleration, spec.settle_s,
+            clock=clock, home=spec.home, backlash=b.backlash, position_sigma=b.position_sigma,
+            seed=scene.seed * 1000 + i,
+        )
+    stage = SimStage("stage", axes, clock=clock)
+    light = SimLight("light", clock=clock, warmup_s=scene.warmup_s)
+    cam_model = rig.camera if b.distortion == (0.0, 0.0) else replace(rig.camera, k1=b.distortion[0], k2=b.distortion[1])
+    world = World(rig.model, cam_model, scene, stage, light, b)
+    camera = SimCamera(
+        world, name="camera", clock=clock, resolution=(rig.camera.width, rig.camera.height), cfa_pattern=rig.cfa,
+        black_level=rig.black_level, white_level=rig.white_level, exposure_range=rig.exposure_range,
+        gain_range=rig.gain_range,
+    )
+    return SimDevices(stage, camera, light, clock, world)
