@@ -67,7 +67,7 @@ class Frame:
             raise ValueError(f"raw must be a 2-D uint16 array, got {raw.dtype} of shape {raw.shape}")
         if self.cfa_pattern not in CFA_PATTERNS:
             raise ValueError(f"unknown CFA pattern {self.cfa_pattern!r}")
-        bl = np.asarray(self.black_level, dtype=np.float64).reshape(2, 2)
+        bl = np.broadcast_to(np.asarray(self.black_level, dtype=np.float64), (2, 2)).copy()
         object.__setattr__(self, "black_level", bl)
         if not (np.isfinite(self.exposure_s) and self.exposure_s > 0):
             raise ValueError(f"exposure_s must be > 0, got {self.exposure_s!r}")

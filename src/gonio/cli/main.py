@@ -12,6 +12,7 @@ import argparse
 import sys
 
 from gonio import __version__
+from gonio.cli import capture as capture_cmd
 from gonio.cli import table as table_cmd
 from gonio.errors import GonioError
 
@@ -27,6 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"gonio {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
     table_cmd.register(sub)
+    capture_cmd.register(sub)
     return p
 
 
