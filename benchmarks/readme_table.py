@@ -30,6 +30,14 @@ def render(results: dict) -> str:
     for r in b["other"]:
         rate = f"{r['pairs_per_s'] / 1e6:.2f} M/s" if "pairs_per_s" in r else ""
         lines.append(f"| {r['case']} | {r['seconds']:.3f} | {rate} |")
+    if "render" in results:
+        r = results["render"]
+        lines += ["", f"Simulated camera, one frame at the home pose, best of {r['repeat']} "
+                  f"(noisy: {', '.join(r['noisy_effects'])}):", "",
+                  "| rig | scene | megapixels | s per frame | MP/s |", "|---|---|---:|---:|---:|"]
+        for row in r["rows"]:
+            lines.append(f"| {row['rig']} | {row['scene']} | {row['megapixels']:.3f} | {row['seconds']:.4f} | "
+                         f"{row['megapixels_per_s']:.2f} |")
     return "\n".join(lines)
 
 

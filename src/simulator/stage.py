@@ -45,9 +45,13 @@ class Profile:
                 self.phases = [(tp, acc, 0.0), (tp, -acc, acc * tp)]
         self.duration = sum(p[0] for p in self.phases)
         self.end = t0 + self.duration
+        self.target = target
 
     def state(self, t: float) -> tuple[float, float]:
-        """(position, speed) at time t (clamped to the profile's span)."""
+        """(position, speed) at time t (clamped to the profile's span); exactly
+        the target once the move is over (no rounding of the phase sums)."""
+        if self.target is not None and t >= self.end:
+            return self.target, 0.0
         tau = min(max(t - self.t0, 0.0), self.duration)
         s = 0.0
         v = 0.0
@@ -138,15 +142,20 @@ class SimAxis(Axis):
             direction = math.copysign(1.0, target - p)
             self._error = -0.5 * direction * self.backlash + self._error_random()
         self.moves += 1
-        self._profile = Profile(now, p, 0.0, target, self.max_speed, self.acceleration)
         true_end = target + self._error
         if not (self.hard_limits.min <= true_end <= self.hard_limits.max):
+            # The mechanics would pass a limit switch: the controller stops
+            # there and, as a real one does, forgets its position.
+            switch = min(max(true_end, self.hard_limits.min), self.hard_limits.max)
+            self._profile = Profile(now, p, 0.0, switch - self._error, self.max_speed, self.acceleration)
+            self.clock.sleep(self._profile.duration)  # the run to the switch takes its time
             self._homed = False
             raise DeviceError(
                 self.name,
-                f"hit a hard limit switch moving to {target:.4f} deg; motion stopped",
-                "stopped at the limit, position lost, not homed",
+                f"hit the hard limit switch at {switch:.4f} deg moving to {target:.4f} deg; motion stopped",
+                "stopped at the limit switch, position lost, not homed",
             )
+        self._profile = Profile(now, p, 0.0, target, self.max_speed, self.acceleration)
 
     def _error_random(self) -> float:
         return float(self._rng.normal(0.0, self.position_sigma)) if self.position_sigma else 0.0

@@ -69,11 +69,16 @@ class World:
     def radiance(self, channels: np.ndarray, t: float) -> np.ndarray:
         """Radiance per pixel for its CFA colour, at rig time t (no effects)."""
         g = self.geometry()
-        f = self.scene.material.eval(g.wi, g.wo)  # (h, w, 3)
-        fc = np.take_along_axis(f, channels[..., None].astype(np.intp), axis=-1)[..., 0]
-        intensity = self.scene.intensity[channels] * self.light.output(t)
-        cos_i = np.maximum(g.wi[..., 2], 0.0)
-        return np.where(g.hit, fc * intensity * cos_i / (g.light_distance**2), 0.0)
+        hit = g.hit
+        # Only pixels that see the sample are evaluated; each for its own colour.
+        f = self.scene.material.eval(g.wi[hit], g.wo[hit])  # (n, 3)
+        ch = channels[hit].astype(np.intp)
+        fc = f[np.arange(len(ch)), ch]
+        out = np.zeros(hit.shape)
+        intensity = self.scene.intensity[ch] * self.light.output(t)
+        cos_i = np.maximum(g.wi[hit][:, 2], 0.0)
+        out[hit] = fc * intensity * cos_i / g.light_distance[hit] ** 2
+        return out
 
 
 @dataclass

@@ -188,3 +188,51 @@ def test_light_warmup():
     first = d.light.output()
     d.clock.sleep(600.0)
     assert first == pytest.approx(0.8) and d.light.output() == pytest.approx(1.0, abs=1e-4)
+
+
+def test_dark_current_distortion_and_multiple_scattering():
+    clean = devices().camera.capture(0.5 / 100).raw.astype(float)
+    dark = devices(effects={"dark_current": {"e_per_s": 400.0}}).camera.capture(0.5 / 100).raw.astype(float)
+    # 400 e/s · 5 ms = 2 e = 1 DN at 2 e/DN, on every unsaturated pixel
+    ok = clean < 4000
+    assert np.allclose(dark[ok] - clean[ok], 1.0, atol=0.5 + 1e-9)
+    # lens distortion: each pixel's ray, projected through the distortion model, lands on that pixel
+    lam = {"model": "lambert", "diffuse": 0.8}
+    d = devices(material=lam, effects={"lens_distortion": {"k1": -40.0, "k2": 500.0}})
+    cam = d.world.camera_model
+    rays, _ = cam.rays()
+    x, y = (rays @ cam.right) / (rays @ cam.forward), (rays @ cam.down) / (rays @ cam.forward)
+    r2 = x * x + y * y
+    scale = 1 + cam.k1 * r2 + cam.k2 * r2 * r2
+    v, u = np.mgrid[0 : cam.height, 0 : cam.width]
+    np.testing.assert_allclose(cam.cx + cam.fx * x * scale, u, atol=1e-6)
+    np.testing.assert_allclose(cam.cy + cam.fy * y * scale, v, atol=1e-6)
+    a = devices(material=lam).camera.capture(0.003).raw > 300
+    b = d.camera.capture(0.003).raw > 300
+    assert b.sum() < 0.97 * a.sum()  # barrel distortion shrinks the sample's image
+    # multiple scattering brightens a rough metal away from the peak
+    rough = {**GOLD, "alpha": 0.8}
+    s = devices(material=rough).camera.capture(0.01).raw.astype(float)
+    m = devices(material=rough, effects={"multiple_scattering": {}}).camera.capture(0.01).raw.astype(float)
+    lit = (s > 300) & (m < 4000)
+    assert np.median(m[lit] / s[lit]) > 1.05
+
+
+def test_stage_faults_unplug_and_hard_limit():
+    from drivers.errors import DeviceError, Disconnected, NotHomed
+
+    d = devices(effects={"stage_positioning_error": {"sigma_deg": 5.0}})
+    yaw = d.stage.axes["yaw"]
+    with pytest.raises(DeviceError, match="hard limit switch") as e:
+        for target in (179.5, -179.5) * 20:  # a 5° error past a limit 1° beyond the soft one
+            d.stage.move({"yaw": target})
+    assert "not homed" in str(e.value) and not yaw.is_homed
+    with pytest.raises(NotHomed):
+        d.stage.move({"yaw": 0.0})
+    yaw.home()
+    assert yaw.is_homed and d.stage.move({"yaw": 5.0})["yaw"] == 5.0
+    light = d.stage.axes["light"]
+    light.unplug()
+    with pytest.raises(Disconnected, match="stopped answering"):
+        d.stage.move({"light": 40.0})
+    assert not light.is_homed
