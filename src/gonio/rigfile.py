@@ -41,13 +41,13 @@ Every problem raises :class:`gonio.errors.InputError` naming the file and field.
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
 from gonio.errors import InputError
+from gonio.tomlfile import read_toml
 from gonio.kinematics import AxisSpec, CameraModel, Gonio4, RigModel, Sphere
 
 __all__ = ["RigFile", "load_rig", "bundled_rigs", "resolve_rig"]
@@ -156,13 +156,7 @@ def load_rig(spec: str | Path) -> RigFile:
     """Read and validate a rig file (a path, or ``sim:NAME`` for a bundled rig)."""
     path = resolve_rig(spec)
     src = str(spec) if str(spec).startswith("sim:") else str(path)
-    try:
-        with open(path, "rb") as f:
-            doc = tomllib.load(f)
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(src, f"not valid TOML ({e})") from None
-    except OSError as e:
-        raise InputError(src, f"cannot be read ({e.strerror})") from None
+    doc = read_toml(path, "rig", name=src)
     for sec in doc:
         if sec not in ("rig", "geometry", "camera", "axes"):
             raise InputError(src, f"unknown table [{sec}]; a rig file has [rig], [geometry], [camera], [axes.NAME]")

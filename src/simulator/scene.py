@@ -27,7 +27,6 @@ Every problem raises :class:`gonio.errors.InputError` naming the file and field.
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,6 +35,7 @@ import numpy as np
 
 from gonio.brdf.material import load_material, read_material_file, resolve_material
 from gonio.errors import InputError
+from gonio.tomlfile import read_toml
 from simulator.effects import ORDER, make_effect
 
 __all__ = ["Scene", "load_scene"]
@@ -95,15 +95,7 @@ def load_scene(source: str | Path | Mapping, name: str | None = None) -> Scene:
     else:
         name = str(source)
         base = Path(source).parent
-        try:
-            with open(source, "rb") as f:
-                doc = tomllib.load(f)
-        except FileNotFoundError:
-            raise InputError(name, "no such scene file") from None
-        except tomllib.TOMLDecodeError as e:
-            raise InputError(name, f"not valid TOML ({e})") from None
-        except OSError as e:
-            raise InputError(name, f"cannot be read ({e.strerror})") from None
+        doc = read_toml(source, "scene")
     for sec in doc:
         if sec not in _SECTIONS:
             raise InputError(name, f"unknown table [{sec}]; a scene has: {', '.join('[' + s + ']' for s in _SECTIONS)}")

@@ -33,7 +33,7 @@ def test_capture_writes_a_dng_rawpy_opens(capsys, tmp_path, rig, at):
         (["--rig", "sim:gonio4", "--at", "tilt=120"], "outside its limits"),
         (["--rig", "sim:hexapod"], "no bundled rig"),
         (["--rig", "sim:gonio4", "--exposure", "100"], "outside the camera's"),
-        (["--rig", "sim:gonio4", "--scene", "{tmp}/missing.toml"], "no such scene file"),
+        (["--rig", "sim:gonio4", "--scene", "{tmp}/missing.toml"], "no such file; give the path of a scene"),
     ],
 )
 def test_bad_input_one_line_exit_2_nothing_written(capsys, tmp_path, extra, words):

@@ -25,7 +25,6 @@ parsed by :mod:`tomllib` and never evaluated.
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
@@ -36,6 +35,7 @@ from gonio.brdf.fresnel import schlick_f0
 from gonio.brdf.microfacet import ALPHA_MIN, distribution
 from gonio.brdf.models import Fresnel, Lambert, Microfacet
 from gonio.errors import InputError
+from gonio.tomlfile import read_toml
 
 __all__ = ["load_material", "read_material_file", "bundled_materials", "resolve_material", "ALPHA_MAX"]
 
@@ -127,18 +127,7 @@ class _Reader:
 
 def read_material_file(path: str | Path) -> dict:
     """The parsed TOML document of a material file (not yet validated)."""
-    name = str(path)
-    try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except FileNotFoundError:
-        raise InputError(name, "no such file; give the path of a material .toml file") from None
-    except IsADirectoryError:
-        raise InputError(name, "is a directory; give the path of a material .toml file") from None
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(name, f"not valid TOML ({e})") from None
-    except OSError as e:
-        raise InputError(name, f"cannot be read ({e.strerror})") from None
+    return read_toml(path, "material")
 
 
 def load_material(source: str | Path | Mapping, name: str | None = None):
