@@ -205,14 +205,20 @@ def make_effect(name: str, params: dict):
         if k not in known:
             raise ValueError(f"effect {name!r} has no parameter {k!r}; its parameters: {', '.join(known) or 'none'}")
     kw = {}
+    signed = {"k1", "k2", "per_hour", "tilt_azimuth_deg", "tilt_deg"}
     for k, v in params.items():
         default = known[k].default
         if isinstance(default, tuple):
-            if not (isinstance(v, list) and len(v) == len(default) and all(isinstance(x, int | float) and not isinstance(x, bool) for x in v)):
-                raise ValueError(f"effect {name!r}: {k} must be a list of {len(default)} numbers, got {v!r}")
+            if not (isinstance(v, list) and len(v) == len(default)
+                    and all(isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) for x in v)):
+                raise ValueError(f"effect {name!r}: {k} must be a list of {len(default)} finite numbers, got {v!r}")
             kw[k] = tuple(float(x) for x in v)
         else:
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
                 raise ValueError(f"effect {name!r}: {k} must be a finite number, got {v!r}")
+            if k not in signed and v < 0:
+                raise ValueError(f"effect {name!r}: {k} must be >= 0, got {v!r}")
+            if k == "fraction" and v > 1:
+                raise ValueError(f"effect {name!r}: fraction must be in [0, 1], got {v!r}")
             kw[k] = float(v)
     return cls(**kw)
