@@ -50,7 +50,19 @@ from gonio.errors import InputError
 from gonio.tomlfile import read_toml
 from gonio.kinematics import AxisSpec, CameraModel, Gonio4, RigModel, Sphere
 
-__all__ = ["RigFile", "load_rig", "bundled_rigs", "resolve_rig"]
+__all__ = ["RigFile", "Radiometry", "load_rig", "bundled_rigs", "resolve_rig"]
+
+
+@dataclass(frozen=True)
+class Radiometry:
+    """What the planner assumes of light and sensor: DN = black +
+    sensitivity_c · t · gain · L, L = f · light_intensity_c · cos θi / r²;
+    noise from electrons_per_dn (at gain 1) and read_noise_e."""
+
+    sensitivity: tuple = (3.0e5, 3.5e5, 2.5e5)
+    light_intensity: tuple = (1.0, 1.0, 1.0)
+    electrons_per_dn: float = 2.0
+    read_noise_e: float = 3.0
 
 ROLES = {
     "gonio4": ("sample_yaw", "sample_tilt", "sample_spin", "light_arm"),
@@ -62,7 +74,8 @@ _GEOM_KEYS = {
     "sphere": {"camera_distance_m", "light_distance_m", "min_separation_deg", "sphere_radius_m"},
 }
 _CAM_KEYS = {"width", "height", "fx", "fy", "cx", "cy", "cfa", "black_level", "white_level",
-             "exposure_range_s", "gain_range"}
+             "exposure_range_s", "gain_range", "readout_s"}
+_RAD_KEYS = {"sensitivity", "light_intensity", "electrons_per_dn", "read_noise_e"}
 _AXIS_KEYS = {"role", "min", "max", "max_speed", "acceleration", "settle_s", "home"}
 
 
@@ -81,6 +94,8 @@ class RigFile:
     exposure_range: tuple[float, float]
     gain_range: tuple[float, float]
     scene: Path | None
+    readout_s: float = 0.05
+    radiometry: Radiometry = Radiometry()
     description: str = ""
 
 
@@ -158,8 +173,21 @@ def load_rig(spec: str | Path) -> RigFile:
     src = str(spec) if str(spec).startswith("sim:") else str(path)
     doc = read_toml(path, "rig", name=src)
     for sec in doc:
-        if sec not in ("rig", "geometry", "camera", "axes"):
-            raise InputError(src, f"unknown table [{sec}]; a rig file has [rig], [geometry], [camera], [axes.NAME]")
+        if sec not in ("rig", "geometry", "camera", "axes", "radiometry"):
+            raise InputError(src, f"unknown table [{sec}]; a rig file has [rig], [geometry], [camera], [radiometry], [axes.NAME]")
+    rad = _T(doc.get("radiometry", {}), src, "radiometry", _RAD_KEYS)
+
+    def rgb(key, default):
+        v = rad.t.get(key, list(default))
+        vals = v if isinstance(v, list) else [v]
+        if len(vals) not in (1, 3) or not all(isinstance(x, int | float) and not isinstance(x, bool)
+                                               and math.isfinite(x) and x > 0 for x in vals):
+            raise InputError(src, f"expected a number > 0 or three (R, G, B), got {v!r}", field=f"[radiometry].{key}")
+        return tuple(float(x) for x in (vals * 3 if len(vals) == 1 else vals))
+
+    radiometry = Radiometry(rgb("sensitivity", Radiometry.sensitivity), rgb("light_intensity", Radiometry.light_intensity),
+                            rad.num("electrons_per_dn", default=2.0, lo=0.0, lo_open=True),
+                            rad.num("read_noise_e", default=3.0, lo=0.0))
     rig = _T(doc.get("rig", {}), src, "rig", _RIG_KEYS)
     kind = rig.string("kinematics", choices=sorted(ROLES))
     name = rig.string("name", default=path.stem)
@@ -215,5 +243,6 @@ def load_rig(spec: str | Path) -> RigFile:
         source=src, name=name, backend=backend, model=model, camera=camera, cfa=cfa, black_level=black,
         white_level=white, exposure_range=cam.pair("exposure_range_s", (1e-5, 30.0)),
         gain_range=cam.pair("gain_range", (1.0, 16.0)), scene=(path.parent / scene) if scene else None,
+        readout_s=cam.num("readout_s", default=0.05, lo=0.0), radiometry=radiometry,
         description=str(rig.t.get("description", "")),
     )

@@ -53,9 +53,10 @@ class RenderContext:
 class SimCamera(Camera):
     """A camera rendering a :class:`~simulator.world.World` (the rig's stage, light and scene)."""
 
-    def __init__(self, world, name: str = "camera", clock: Clock | None = None, **camera_kw):
+    def __init__(self, world, name: str = "camera", clock: Clock | None = None, readout_s: float = 0.05, **camera_kw):
         super().__init__(name, clock=clock, **camera_kw)
         self.world = world
+        self.readout_s = float(readout_s)
         self._count = 0
         w, h = self.resolution
         self._channels = cfa_channel_map(self.cfa_pattern, h, w)
@@ -90,7 +91,7 @@ class SimCamera(Camera):
                 e = eff.electrons(ctx, e, rng)
             signal = e / k
         dn = np.clip(np.rint(self._black + signal), 0, self.white_level).astype(np.uint16)
-        self.clock.sleep(exposure_s + scene.readout_s)
+        self.clock.sleep(exposure_s + self.readout_s)
         positions = world.stage.positions() if world.stage.connected else {}
         return Frame(
             raw=dn, exposure_s=exposure_s, gain=gain, cfa_pattern=self.cfa_pattern,

@@ -14,7 +14,6 @@
     [sensor]
     sensitivity = [3e5, 3.5e5, 2.5e5] # DN per (W sr⁻¹ m⁻²) per second at gain 1, per channel
     electrons_per_dn = 2.0            # conversion gain at gain 1 (for the noise effects)
-    readout_s = 0.05                  # read-out time added to every capture
 
     [effects.shot_noise]              # each listed effect, with its parameters
     [effects.read_noise]
@@ -43,7 +42,7 @@ __all__ = ["Scene", "load_scene"]
 _SECTIONS = {
     "scene": {"seed", "material", "rig", "description"},
     "light": {"intensity", "warmup_s"},
-    "sensor": {"sensitivity", "electrons_per_dn", "readout_s"},
+    "sensor": {"sensitivity", "electrons_per_dn"},
     "effects": None,
     "material": None,
 }
@@ -61,7 +60,6 @@ class Scene:
     warmup_s: float
     sensitivity: np.ndarray
     electrons_per_dn: float
-    readout_s: float
     effects: tuple = ()
     rig: str | None = None
     material: object = field(default=None, compare=False)
@@ -159,7 +157,6 @@ def load_scene(source: str | Path | Mapping, name: str | None = None) -> Scene:
         warmup_s=_num(name, "light", "warmup_s", light.get("warmup_s", 0.0)),
         sensitivity=_rgb(name, "sensor", "sensitivity", sensor.get("sensitivity", 3e5)),
         electrons_per_dn=_num(name, "sensor", "electrons_per_dn", sensor.get("electrons_per_dn", 2.0), 0.0, True),
-        readout_s=_num(name, "sensor", "readout_s", sensor.get("readout_s", 0.05)),
         effects=tuple(effects),
         rig=rig,
         material=material,

@@ -99,6 +99,7 @@ class SimAxis(Axis):
         self._rng = np.random.default_rng([int(seed), 0xA515])
         self._homed = homed
         self._profile = Profile(self.clock.now(), self.home_position, 0.0, self.home_position, max_speed, acceleration)
+        self._settled_at = self.clock.now()
         self._error = 0.0
         self._alive = True
         self.moves = 0
@@ -149,6 +150,7 @@ class SimAxis(Axis):
             switch = min(max(true_end, self.hard_limits.min), self.hard_limits.max)
             self._profile = Profile(now, p, 0.0, switch - self._error, self.max_speed, self.acceleration)
             self.clock.sleep(self._profile.duration)  # the run to the switch takes its time
+            self._settled_at = self.clock.now()
             self._homed = False
             raise DeviceError(
                 self.name,
@@ -156,18 +158,22 @@ class SimAxis(Axis):
                 "stopped at the limit switch, position lost, not homed",
             )
         self._profile = Profile(now, p, 0.0, target, self.max_speed, self.acceleration)
+        self._settled_at = self._profile.end + (self.settle_s if self._profile.duration > 0 else 0.0)
 
     def _error_random(self) -> float:
         return float(self._rng.normal(0.0, self.position_sigma)) if self.position_sigma else 0.0
 
     def _do_wait(self, timeout: float) -> bool:
+        # Wait until this axis's own move has ended and settled. Axes of a
+        # stage started together and waited on one after the other thus end at
+        # the latest of (end + settle): the coordinated move's duration.
         self._check_alive()
         now = self.clock.now()
-        remaining = max(0.0, self._profile.end - now)
+        remaining = max(0.0, self._settled_at - now)
         if remaining > timeout:
             self.clock.sleep(timeout)
             return False
-        self.clock.sleep(remaining + (self.settle_s if remaining > 0 else 0.0))
+        self.clock.sleep(remaining)
         return True
 
     def _do_stop(self) -> None:
@@ -177,6 +183,7 @@ class SimAxis(Axis):
             self._profile = Profile(now, p, v, None, self.max_speed, self.acceleration)
         else:
             self._profile = Profile(now, p, 0.0, p, self.max_speed, self.acceleration)
+        self._settled_at = min(self._settled_at, self._profile.end + self.settle_s)
 
     def _do_home(self, timeout: float) -> None:
         self._check_alive()
@@ -190,6 +197,7 @@ class SimAxis(Axis):
             raise DeviceTimeout(self.name, f"homing did not finish within {timeout:.3g} s", "not homed")
         self.clock.sleep(prof.duration + self.settle_s)
         self._profile = Profile(self.clock.now(), self.home_position, 0.0, self.home_position, self.max_speed, self.acceleration)
+        self._settled_at = self.clock.now()
         self._error = 0.0
         self._homed = True
 

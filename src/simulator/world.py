@@ -110,6 +110,6 @@ def build(rig, scene: Scene, clock: VirtualClock | None = None) -> SimDevices:
     camera = SimCamera(
         world, name="camera", clock=clock, resolution=(rig.camera.width, rig.camera.height), cfa_pattern=rig.cfa,
         black_level=rig.black_level, white_level=rig.white_level, exposure_range=rig.exposure_range,
-        gain_range=rig.gain_range,
+        gain_range=rig.gain_range, readout_s=rig.readout_s,
     )
     return SimDevices(stage, camera, light, clock, world)

@@ -20,7 +20,7 @@ PLASTIC = {"model": "microfacet", "ndf": "beckmann", "alpha": 0.1, "fresnel": "d
 
 def scene(material=GOLD, effects=None, seed=3, intensity=(1.0, 0.9, 0.8), sensitivity=(3e5, 3.5e5, 2.5e5)):
     return load_scene({"scene": {"seed": seed}, "material": material, "light": {"intensity": list(intensity)},
-                       "sensor": {"sensitivity": list(sensitivity), "electrons_per_dn": 2.0, "readout_s": 0.05},
+                       "sensor": {"sensitivity": list(sensitivity), "electrons_per_dn": 2.0},
                        "effects": effects or {}})
 
 
