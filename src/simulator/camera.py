@@ -33,6 +33,7 @@ import numpy as np
 
 from drivers.clock import Clock
 from drivers.devices import Camera
+from drivers.errors import CaptureError
 from drivers.frame import Frame, cfa_channel_map
 
 __all__ = ["SimCamera", "RenderContext"]
@@ -53,10 +54,12 @@ class RenderContext:
 class SimCamera(Camera):
     """A camera rendering a :class:`~simulator.world.World` (the rig's stage, light and scene)."""
 
-    def __init__(self, world, name: str = "camera", clock: Clock | None = None, readout_s: float = 0.05, **camera_kw):
+    def __init__(self, world, name: str = "camera", clock: Clock | None = None, readout_s: float = 0.05,
+                 error_at_capture: int = 0, **camera_kw):
         super().__init__(name, clock=clock, **camera_kw)
         self.world = world
         self.readout_s = float(readout_s)
+        self.error_at_capture = int(error_at_capture)  # fault injection: the N-th capture fails
         self._count = 0
         w, h = self.resolution
         self._channels = cfa_channel_map(self.cfa_pattern, h, w)
@@ -76,6 +79,8 @@ class SimCamera(Camera):
         pose_index = int(info.get("pose_index", self._count))
         exposure_index = int(info.get("exposure_index", 0))
         self._count += 1
+        if self._count == self.error_at_capture:
+            raise CaptureError(self.name, "the camera did not deliver the frame (injected fault)", "idle, no frame")
         L = world.radiance(self._channels, t0)
         ctx = RenderContext(scene.seed, exposure_s, gain, t0, self._channels, world.cos_off_axis)
         for eff in scene.effects:

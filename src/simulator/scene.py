@@ -19,6 +19,14 @@
     [effects.read_noise]
     sigma_e = 3.0
 
+    [faults]                          # fault injection for tests of the engine (all optional)
+    stall_axis = "yaw"                # this axis's N-th move never arrives (a timeout)
+    stall_at_move = 3
+    readback_axis = "tilt"            # from its N-th move on, this axis reads back off target
+    readback_offset_deg = 0.5
+    readback_at_move = 2
+    camera_error_at_capture = 7       # the N-th capture fails
+
 A relative ``material`` path is resolved against the scene file's folder.
 Every problem raises :class:`gonio.errors.InputError` naming the file and field.
 """
@@ -45,6 +53,8 @@ _SECTIONS = {
     "sensor": {"sensitivity", "electrons_per_dn"},
     "effects": None,
     "material": None,
+    "faults": {"stall_axis", "stall_at_move", "readback_axis", "readback_offset_deg", "readback_at_move",
+               "camera_error_at_capture"},
 }
 
 
@@ -61,6 +71,7 @@ class Scene:
     sensitivity: np.ndarray
     electrons_per_dn: float
     effects: tuple = ()
+    faults: dict = field(default_factory=dict)
     rig: str | None = None
     material: object = field(default=None, compare=False)
 
@@ -148,8 +159,19 @@ def load_scene(source: str | Path | Mapping, name: str | None = None) -> Scene:
     material = load_material(render_doc, name=mname)
     mat_name = str(mdoc["material"].get("name", Path(mname).stem))
 
+    faults = dict(doc.get("faults", {}))
+    for key, v in faults.items():
+        want_str = key.endswith("_axis")
+        want_int = key.endswith(("_at_move", "_at_capture"))
+        ok = isinstance(v, str) if want_str else (isinstance(v, int) and not isinstance(v, bool) and v >= 1) if want_int \
+            else (isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v))
+        if not ok:
+            kind = "an axis name" if want_str else "an integer >= 1" if want_int else "a finite number"
+            raise InputError(name, f"expected {kind}, got {v!r}", field=f"[faults].{key}")
+
     return Scene(
         source=name,
+        faults=faults,
         seed=seed,
         material_doc=mdoc,
         material_name=mat_name,

@@ -90,6 +90,9 @@ class SimAxis(Axis):
         seed: int = 0,
         homed: bool = True,
         requires_homing: bool = True,
+        stall_at_move: int = 0,
+        readback_offset: float = 0.0,
+        readback_at_move: int = 0,
     ):
         super().__init__(name, limits, max_speed, acceleration, settle_s, requires_homing, clock or VirtualClock())
         self.home_position = float(home)
@@ -103,6 +106,9 @@ class SimAxis(Axis):
         self._error = 0.0
         self._alive = True
         self.moves = 0
+        self.stall_at_move = stall_at_move
+        self.readback_offset = readback_offset
+        self.readback_at_move = readback_at_move
 
     # the device may be "unplugged" by a test (fault injection)
     def unplug(self) -> None:
@@ -118,11 +124,15 @@ class SimAxis(Axis):
 
     def _do_position(self) -> float:
         self._check_alive()
-        return self._profile.state(self.clock.now())[0]
+        p = self._profile.state(self.clock.now())[0]
+        if self.readback_at_move and self.moves >= self.readback_at_move:
+            p += self.readback_offset  # fault injection: an encoder that reads off target
+        return p
 
     def true_position(self) -> float:
-        """Where the mechanics really are: read-back plus backlash and positioning error."""
-        return self._do_position() + self._error
+        """Where the mechanics really are: the commanded profile plus backlash and positioning error."""
+        self._check_alive()
+        return self._profile.state(self.clock.now())[0] + self._error
 
     def _do_is_moving(self) -> bool:
         self._check_alive()
@@ -159,6 +169,8 @@ class SimAxis(Axis):
             )
         self._profile = Profile(now, p, 0.0, target, self.max_speed, self.acceleration)
         self._settled_at = self._profile.end + (self.settle_s if self._profile.duration > 0 else 0.0)
+        if self.stall_at_move and self.moves == self.stall_at_move:
+            self._settled_at = math.inf  # fault injection: this move never arrives
 
     def _error_random(self) -> float:
         return float(self._rng.normal(0.0, self.position_sigma)) if self.position_sigma else 0.0

@@ -17,6 +17,7 @@ from drivers.clock import VirtualClock
 from drivers.devices import AxisLimits
 from simulator.camera import SimCamera
 from simulator.light import SimLight
+from gonio.errors import InputError
 from simulator.scene import Scene
 from simulator.stage import SimAxis, SimStage
 
@@ -97,11 +98,19 @@ def build(rig, scene: Scene, clock: VirtualClock | None = None) -> SimDevices:
     for eff in scene.effects:
         eff.configure(b)
     axes = {}
+    faults = scene.faults
+    for key in ("stall_axis", "readback_axis"):
+        if key in faults and faults[key] not in rig.model.axes:
+            raise InputError(scene.source, f"no axis {faults[key]!r} on rig {rig.name!r}; its axes: "
+                             f"{', '.join(rig.model.axes)}", field=f"[faults].{key}")
     for i, (name, spec) in enumerate(rig.model.axes.items()):
         axes[name] = SimAxis(
             f"stage.{name}", AxisLimits(spec.min, spec.max), spec.max_speed, spec.acceleration, spec.settle_s,
             clock=clock, home=spec.home, backlash=b.backlash, position_sigma=b.position_sigma,
             seed=scene.seed * 1000 + i,
+            stall_at_move=faults.get("stall_at_move", 0) if faults.get("stall_axis") == name else 0,
+            readback_offset=faults.get("readback_offset_deg", 0.0) if faults.get("readback_axis") == name else 0.0,
+            readback_at_move=faults.get("readback_at_move", 0) if faults.get("readback_axis") == name else 0,
         )
     stage = SimStage("stage", axes, clock=clock)
     light = SimLight("light", clock=clock, warmup_s=scene.warmup_s)
@@ -110,6 +119,6 @@ def build(rig, scene: Scene, clock: VirtualClock | None = None) -> SimDevices:
     camera = SimCamera(
         world, name="camera", clock=clock, resolution=(rig.camera.width, rig.camera.height), cfa_pattern=rig.cfa,
         black_level=rig.black_level, white_level=rig.white_level, exposure_range=rig.exposure_range,
-        gain_range=rig.gain_range, readout_s=rig.readout_s,
+        gain_range=rig.gain_range, readout_s=rig.readout_s, error_at_capture=faults.get("camera_error_at_capture", 0),
     )
     return SimDevices(stage, camera, light, clock, world)

@@ -13,6 +13,7 @@ import sys
 
 from gonio import __version__
 from gonio.cli import capture as capture_cmd
+from gonio.cli import run as run_cmd
 from gonio.cli import table as table_cmd
 from gonio.errors import GonioError
 
@@ -29,6 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
     table_cmd.register(sub)
     capture_cmd.register(sub)
+    run_cmd.register(sub)
     return p
 
 
@@ -39,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except GonioError as e:
         print(f"gonio: error: {e}", file=sys.stderr)
-        return EXIT_INPUT
+        return getattr(e, "exit_status", EXIT_INPUT)
     except KeyboardInterrupt:
         print("gonio: interrupted", file=sys.stderr)
         return 130
