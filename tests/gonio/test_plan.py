@@ -1,0 +1,114 @@
+"""The planner: targets map back through the forward kinematics, unreachable
+targets are listed, brackets serve every predicted pixel, the optimised order
+saves rig time, and the estimate is the simulated rig's clock."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from gonio.acquire import AcquireOptions, acquire
+from gonio.errors import InputError
+from gonio.plan import (PlanOptions, _dn_for_snr, make_plan, predicted_radiance, read_plan, summary, targets_for,
+                        write_plan)
+from gonio.rigfile import load_rig
+
+
+@pytest.fixture(scope="module")
+def g4_plan():
+    return make_plan("sim:gonio4", PlanOptions("merl-grid", stride=(12, 12, 24)))
+
+
+def test_every_reachable_target_maps_back_through_fk(g4_plan):
+    rig = load_rig("sim:gonio4")
+    targets = np.array(g4_plan["targets"])
+    for p in g4_plan["poses"]:
+        (n,) = p["targets"]
+        th, td, pd, _ = rig.model.forward({**rig.model.home_pose(), **p["axes"]})
+        assert abs(th - targets[n, 0]) < 1e-9 and abs(td - targets[n, 1]) < 1e-9
+        assert abs(math.remainder(pd - targets[n, 2], 2 * math.pi)) < 1e-9
+    listed = {r["target"] for r in g4_plan["unreachable"]} | {p["targets"][0] for p in g4_plan["poses"]}
+    assert listed == set(range(len(targets)))  # nothing silently dropped
+    assert all(r["reason"] for r in g4_plan["unreachable"])
+
+
+def test_sphere_poses_are_theta_d_slices():
+    plan = make_plan("sim:sphere", PlanOptions("uniform", samples=200))
+    targets = np.array(plan["targets"])
+    for p in plan["poses"]:
+        sep = math.radians(p["axes"]["light"])
+        for n in p["targets"]:
+            assert abs(targets[n, 1] - sep / 2) <= 0.5 * math.radians(1.0) + 1e-12  # within the 1° θd bin
+    assert sum(len(p["targets"]) for p in plan["poses"]) + len(plan["unreachable"]) == 200
+
+
+def test_schemes_cover_the_domain():
+    for scheme in ("merl-grid", "uniform", "specular-dense"):
+        t = targets_for(PlanOptions(scheme, samples=4096))
+        assert t.min() >= 0 and np.all(t[:, :2] < np.pi / 2) and np.all(t[:, 2] < np.pi)
+    u = targets_for(PlanOptions("uniform", samples=4096))
+    s = targets_for(PlanOptions("specular-dense", samples=4096))
+    assert np.mean(s[:, 0] < 0.2) > 3 * np.mean(u[:, 0] < 0.2)  # denser near the specular peak
+
+
+def test_brackets_serve_every_predicted_pixel(g4_plan):
+    rig = load_rig("sim:gonio4")
+    from gonio.plan import GENERIC_PRIOR
+    from gonio.brdf import load_material
+
+    prior = load_material(GENERIC_PRIOR)
+    rad = rig.radiometry
+    full = (rig.white_level - rig.black_level) * 0.8
+    lo = _dn_for_snr(20.0, rad.electrons_per_dn, rad.read_noise_e)
+    for p in g4_plan["poses"][:25]:
+        L = predicted_radiance(rig, prior, {**rig.model.home_pose(), **p["axes"]})
+        rate = (L * np.array(rad.sensitivity)).reshape(-1)
+        rate = rate[rate >= rate.max() * 1e-3]
+        dn = rate[:, None] * np.array(p["bracket"])[None, :]
+        served = ((dn >= lo * (1 - 1e-9)) & (dn <= full * (1 + 1e-9))).any(axis=1)
+        assert served.all()
+        # and no fewer exposures would do: dropping any one leaves a pixel unserved
+        for k in range(len(p["bracket"])):
+            rest = np.delete(dn, k, axis=1)
+            assert not ((rest >= lo * (1 - 1e-9)) & (rest <= full * (1 + 1e-9))).any(axis=1).all()
+
+
+def test_optimised_order_beats_the_given_order(g4_plan):
+    opt, given = g4_plan["estimate"], g4_plan["estimate_unordered"]
+    assert opt["total_s"] == pytest.approx(opt["moving_s"] + opt["settling_s"] + opt["exposing_s"] + opt["readout_s"])
+    factor = (given["moving_s"] + given["settling_s"]) / (opt["moving_s"] + opt["settling_s"])
+    assert factor > 1.2
+    assert sorted(g4_plan["order"]) == list(range(len(g4_plan["poses"])))
+    lines = summary(g4_plan)
+    assert "optimised order saves" in lines[3] and "unreachable (below the horizon)" in "\n".join(lines)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("rig, opt", [("sim:gonio4", PlanOptions("merl-grid", stride=(18, 18, 36))),
+                                      ("sim:sphere", PlanOptions("merl-grid", stride=(30, 10, 60)))])
+def test_estimate_matches_the_simulated_rig_clock(tmp_path, rig, opt):
+    plan = make_plan(rig, opt)
+    write_plan(plan, tmp_path / "p.json")
+    o = AcquireOptions(rig, str(tmp_path / "p.json"), str(tmp_path / "run"), quiet=True, max_extra_exposures=0)
+    acquire(o)
+    manifest = json.loads((tmp_path / "run" / "manifest.json").read_text())
+    clock = manifest["ended"]["rig_time_s"] - manifest["sessions"][0]["started"]["rig_time_s"]
+    assert clock == pytest.approx(plan["estimate"]["total_s"], rel=0.01)
+
+
+@pytest.mark.parametrize(
+    "mutate, words",
+    [
+        (lambda p: "{not json", "not valid JSON"),
+        (lambda p: json.dumps({**p, "version": 99}), "plan version 99"),
+        (lambda p: json.dumps({**p, "format": "other"}), "not a gonio plan"),
+        (lambda p: json.dumps({**p, "order": p["order"][:-1]}), "every pose index"),
+        (lambda p: json.dumps({**p, "poses": [{**p["poses"][0], "bracket": [-1.0]}] + p["poses"][1:]}), "poses[0]"),
+    ],
+)
+def test_corrupt_plans(tmp_path, g4_plan, mutate, words):
+    path = tmp_path / "bad.json"
+    path.write_text(mutate(g4_plan))
+    with pytest.raises(InputError, match=words.replace("[", r"\[").replace("]", r"\]")):
+        read_plan(path)
