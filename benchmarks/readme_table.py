@@ -38,6 +38,17 @@ def render(results: dict) -> str:
         for row in r["rows"]:
             lines.append(f"| {row['rig']} | {row['scene']} | {row['megapixels']:.3f} | {row['seconds']:.4f} | "
                          f"{row['megapixels_per_s']:.2f} |")
+    if "plan" in results:
+        lines += ["", "Bundled example plans (`gonio plan --rig RIG ARGS`; rig time on the simulated rig's clock):", "",
+                  "| rig | args | poses | frames | rig time | moving | settling | exposing | read-out | "
+                  "exposure fraction | scheme order | planned in |",
+                  "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        for r in results["plan"]["rows"]:
+            e = r["estimate"]
+            lines.append(
+                f"| {r['rig']} | `{r['args']}` | {r['poses']:,} | {r['frames']:,} | {e['total_s']:.0f} s | "
+                f"{e['moving_s']:.0f} s | {e['settling_s']:.0f} s | {e['exposing_s']:.0f} s | {e['readout_s']:.0f} s | "
+                f"{100 * e['exposure_fraction']:.1f} % | {r['unordered_total_s']:.0f} s | {r['plan_seconds']:.2f} s |")
     return "\n".join(lines)
 
 
