@@ -72,11 +72,17 @@ def test_statistics_match_direct_computation():
     assert t.count[ii][c] == sel.sum()
     assert t.mean[ii][c] == pytest.approx(mean, rel=1e-13)
     assert t.m2[ii][c] == pytest.approx(np.sum(wb * (vb - mean) ** 2), rel=1e-11)
-    # standard error: larger of scatter (reliability weights) and propagation
+    # standard errors: propagated (the default when samples carry variances) and scatter
     W, W2 = wb.sum(), (wb**2).sum()
-    scatter = np.sum(wb * (vb - mean) ** 2) / (W - W2 / W) * W2 / W**2
+    sample_var = np.sum(wb * (vb - mean) ** 2) / (W - W2 / W)
+    scatter = sample_var * W2 / W**2
     prop = np.sum(wb**2 * var[sel, c]) / W**2
-    assert t.std_error()[ii][c] == pytest.approx(np.sqrt(max(scatter, prop)), rel=1e-10)
+    assert t.std_error()[ii][c] == pytest.approx(np.sqrt(prop), rel=1e-10)
+    assert t.std_error("propagated")[ii][c] == pytest.approx(np.sqrt(prop), rel=1e-10)
+    assert t.std_error("scatter")[ii][c] == pytest.approx(np.sqrt(scatter), rel=1e-10)
+    assert t.spread()[ii][c] == pytest.approx(np.sqrt(sample_var), rel=1e-10)
+    with pytest.raises(ValueError, match="unknown standard-error kind"):
+        t.std_error("both")
 
 
 def test_unit_weights_give_the_textbook_standard_error():

@@ -13,6 +13,8 @@ import sys
 
 from gonio import __version__
 from gonio.cli import capture as capture_cmd
+from gonio.cli import demo as demo_cmd
+from gonio.cli import measure as measure_cmd
 from gonio.cli import run as run_cmd
 from gonio.cli import table as table_cmd
 from gonio.errors import GonioError
@@ -31,6 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
     table_cmd.register(sub)
     capture_cmd.register(sub)
     run_cmd.register(sub)
+    measure_cmd.register(sub)
+    demo_cmd.register(sub)
     return p
 
 

@@ -28,9 +28,13 @@ of D. H. D. West, CACM 22(9), 1979), so a table built from parts equals one
 built at once up to rounding. A bin with count 0 is unmeasured in that
 channel: its mean is not a value and is never exported as one.
 
-The standard error of a bin's mean is the larger of the scatter estimate
-sqrt(M2 / (W - W2/W) · W2/W²) (defined when the effective sample count
-W²/W2 exceeds 1) and the propagated one sqrt(V)/W.
+The standard error of a bin's mean is the propagated one, sqrt(V)/W, where
+the samples carried variances (a measurement: the noise of each pixel's
+HDR-merged value), and otherwise the scatter estimate
+sqrt(M2 / (W - W2/W) · W2/W²) (defined when the effective sample count W²/W2
+exceeds 1). The scatter itself — the BRDF's variation across the bin plus
+noise — is :meth:`BRDFTable.spread`, kept apart because it is not an
+uncertainty of the mean.
 """
 
 from __future__ import annotations
@@ -175,8 +179,7 @@ class BRDFTable:
         n = int(np.count_nonzero(mask))
         return float(np.count_nonzero(full & mask) / n) if n else 0.0
 
-    def std_error(self) -> np.ndarray:
-        """Standard error of each bin's mean, shape shape + (3,); 0 where unmeasured."""
+    def _scatter_var(self):
         w = self.sum_w
         has = w > 0
         ws = np.where(has, w, 1.0)
@@ -184,10 +187,34 @@ class BRDFTable:
         # scatter estimate exist (a single sample has no scatter).
         dof = w - self.sum_w2 / ws
         ok = has & (dof > 1e-12 * ws)
-        var = np.where(ok, self.m2 / np.where(ok, dof, 1.0), 0.0)
+        return has, ws, np.where(ok, self.m2 / np.where(ok, dof, 1.0), 0.0)
+
+    def spread(self) -> np.ndarray:
+        """Standard deviation of the samples within each bin (the BRDF's own
+        variation across the bin plus noise), shape shape + (3,)."""
+        has, _, var = self._scatter_var()
+        return np.where(has, np.sqrt(np.maximum(var, 0.0)), 0.0)
+
+    def std_error(self, kind: str = "auto") -> np.ndarray:
+        """Standard error of each bin's mean, shape shape + (3,); 0 where unmeasured.
+
+        kind "propagated": sqrt(Σ wᵢ² σᵢ²) / W from the samples' own variances
+        (measurement noise); "scatter": from the spread of the samples,
+        sqrt(var · W2) / W; "auto" (default): propagated where the samples
+        carried variances, scatter elsewhere.
+        """
+        has, ws, var = self._scatter_var()
         scatter = var * self.sum_w2 / (ws * ws)
         propagated = self.var_num / (ws * ws)
-        return np.where(has, np.sqrt(np.maximum(np.maximum(scatter, propagated), 0.0)), 0.0)
+        if kind == "scatter":
+            v = scatter
+        elif kind == "propagated":
+            v = propagated
+        elif kind == "auto":
+            v = np.where(self.var_num > 0, propagated, scatter)
+        else:
+            raise ValueError(f"unknown standard-error kind {kind!r}; expected auto, propagated or scatter")
+        return np.where(has, np.sqrt(np.maximum(v, 0.0)), 0.0)
 
     def _stats(self) -> _Stats:
         return _Stats(*(getattr(self, f).reshape(-1) for f in _FIELDS))

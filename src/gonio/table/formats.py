@@ -154,8 +154,14 @@ def write_merl(table: BRDFTable, path) -> int:
 
 
 # ------------------------------------------------------------------------ NPZ
-def write_npz(table: BRDFTable, path) -> int:
+def write_npz(table: BRDFTable, path, extra: dict | None = None) -> int:
+    """Write every statistic and the metadata; ``extra`` arrays (e.g. a flagged
+    filled layer) are stored beside them under their own names."""
     arrays = {f: getattr(table, f) for f in _STAT_FIELDS}
+    for k in extra or {}:
+        if k in arrays or k in ("format", "version", "shape", "metadata"):
+            raise ValueError(f"extra array {k!r} would overwrite a table field")
+    arrays.update(extra or {})
     meta = json.dumps(table.metadata, sort_keys=True)
     buf = io.BytesIO()
     np.savez_compressed(

@@ -1,0 +1,189 @@
+"""``gonio reduce``, ``gonio export``, ``gonio compare``, ``gonio calibrate white-reference``."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from gonio.brdf import load_material, resolve_material
+from gonio.compare import compare, material_table, report_lines
+from gonio.errors import InputError
+from gonio.table import above_horizon, read_table, write_table
+from gonio.table.formats import format_of, write_npz
+
+
+def register(sub) -> None:
+    r = sub.add_parser(
+        "reduce", help="reduce a run's raw brackets to a BRDF table",
+        description="Decode every frame of a run (rawpy), merge each bracket (inverse-variance HDR), turn radiance "
+        "into BRDF with the radiometric calibration and the rig's kinematics, and bin the samples into a table with "
+        "a standard error per bin. Frames whose checksum fails are reported and skipped.",
+    )
+    r.add_argument("run", metavar="RUN", help="a run directory (gonio acquire --out)")
+    r.add_argument("-o", "--output", required=True, metavar="TABLE", help="the table to write (.npz keeps every statistic)")
+    r.add_argument("--calibration", metavar="FILE", help="radiometric calibration (default: RUN/calibration.json)")
+    r.add_argument("--rig", metavar="RIG", help="the rig file (default: the one the run's manifest names)")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(func=cmd_reduce)
+
+    e = sub.add_parser(
+        "export", help="write a table in another format, optionally with a flagged filled layer",
+        description="Write a table as MERL .binary (unmeasured bins negative), .npz or .csv. --fill nearest adds a "
+        "hole-filled layer (each unmeasured bin above the horizon takes its nearest measured bin's value), kept apart: "
+        "in .npz as the arrays filled_mean and filled_mask, in .binary written into the holes with the mask beside "
+        "it in OUT.filled.npz.",
+    )
+    e.add_argument("table", metavar="TABLE", help="input table: .binary, .npz or .csv")
+    e.add_argument("--format", choices=["merl", "npz", "csv"], help="output format (default: from OUT's extension)")
+    e.add_argument("-o", "--output", required=True, metavar="OUT", help="output file")
+    e.add_argument("--fill", choices=["nearest"], help="add a flagged, hole-filled layer")
+    e.set_defaults(func=cmd_export)
+
+    c = sub.add_parser(
+        "compare", help="compare a table with a material or a reference table",
+        description="Coverage, cosine-weighted RMS (Ngan 2005), log error (Löw 2012), relative-error percentiles and "
+        "z-scores of the differences against the table's own standard errors.",
+    )
+    c.add_argument("table", metavar="TABLE", help="the measured table")
+    g = c.add_mutually_exclusive_group(required=True)
+    g.add_argument("--material", metavar="M", help="a material file or bundled name (evaluated at the bin centres)")
+    g.add_argument("--reference", metavar="OTHER", help="another table")
+    c.add_argument("--json", metavar="FILE", help="also write the metrics as JSON")
+    c.set_defaults(func=cmd_compare)
+
+    cal = sub.add_parser("calibrate", help="calibration measurements",
+                         description="Calibration measurements. white-reference: the light's intensity per channel "
+                         "from a Lambertian target of known albedo.")
+    csub = cal.add_subparsers(dest="calibrate_command", metavar="KIND", required=True)
+    w = csub.add_parser("white-reference", help="radiometric calibration from a white reference target",
+                        description="Capture a bracket of a Lambertian target of known albedo at the rig's current "
+                        "pose (a simulated rig renders one in place of its sample) and write the calibration "
+                        "K = sensitivity × intensity per channel, with its standard error.")
+    w.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4 / sim:sphere")
+    w.add_argument("--albedo", type=float, default=0.98, help="the target's albedo (default 0.98)")
+    w.add_argument("--scene", metavar="SCENE", help="simulated rigs: the scene whose sensor and light to use "
+                   "(default: the rig's own); its material is replaced by the target")
+    w.add_argument("-o", "--output", required=True, metavar="CAL.json", help="the calibration file to write")
+    w.set_defaults(func=cmd_white_reference)
+
+
+def _progress(total, quiet, desc):
+    if quiet:
+        return None, None
+    from tqdm import tqdm
+    import sys
+
+    bar = tqdm(total=total, unit="pose", desc=desc, file=sys.stderr, dynamic_ncols=True)
+    return bar, bar.update
+
+
+def cmd_reduce(args) -> int:
+    from gonio.reduce import read_calibration, reduce_run, run_frames
+    from gonio.rigfile import load_rig
+
+    run = Path(args.run)
+    if not (run / "manifest.json").is_file():
+        raise InputError(args.run, "is not a run directory (no manifest.json)")
+    manifest = json.loads((run / "manifest.json").read_text())
+    rig = load_rig(args.rig or manifest["rig"]["spec"])
+    cal_path = args.calibration or (run / "calibration.json")
+    if not Path(cal_path).is_file():
+        raise InputError(str(cal_path), "no calibration file; give --calibration (gonio calibrate white-reference)")
+    cal = read_calibration(cal_path)
+    format_of(args.output)
+    by_pose, _ = run_frames(run)
+    bar, step = _progress(len(by_pose), args.quiet, "reduce")
+    t0 = time.perf_counter()
+    try:
+        table, rep = reduce_run(run, rig, cal, progress=step)
+    finally:
+        if bar is not None:
+            bar.close()
+    dt = time.perf_counter() - t0
+    write_table(table, args.output)
+    for p in rep["problems"]:
+        print(f"warning: {p}")
+    print(f"reduced {rep['frames']:,} frames of {rep['poses']:,} poses: {rep['samples']:,} samples into "
+          f"{rep['bins_filled']:,} bins; coverage {100 * rep['coverage']:.2f} % of the bins above the horizon "
+          f"(all channels); median relative standard error {100 * rep['median_relative_stderr']:.2f} %")
+    print(f"compute time {dt:.2f} s ({rep['pixels'] / 1e6 / max(dt, 1e-9):.1f} MP/s, "
+          f"{rep['frames'] / max(dt, 1e-9):.1f} frames/s); wrote {args.output}")
+    return 0
+
+
+def fill_nearest(table):
+    """(filled values, filled mask): each unmeasured bin above the horizon takes
+    its nearest measured bin's value (Euclidean in index space), per channel."""
+    from scipy import ndimage
+
+    up = above_horizon(table.shape)
+    vals = np.zeros_like(table.mean)
+    mask = np.zeros(table.mean.shape, dtype=bool)
+    for c in range(3):
+        meas = table.measured[..., c]
+        if not meas.any():
+            continue
+        idx = ndimage.distance_transform_edt(~meas, return_distances=False, return_indices=True)
+        near = table.mean[..., c][tuple(idx)]
+        hole = up & ~meas
+        vals[..., c] = np.where(hole, near, 0.0)
+        mask[..., c] = hole
+    return vals, mask
+
+
+def cmd_export(args) -> int:
+    fmt = args.format or format_of(args.output)
+    ext = {"merl": ".binary", "npz": ".npz", "csv": ".csv"}[fmt]
+    if Path(args.output).suffix.lower() != ext:
+        raise InputError(args.output, f"--format {fmt} writes {ext} files; give an output ending in {ext}")
+    table = read_table(args.table)
+    if not args.fill:
+        n = write_table(table, args.output)
+        print(f"wrote {args.output}" + (f" ({n} negative means written as 0)" if n else ""))
+        return 0
+    if fmt == "csv":
+        raise InputError(args.output, "--fill is not written to CSV (it has no place for a flag); use .npz or .binary")
+    vals, mask = fill_nearest(table)
+    if fmt == "npz":
+        write_npz(table, args.output, extra={"filled_mean": vals, "filled_mask": mask})
+    else:
+        filled = table.copy()
+        filled.mean[mask] = vals[mask]
+        filled.count[mask] = 1
+        write_table(filled, args.output)
+        side = Path(str(args.output) + ".filled.npz")
+        np.savez_compressed(side, filled_mask=mask)
+        print(f"note: {int(mask.any(axis=-1).sum()):,} bins were filled, not measured; their mask is in {side}")
+    print(f"wrote {args.output} with a filled layer ({int(mask.any(axis=-1).sum()):,} bins, flagged)")
+    return 0
+
+
+def cmd_compare(args) -> int:
+    table = read_table(args.table)
+    if args.material:
+        path = resolve_material(args.material)
+        ref, ref_meas = material_table(load_material(path), table.shape), None
+    else:
+        other = read_table(args.reference)
+        if other.shape != table.shape:
+            raise InputError(args.reference, f"resolution {other.shape} differs from the table's {table.shape}")
+        ref, ref_meas = other.mean, other.measured
+    m = compare(table, ref, ref_meas)
+    print("\n".join(report_lines(m)))
+    if args.json:
+        Path(args.json).write_text(json.dumps(m, indent=1) + "\n")
+    return 0
+
+
+def cmd_white_reference(args) -> int:
+    from gonio.demo import measure_white_reference
+
+    if not 0 < args.albedo <= 1:
+        raise InputError("--albedo", f"expected an albedo in (0, 1], got {args.albedo}")
+    cal = measure_white_reference(args.rig, args.albedo, Path(args.output), scene=args.scene)
+    print(f"K (sensitivity × intensity) = R {cal.k_rgb[0]:.6g} ± {cal.k_stderr[0]:.2g}, G {cal.k_rgb[1]:.6g} ± "
+          f"{cal.k_stderr[1]:.2g}, B {cal.k_rgb[2]:.6g} ± {cal.k_stderr[2]:.2g}; wrote {args.output}")
+    return 0
