@@ -38,6 +38,12 @@ def render(results: dict) -> str:
         for row in r["rows"]:
             lines.append(f"| {row['rig']} | {row['scene']} | {row['megapixels']:.3f} | {row['seconds']:.4f} | "
                          f"{row['megapixels_per_s']:.2f} |")
+    if "reduce" in results:
+        r = results["reduce"]
+        lines += ["", f"Reducer on a {r['rig']} run ({r['frames']} frames, {r['megapixels']:.1f} MP), best of {r['repeat']}:",
+                  "", "| step | seconds | frames/s | MP/s |", "|---|---:|---:|---:|"]
+        for name, v in r["rows"].items():
+            lines.append(f"| {name} | {v['seconds']:.2f} | {v['frames_per_s']:.1f} | {v['megapixels_per_s']:.1f} |")
     if "plan" in results:
         lines += ["", "Bundled example plans (`gonio plan --rig RIG ARGS`; rig time on the simulated rig's clock):", "",
                   "| rig | args | poses | frames | rig time | moving | settling | exposing | read-out | "

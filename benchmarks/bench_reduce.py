@@ -1,0 +1,78 @@
+"""Reducer throughput beside rawpy's decode-only rate on the same files.
+
+    python benchmarks/bench_reduce.py [--rig sim:sphere] [--repeat 3]
+
+Acquires a run on the simulated rig (the sphere's full θd range by default),
+then times (a) rawpy decoding every frame (open, copy raw_image_visible: the
+physical floor of any raw pipeline) and (b) gonio's whole reduction of the run
+(decode, HDR merge, calibration, geometry, binning). Writes
+benchmarks/results.json (key "reduce").
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import rawpy
+
+from gonio import __version__
+from gonio.acquire import AcquireOptions, Journal, acquire
+from gonio.plan import PlanOptions, make_plan, write_plan
+from gonio.reduce import Calibration, reduce_run
+from gonio.rigfile import load_rig
+
+RESULTS = Path(__file__).with_name("results.json")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--rig", default="sim:sphere")
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args(argv)
+    rig = load_rig(args.rig)
+    with tempfile.TemporaryDirectory() as d:
+        d = Path(d)
+        opt = PlanOptions("merl-grid", stride=(1, 2, 1)) if "sphere" in args.rig else PlanOptions("merl-grid", stride=(12, 12, 24))
+        write_plan(make_plan(args.rig, opt), d / "plan.json")
+        acquire(AcquireOptions(args.rig, str(d / "plan.json"), str(d / "run"), quiet=True))
+        files = [d / "run" / e["file"] for e in Journal(d / "run" / "journal.jsonl").read() if e["type"] == "frame"]
+        pixels = sum(1 for _ in files) * rig.camera.width * rig.camera.height
+        cal = Calibration(tuple(rig.radiometry.sensitivity))
+
+        def decode():
+            for f in files:
+                with rawpy.imread(str(f)) as r:
+                    np.array(r.raw_image_visible, copy=True)
+
+        def reduce():
+            reduce_run(d / "run", rig, cal)
+
+        out = {}
+        for name, fn in (("rawpy decode only", decode), ("gonio reduce", reduce)):
+            fn()
+            best = min(_timed(fn) for _ in range(args.repeat))
+            out[name] = {"seconds": best, "frames_per_s": len(files) / best, "megapixels_per_s": pixels / 1e6 / best}
+    print(f"{args.rig}: {len(files)} frames, {pixels / 1e6:.1f} MP; best of {args.repeat}")
+    for k, v in out.items():
+        print(f"  {k:18s} {v['seconds']:7.2f} s  {v['frames_per_s']:7.1f} frames/s  {v['megapixels_per_s']:7.1f} MP/s")
+    results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+    results["reduce"] = {"gonio_version": __version__, "rig": args.rig, "frames": len(files), "megapixels": pixels / 1e6,
+                         "cores": os.cpu_count(), "repeat": args.repeat, "rows": out}
+    RESULTS.write_text(json.dumps(results, indent=2) + "\n")
+    print(f"wrote {RESULTS}")
+
+
+def _timed(fn):
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
+if __name__ == "__main__":
+    main()
