@@ -286,7 +286,9 @@ def acquire(opt: AcquireOptions) -> list[str]:
         if opt.progress and not opt.quiet:
             from tqdm import tqdm
 
-            bar = tqdm(total=total_frames, unit="frame", desc="acquire", file=sys.stderr, dynamic_ncols=True)
+            # disable=None: no bar when stderr is not a terminal (logs, CI)
+            bar = tqdm(total=total_frames, unit="frame", desc="acquire", file=sys.stderr, dynamic_ncols=True,
+                       disable=None)
             bar.update(min(len(verified), total_frames))
         written = 0
         est_total = plan["estimate"]["total_s"]

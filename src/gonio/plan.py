@@ -58,6 +58,7 @@ __all__ = [
     "write_plan",
     "read_plan",
     "summary",
+    "plan_targets",
 ]
 
 PLAN_FORMAT = "gonio-plan"
@@ -128,27 +129,29 @@ def _poses_sphere(model: Sphere, targets, opt: PlanOptions):
     """One light position per θd slice the targets fall in (MERL's θd bins)."""
     nd = MERL_SHAPE[1]
     arm = model.role("light_arm")
-    by_slice: dict[int, list[int]] = {}
+    th, td, pd = targets[:, 0], targets[:, 1], targets[:, 2]
+    ci = np.cos(th) * np.cos(td) - np.sin(th) * np.sin(td) * np.cos(pd)
+    co = np.cos(th) * np.cos(td) + np.sin(th) * np.sin(td) * np.cos(pd)
+    j = np.minimum((td / HALF_PI * nd).astype(np.intp), nd - 1)
+    sep = np.degrees(2 * (j + 0.5) * HALF_PI / nd)
+    below = (ci <= 0) | (co <= 0)
+    near = ~below & (sep < model.min_separation_deg)
+    far = ~below & ~near & (sep > arm.max)
     unreachable = []
-    for n, (th, td, pd) in enumerate(targets):
-        ci = math.cos(th) * math.cos(td) - math.sin(th) * math.sin(td) * math.cos(pd)
-        co = math.cos(th) * math.cos(td) + math.sin(th) * math.sin(td) * math.cos(pd)
-        if ci <= 0 or co <= 0:
-            unreachable.append({"target": n, "reason": "the target puts the light or the camera below the horizon"})
-            continue
-        j = min(int(td / HALF_PI * nd), nd - 1)
-        sep = math.degrees(2 * (j + 0.5) * HALF_PI / nd)
-        if sep < model.min_separation_deg or sep > arm.max:
-            why = (f"its θd slice needs a light–camera separation of {sep:.2f} deg, "
-                   + (f"below the minimum {model.min_separation_deg:g} deg" if sep < model.min_separation_deg
-                      else f"beyond the light arm's limit {arm.max:g} deg"))
-            unreachable.append({"target": n, "reason": why})
-            continue
-        by_slice.setdefault(j, []).append(n)
+    for n in np.nonzero(below | near | far)[0]:
+        if below[n]:
+            why = "the target puts the light or the camera below the horizon"
+        elif near[n]:
+            why = (f"its θd slice needs a light–camera separation of {sep[n]:.2f} deg, "
+                   f"below the minimum {model.min_separation_deg:g} deg")
+        else:
+            why = f"its θd slice needs a light–camera separation of {sep[n]:.2f} deg, beyond the light arm's limit {arm.max:g} deg"
+        unreachable.append({"target": int(n), "reason": why})
+    ok = ~(below | near | far)
     poses = []
-    for j in sorted(by_slice):
-        sep = math.degrees(2 * (j + 0.5) * HALF_PI / nd)
-        poses.append({"targets": by_slice[j], "axes": {arm.name: sep}})
+    for jj in np.unique(j[ok]):
+        members = np.nonzero(ok & (j == jj))[0]
+        poses.append({"slice": int(jj), "n_targets": int(members.size), "axes": {arm.name: float(sep[members[0]])}})
     return poses, unreachable
 
 
@@ -332,13 +335,41 @@ def make_plan(rig_spec: str, opt: PlanOptions) -> dict:
         "scheme": {"name": opt.scheme, "stride": list(opt.stride), "samples": opt.samples, "seed": opt.seed},
         "exposure": {"snr": opt.snr, "headroom": opt.headroom, "dynamic_range": opt.dynamic_range, "gain": opt.gain,
                      "prior": prior_doc, "pixels_out_of_range": unserved},
-        "targets": [[float(a) for a in t] for t in targets],
-        "unreachable": unreachable,
+        "n_targets": int(len(targets)),
+        "unreachable": group_unreachable(unreachable),
         "poses": poses,
         "order": order,
         "estimate": est,
         "estimate_unordered": est_given,
     }
+
+
+def _category(reason: str) -> str:
+    if "horizon" in reason:
+        return "below the horizon"
+    if "separation" in reason:
+        return "light–camera separation"
+    return "axis limits"
+
+
+def group_unreachable(items: list[dict]) -> dict:
+    """Unreachable targets by constraint: count, the target indices, one reason
+    in full (the targets themselves are regenerated from the scheme)."""
+    out: dict[str, dict] = {}
+    for it in items:
+        g = out.setdefault(_category(it["reason"]), {"count": 0, "targets": [], "example": it["reason"]})
+        g["count"] += 1
+        g["targets"].append(int(it["target"]))
+    return out
+
+
+def plan_targets(plan: dict) -> np.ndarray:
+    """The plan's targets (n, 3), regenerated from its scheme (deterministic)."""
+    sc = plan["scheme"]
+    t = targets_for(PlanOptions(sc["name"], tuple(sc["stride"]), sc["samples"], sc["seed"]))
+    if len(t) != plan["n_targets"]:
+        raise InputError("plan", f"the scheme gives {len(t)} targets, the plan says {plan['n_targets']}")
+    return t
 
 
 def rig_source_path(spec) -> Path:
@@ -356,7 +387,8 @@ def write_plan(plan: dict, path) -> bytes:
     import os
     import tempfile
 
-    data = (json.dumps(plan, indent=1, sort_keys=True) + "\n").encode()
+    # Compact: a full-grid plan lists hundreds of thousands of target indices.
+    data = (json.dumps(plan, separators=(",", ":"), sort_keys=True) + "\n").encode()
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".", prefix=f".{path.name}.")
     try:
@@ -390,7 +422,8 @@ def read_plan(path) -> tuple[dict, bytes]:
     if plan.get("version") != PLAN_VERSION:
         raise InputError(name, f"plan version {plan.get('version')!r}; this gonio reads version {PLAN_VERSION}",
                          field="version")
-    for key, kind in (("poses", list), ("order", list), ("rig", dict), ("estimate", dict), ("targets", list)):
+    for key, kind in (("poses", list), ("order", list), ("rig", dict), ("estimate", dict), ("unreachable", dict),
+                      ("n_targets", int), ("scheme", dict)):
         if not isinstance(plan.get(key), kind):
             raise InputError(name, f"missing or not a {kind.__name__}", field=key)
     n = len(plan["poses"])
@@ -432,25 +465,19 @@ def _hms(s: float) -> str:
 def summary(plan: dict) -> list[str]:
     e = plan["estimate"]
     u = plan.get("estimate_unordered", e)
-    n_t = len(plan["targets"])
+    n_t = plan["n_targets"]
+    n_u = sum(g["count"] for g in plan["unreachable"].values())
     lines = [
         f"plan for {plan['rig']['spec']} ({plan['rig']['name']}), scheme {plan['scheme']['name']}",
-        f"targets: {n_t:,}; unreachable: {len(plan['unreachable']):,}; poses: {e['poses']:,}; frames: {e['frames']:,}",
+        f"targets: {n_t:,}; unreachable: {n_u:,}; poses: {e['poses']:,}; frames: {e['frames']:,}",
         f"rig time: {_hms(e['total_s'])} ({e['total_s']:.1f} s) = moving {e['moving_s']:.1f} s + settling "
         f"{e['settling_s']:.1f} s + exposing {e['exposing_s']:.1f} s + read-out {e['readout_s']:.1f} s",
         f"exposure fraction: {100 * e['exposure_fraction']:.1f} %; optimised order saves "
         f"{u['total_s'] - e['total_s']:.1f} s of {u['total_s']:.1f} s "
         f"({u['moving_s'] + u['settling_s']:.1f} s → {e['moving_s'] + e['settling_s']:.1f} s of motion)",
     ]
-    reasons: dict[str, int] = {}
-    for r in plan["unreachable"]:
-        key = r["reason"].split(":")[0] if r["reason"].startswith("no pose") else r["reason"].split(" deg")[0]
-        key = ("below the horizon" if "horizon" in r["reason"] else
-               "light–camera separation" if "separation" in r["reason"] else "axis limits" if "limit" in r["reason"]
-               else key)
-        reasons[key] = reasons.get(key, 0) + 1
-    for k, v in sorted(reasons.items(), key=lambda kv: -kv[1]):
-        lines.append(f"  unreachable ({k}): {v:,}")
+    for k, g in sorted(plan["unreachable"].items(), key=lambda kv: -kv[1]["count"]):
+        lines.append(f"  unreachable ({k}): {g['count']:,}, e.g. {g['example']}")
     if plan["exposure"].get("pixels_out_of_range"):
         lines.append(f"  note: {plan['exposure']['pixels_out_of_range']} predicted pixels need exposures outside "
                      "the camera's range")

@@ -10,8 +10,8 @@ import pytest
 
 from gonio.acquire import AcquireOptions, acquire
 from gonio.errors import InputError
-from gonio.plan import (PlanOptions, _dn_for_snr, make_plan, predicted_radiance, read_plan, summary, targets_for,
-                        write_plan)
+from gonio.plan import (PlanOptions, _dn_for_snr, make_plan, plan_targets, predicted_radiance, read_plan, summary,
+                        targets_for, write_plan)
 from gonio.rigfile import load_rig
 
 
@@ -22,25 +22,29 @@ def g4_plan():
 
 def test_every_reachable_target_maps_back_through_fk(g4_plan):
     rig = load_rig("sim:gonio4")
-    targets = np.array(g4_plan["targets"])
+    targets = plan_targets(g4_plan)
     for p in g4_plan["poses"]:
         (n,) = p["targets"]
         th, td, pd, _ = rig.model.forward({**rig.model.home_pose(), **p["axes"]})
         assert abs(th - targets[n, 0]) < 1e-9 and abs(td - targets[n, 1]) < 1e-9
         assert abs(math.remainder(pd - targets[n, 2], 2 * math.pi)) < 1e-9
-    listed = {r["target"] for r in g4_plan["unreachable"]} | {p["targets"][0] for p in g4_plan["poses"]}
-    assert listed == set(range(len(targets)))  # nothing silently dropped
-    assert all(r["reason"] for r in g4_plan["unreachable"])
+    unreachable = [n for g in g4_plan["unreachable"].values() for n in g["targets"]]
+    listed = set(unreachable) | {p["targets"][0] for p in g4_plan["poses"]}
+    assert listed == set(range(len(targets))) and len(unreachable) == len(set(unreachable))  # nothing dropped
+    assert all(g["example"] and g["count"] == len(g["targets"]) for g in g4_plan["unreachable"].values())
+    assert set(g4_plan["unreachable"]) <= {"below the horizon", "light–camera separation", "axis limits"}
 
 
 def test_sphere_poses_are_theta_d_slices():
     plan = make_plan("sim:sphere", PlanOptions("uniform", samples=200))
-    targets = np.array(plan["targets"])
+    targets = plan_targets(plan)
+    unreachable = {n for g in plan["unreachable"].values() for n in g["targets"]}
     for p in plan["poses"]:
         sep = math.radians(p["axes"]["light"])
-        for n in p["targets"]:
-            assert abs(targets[n, 1] - sep / 2) <= 0.5 * math.radians(1.0) + 1e-12  # within the 1° θd bin
-    assert sum(len(p["targets"]) for p in plan["poses"]) + len(plan["unreachable"]) == 200
+        assert sep / 2 == pytest.approx((p["slice"] + 0.5) * math.radians(1.0))  # the centre of a 1° θd bin
+        members = [n for n in range(200) if n not in unreachable and int(targets[n, 1] / math.radians(1.0)) == p["slice"]]
+        assert len(members) == p["n_targets"]
+    assert sum(p["n_targets"] for p in plan["poses"]) + len(unreachable) == 200
 
 
 def test_schemes_cover_the_domain():
@@ -82,6 +86,7 @@ def test_optimised_order_beats_the_given_order(g4_plan):
     assert sorted(g4_plan["order"]) == list(range(len(g4_plan["poses"])))
     lines = summary(g4_plan)
     assert "optimised order saves" in lines[3] and "unreachable (below the horizon)" in "\n".join(lines)
+    assert "e.g. target" in "\n".join(lines)
 
 
 @pytest.mark.slow

@@ -76,7 +76,7 @@ def _progress(total, quiet, desc):
     from tqdm import tqdm
     import sys
 
-    bar = tqdm(total=total, unit="pose", desc=desc, file=sys.stderr, dynamic_ncols=True)
+    bar = tqdm(total=total, unit="pose", desc=desc, file=sys.stderr, dynamic_ncols=True, disable=None)
     return bar, bar.update
 
 
