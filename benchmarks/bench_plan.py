@@ -33,7 +33,8 @@ def main():
         plan = make_plan(rig, opt)
         dt = time.perf_counter() - t0
         e, u = plan["estimate"], plan["estimate_unordered"]
-        rows.append({"rig": rig, "args": args, "targets": len(plan["targets"]), "unreachable": len(plan["unreachable"]),
+        rows.append({"rig": rig, "args": args, "targets": plan["n_targets"],
+                     "unreachable": sum(g["count"] for g in plan["unreachable"].values()),
                      "poses": e["poses"], "frames": e["frames"], "estimate": e, "unordered_total_s": u["total_s"],
                      "order_speedup": u["total_s"] / e["total_s"], "plan_seconds": dt})
         print(f"{rig:11s} {args:40s} poses {e['poses']:5d} frames {e['frames']:5d} rig {e['total_s']:8.1f} s "
