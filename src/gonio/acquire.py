@@ -25,6 +25,7 @@ it to stop a run at exact places without timing races.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -39,6 +40,7 @@ from drivers.errors import DeviceError
 from drivers.raw import write_dng
 from gonio import __version__
 from gonio.errors import GonioError, InputError
+from gonio.files import atomic_write, sha256_file
 from gonio.plan import check_plan_against_rig, plan_hash, read_plan, summary
 from gonio.rig import open_rig
 from gonio.rigfile import load_rig, resolve_rig
@@ -55,31 +57,8 @@ class RunStopped(GonioError):
     exit_status = 1
 
 
-def sha256_file(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def _atomic_json(path: Path, obj) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1, sort_keys=True)
-        f.write("\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    _fsync_dir(path.parent)
+    atomic_write(path, (json.dumps(obj, indent=1, sort_keys=True) + "\n").encode())
 
 
 class _Crash:
@@ -344,10 +323,8 @@ def acquire(opt: AcquireOptions) -> list[str]:
             bar.close()
         if old_handler is not None:
             signal.signal(signal.SIGINT, old_handler)
-        try:
+        with contextlib.suppress(DeviceError):  # closing a failed rig must not hide why it failed
             rig.close()
-        except DeviceError:
-            pass
 
 
 def _main_thread() -> bool:
@@ -359,14 +336,10 @@ def _main_thread() -> bool:
 def _safe_stop(rig, journal, why: str) -> None:
     """Motors stop, the light goes off, the journal says why; never raises."""
     for action in (rig.stage.stop, rig.light.off):
-        try:
+        with contextlib.suppress(Exception):  # the rig may be the thing that failed
             action()
-        except Exception:  # the rig may be the thing that failed
-            pass
-    try:
+    with contextlib.suppress(OSError):  # a full disk must not hide the original error
         journal.append({"type": "stopped", "reason": why, **_now(rig)})
-    except Exception:
-        pass
 
 
 def _move_verified(rig, axes: dict, opt: AcquireOptions) -> None:

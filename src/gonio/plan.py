@@ -40,6 +40,7 @@ from scipy.stats import qmc
 from gonio import __version__
 from gonio.brdf import load_material
 from gonio.errors import InputError
+from gonio.files import atomic_write
 from gonio.kinematics import Gonio4, Sphere, Unreachable, trapezoid_time
 from gonio.rigfile import RigFile, load_rig
 from gonio.table.core import MERL_SHAPE
@@ -384,23 +385,9 @@ def plan_hash(plan_bytes: bytes) -> str:
 
 def write_plan(plan: dict, path) -> bytes:
     """Write a plan as JSON (atomically); returns the bytes written."""
-    import os
-    import tempfile
-
     # Compact: a full-grid plan lists hundreds of thousands of target indices.
     data = (json.dumps(plan, separators=(",", ":"), sort_keys=True) + "\n").encode()
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".", prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write(path, data)
     return data
 
 

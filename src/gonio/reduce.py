@@ -28,7 +28,6 @@ Tables of parts merge exactly (gonio.table), so a run can be reduced in chunks.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from dataclasses import dataclass, field
@@ -42,6 +41,7 @@ from drivers.frame import Frame
 from drivers.raw import read_raw
 from gonio import __version__
 from gonio.errors import InputError
+from gonio.files import sha256_file
 from gonio.geometry import to_half_diff
 from gonio.rigfile import RigFile
 from gonio.table import MERL_SHAPE, BRDFTable, above_horizon, bin_index
@@ -199,14 +199,6 @@ def add_samples(table: BRDFTable, s) -> int:
 
 
 # ------------------------------------------------------------------- per run
-def _sha256(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def run_frames(run: Path) -> tuple[dict[int, list[dict]], list[str]]:
     """The journaled frames of a run by pose (the last entry per frame), and
     the problems found (missing or damaged files), which are skipped."""
@@ -226,7 +218,7 @@ def run_frames(run: Path) -> tuple[dict[int, list[dict]], list[str]]:
         if not path.is_file():
             problems.append(f"{e['file']}: missing; skipped")
             continue
-        if _sha256(path) != e["sha256"]:
+        if sha256_file(path) != e["sha256"]:
             problems.append(f"{e['file']}: checksum does not match the journal (damaged); skipped")
             continue
         by_pose.setdefault(p, []).append(e)

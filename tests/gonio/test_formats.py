@@ -236,7 +236,7 @@ def test_failed_write_leaves_the_old_file_and_no_temporary(tmp_path, monkeypatch
         raise OSError("disk full")
 
     # fail after the temporary file has been written, before the rename
-    monkeypatch.setattr("gonio.table.formats.os.fsync", boom)
+    monkeypatch.setattr("gonio.files.os.fsync", boom)
     with pytest.raises(OSError):
         write_table(_measured_table(), out)
     assert out.read_bytes() == b"old"

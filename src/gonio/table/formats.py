@@ -22,13 +22,12 @@ from __future__ import annotations
 
 import io
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from gonio.errors import InputError
+from gonio.files import atomic_write
 from gonio.table.core import MERL_SHAPE, BRDFTable, bin_angles
 
 __all__ = [
@@ -63,23 +62,6 @@ def format_of(path) -> str:
     if ext not in FORMATS:
         raise InputError(str(path), f"unknown table format {ext or '(no extension)'!r}; expected one of: {', '.join(FORMATS)}")
     return FORMATS[ext]
-
-
-def _atomic_write(path, data_writer) -> None:
-    """Write through a temporary file in the same folder, fsync, rename: a
-    failed write leaves no partial file and does not touch an existing one."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".", prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            data_writer(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def _read_bytes(path) -> bytes:
@@ -149,7 +131,7 @@ def write_merl(table: BRDFTable, path) -> int:
     body, clipped = _merl_body(table)
     header = np.array(MERL_SHAPE, dtype="<i4").tobytes()
     payload = np.ascontiguousarray(body, dtype="<f8").tobytes()
-    _atomic_write(path, lambda f: (f.write(header), f.write(payload)))
+    atomic_write(path, lambda f: (f.write(header), f.write(payload)))
     return clipped
 
 
@@ -172,7 +154,7 @@ def write_npz(table: BRDFTable, path, extra: dict | None = None) -> int:
         metadata=np.array(meta),
         **arrays,
     )
-    _atomic_write(path, lambda f: f.write(buf.getvalue()))
+    atomic_write(path, lambda f: f.write(buf.getvalue()))
     return 0
 
 
@@ -234,7 +216,7 @@ def write_csv(table: BRDFTable, path) -> int:
     cols += [list(map(str, c)) for c in table.count[rows].T.tolist()]
     lines = [CSV_HEADER] + [",".join(r) for r in zip(*cols)]
     text = "\n".join(lines) + "\n"
-    _atomic_write(path, lambda f: f.write(text.encode("ascii")))
+    atomic_write(path, lambda f: f.write(text.encode("ascii")))
     return 0
 
 
