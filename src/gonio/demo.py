@@ -19,7 +19,7 @@ from gonio.reduce import NoiseModel, reduce_run, white_reference, write_calibrat
 from gonio.rig import open_rig
 from gonio.rigfile import load_rig
 from gonio.table import write_table
-from gonio.tomlfile import read_toml
+from gonio.tomlfile import dumps_toml, read_toml
 
 __all__ = ["measure_white_reference", "run_demo", "scene_material"]
 
@@ -35,16 +35,6 @@ def scene_material(scene_path: Path):
     return load_material(path), Path(path).stem
 
 
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, list):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    return repr(v)
-
-
 def _reference_scene(rig, albedo: float, scene: str | None, out_dir: Path) -> Path:
     """A scene file identical to the rig's (sensor, light, effects) but for its
     material: a Lambertian target of ``albedo``."""
@@ -52,17 +42,8 @@ def _reference_scene(rig, albedo: float, scene: str | None, out_dir: Path) -> Pa
     doc = read_toml(src, "scene")
     doc.setdefault("scene", {}).pop("material", None)
     doc["material"] = {"name": "white-reference", "model": "lambert", "diffuse": float(albedo)}
-    lines = []
-    for sec, table in doc.items():
-        if sec == "effects":
-            for eff, params in table.items():
-                lines.append(f"[effects.{eff}]")
-                lines += [f"{k} = {_toml_value(v)}" for k, v in params.items()]
-            continue
-        lines.append(f"[{sec}]")
-        lines += [f"{k} = {_toml_value(v)}" for k, v in table.items()]
     path = out_dir / "reference-scene.toml"
-    path.write_text("\n".join(lines) + "\n")
+    path.write_text(dumps_toml(doc))
     return path
 
 

@@ -89,6 +89,7 @@ class PlanOptions:
     gain: float = 1.0
     prior: str | None = None  # a material file or bundled name; None: GENERIC_PRIOR
     optimise: bool = True
+    repeats: int = 1  # frames per planned exposure (averaged by the HDR merge: √repeats more SNR)
 
 
 # --------------------------------------------------------------------- targets
@@ -320,7 +321,8 @@ def make_plan(rig_spec: str, opt: PlanOptions) -> dict:
     unserved = 0
     for p in poses:
         full_pose = {**home, **p["axes"]}
-        p["bracket"], u = bracket_for(rig, predicted_radiance(rig, prior, full_pose), opt)
+        bracket, u = bracket_for(rig, predicted_radiance(rig, prior, full_pose), opt)
+        p["bracket"] = [t for t in bracket for _ in range(max(1, opt.repeats))]
         unserved += u
     given = list(range(len(poses)))
     order = order_poses(rig.model, [{**home, **p["axes"]} for p in poses], home) if opt.optimise else given
@@ -335,6 +337,7 @@ def make_plan(rig_spec: str, opt: PlanOptions) -> dict:
         "rig": {"spec": str(rig_spec), "name": rig.name, "sha256": hashlib.sha256(rig_bytes).hexdigest()},
         "scheme": {"name": opt.scheme, "stride": list(opt.stride), "samples": opt.samples, "seed": opt.seed},
         "exposure": {"snr": opt.snr, "headroom": opt.headroom, "dynamic_range": opt.dynamic_range, "gain": opt.gain,
+                     "repeats": opt.repeats,
                      "prior": prior_doc, "pixels_out_of_range": unserved},
         "n_targets": int(len(targets)),
         "unreachable": group_unreachable(unreachable),

@@ -16,6 +16,7 @@ from gonio.cli import capture as capture_cmd
 from gonio.cli import demo as demo_cmd
 from gonio.cli import measure as measure_cmd
 from gonio.cli import run as run_cmd
+from gonio.cli import tradeoff as tradeoff_cmd
 from gonio.cli import table as table_cmd
 from gonio.errors import GonioError
 
@@ -35,6 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     run_cmd.register(sub)
     measure_cmd.register(sub)
     demo_cmd.register(sub)
+    tradeoff_cmd.register(sub)
     return p
 
 

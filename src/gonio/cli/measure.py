@@ -11,7 +11,7 @@ import numpy as np
 from gonio.brdf import load_material, resolve_material
 from gonio.compare import compare, material_table, report_lines
 from gonio.errors import InputError
-from gonio.table import above_horizon, read_table, write_table
+from gonio.table import fill_nearest, read_table, write_table
 from gonio.table.formats import format_of, write_npz
 
 
@@ -112,26 +112,6 @@ def cmd_reduce(args) -> int:
     print(f"compute time {dt:.2f} s ({rep['pixels'] / 1e6 / max(dt, 1e-9):.1f} MP/s, "
           f"{rep['frames'] / max(dt, 1e-9):.1f} frames/s); wrote {args.output}")
     return 0
-
-
-def fill_nearest(table):
-    """(filled values, filled mask): each unmeasured bin above the horizon takes
-    its nearest measured bin's value (Euclidean in index space), per channel."""
-    from scipy import ndimage
-
-    up = above_horizon(table.shape)
-    vals = np.zeros_like(table.mean)
-    mask = np.zeros(table.mean.shape, dtype=bool)
-    for c in range(3):
-        meas = table.measured[..., c]
-        if not meas.any():
-            continue
-        idx = ndimage.distance_transform_edt(~meas, return_distances=False, return_indices=True)
-        near = table.mean[..., c][tuple(idx)]
-        hole = up & ~meas
-        vals[..., c] = np.where(hole, near, 0.0)
-        mask[..., c] = hole
-    return vals, mask
 
 
 def cmd_export(args) -> int:

@@ -1,6 +1,6 @@
 """Binned isotropic BRDF tables (MERL-compatible) and their file formats."""
 
-from gonio.table.core import BIN_EPS, MERL_SHAPE, BRDFTable, above_horizon, bin_angles, bin_index
+from gonio.table.core import BIN_EPS, MERL_SHAPE, BRDFTable, above_horizon, bin_angles, bin_index, fill_nearest
 from gonio.table.formats import (
     FORMATS,
     MERL_SCALE,
@@ -23,6 +23,7 @@ __all__ = [
     "above_horizon",
     "bin_angles",
     "bin_index",
+    "fill_nearest",
     "read_csv",
     "read_merl",
     "read_npz",

@@ -46,7 +46,7 @@ import numpy as np
 
 from gonio.geometry import from_half_diff, to_half_diff
 
-__all__ = ["MERL_SHAPE", "BIN_EPS", "BRDFTable", "bin_index", "bin_angles", "above_horizon"]
+__all__ = ["MERL_SHAPE", "BIN_EPS", "BRDFTable", "bin_index", "bin_angles", "above_horizon", "fill_nearest"]
 
 MERL_SHAPE = (90, 90, 180)
 BIN_EPS = 1e-9
@@ -103,6 +103,27 @@ def above_horizon(shape=MERL_SHAPE) -> np.ndarray:
     TH, TD, PD = np.meshgrid(th, td, pd, indexing="ij", sparse=True)
     wi, wo = from_half_diff(TH, TD, PD)
     return (wi[..., 2] > 0) & (wo[..., 2] > 0)
+
+
+def fill_nearest(table) -> tuple[np.ndarray, np.ndarray]:
+    """A hole-filled layer: (values, mask) of shape shape + (3,), where each
+    unmeasured bin above the horizon takes the value of its nearest measured
+    bin (Euclidean in index space, per channel). The table is not changed:
+    filled values are a separate, flagged layer, never measured ones."""
+    from scipy import ndimage
+
+    up = above_horizon(table.shape)
+    vals = np.zeros_like(table.mean)
+    mask = np.zeros(table.mean.shape, dtype=bool)
+    for c in range(table.channels):
+        meas = table.measured[..., c]
+        if not meas.any():
+            continue
+        idx = ndimage.distance_transform_edt(~meas, return_distances=False, return_indices=True)
+        hole = up & ~meas
+        vals[..., c] = np.where(hole, table.mean[..., c][tuple(idx)], 0.0)
+        mask[..., c] = hole
+    return vals, mask
 
 
 @dataclass(frozen=True)
