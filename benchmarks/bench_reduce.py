@@ -58,12 +58,25 @@ def main(argv=None):
             fn()
             best = min(_timed(fn) for _ in range(args.repeat))
             out[name] = {"seconds": best, "frames_per_s": len(files) / best, "megapixels_per_s": pixels / 1e6 / best}
+        # Peak memory (tracemalloc: Python and numpy allocations) reducing half
+        # the poses and all of them: it must not grow with the number of frames.
+        import tracemalloc
+
+        poses = sorted({e["pose"] for e in Journal(d / "run" / "journal.jsonl").read() if e["type"] == "frame"})
+        memory = {}
+        for label, subset in (("half the poses", poses[: len(poses) // 2]), ("all poses", poses)):
+            tracemalloc.start()
+            reduce_run(d / "run", rig, cal, poses=subset)
+            memory[label] = {"poses": len(subset), "peak_mb": tracemalloc.get_traced_memory()[1] / 1e6}
+            tracemalloc.stop()
     print(f"{args.rig}: {len(files)} frames, {pixels / 1e6:.1f} MP; best of {args.repeat}")
     for k, v in out.items():
         print(f"  {k:18s} {v['seconds']:7.2f} s  {v['frames_per_s']:7.1f} frames/s  {v['megapixels_per_s']:7.1f} MP/s")
+    for k, v in memory.items():
+        print(f"  peak memory, {k} ({v['poses']}): {v['peak_mb']:.0f} MB")
     results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
     results["reduce"] = {"gonio_version": __version__, "rig": args.rig, "frames": len(files), "megapixels": pixels / 1e6,
-                         "cores": os.cpu_count(), "repeat": args.repeat, "rows": out}
+                         "cores": os.cpu_count(), "repeat": args.repeat, "rows": out, "memory": memory}
     RESULTS.write_text(json.dumps(results, indent=2) + "\n")
     print(f"wrote {RESULTS}")
 

@@ -12,9 +12,45 @@ ROOT = Path(__file__).resolve().parents[1]
 BEGIN, END = "<!-- perf:begin -->", "<!-- perf:end -->"
 
 
+def targets(results: dict) -> list[str]:
+    """The performance targets of issue 6 beside the measured figures."""
+    rows = ["| target | measured | met |", "|---|---|---|"]
+    b = results.get("brdf")
+    if b:
+        best = max(b["evaluation"], key=lambda r: r["pairs_per_s"])
+        gold = [r for r in b["evaluation"] if r["case"] == "GGX conductor"]
+        g = max(gold, key=lambda r: r["pairs_per_s"]) if gold else best
+        rows.append(f"| BRDF evaluation ≥ 150 M RGB evaluations/s (GGX conductor) | {g['pairs_per_s'] / 1e6:.1f} M/s "
+                    f"({g['dtype']}) | {'yes' if g['pairs_per_s'] >= 150e6 else 'no'} |")
+    r = results.get("reduce")
+    if r:
+        ratio = r["rows"]["gonio reduce"]["seconds"] / r["rows"]["rawpy decode only"]["seconds"]
+        rows.append(f"| reduction ≤ 2 × rawpy's decode-only time | {ratio:.0f} × | {'yes' if ratio <= 2 else 'no'} |")
+        m = r.get("memory")
+        if m:
+            half, full = m["half the poses"], m["all poses"]
+            grows = full["peak_mb"] > 1.25 * half["peak_mb"]
+            rows.append(f"| reducer memory does not grow with the frames | peak {half['peak_mb']:.0f} MB for "
+                        f"{half['poses']} poses, {full['peak_mb']:.0f} MB for {full['poses']} | {'no' if grows else 'yes'} |")
+    p = results.get("plan")
+    if p:
+        for row in p["rows"]:
+            if "stride 8,8,16" in row["args"] or "stride 1,1,1" in row["args"]:
+                e = row["estimate"]
+                per_pose_move = (e["moving_s"] + e["settling_s"]) / max(1, e["poses"])
+                per_pose_exp = e["exposing_s"] / max(1, e["poses"])
+                why = "" if e["exposure_fraction"] >= 0.8 else (
+                    f"; per pose {per_pose_move:.2f} s of moving and settling against {per_pose_exp:.2f} s of "
+                    "exposure" + (" — the arm's speed, not the order, sets this" if per_pose_move > per_pose_exp
+                                  else ""))
+                rows.append(f"| exposure fraction ≥ 80 % ({row['rig']} {row['args']}) | "
+                            f"{100 * e['exposure_fraction']:.1f} %{why} | {'yes' if e['exposure_fraction'] >= 0.8 else 'no'} |")
+    return rows
+
+
 def render(results: dict) -> str:
     b = results["brdf"]
-    lines = [
+    lines = ["Targets (issue 6) beside the measured figures:", "", *targets(results), "",
         f"BRDF evaluation, {b['evaluation'][0]['pairs']:,} direction pairs (RGB per pair), best of {b['repeat']}, "
         f"{b['cores']} cores, numpy {b['numpy']}:",
         "",
