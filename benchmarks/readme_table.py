@@ -41,7 +41,7 @@ def targets(results: dict) -> list[str]:
                 per_pose_exp = e["exposing_s"] / max(1, e["poses"])
                 why = "" if e["exposure_fraction"] >= 0.8 else (
                     f"; per pose {per_pose_move:.2f} s of moving and settling against {per_pose_exp:.2f} s of "
-                    "exposure" + (" — the arm's speed, not the order, sets this" if per_pose_move > per_pose_exp
+                    "exposure" + (" — the axes' speeds, not the order, set this" if per_pose_move > per_pose_exp
                                   else ""))
                 rows.append(f"| exposure fraction ≥ 80 % ({row['rig']} {row['args']}) | "
                             f"{100 * e['exposure_fraction']:.1f} %{why} | {'yes' if e['exposure_fraction'] >= 0.8 else 'no'} |")
