@@ -257,7 +257,9 @@ def acquire(opt: AcquireOptions) -> list[str]:
         if not rig.stage.is_homed:
             rig.stage.home()
         session = {"started": _now(rig), "resumed": bool(opt.resume), "verified_frames": len(verified),
-                   "frames_to_recapture": bad}
+                   "frames_to_recapture": bad,
+                   # the scene this session rendered (simulated rigs): a resume may use a repaired one
+                   "scene": None if scene_path is None else {"path": str(scene_path), "sha256": sha256_file(scene_path)}}
         manifest["sessions"].append(session)
         _atomic_json(out / "manifest.json", manifest)
         journal.append({"type": "session", **session})

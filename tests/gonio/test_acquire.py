@@ -126,6 +126,8 @@ def test_injected_faults_stop_cleanly_and_the_run_resumes(small, tmp_path, fault
     opt.scene, opt.resume = str(d / "scene.toml"), True  # the rig, repaired
     acquire(opt)
     assert run_digest(out) == digest
+    sessions = json.loads((out / "manifest.json").read_text())["sessions"]
+    assert sessions[0]["scene"]["path"] == str(bad) and sessions[1]["scene"]["path"] == str(d / "scene.toml")
 
 
 def test_bad_run_directories_and_journals(small, tmp_path, capsys):
