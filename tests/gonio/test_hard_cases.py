@@ -132,3 +132,47 @@ def test_float32_agrees_with_float64_away_from_grazing(dist):
         f32 = m.eval(wi[keep].astype(np.float32), wo[keep].astype(np.float32))
         scale = np.maximum(np.abs(f64), 1e-6 * np.abs(f64).max())
         assert np.max(np.abs(f32 - f64) / scale) < 1e-4, fres.kind
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("dist", [d for d in DISTS if isinstance(d, GGX)], ids=repr)
+def test_compiled_kernel_equals_the_numpy_path(dist, dtype):
+    """The numba kernel and the numpy expressions compute the same thing, hard
+    cases included: to 1e-9 relative in float64, to float32 rounding in float32
+    (the kernel computes in float64 and rounds once)."""
+    from gonio.brdf import kernels
+
+    if not kernels.AVAILABLE:
+        pytest.skip("numba is not installed or GONIO_NO_JIT is set")
+    wi, wo = hard_pairs()
+    rng = np.random.default_rng(4)
+    r = rng.normal(size=(4000, 3))
+    r /= np.linalg.norm(r, axis=1, keepdims=True)
+    r[:, 2] = np.abs(r[:, 2])
+    wi = np.concatenate([wi, r[:2000]]).astype(dtype)
+    wo = np.concatenate([wo, r[2000:]]).astype(dtype)
+    for fres in FRESNELS:
+        for corr in (True, False):
+            m = Microfacet(dist, fres, correlated=corr)
+            a, b = m.specular(wi, wo), m.specular_numpy(wi, wo)
+            assert a.dtype == b.dtype == dtype
+            a, b = a.astype(np.float64), b.astype(np.float64)
+            ok = (wi[:, 2] > 0.05) & (wo[:, 2] > 0.05) if dtype == np.float32 else np.ones(len(wi), bool)
+            tol = 1e-4 if dtype == np.float32 else 1e-9
+            # relative, with a floor far below the pair's own values: Schlick's
+            # (1 - cos)^5 at cos = 1 - 1e-16, or F of an index-1 "conductor", is
+            # rounding noise (1e-80, 1e-17) on one path and 0 on the other
+            rel_floor = 1e-3 if dtype == np.float32 else 1e-6
+            floor = np.maximum(rel_floor * np.abs(b).max(axis=1, keepdims=True), 1e-300)
+            err = np.abs(a - b) / np.maximum(np.abs(b), floor)
+            assert np.max(err[ok]) < tol, (fres.kind, corr)
+            assert np.array_equal(np.isfinite(a), np.isfinite(b))
+
+
+def test_numpy_path_is_used_without_the_kernel(monkeypatch):
+    from gonio.brdf import kernels
+
+    m = Microfacet(GGX(0.3, 0.3), FRESNELS[0])
+    wi, wo = hard_pairs()
+    monkeypatch.setattr(kernels, "AVAILABLE", False)
+    np.testing.assert_array_equal(m.specular(wi, wo), m.specular_numpy(wi, wo))
