@@ -127,7 +127,6 @@ def test_noisy_scene_uncertainty_is_honest(tmp_path, rig):
 def test_hdr_merge_properties():
     from drivers.frame import Frame
 
-    rng = np.random.default_rng(0)
     true_rate = np.array([[1e3, 1e5], [3e5, 1e6]])  # DN/s
 
     def frame(t):
@@ -142,7 +141,6 @@ def test_hdr_merge_properties():
     # saturated in every exposure: invalid, never NaN
     rate, var, valid = merge_bracket([frame(1.0)], NoiseModel())
     assert not valid[1, 1] and rate[1, 1] == 0 and var[1, 1] == 0
-    del rng
 
 
 def test_white_reference_recovers_k(tmp_path):
