@@ -77,6 +77,7 @@ def write_dng(frame: Frame, path: str | os.PathLike) -> Path:
         "info": frame.info,
     }
     t.set(Tag.ImageDescription, MAGIC + json.dumps(meta, sort_keys=True))
+    # The recipe of gonio.files.atomic_write, which drivers may not import.
     folder = path.parent if str(path.parent) else Path(".")
     fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{path.stem}.", suffix=".dng")
     os.close(fd)

@@ -4,7 +4,8 @@ The application opens a rig by name (``sim:gonio4``, ``sim:sphere`` or a rig
 file) and never imports a back end: the rig file's ``backend`` names an entry
 point of the ``gonio.backends`` group (``sim`` is the simulator's), whose
 function builds the devices from the validated rig file and, for simulated
-back ends, a scene.
+back ends, a scene, and returns them as (stage, camera, light, clock, extra)
+for :class:`Rig` to compose.
 """
 
 from __future__ import annotations
@@ -77,4 +78,5 @@ def open_rig(spec: str | Path, scene: str | Path | None = None) -> Rig:
         raise InputError(rf.source, f"unknown back end {rf.backend!r}; installed: {', '.join(sorted(eps)) or 'none'}",
                          field="[rig].backend")
     factory = eps[rf.backend].load()
-    return factory(rf, scene)
+    stage, camera, light, clock, extra = factory(rf, scene)
+    return Rig(rf, stage, camera, light, clock, extra=extra)

@@ -1,7 +1,9 @@
 """The ``sim`` back end: entry point ``gonio.backends:sim``.
 
 Builds the simulated devices of a rig file around a scene (the rig file's
-default scene unless one is given) and returns them as a :class:`gonio.rig.Rig`.
+default scene unless one is given). Like every back end it returns the
+devices — (stage, camera, light, clock, extra) — and the application wraps
+them in its Rig; nothing of gonio's application layer is imported here.
 """
 
 from __future__ import annotations
@@ -14,8 +16,6 @@ __all__ = ["create"]
 
 
 def create(rigfile, scene=None):
-    from gonio.rig import Rig  # the value type the application asked for; no logic of it is used
-
     source = scene if scene is not None else rigfile.scene
     if source is None:
         raise InputError(rigfile.source, "a simulated rig needs a scene: give one, or name a default in [rig].scene")
@@ -23,4 +23,4 @@ def create(rigfile, scene=None):
     if sc.rig is not None and scene is not None and sc.rig not in (rigfile.source, rigfile.name, f"sim:{rigfile.name}"):
         raise InputError(str(source), f"this scene is for rig {sc.rig!r}, not {rigfile.source!r}", field="[scene].rig")
     dev = build(rigfile, sc)
-    return Rig(rigfile, dev.stage, dev.camera, dev.light, dev.clock, extra=dev)
+    return dev.stage, dev.camera, dev.light, dev.clock, dev
