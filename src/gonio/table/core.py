@@ -39,6 +39,7 @@ uncertainty of the mean.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -92,17 +93,25 @@ def bin_angles(shape=MERL_SHAPE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def above_horizon(shape=MERL_SHAPE) -> np.ndarray:
-    """Boolean mask of shape ``shape``: bins whose angles stand for a pair with
-    both directions above the surface (the only bins a measurement can fill).
+    """Boolean mask of shape ``shape`` (read-only, computed once per shape):
+    bins whose angles stand for a pair with both directions above the surface
+    (the only bins a measurement can fill); see :func:`_above_horizon`."""
+    return _above_horizon(tuple(int(n) for n in shape))
 
-    With φh = 0, cos θi = cos θh cos θd - sin θh sin θd cos φd and
+
+@functools.lru_cache(maxsize=8)
+def _above_horizon(shape) -> np.ndarray:
+    """The mask of :func:`above_horizon`. With φh = 0,
+    cos θi = cos θh cos θd - sin θh sin θd cos φd and
     cos θo = cos θh cos θd + sin θh sin θd cos φd (the z components of
     :func:`gonio.geometry.from_half_diff`, computed the same way).
     """
     th, td, pd = bin_angles(shape)
     TH, TD, PD = np.meshgrid(th, td, pd, indexing="ij", sparse=True)
     wi, wo = from_half_diff(TH, TD, PD)
-    return (wi[..., 2] > 0) & (wo[..., 2] > 0)
+    mask = (wi[..., 2] > 0) & (wo[..., 2] > 0)
+    mask.setflags(write=False)  # shared by every caller: nobody may change it
+    return mask
 
 
 def fill_nearest(table) -> tuple[np.ndarray, np.ndarray]:
