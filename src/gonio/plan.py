@@ -218,49 +218,58 @@ def bracket_for(rig: RigFile, radiance: np.ndarray, opt: PlanOptions) -> tuple[l
 
 
 # ----------------------------------------------------------------------- order
-def _move_matrix(model, poses_a, poses_b):
-    """Rig time of moving from each pose in a to each pose in b: the slowest
-    axis's trapezoid plus its settling (kinematics.trapezoid_time, vectorised)."""
-    total = np.zeros((len(poses_a), len(poses_b)))
-    for name, spec in model.axes.items():
-        a = np.array([p[name] for p in poses_a])[:, None]
-        b = np.array([p[name] for p in poses_b])[None, :]
-        d = np.abs(b - a)
-        ramp = spec.max_speed**2 / spec.acceleration
-        t = np.where(d >= ramp, d / spec.max_speed + spec.max_speed / spec.acceleration,
-                     2.0 * np.sqrt(d / spec.acceleration))
-        t = np.where(d > 0, t + spec.settle_s, 0.0)
-        total = np.maximum(total, t)
-    return total
+class _MoveCost:
+    """Rig time of moves between poses: the slowest axis's trapezoid plus its
+    settling (kinematics.trapezoid_time, vectorised), computed for the pairs
+    asked — never as an n × n matrix, which for a dense plan (17,000 poses)
+    would take gigabytes."""
+
+    def __init__(self, model, poses: list[dict], start: dict):
+        names = list(model.axes)
+        # row 0 is the start pose, rows 1..n the poses
+        self.P = np.array([[start[k] for k in names]] + [[p[k] for k in names] for p in poses])
+        specs = [model.axes[k] for k in names]
+        self.v = np.array([s.max_speed for s in specs])
+        self.a = np.array([s.acceleration for s in specs])
+        self.settle = np.array([s.settle_s for s in specs])
+
+    def __call__(self, i, j) -> np.ndarray:
+        """Move times from rows i to rows j (broadcasting index arrays)."""
+        d = np.abs(self.P[j] - self.P[i])
+        ramp = self.v * self.v / self.a
+        t = np.where(d >= ramp, d / self.v + self.v / self.a, 2.0 * np.sqrt(d / self.a))
+        return np.max(np.where(d > 0, t + self.settle, 0.0), axis=-1)
 
 
 def order_poses(model, poses: list[dict], start: dict, window: int = 40, passes: int = 20) -> list[int]:
     """Visit order of ``poses`` from ``start``: nearest neighbour on rig time,
-    then 2-opt moves (reversing a stretch of the tour) within ``window``."""
+    then 2-opt moves (reversing a stretch of the tour) within ``window``.
+    Memory is O(n): move times are computed per row and per window."""
     n = len(poses)
     if n <= 1:
         return list(range(n))
-    D = _move_matrix(model, poses, poses)
-    d0 = _move_matrix(model, [start], poses)[0]
+    cost = _MoveCost(model, poses, start)
+    rows = np.arange(1, n + 1)
     left = np.ones(n, dtype=bool)
-    tour = [int(np.argmin(d0))]
-    left[tour[0]] = False
-    for _ in range(n - 1):
-        row = np.where(left, D[tour[-1]], np.inf)
-        nxt = int(np.argmin(row))
-        tour.append(nxt)
+    tour = np.empty(n, dtype=np.intp)
+    here = 0
+    for step in range(n):
+        c = np.where(left, cost(here, rows), np.inf)
+        nxt = int(np.argmin(c))
+        tour[step] = nxt
         left[nxt] = False
-    tour = np.array(tour)
+        here = nxt + 1
     for _ in range(passes):
         improved = False
         for i in range(n - 1):
             # reverse tour[i:j+1]: edges (prev, t[i]) and (t[j], t[j+1]) become (prev, t[j]) and (t[i], t[j+1])
-            prev_cost = d0[tour[i]] if i == 0 else D[tour[i - 1], tour[i]]
+            prev = 0 if i == 0 else tour[i - 1] + 1  # row of the pose before (0: the start)
             j = np.arange(i + 1, min(n, i + window))
-            prev = None if i == 0 else tour[i - 1]
-            old = prev_cost + np.where(j + 1 < n, D[tour[j], tour[np.minimum(j + 1, n - 1)]], 0.0)
-            new_first = d0[tour[j]] if prev is None else D[prev, tour[j]]
-            new = new_first + np.where(j + 1 < n, D[tour[i], tour[np.minimum(j + 1, n - 1)]], 0.0)
+            nxt = np.minimum(j + 1, n - 1)
+            has_next = j + 1 < n
+            tj, tn = tour[j] + 1, tour[nxt] + 1
+            old = cost(prev, tour[i] + 1) + np.where(has_next, cost(tj, tn), 0.0)
+            new = cost(prev, tj) + np.where(has_next, cost(tour[i] + 1, tn), 0.0)
             gain = old - new
             b = int(np.argmax(gain))
             if gain[b] > 1e-9:

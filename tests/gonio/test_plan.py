@@ -117,3 +117,27 @@ def test_corrupt_plans(tmp_path, g4_plan, mutate, words):
     path.write_text(mutate(g4_plan))
     with pytest.raises(InputError, match=words.replace("[", r"\[").replace("]", r"\]")):
         read_plan(path)
+
+
+def test_ordering_scales_and_improves_on_nearest_neighbour():
+    """Thousands of poses order in O(n) memory; 2-opt never makes the tour
+    longer than the nearest-neighbour start, and beats the given order."""
+    from gonio.plan import _MoveCost, order_poses
+
+    rig = load_rig("sim:gonio4")
+    rng = np.random.default_rng(3)
+    poses = [{"yaw": float(rng.uniform(-90, 90)), "tilt": float(rng.uniform(-60, 60)),
+              "spin": float(rng.uniform(-180, 180)), "light": float(rng.uniform(10, 160))} for _ in range(3000)]
+    home = rig.model.home_pose()
+    cost = _MoveCost(rig.model, poses, home)
+
+    def length(order):
+        rows = np.array([0] + [k + 1 for k in order])
+        return float(cost(rows[:-1], rows[1:]).sum())
+
+    opt = order_poses(rig.model, poses, home)
+    nn = order_poses(rig.model, poses, home, passes=0)
+    assert sorted(opt) == list(range(3000))
+    assert length(opt) <= length(nn) and length(nn) < 0.5 * length(list(range(3000)))
+    # the cost agrees with the kinematics' own move time
+    assert cost(0, 1) == pytest.approx(rig.model.move_time(home, poses[0]), rel=1e-12)
