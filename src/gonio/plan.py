@@ -221,8 +221,8 @@ def bracket_for(rig: RigFile, radiance: np.ndarray, opt: PlanOptions) -> tuple[l
 class _MoveCost:
     """Rig time of moves between poses: the slowest axis's trapezoid plus its
     settling (kinematics.trapezoid_time, vectorised), computed for the pairs
-    asked — never as an n × n matrix, which for a dense plan (17,000 poses)
-    would take gigabytes."""
+    asked — never as an n × n matrix, which for a dense plan (stride 4,4,8:
+    7,614 poses, 4 axes) would take gigabytes of temporaries."""
 
     def __init__(self, model, poses: list[dict], start: dict):
         names = list(model.axes)
