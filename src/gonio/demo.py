@@ -21,7 +21,7 @@ from gonio.rigfile import load_rig
 from gonio.table import write_table
 from gonio.tomlfile import dumps_toml, read_toml
 
-__all__ = ["measure_white_reference", "run_demo", "scene_material"]
+__all__ = ["measure_white_reference", "run_demo", "scene_material", "scene_variant"]
 
 
 def scene_material(scene_path: Path):
@@ -35,14 +35,21 @@ def scene_material(scene_path: Path):
     return load_material(path), Path(path).stem
 
 
-def _reference_scene(rig, albedo: float, scene: str | None, out_dir: Path) -> Path:
-    """A scene file identical to the rig's (sensor, light, effects) but for its
-    material: a Lambertian target of ``albedo``."""
-    src = Path(scene) if scene else rig.scene
+def scene_variant(src: Path, path: Path, material, noise: bool = False) -> Path:
+    """Write a copy of scene ``src`` (its sensor, light and effects) with another
+    material — an inline material table (dict) or a material file's path — and,
+    with ``noise``, shot and read noise at least. Returns ``path``."""
     doc = read_toml(src, "scene")
     doc.setdefault("scene", {}).pop("material", None)
-    doc["material"] = {"name": "white-reference", "model": "lambert", "diffuse": float(albedo)}
-    path = out_dir / "reference-scene.toml"
+    doc.pop("material", None)
+    if isinstance(material, dict):
+        doc["material"] = dict(material)
+    else:
+        doc["scene"]["material"] = str(Path(material).resolve())
+    if noise:
+        effects = doc.setdefault("effects", {})
+        effects.setdefault("shot_noise", {})
+        effects.setdefault("read_noise", {"sigma_e": 3.0})
     path.write_text(dumps_toml(doc))
     return path
 
@@ -53,7 +60,9 @@ def measure_white_reference(rig_spec: str, albedo: float, out: Path, scene: str 
     their sample; a real rig needs the target mounted."""
     rig = load_rig(rig_spec)
     out = Path(out)
-    scene_path = _reference_scene(rig, albedo, scene, out.parent) if rig.backend == "sim" else None
+    target = {"name": "white-reference", "model": "lambert", "diffuse": float(albedo)}
+    scene_path = (scene_variant(Path(scene) if scene else rig.scene, out.parent / "reference-scene.toml", target)
+                  if rig.backend == "sim" else None)
     prior = load_material({"material": {"model": "lambert", "diffuse": albedo}})
     pose = rig.model.home_pose()
     bracket, _ = bracket_for(rig, predicted_radiance(rig, prior, pose), PlanOptions(snr=50.0, dynamic_range=0.05))

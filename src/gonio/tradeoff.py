@@ -36,7 +36,6 @@ from gonio.plan import PlanOptions, make_plan, write_plan
 from gonio.reduce import NoiseModel, reduce_run
 from gonio.rigfile import load_rig
 from gonio.table import fill_nearest
-from gonio.tomlfile import dumps_toml, read_toml
 
 __all__ = ["settings_for", "run_tradeoff", "pareto"]
 
@@ -76,21 +75,6 @@ def settings_for(sphere: bool, quick: bool) -> list[tuple[str, PlanOptions]]:
     return out
 
 
-def _scene_with_material(rig, material_path: Path, out: Path) -> Path:
-    """The rig's default scene (its sensor, light and effects, shot and read
-    noise at least) with the study's material."""
-    doc = read_toml(rig.scene, "scene")
-    doc.setdefault("scene", {})["material"] = str(material_path.resolve())
-    effects = doc.setdefault("effects", {})
-    effects.setdefault("shot_noise", {})
-    effects.setdefault("read_noise", {"sigma_e": 3.0})
-    if "material" in doc:
-        raise InputError(str(rig.scene), "the study replaces the scene's material; use [scene].material there")
-    path = out / "scene.toml"
-    path.write_text(dumps_toml(doc))
-    return path
-
-
 def pareto(rig_time, error) -> np.ndarray:
     """Mask of the settings no other setting beats in both rig time and error."""
     t, e = np.asarray(rig_time, float), np.asarray(error, float)
@@ -110,7 +94,7 @@ def _slope(x, y) -> float:
 
 def run_tradeoff(rig_spec: str, material: str, out: Path, quick: bool = False, keep_runs: bool = False,
                  progress: bool = True) -> list[dict]:
-    from gonio.demo import measure_white_reference
+    from gonio.demo import measure_white_reference, scene_variant
 
     out = Path(out)
     if out.exists() and any(out.iterdir()):
@@ -121,7 +105,8 @@ def run_tradeoff(rig_spec: str, material: str, out: Path, quick: bool = False, k
     mpath = resolve_material(material)
     truth = load_material(read_material_file(mpath), name=str(mpath))
     out.mkdir(parents=True, exist_ok=True)
-    scene = _scene_with_material(rig, mpath, out)
+    # the rig's default scene (sensor, light, effects; shot and read noise at least) with the study's material
+    scene = scene_variant(rig.scene, out / "scene.toml", mpath, noise=True)
     cal = measure_white_reference(rig_spec, 0.98, out / "calibration.json", scene=str(scene))
     noise = NoiseModel(rig.radiometry.electrons_per_dn, rig.radiometry.read_noise_e)
     ref = None
