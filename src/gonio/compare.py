@@ -20,6 +20,7 @@ pixels themselves).
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -39,14 +40,25 @@ def bin_centres(shape):
     return ((i + 0.5) / nh) ** 2 * HALF_PI, (j + 0.5) * HALF_PI / nd, (k + 0.5) * math.pi / nphi
 
 
+@functools.lru_cache(maxsize=8)
 def bin_weights(shape) -> np.ndarray:
-    """Each bin's share of the (wi, wo) measure, shape ``shape``."""
+    """Each bin's share of the (wi, wo) measure, shape ``shape`` (read-only, cached)."""
     nh, nd, nphi = shape
     th, td, _ = bin_centres(shape)
     i = np.arange(nh)
     dth = (((i + 1) / nh) ** 2 - (i / nh) ** 2)[:, None, None] * HALF_PI
     w = np.sin(th) * np.sin(td) * np.cos(td) * dth * (HALF_PI / nd) * (math.pi / nphi)
-    return np.broadcast_to(w, shape)
+    return np.broadcast_to(w, shape)  # a read-only view
+
+
+@functools.lru_cache(maxsize=8)
+def _cos_i(shape) -> np.ndarray:
+    """cos θi at every bin centre, clipped to [0, 1], shape shape + (1,) (read-only, cached)."""
+    th, td, pd = np.broadcast_arrays(*bin_centres(shape))
+    wi, _ = from_half_diff(th, td, pd)
+    c = np.clip(wi[..., 2], 0.0, 1.0)[..., None]
+    c.setflags(write=False)
+    return c
 
 
 def material_table(material, shape) -> np.ndarray:
@@ -58,10 +70,8 @@ def material_table(material, shape) -> np.ndarray:
 
 def compare(table: BRDFTable, reference: np.ndarray, reference_measured: np.ndarray | None = None) -> dict:
     """Metrics of ``table`` against reference values (shape shape + (3,))."""
-    shape = table.shape
-    th, td, pd = np.broadcast_arrays(*bin_centres(shape))
-    wi, _ = from_half_diff(th, td, pd)
-    cos_i = np.clip(wi[..., 2], 0.0, 1.0)[..., None]
+    shape = tuple(table.shape)
+    cos_i = _cos_i(shape)
     up = above_horizon(shape)
     both = table.measured & up[..., None]
     if reference_measured is not None:

@@ -228,12 +228,15 @@ def run_frames(run: Path) -> tuple[dict[int, list[dict]], list[str]]:
 def reduce_run(run, rig: RigFile, cal: Calibration, noise: NoiseModel | None = None, poses=None,
                shape=MERL_SHAPE, progress=None) -> tuple[BRDFTable, dict]:
     """Reduce a run directory (optionally only ``poses``) to a table; returns
-    (table, report). Damaged or unreadable frames are reported and skipped."""
+    (table, report). Damaged or unreadable frames are reported and skipped.
+    ``progress``, if given, is called once with the number of poses and
+    returns the function called after each pose (a progress bar's update)."""
     run = Path(run)
     noise = noise or NoiseModel(rig.radiometry.electrons_per_dn, rig.radiometry.read_noise_e)
     by_pose, problems = run_frames(run)
     if poses is not None:
         by_pose = {p: v for p, v in by_pose.items() if p in set(poses)}
+    step = progress(len(by_pose)) if progress is not None else None
     table = BRDFTable(shape, {"source": f"run:{run.name}", "uncertainty": "propagated", "rig": rig.name,
                               "calibration": cal.source, "gonio_version": __version__})
     n_frames = n_samples = n_pixels = 0
@@ -249,8 +252,8 @@ def reduce_run(run, rig: RigFile, cal: Calibration, noise: NoiseModel | None = N
             n_samples += add_samples(table, s)
             n_frames += len(frames)
             n_pixels += sum(f.raw.size for f in frames)
-        if progress is not None:
-            progress(1)
+        if step is not None:
+            step(1)
     up = above_horizon(table.shape)
     se, mean = table.std_error()[..., 1], table.mean[..., 1]
     ok = table.measured[..., 1] & (mean > 0)

@@ -70,18 +70,8 @@ def register(sub) -> None:
     w.set_defaults(func=cmd_white_reference)
 
 
-def _progress(total, quiet, desc):
-    if quiet:
-        return None, None
-    from tqdm import tqdm
-    import sys
-
-    bar = tqdm(total=total, unit="pose", desc=desc, file=sys.stderr, dynamic_ncols=True, disable=None)
-    return bar, bar.update
-
-
 def cmd_reduce(args) -> int:
-    from gonio.reduce import read_calibration, reduce_run, run_frames
+    from gonio.reduce import read_calibration, reduce_run
     from gonio.rigfile import load_rig
 
     run = Path(args.run)
@@ -94,14 +84,23 @@ def cmd_reduce(args) -> int:
         raise InputError(str(cal_path), "no calibration file; give --calibration (gonio calibrate white-reference)")
     cal = read_calibration(cal_path)
     format_of(args.output)
-    by_pose, _ = run_frames(run)
-    bar, step = _progress(len(by_pose), args.quiet, "reduce")
+    bars = []
+
+    def progress(total):
+        import sys
+
+        from tqdm import tqdm
+
+        bars.append(tqdm(total=total, unit="pose", desc="reduce", file=sys.stderr, dynamic_ncols=True,
+                         disable=None))
+        return bars[0].update
+
     t0 = time.perf_counter()
     try:
-        table, rep = reduce_run(run, rig, cal, progress=step)
+        table, rep = reduce_run(run, rig, cal, progress=None if args.quiet else progress)
     finally:
-        if bar is not None:
-            bar.close()
+        for b in bars:
+            b.close()
     dt = time.perf_counter() - t0
     write_table(table, args.output)
     for p in rep["problems"]:
