@@ -3,7 +3,7 @@
 Prints a table and writes the figures to benchmarks/results.json (key
 "brdf"). Run from the repository root after installing gonio:
 
-    python benchmarks/bench_brdf.py [--pairs 1000000] [--repeat 5]
+    python benchmarks/bench_brdf.py [--pairs 1000000,10000000] [--repeat 5]
 
 Each figure is the best of --repeat runs (wall clock, time.perf_counter), on
 direction pairs drawn uniformly over the upper hemisphere with a fixed seed.
@@ -53,11 +53,11 @@ def best(fn, repeat):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--pairs", type=int, default=1_000_000, help="direction pairs per evaluation (default 1e6)")
+    ap.add_argument("--pairs", default="1000000,10000000",
+                    help="direction pairs per evaluation, comma-separated sizes (default 1e6 and 1e7)")
     ap.add_argument("--repeat", type=int, default=5, help="runs per figure; the best is kept (default 5)")
     args = ap.parse_args(argv)
-    n = args.pairs
-    wi64, wo64 = hemisphere(n, 1), hemisphere(n, 2)
+    sizes = [int(float(x)) for x in str(args.pairs).split(",") if x.strip()]
     cases = [
         ("GGX conductor", Microfacet(GGX(0.2, 0.2), GOLD)),
         ("GGX dielectric + diffuse", Microfacet(GGX(0.2, 0.2), GLASS, diffuse=np.array([0.5, 0.2, 0.1]))),
@@ -67,11 +67,17 @@ def main(argv=None):
         ("GGX conductor + multiple scattering", Microfacet(GGX(0.5, 0.5), GOLD, multiple_scattering=True)),
     ]
     rows = []
-    for dtype in (np.float64, np.float32):
-        wi, wo = wi64.astype(dtype), wo64.astype(dtype)
-        for name, model in cases:
-            t = best(lambda m=model, a=wi, b=wo: m.eval(a, b), args.repeat)
-            rows.append({"case": name, "dtype": np.dtype(dtype).name, "pairs": n, "seconds": t, "pairs_per_s": n / t})
+    for n in sizes:
+        wi64, wo64 = hemisphere(n, 1), hemisphere(n, 2)
+        for dtype in (np.float64, np.float32):
+            wi, wo = wi64.astype(dtype), wo64.astype(dtype)
+            for name, model in cases:
+                t = best(lambda m=model, a=wi, b=wo: m.eval(a, b), args.repeat)
+                rows.append({"case": name, "dtype": np.dtype(dtype).name, "pairs": n, "seconds": t,
+                             "pairs_per_s": n / t})
+            del wi, wo
+    n = sizes[0]
+    wi64, wo64 = hemisphere(n, 1), hemisphere(n, 2)
     t = best(lambda: to_half_diff(wi64, wo64), args.repeat)
     other = [{"case": "to_half_diff", "pairs": n, "seconds": t, "pairs_per_s": n / t}]
     th, _, td, pd = to_half_diff(wi64, wo64)
@@ -91,9 +97,9 @@ def main(argv=None):
 
     print(f"gonio {__version__}, numpy {np.__version__}, {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} cores; best of {args.repeat}")
-    print(f"{'BRDF evaluation':40s} {'dtype':8s} {'M pairs/s':>10s}")
+    print(f"{'BRDF evaluation':40s} {'pairs':>10s} {'dtype':8s} {'M pairs/s':>10s}")
     for r in rows:
-        print(f"{r['case']:40s} {r['dtype']:8s} {r['pairs_per_s'] / 1e6:10.2f}")
+        print(f"{r['case']:40s} {r['pairs']:10,d} {r['dtype']:8s} {r['pairs_per_s'] / 1e6:10.2f}")
     for r in other:
         rate = f"{r['pairs_per_s'] / 1e6:10.2f} M/s" if "pairs_per_s" in r else ""
         print(f"{r['case']:40s} {r['seconds']:8.3f} s {rate}")

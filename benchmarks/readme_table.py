@@ -17,11 +17,16 @@ def targets(results: dict) -> list[str]:
     rows = ["| target | measured | met |", "|---|---|---|"]
     b = results.get("brdf")
     if b:
-        best = max(b["evaluation"], key=lambda r: r["pairs_per_s"])
-        gold = [r for r in b["evaluation"] if r["case"] == "GGX conductor"]
-        g = max(gold, key=lambda r: r["pairs_per_s"]) if gold else best
-        rows.append(f"| BRDF evaluation ≥ 150 M RGB evaluations/s (GGX conductor) | {g['pairs_per_s'] / 1e6:.1f} M/s "
-                    f"({g['dtype']}) | {'yes' if g['pairs_per_s'] >= 150e6 else 'no'} |")
+        gold = [r for r in b["evaluation"] if r["case"] == "GGX conductor"] or b["evaluation"]
+        for dt in ("float32", "float64"):
+            g = [r for r in gold if r["dtype"] == dt]
+            if not g:
+                continue
+            lo, hi = min(r["pairs_per_s"] for r in g), max(r["pairs_per_s"] for r in g)
+            sizes = sorted({r["pairs"] for r in g})
+            span = f"{lo / 1e6:.0f}–{hi / 1e6:.0f}" if len(sizes) > 1 else f"{hi / 1e6:.0f}"
+            rows.append(f"| BRDF evaluation ≥ 150 M RGB evaluations/s (GGX conductor) | {span} M/s ({dt}, "
+                        f"{' and '.join(f'{n:.0e}' for n in sizes)} pairs) | {'yes' if lo >= 150e6 else 'no'} |")
     r = results.get("reduce")
     if r:
         ratio = r["rows"]["gonio reduce"]["seconds"] / r["rows"]["rawpy decode only"]["seconds"]
@@ -51,17 +56,16 @@ def targets(results: dict) -> list[str]:
 def render(results: dict) -> str:
     b = results["brdf"]
     lines = ["Targets (issue 6) beside the measured figures:", "", *targets(results), "",
-        f"BRDF evaluation, {b['evaluation'][0]['pairs']:,} direction pairs (RGB per pair), best of {b['repeat']}, "
-        f"{b['cores']} cores, numpy {b['numpy']}:",
+        f"BRDF evaluation (RGB per pair), best of {b['repeat']}, {b['cores']} cores, numpy {b['numpy']}:",
         "",
-        "| model | float64, M pairs/s | float32, M pairs/s |",
-        "|---|---:|---:|",
+        "| model | pairs | float64, M pairs/s | float32, M pairs/s |",
+        "|---|---:|---:|---:|",
     ]
     by = {}
     for r in b["evaluation"]:
-        by.setdefault(r["case"], {})[r["dtype"]] = r["pairs_per_s"] / 1e6
-    for case, d in by.items():
-        lines.append(f"| {case} | {d.get('float64', float('nan')):.2f} | {d.get('float32', float('nan')):.2f} |")
+        by.setdefault((r["case"], r["pairs"]), {})[r["dtype"]] = r["pairs_per_s"] / 1e6
+    for (case, n), d in by.items():
+        lines.append(f"| {case} | {n:,} | {d.get('float64', float('nan')):.2f} | {d.get('float32', float('nan')):.2f} |")
     lines += ["", "| operation | seconds | rate |", "|---|---:|---:|"]
     for r in b["other"]:
         rate = f"{r['pairs_per_s'] / 1e6:.2f} M/s" if "pairs_per_s" in r else ""

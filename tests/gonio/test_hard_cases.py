@@ -135,11 +135,11 @@ def test_float32_agrees_with_float64_away_from_grazing(dist):
 
 
 @pytest.mark.parametrize("dtype", DTYPES)
-@pytest.mark.parametrize("dist", [d for d in DISTS if isinstance(d, GGX)], ids=repr)
+@pytest.mark.parametrize("dist", DISTS, ids=repr)
 def test_compiled_kernel_equals_the_numpy_path(dist, dtype):
-    """The numba kernel and the numpy expressions compute the same thing, hard
-    cases included: to 1e-9 relative in float64, to float32 rounding in float32
-    (the kernel computes in float64 and rounds once)."""
+    """The numba kernels and the numpy expressions compute the same thing, hard
+    cases included: to 1e-9 relative in float64, to float32's budget in float32
+    (where the kernel computes in float32 arithmetic for widths ≥ 1e-3)."""
     from gonio.brdf import kernels
 
     if not kernels.AVAILABLE:
@@ -161,12 +161,107 @@ def test_compiled_kernel_equals_the_numpy_path(dist, dtype):
             tol = 1e-4 if dtype == np.float32 else 1e-9
             # relative, with a floor far below the pair's own values: Schlick's
             # (1 - cos)^5 at cos = 1 - 1e-16, or F of an index-1 "conductor", is
-            # rounding noise (1e-80, 1e-17) on one path and 0 on the other
+            # rounding noise (1e-80, 1e-17) on one path and 0 on the other, as
+            # is a float32 Beckmann value below float32's smallest normal number
+            # (float64 arithmetic, rounded to a subnormal; 0 in float32 arithmetic)
             rel_floor = 1e-3 if dtype == np.float32 else 1e-6
-            floor = np.maximum(rel_floor * np.abs(b).max(axis=1, keepdims=True), 1e-300)
+            floor = np.maximum(rel_floor * np.abs(b).max(axis=1, keepdims=True), np.finfo(dtype).tiny)
             err = np.abs(a - b) / np.maximum(np.abs(b), floor)
             assert np.max(err[ok]) < tol, (fres.kind, corr)
             assert np.array_equal(np.isfinite(a), np.isfinite(b))
+
+
+@pytest.mark.parametrize("alpha", [1e-3, 1e-2, 0.1, 0.5, 1.0])
+def test_float32_arithmetic_keeps_the_float32_budget(alpha):
+    """The GGX kernel computes float32 input in float32 arithmetic (for widths
+    of at least F32_ALPHA_MIN): against float64 truth it adds at most 2e-4
+    relative (floor: 1e-3 of the pair's largest channel) to the error that
+    rounding the directions to float32 causes by itself, wherever both cosines
+    exceed 0.05 — except within 1e-5 of a dielectric's critical angle
+    (sin θd = η for η < 1), where F's slope is infinite and float32
+    arithmetic in any form loses more: there it stays within 1e-3.
+    Pairs are drawn uniformly and around the specular peak."""
+    from gonio.brdf import kernels
+
+    if not kernels.AVAILABLE:
+        pytest.skip("numba is not installed or GONIO_NO_JIT is set")
+    assert alpha >= kernels.F32_ALPHA_MIN
+    rng = np.random.default_rng(11)
+
+    def hemi(n):
+        w = rng.normal(size=(n, 3))
+        w /= np.linalg.norm(w, axis=1, keepdims=True)
+        w[:, 2] = np.abs(w[:, 2])
+        return w
+
+    n = 40000
+    wi, wo, h = hemi(n), hemi(n), hemi(n)
+    h[:, :2] *= 3 * alpha  # half vectors within a few widths of the normal
+    h /= np.linalg.norm(h, axis=1, keepdims=True)
+    wi = np.concatenate([wi, wi])
+    wo = np.concatenate([wo, 2 * np.sum(wi[:n] * h, axis=1, keepdims=True) * h - wi[:n]])
+    keep = (wi[:, 2] > 0.05) & (wo[:, 2] > 0.05)
+    wi, wo = wi[keep], wo[keep]
+    a32, b32 = wi.astype(np.float32), wo.astype(np.float32)
+    cos_d = np.sum(wi * g.half_vector(wi, wo), axis=-1)
+    sin_d = np.sqrt(np.clip(1.0 - cos_d * cos_d, 0.0, 1.0))
+    for fres in FRESNELS:
+        edge = np.zeros((len(wi), 3), bool)
+        if fres.kind == "dielectric":
+            edge = (fres.eta < 1) & (np.abs(sin_d[:, None] - fres.eta) < 1e-5)
+        for corr in (True, False):
+            m = Microfacet(GGX(alpha, alpha), fres, correlated=corr)
+            truth = m.specular(wi, wo)
+            rounded_inputs = m.specular(a32.astype(np.float64), b32.astype(np.float64))
+            f32 = m.specular(a32, b32)
+            # the float32 arithmetic is what is measured, not float64 rounded once
+            assert np.any(f32 != rounded_inputs.astype(np.float32))
+            floor = np.maximum(np.abs(truth), 1e-3 * np.abs(truth).max(axis=1, keepdims=True) + 1e-300)
+            e_in = np.abs(rounded_inputs - truth) / floor
+            e_32 = np.abs(f32.astype(np.float64) - truth) / floor
+            assert np.max((e_32 - 2 * e_in)[~edge]) < 2e-4, (fres.kind, corr)
+            assert np.max(e_32[edge], initial=0.0) < 1e-3, (fres.kind, corr)
+
+
+def test_narrow_lobes_in_float32_are_computed_in_float64():
+    """Below F32_ALPHA_MIN the kernel computes float32 input in float64 and
+    rounds once: equal to the float64 result rounded (on pairs away from the
+    horizon, where the dtype's own guard thresholds do not come in)."""
+    from gonio.brdf import kernels
+
+    if not kernels.AVAILABLE:
+        pytest.skip("numba is not installed or GONIO_NO_JIT is set")
+    rng = np.random.default_rng(12)
+    w = rng.normal(size=(4000, 3))
+    w /= np.linalg.norm(w, axis=1, keepdims=True)
+    w[:, 2] = np.abs(w[:, 2]) + 0.05
+    a, b = w[:2000].astype(np.float32), w[2000:].astype(np.float32)
+    for fres in FRESNELS:
+        m = Microfacet(GGX(kernels.F32_ALPHA_MIN / 2, 0.3), fres)
+        ref = m.specular(a.astype(np.float64), b.astype(np.float64))
+        ref = np.minimum(ref, np.finfo(np.float32).max).astype(np.float32)
+        np.testing.assert_array_equal(m.specular(a, b), ref)
+
+
+@pytest.mark.parametrize("dist", [GGX(0.3, 0.1), Beckmann(0.2, 0.2)], ids=repr)
+def test_kernel_adds_the_diffuse_term_as_the_numpy_path_does(dist, monkeypatch):
+    """eval with a Lambertian term: the kernel adds ρ/π in its loop; the same
+    values as the numpy path (specular + ρ/π where both directions are up)."""
+    from gonio.brdf import kernels
+
+    if not kernels.AVAILABLE:
+        pytest.skip("numba is not installed or GONIO_NO_JIT is set")
+    wi, wo = hard_pairs()
+    for fres in FRESNELS:
+        m = Microfacet(dist, fres, diffuse=np.array([0.2, 0.0, 1.0]))
+        fast = m.eval(wi, wo)
+        with monkeypatch.context() as mp:
+            mp.setattr(kernels, "AVAILABLE", False)
+            ref = m.eval(wi, wo)
+        floor = np.maximum(1e-6 * np.abs(ref).max(axis=1, keepdims=True), 1e-300)
+        assert np.max(np.abs(fast - ref) / np.maximum(np.abs(ref), floor)) < 1e-9, fres.kind
+        below = (wi[:, 2] <= 0) | (wo[:, 2] <= 0)
+        assert np.all(fast[below] == 0) and np.all(fast[~below][:, 2] >= 1.0 / np.pi * (1 - 1e-15))
 
 
 def test_numpy_path_is_used_without_the_kernel(monkeypatch):

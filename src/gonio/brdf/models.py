@@ -21,7 +21,7 @@ import numpy as np
 from gonio._numerics import as_float, float_dtype, huge
 from gonio.brdf import fresnel as fr
 from gonio.brdf import kernels as _kernels
-from gonio.brdf.microfacet import GGX, MicrofacetDistribution
+from gonio.brdf.microfacet import GGX, Beckmann, MicrofacetDistribution
 from gonio.brdf.multiscatter import KullaConty
 from gonio.geometry import dot, half_vector
 
@@ -104,21 +104,31 @@ class Microfacet:
             ms = KullaConty.build(self.distribution, self.fresnel.average(), self.correlated)
             object.__setattr__(self, "_ms", ms)
 
+    def _kernel_ndf(self) -> str | None:
+        """The compiled kernel's name for this distribution, or None (numpy path)."""
+        if not _kernels.AVAILABLE:
+            return None
+        return {GGX: "ggx", Beckmann: "beckmann"}.get(type(self.distribution))
+
+    def _compiled(self, wi, wo, ndf, diffuse=None) -> np.ndarray:
+        wi = np.asarray(wi)
+        wo = np.asarray(wo)
+        dt = float_dtype(wi, wo)
+        ax, ay = self.distribution._alphas(np.dtype(np.float64))
+        fr_ = self.fresnel
+        return _kernels.microfacet_specular(wi, wo, ndf, float(ax), float(ay), fr_.kind, fr_.eta, fr_.k, fr_.f0,
+                                            self.correlated, dt, diffuse)
+
     def specular(self, wi, wo) -> np.ndarray:
         """The single-scattering term D F G2 / (4 cos θi cos θo), shape (..., 3).
 
-        A GGX lobe is evaluated by the compiled kernel (gonio.brdf.kernels) when
-        numba is there, which computes the same formulas and guards as
-        :meth:`specular_numpy`, about fifteen times faster.
+        A GGX or Beckmann lobe is evaluated by the compiled kernels
+        (gonio.brdf.kernels) when numba is there; they compute the same
+        formulas and guards as :meth:`specular_numpy`, 10–40 times faster.
         """
-        if _kernels.AVAILABLE and isinstance(self.distribution, GGX):
-            wi = np.asarray(wi)
-            wo = np.asarray(wo)
-            dt = float_dtype(wi, wo)
-            ax, ay = self.distribution._alphas(np.dtype(np.float64))
-            fr_ = self.fresnel
-            return _kernels.ggx_specular(wi, wo, float(ax), float(ay), fr_.kind, fr_.eta, fr_.k, fr_.f0,
-                                         self.correlated, dt)
+        ndf = self._kernel_ndf()
+        if ndf is not None:
+            return self._compiled(wi, wo, ndf)
         return self.specular_numpy(wi, wo)
 
     def specular_numpy(self, wi, wo) -> np.ndarray:
@@ -145,6 +155,9 @@ class Microfacet:
         wi = np.asarray(wi)
         wo = np.asarray(wo)
         dt = float_dtype(wi, wo)
+        ndf = self._kernel_ndf()
+        if ndf is not None and self._ms is None:
+            return self._compiled(wi, wo, ndf, self.diffuse)  # the kernel adds the diffuse term
         out = self.specular(wi, wo)
         added = False
         if np.any(self.diffuse):
