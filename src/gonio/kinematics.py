@@ -145,9 +145,22 @@ class CameraModel:
         distorted image of the ray; the ray is found by inverting
         x_d = x (1 + k1 r² + k2 r⁴) with fixed-point iterations (OpenCV's
         undistortPoints does the same), skipped when k1 = k2 = 0.
+
+        The whole image's rays (no ``u``, ``v``) are computed once per camera
+        and returned read-only: every pose of a run shares them.
         """
         if u is None:
-            v, u = np.mgrid[0 : self.height, 0 : self.width].astype(np.float64)
+            cached = self.__dict__.get("_image_rays")
+            if cached is None:
+                v, u = np.mgrid[0 : self.height, 0 : self.width].astype(np.float64)
+                cached = self._rays(u, v)
+                for a in cached:
+                    a.flags.writeable = False
+                object.__setattr__(self, "_image_rays", cached)  # a cache, not state: fields are frozen
+            return cached
+        return self._rays(u, v)
+
+    def _rays(self, u, v):
         xd = (np.asarray(u, dtype=np.float64) - self.cx) / self.fx
         yd = (np.asarray(v, dtype=np.float64) - self.cy) / self.fy
         x, y = xd, yd
@@ -383,6 +396,22 @@ class Sphere(RigModel):
         world z onto the tangent plane (world x near the poles). Only the
         relation of wi and wo to the normal matters for an isotropic sample.
         """
+        hit, p, tx, ty, nrm, wo, solid, footprint = self._camera_side(camera, offset)
+        lp = self.light_position(pose)
+        to_l = lp - p
+        r_l = np.sqrt(dot(to_l, to_l))
+        li = to_l / r_l[..., None]
+        wi = np.stack((dot(li, tx), dot(li, ty), dot(li, nrm)), axis=-1)
+        return PixelGeometry(hit, p, wi, wo, r_l, solid, footprint)
+
+    def _camera_side(self, camera: CameraModel, offset):
+        """What does not depend on the pose: the sphere and the camera are
+        fixed, only the light arm moves. Computed once per (camera, offset)
+        and returned read-only (every pose of a run shares it)."""
+        key = tuple(float(x) for x in np.asarray(offset, dtype=np.float64).reshape(3))
+        cached = self.__dict__.get("_camera_cache")
+        if cached is not None and cached[0] is camera and cached[1] == key:
+            return cached[2]
         d, solid = camera.rays()
         o = camera.position - offset
         b = dot(o, d)
@@ -399,18 +428,14 @@ class Sphere(RigModel):
         alt = np.broadcast_to(np.array([1.0, 0.0, 0.0]), nrm.shape)
         tx = np.where((tn > 1e-9)[..., None], tx / np.where(tn > 1e-9, tn, 1.0)[..., None], alt)
         ty = np.cross(nrm, tx)
-        lp = self.light_position(pose)
-        to_l = lp - p
-        r_l = np.sqrt(dot(to_l, to_l))
-        li = to_l / r_l[..., None]
-
-        def local(v):
-            return np.stack((dot(v, tx), dot(v, ty), dot(v, nrm)), axis=-1)
-
-        wi, wo = local(li), local(-d)
+        wo = np.stack((dot(-d, tx), dot(-d, ty), dot(-d, nrm)), axis=-1)
         cos_o = np.maximum(wo[..., 2], 1e-12)
         footprint = np.where(hit, solid * t * t / cos_o, 0.0)
-        return PixelGeometry(hit, p, wi, wo, r_l, solid, footprint)
+        out = (hit, p, tx, ty, nrm, wo, solid, footprint)
+        for a in out:
+            a.flags.writeable = False
+        object.__setattr__(self, "_camera_cache", (camera, key, out))  # a cache, not state: fields are frozen
+        return out
 
     def specular_point(self, pose) -> np.ndarray:
         """The point of the sphere that mirrors the light into the camera

@@ -255,11 +255,14 @@ def reduce_run(run, rig: RigFile, cal: Calibration, noise: NoiseModel | None = N
         if step is not None:
             step(1)
     up = above_horizon(table.shape)
-    se, mean = table.std_error()[..., 1], table.mean[..., 1]
-    ok = table.measured[..., 1] & (mean > 0)
+    green = np.zeros(table.count.shape, dtype=bool)
+    green[..., 1] = True
+    ok = np.flatnonzero(green & (table.count > 0) & (table.mean > 0))  # measured green bins, mean > 0
+    se, mean = table.std_error(where=np.unravel_index(ok, green.shape)), table.mean.reshape(-1)[ok]
+    ok = ok.size > 0
     report = {"frames": n_frames, "poses": len(by_pose), "samples": n_samples, "pixels": n_pixels,
               "bins_filled": int(np.any(table.measured, axis=-1).sum()), "coverage": table.coverage(up),
-              "median_relative_stderr": float(np.median(se[ok] / mean[ok])) if ok.any() else math.nan,
+              "median_relative_stderr": float(np.median(se / mean)) if ok else math.nan,
               "problems": problems}
     return table, report
 

@@ -115,6 +115,41 @@ def test_streaming_and_merging_equal_one_batch():
         whole.merge(BRDFTable((6, 5, 3)))
 
 
+def test_compiled_accumulation_equals_the_batch_merge(monkeypatch):
+    """The per-sample (West) accumulation of the compiled path and the numpy
+    batch-then-merge path give the same statistics, over several batches into
+    bins already holding samples, zero weights included."""
+    from gonio.table import core
+
+    if core._accumulate is None:
+        pytest.skip("numba is not installed or GONIO_NO_JIT is set")
+    shape = (6, 5, 4)
+    idx, v, w, var = _samples(4000, 3, shape)
+    w = w.copy()
+    w[::7] = 0.0
+    fast, ref = BRDFTable(shape), BRDFTable(shape)
+    for c0 in range(0, 4000, 900):
+        sl = slice(c0, c0 + 900)
+        fast.add(tuple(x[sl] for x in idx), v[sl], w[sl], var[sl])
+        with monkeypatch.context() as mp:
+            mp.setattr(core, "_accumulate", None)
+            ref.add(tuple(x[sl] for x in idx), v[sl], w[sl], var[sl])
+    np.testing.assert_array_equal(fast.count, ref.count)
+    assert fast.count.sum() == np.count_nonzero(w)
+    for f in ("sum_w", "sum_w2", "mean", "m2", "var_num"):
+        np.testing.assert_allclose(getattr(fast, f), getattr(ref, f), rtol=1e-11, atol=1e-14)
+
+
+def test_std_error_of_selected_bins_equals_the_full_computation():
+    idx, v, w, var = _samples(800, 4)
+    t = BRDFTable((6, 5, 4))
+    t.add(idx, v, w, var)
+    t.add(idx, v[::-1], w)  # some bins with propagated variances, some without
+    m = t.count > 0
+    for kind in ("auto", "scatter", "propagated"):
+        np.testing.assert_array_equal(t.std_error(kind, where=m), t.std_error(kind)[m])
+
+
 def test_zero_weight_samples_and_unmeasured_bins():
     t = BRDFTable((2, 2, 2))
     t.add(([0, 0], [0, 0], [0, 1]), [[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]], weights=[[1.0, 0.0, 1.0], [0.0, 0.0, 0.0]])

@@ -36,18 +36,15 @@ without numba installed the numpy path is used.
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
 
 __all__ = ["AVAILABLE", "F32_ALPHA_MIN", "microfacet_specular"]
 
-try:  # numba is a dependency; the guard keeps gonio importable where it cannot be installed
-    import numba as _nb
-except ImportError:  # pragma: no cover
-    _nb = None
+from gonio import _jit
 
-AVAILABLE = _nb is not None and os.environ.get("GONIO_NO_JIT", "") not in ("1", "true", "yes")
+_nb = _jit._nb
+AVAILABLE = _jit.AVAILABLE
 
 CONDUCTOR, DIELECTRIC, SCHLICK = 0, 1, 2
 GGX_NDF, BECKMANN_NDF = 0, 1

@@ -45,6 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gonio._jit import jit
 from gonio.geometry import from_half_diff, to_half_diff
 
 __all__ = ["MERL_SHAPE", "BIN_EPS", "BRDFTable", "bin_index", "bin_angles", "above_horizon", "fill_nearest"]
@@ -158,6 +159,30 @@ def _merge(a: _Stats, b: _Stats) -> _Stats:
     return _Stats(a.count + b.count, w, a.sum_w2 + b.sum_w2, mean, m2, a.var_num + b.var_num)
 
 
+def _accumulate_py(flat, w, x, var, count, sum_w, sum_w2, mean, m2, var_num):  # pragma: no cover - compiled
+    """Add samples one at a time, in order, with West's weighted update
+    (D. H. D. West, CACM 22(9), 1979): W' = W + w, δ = x - mean,
+    mean += δ w / W', M2 += W δ (δ w / W'). Equal to the batch form followed
+    by the pairwise merge up to rounding, in O(n) and without a sort. Every
+    w > 0 here (the caller drops zero weights), so W' > 0."""
+    for s in range(flat.shape[0]):
+        b = flat[s]
+        ws = w[s]
+        w_old = sum_w[b]
+        w_new = w_old + ws
+        d = x[s] - mean[b]
+        r = d * ws / w_new
+        mean[b] += r
+        m2[b] += w_old * d * r
+        sum_w[b] = w_new
+        sum_w2[b] += ws * ws
+        var_num[b] += ws * ws * var[s]
+        count[b] += 1
+
+
+_accumulate = jit(_accumulate_py)
+
+
 class BRDFTable:
     """An isotropic half/difference BRDF table with per-bin statistics, RGB.
 
@@ -209,15 +234,19 @@ class BRDFTable:
         n = int(np.count_nonzero(mask))
         return float(np.count_nonzero(full & mask) / n) if n else 0.0
 
-    def _scatter_var(self):
-        w = self.sum_w
+    def _field(self, name, where=None):
+        a = getattr(self, name)
+        return a if where is None else a[where]
+
+    def _scatter_var(self, where=None):
+        w = self._field("sum_w", where)
         has = w > 0
         ws = np.where(has, w, 1.0)
         # Effective sample count W²/W2 > 1 ⇔ W² > W2: only then does the
         # scatter estimate exist (a single sample has no scatter).
-        dof = w - self.sum_w2 / ws
+        dof = w - self._field("sum_w2", where) / ws
         ok = has & (dof > 1e-12 * ws)
-        return has, ws, np.where(ok, self.m2 / np.where(ok, dof, 1.0), 0.0)
+        return has, ws, np.where(ok, self._field("m2", where) / np.where(ok, dof, 1.0), 0.0)
 
     def spread(self) -> np.ndarray:
         """Standard deviation of the samples within each bin (the BRDF's own
@@ -225,23 +254,26 @@ class BRDFTable:
         has, _, var = self._scatter_var()
         return np.where(has, np.sqrt(np.maximum(var, 0.0)), 0.0)
 
-    def std_error(self, kind: str = "auto") -> np.ndarray:
+    def std_error(self, kind: str = "auto", where=None) -> np.ndarray:
         """Standard error of each bin's mean, shape shape + (3,); 0 where unmeasured.
 
         kind "propagated": sqrt(Σ wᵢ² σᵢ²) / W from the samples' own variances
         (measurement noise); "scatter": from the spread of the samples,
         sqrt(var · W2) / W; "auto" (default): propagated where the samples
-        carried variances, scatter elsewhere.
+        carried variances, scatter elsewhere. ``where`` (a boolean mask or
+        index of the shape + (3,) arrays) computes it for those entries only,
+        1-D: a few measured bins of a MERL-size table cost little.
         """
-        has, ws, var = self._scatter_var()
-        scatter = var * self.sum_w2 / (ws * ws)
-        propagated = self.var_num / (ws * ws)
+        has, ws, var = self._scatter_var(where)
+        scatter = var * self._field("sum_w2", where) / (ws * ws)
+        var_num = self._field("var_num", where)
+        propagated = var_num / (ws * ws)
         if kind == "scatter":
             v = scatter
         elif kind == "propagated":
             v = propagated
         elif kind == "auto":
-            v = np.where(self.var_num > 0, propagated, scatter)
+            v = np.where(var_num > 0, propagated, scatter)
         else:
             raise ValueError(f"unknown standard-error kind {kind!r}; expected auto, propagated or scatter")
         return np.where(has, np.sqrt(np.maximum(v, 0.0)), 0.0)
@@ -293,6 +325,19 @@ class BRDFTable:
         flat, values, w, var = flat[keep], values[keep], w[keep], var[keep]
         if flat.size == 0:
             return
+        if _accumulate is not None:
+            for f, dt in zip(_FIELDS, (np.int64,) + (np.float64,) * 5):
+                a = getattr(self, f)
+                if not (a.flags.c_contiguous and a.flags.writeable and a.dtype == dt):
+                    setattr(self, f, np.array(a, dtype=dt, order="C"))  # so that the flat views below write through
+            _accumulate(flat.reshape(-1), w.reshape(-1), values.reshape(-1), var.reshape(-1),
+                        *(getattr(self, f).reshape(-1) for f in _FIELDS))
+            return
+        self._add_batch(flat, values, w, var)
+
+    def _add_batch(self, flat, values, w, var) -> None:
+        """The numpy form of the accumulation (the reference; used without numba):
+        the batch's statistics per bin, merged into the table's (Chan et al.)."""
         uniq, inv = np.unique(flat, return_inverse=True)
         m = len(uniq)
         bw = np.bincount(inv, w, m)
