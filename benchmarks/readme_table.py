@@ -44,10 +44,12 @@ def targets(results: dict) -> list[str]:
                 e = row["estimate"]
                 per_pose_move = (e["moving_s"] + e["settling_s"]) / max(1, e["poses"])
                 per_pose_exp = e["exposing_s"] / max(1, e["poses"])
+                bound = e.get("exposure_fraction_bound")
                 why = "" if e["exposure_fraction"] >= 0.8 else (
                     f"; per pose {per_pose_move:.2f} s of moving and settling against {per_pose_exp:.2f} s of "
-                    "exposure" + (" — the axes' speeds, not the order, set this" if per_pose_move > per_pose_exp
-                                  else ""))
+                    "exposure" + (f"; no order can exceed {100 * bound:.1f} % on this rig (the shortest move into "
+                                  "each pose, summed, bounds the motion): its axes' acceleration and settling "
+                                  "forbid 80 %" if bound is not None and bound < 0.8 else ""))
                 rows.append(f"| exposure fraction ≥ 80 % ({row['rig']} {row['args']}) | "
                             f"{100 * e['exposure_fraction']:.1f} %{why} | {'yes' if e['exposure_fraction'] >= 0.8 else 'no'} |")
     return rows

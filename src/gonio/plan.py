@@ -241,6 +241,23 @@ class _MoveCost:
         return np.max(np.where(d > 0, t + self.settle, 0.0), axis=-1)
 
 
+def move_time_bound(model, poses: list[dict], start: dict) -> float:
+    """A lower bound on the moving and settling time of any visiting order:
+    every pose is entered once, from the start or from another pose, so the
+    tour costs at least Σ_p min_{q ≠ p} t(q → p). O(n²) time, O(n) memory."""
+    n = len(poses)
+    if n == 0:
+        return 0.0
+    cost = _MoveCost(model, poses, start)
+    rows = np.arange(n + 1)
+    total = 0.0
+    for p in range(1, n + 1):
+        c = cost(rows, p)
+        c[p] = np.inf  # not from itself
+        total += float(np.min(c))
+    return total
+
+
 def order_poses(model, poses: list[dict], start: dict, window: int = 40, passes: int = 20) -> list[int]:
     """Visit order of ``poses`` from ``start``: nearest neighbour on rig time,
     then 2-opt moves (reversing a stretch of the tour) within ``window``.
@@ -337,6 +354,11 @@ def make_plan(rig_spec: str, opt: PlanOptions) -> dict:
     order = order_poses(rig.model, [{**home, **p["axes"]} for p in poses], home) if opt.optimise else given
     est = estimate(rig.model, poses, order, home, rig.readout_s)
     est_given = estimate(rig.model, poses, given, home, rig.readout_s)
+    # the highest exposure fraction any order could reach on this rig
+    floor = move_time_bound(rig.model, [{**home, **p["axes"]} for p in poses], home)
+    busy = est["exposing_s"] + est["readout_s"]
+    est["moving_settling_bound_s"] = floor
+    est["exposure_fraction_bound"] = est["exposing_s"] / (floor + busy) if floor + busy > 0 else 0.0
     rig_bytes = Path(rig_source_path(rig_spec)).read_bytes()
     return {
         "format": PLAN_FORMAT,
@@ -475,6 +497,9 @@ def summary(plan: dict) -> list[str]:
         f"{u['total_s'] - e['total_s']:.1f} s of {u['total_s']:.1f} s "
         f"({u['moving_s'] + u['settling_s']:.1f} s → {e['moving_s'] + e['settling_s']:.1f} s of motion)",
     ]
+    if "exposure_fraction_bound" in e:
+        lines.append(f"no order can move and settle in less than {e['moving_settling_bound_s']:.1f} s on this rig: "
+                     f"exposure fraction at most {100 * e['exposure_fraction_bound']:.1f} %")
     for k, g in sorted(plan["unreachable"].items(), key=lambda kv: -kv[1]["count"]):
         lines.append(f"  unreachable ({k}): {g['count']:,}, e.g. {g['example']}")
     if plan["exposure"].get("pixels_out_of_range"):

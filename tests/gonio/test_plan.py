@@ -141,3 +141,23 @@ def test_ordering_scales_and_improves_on_nearest_neighbour():
     assert length(opt) <= length(nn) and length(nn) < 0.5 * length(list(range(3000)))
     # the cost agrees with the kinematics' own move time
     assert cost(0, 1) == pytest.approx(rig.model.move_time(home, poses[0]), rel=1e-12)
+
+
+def test_move_time_bound_holds_and_is_tight_for_a_one_axis_sweep(g4_plan):
+    """The bound on moving and settling is below what the optimised order
+    takes; for poses on one axis, equally spaced, a sweep from the start
+    attains it exactly (every pose entered from its neighbour)."""
+    from gonio.plan import move_time_bound
+
+    rig = load_rig("sim:gonio4")
+    home = rig.model.home_pose()
+    e = g4_plan["estimate"]
+    bound = move_time_bound(rig.model, [{**home, **p["axes"]} for p in g4_plan["poses"]], home)
+    assert bound == pytest.approx(e["moving_settling_bound_s"])
+    assert 0 < bound <= e["moving_s"] + e["settling_s"]
+    assert e["exposure_fraction"] <= e["exposure_fraction_bound"] < 1
+    step = 2.0
+    poses = [{**home, "light": home["light"] + step * (k + 1)} for k in range(10)]
+    one = rig.model.move_time(home, poses[0])
+    assert move_time_bound(rig.model, poses, home) == pytest.approx(10 * one, rel=1e-12)
+    assert "at most" in summary(g4_plan)[4]
