@@ -55,8 +55,9 @@ def register(sub) -> None:
     c.set_defaults(func=cmd_compare)
 
     cal = sub.add_parser("calibrate", help="calibration measurements",
-                         description="Calibration measurements. white-reference: the light's intensity per channel "
-                         "from a Lambertian target of known albedo.")
+                         description="Calibration measurements. radiometric: dark frames, linearity, saturation, the "
+                         "light's warm-up and the white reference; white-reference: the white reference alone; "
+                         "show: print a calibration file.")
     csub = cal.add_subparsers(dest="calibrate_command", metavar="KIND", required=True)
     w = csub.add_parser("white-reference", help="radiometric calibration from a white reference target",
                         description="Capture a bracket of a Lambertian target of known albedo at the rig's current "
@@ -68,6 +69,33 @@ def register(sub) -> None:
                    "(default: the rig's own); its material is replaced by the target")
     w.add_argument("-o", "--output", required=True, metavar="CAL.json", help="the calibration file to write")
     w.set_defaults(func=cmd_white_reference)
+
+    rd = csub.add_parser(
+        "radiometric", help="dark frames, linearity, saturation, warm-up and the white reference",
+        description="With a Lambertian target of known albedo in the sample's place (a simulated rig renders one): "
+        "dark frames at each exposure of a sweep (black level per CFA site, read noise, dark current); wait until "
+        "the light is stable (reports the drift); an exposure sweep (linearity deviation per channel); the "
+        "saturation level per gain; the light's intensity per channel K from the unsaturated frames. Every frame "
+        "is kept in CAL.frames/ with its checksum; nothing is written from bad data.")
+    rd.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4 / sim:sphere")
+    rd.add_argument("--albedo", type=float, default=0.98, help="the target's albedo (default 0.98)")
+    rd.add_argument("--exposure", type=float, metavar="S",
+                    help="the reference exposure, the sweep's middle (default: half of full scale on the target)")
+    rd.add_argument("--gain", type=float, action="append", metavar="G",
+                    help="a gain whose saturation level to measure (repeatable; default 1)")
+    rd.add_argument("--warmup-timeout", type=float, default=1800.0, metavar="S",
+                    help="rig seconds to wait for the light to settle (default 1800)")
+    rd.add_argument("--warmup-tolerance", type=float, default=1e-3, metavar="F",
+                    help="relative change over 30 s below which the light counts as stable (default 1e-3)")
+    rd.add_argument("--scene", metavar="SCENE", help="simulated rigs: the scene whose sensor and light to use "
+                    "(default: the rig's own); its material is replaced by the target")
+    rd.add_argument("-o", "--output", required=True, metavar="CAL.json", help="the calibration file to write")
+    rd.set_defaults(func=cmd_radiometric)
+
+    sh = csub.add_parser("show", help="print a calibration file", description="Print a calibration file: what was "
+                         "measured, each estimate with its uncertainty, and its inputs.")
+    sh.add_argument("file", metavar="FILE", help="a calibration file")
+    sh.set_defaults(func=cmd_show)
 
 
 def cmd_reduce(args) -> int:
@@ -165,4 +193,24 @@ def cmd_white_reference(args) -> int:
     cal = measure_white_reference(args.rig, args.albedo, Path(args.output), scene=args.scene)
     print(f"K (sensitivity × intensity) = R {cal.k_rgb[0]:.6g} ± {cal.k_stderr[0]:.2g}, G {cal.k_rgb[1]:.6g} ± "
           f"{cal.k_stderr[1]:.2g}, B {cal.k_rgb[2]:.6g} ± {cal.k_stderr[2]:.2g}; wrote {args.output}")
+    return 0
+
+
+def cmd_radiometric(args) -> int:
+    from gonio.calibrate import RadiometricOptions, radiometric, show_lines
+
+    opts = RadiometricOptions(albedo=args.albedo, exposure_s=args.exposure, gains=tuple(args.gain or (1.0,)),
+                              warmup_timeout_s=args.warmup_timeout, warmup_tolerance=args.warmup_tolerance)
+    radiometric(args.rig, Path(args.output), opts, scene=args.scene)
+    for line in show_lines(args.output):
+        print(line)
+    print(f"wrote {args.output}")
+    return 0
+
+
+def cmd_show(args) -> int:
+    from gonio.calibrate import show_lines
+
+    for line in show_lines(args.file):
+        print(line)
     return 0
