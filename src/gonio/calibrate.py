@@ -297,10 +297,28 @@ def show_lines(path) -> list[str]:
     """A calibration file, for a person."""
     from gonio.reduce import read_calibration
 
+    name = str(path)
+    try:
+        doc = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise InputError(name, "no such calibration file") from None
+    except ValueError as e:
+        raise InputError(name, f"not valid JSON ({e})") from None
+    if not isinstance(doc, dict) or doc.get("format") != CAL_FORMAT:
+        raise InputError(name, f"not a gonio calibration file (format should be {CAL_FORMAT!r})", field="format")
+    head = [f"{path}: {doc.get('kind', 'radiometric')} calibration of rig {doc.get('rig', '?')}, "
+            f"{doc.get('date', '?')}, gonio {doc.get('gonio_version', '?')}"]
+    if doc.get("kind") == "camera":
+        from gonio.geometric import camera_lines
+
+        if doc.get("version") != CAL_VERSION:
+            raise InputError(name, f"version {doc.get('version')!r}; this gonio reads {CAL_VERSION}", field="version")
+        try:
+            return head + camera_lines(doc)
+        except (KeyError, TypeError, ValueError) as e:
+            raise InputError(name, f"a camera calibration without a valid {e} entry") from None
     cal = read_calibration(path)  # validates format, version and K
-    doc = json.loads(Path(path).read_text())
-    lines = [f"{path}: {doc.get('kind', 'radiometric')} calibration of rig {doc.get('rig', '?')}, "
-             f"{doc.get('date', '?')}, gonio {doc.get('gonio_version', '?')}"]
+    lines = head
     lines.append("K (DN/s per unit f·cosθi/r²): " + ", ".join(
         f"{c} {k:.6g} ± {s:.2g}" for c, k, s in zip("RGB", cal.k_rgb, cal.k_stderr)))
     if doc.get("reference_albedo") is not None:

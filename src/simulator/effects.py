@@ -5,7 +5,7 @@ or more hooks, called by the renderer and the rig builder *only* for the
 effects a scene lists — an ideal scene (no effects) runs none of this code:
 
 * ``configure(build)`` — at build time (stage errors, a hidden sample
-  misalignment, lens distortion);
+  misalignment, the camera's true intrinsics, lens distortion);
 * ``adjust_material(doc)`` — when the scene loads (the material's multiple
   scattering);
 * ``radiance(ctx, L)`` — on the radiance image (vignetting, ambient light,
@@ -109,6 +109,23 @@ class LensDistortion(Effect):
 
 
 @dataclass(frozen=True)
+class CameraIntrinsics(Effect):
+    """The camera's true intrinsics differ from the rig file's nominal ones:
+    focal lengths scaled by ``fx_scale``, ``fy_scale`` and the principal
+    point shifted by ``cx_shift_px``, ``cy_shift_px`` (what a camera
+    calibration must find)."""
+
+    name = "camera_intrinsics"
+    fx_scale: float = 1.01
+    fy_scale: float = 1.01
+    cx_shift_px: float = 0.0
+    cy_shift_px: float = 0.0
+
+    def configure(self, build) -> None:
+        build.intrinsics = (self.fx_scale, self.fy_scale, self.cx_shift_px, self.cy_shift_px)
+
+
+@dataclass(frozen=True)
 class LightDrift(Effect):
     """The light's output drifts by ``per_hour`` (a fraction) per hour of rig time."""
 
@@ -188,7 +205,7 @@ class MultipleScattering(Effect):
 EFFECTS = {
     cls.name: cls
     for cls in (
-        StageBacklash, StagePositioningError, SampleMisalignment, LensDistortion, MultipleScattering,
+        StageBacklash, StagePositioningError, SampleMisalignment, CameraIntrinsics, LensDistortion, MultipleScattering,
         LightDrift, AmbientLight, Vignetting, DarkCurrent, HotPixels, ShotNoise, ReadNoise,
     )
 }
@@ -205,7 +222,7 @@ def make_effect(name: str, params: dict):
         if k not in known:
             raise ValueError(f"effect {name!r} has no parameter {k!r}; its parameters: {', '.join(known) or 'none'}")
     kw = {}
-    signed = {"k1", "k2", "per_hour", "tilt_azimuth_deg", "tilt_deg"}
+    signed = {"k1", "k2", "per_hour", "tilt_azimuth_deg", "tilt_deg", "cx_shift_px", "cy_shift_px"}
     for k, v in params.items():
         default = known[k].default
         if isinstance(default, tuple):
@@ -218,6 +235,8 @@ def make_effect(name: str, params: dict):
                 raise ValueError(f"effect {name!r}: {k} must be a finite number, got {v!r}")
             if k not in signed and v < 0:
                 raise ValueError(f"effect {name!r}: {k} must be >= 0, got {v!r}")
+            if k.endswith("_scale") and v <= 0:
+                raise ValueError(f"effect {name!r}: {k} must be > 0, got {v!r}")
             if k == "fraction" and v > 1:
                 raise ValueError(f"effect {name!r}: fraction must be in [0, 1], got {v!r}")
             kw[k] = float(v)

@@ -19,6 +19,9 @@
     [effects.read_noise]
     sigma_e = 3.0
 
+    [board]                           # optional: a ChArUco board on the sample holder
+    squares_x = 5                     # (simulator.board); rendered instead of the material
+
     [faults]                          # fault injection for tests of the engine (all optional)
     stall_axis = "yaw"                # this axis's N-th move never arrives (a timeout)
     stall_at_move = 3
@@ -43,6 +46,7 @@ import numpy as np
 from gonio.brdf.material import load_material, read_material_file, resolve_material
 from gonio.errors import InputError
 from gonio.tomlfile import read_toml
+from simulator.board import board_from_table
 from simulator.effects import ORDER, make_effect
 
 __all__ = ["Scene", "load_scene"]
@@ -53,6 +57,7 @@ _SECTIONS = {
     "sensor": {"sensitivity", "electrons_per_dn"},
     "effects": None,
     "material": None,
+    "board": None,
     "faults": {"stall_axis", "stall_at_move", "readback_axis", "readback_offset_deg", "readback_at_move",
                "camera_error_at_capture"},
 }
@@ -74,6 +79,7 @@ class Scene:
     faults: dict = field(default_factory=dict)
     rig: str | None = None
     material: object = field(default=None, compare=False)
+    board: object = None
 
     def effect(self, name):
         for e in self.effects:
@@ -128,6 +134,8 @@ def load_scene(source: str | Path | Mapping, name: str | None = None) -> Scene:
         if "material" in sc:
             raise InputError(name, "give [scene].material or a [material] table, not both", field="[scene].material")
         mdoc, mname = {"material": dict(doc["material"])}, f"{name} [material]"
+    elif "material" not in sc and "board" in doc:
+        mdoc, mname = {"material": {"name": "board", "model": "lambert", "diffuse": 0.9}}, f"{name} [board]"
     elif "material" in sc:
         spec = sc["material"]
         if not isinstance(spec, str):
@@ -182,4 +190,5 @@ def load_scene(source: str | Path | Mapping, name: str | None = None) -> Scene:
         effects=tuple(effects),
         rig=rig,
         material=material,
+        board=board_from_table(name, doc["board"]) if "board" in doc else None,
     )

@@ -31,6 +31,7 @@ class _Build:
     backlash: float = 0.0
     position_sigma: float = 0.0
     distortion: tuple = (0.0, 0.0)
+    intrinsics: tuple = (1.0, 1.0, 0.0, 0.0)  # fx, fy scales; cx, cy shifts (px)
     misalignment: np.ndarray = field(default_factory=lambda: np.eye(3))
     offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
@@ -49,12 +50,21 @@ class World:
         rays, _ = camera_model.rays()
         self.cos_off_axis = np.einsum("...i,i->...", rays, camera_model.forward)
         self._cache: tuple | None = None
+        self.board = scene.board
+        if self.board is not None:
+            if not hasattr(model, "sample_rotation"):
+                raise InputError(scene.source, "a calibration board needs a flat sample holder (a gonio4-type rig)",
+                                 field="[board]")
+            self._texture = self.board.texture()
 
     def true_pose(self) -> dict[str, float]:
         return self.stage.true_positions()
 
     def geometry(self, pose=None):
         """Pixel geometry at the true pose (cached while the pose is unchanged)."""
+        return self._geometry(pose)[0]
+
+    def _geometry(self, pose=None):
         pose = self.true_pose() if pose is None else pose
         key = tuple(sorted(pose.items()))
         if self._cache is None or self._cache[0] != key:
@@ -64,17 +74,22 @@ class World:
             elif not np.array_equal(self.misalignment, np.eye(3)):
                 rotation = self.misalignment
             g = self.model.pixel_geometry(pose, self.camera_model, rotation=rotation, offset=self.offset)
-            self._cache = (key, g)
-        return self._cache[1]
+            self._cache = (key, g, rotation)
+        return self._cache[1], self._cache[2]
 
     def radiance(self, channels: np.ndarray, t: float) -> np.ndarray:
         """Radiance per pixel for its CFA colour, at rig time t (no effects)."""
-        g = self.geometry()
+        g, rotation = self._geometry()
         hit = g.hit
-        # Only pixels that see the sample are evaluated; each for its own colour.
-        f = self.scene.material.eval(g.wi[hit], g.wo[hit])  # (n, 3)
         ch = channels[hit].astype(np.intp)
-        fc = f[np.arange(len(ch)), ch]
+        if self.board is not None:
+            # a Lambertian print: albedo / π, the same in every channel
+            local = (g.point[hit] - self.offset) @ rotation
+            fc = self.board.albedo(local[:, 0], local[:, 1], self._texture) / np.pi
+        else:
+            # Only pixels that see the sample are evaluated; each for its own colour.
+            f = self.scene.material.eval(g.wi[hit], g.wo[hit])  # (n, 3)
+            fc = f[np.arange(len(ch)), ch]
         out = np.zeros(hit.shape)
         intensity = self.scene.intensity[ch] * self.light.output(t)
         cos_i = np.maximum(g.wi[hit][:, 2], 0.0)
@@ -114,7 +129,13 @@ def build(rig, scene: Scene, clock: VirtualClock | None = None) -> SimDevices:
         )
     stage = SimStage("stage", axes, clock=clock)
     light = SimLight("light", clock=clock, warmup_s=scene.warmup_s)
-    cam_model = rig.camera if b.distortion == (0.0, 0.0) else replace(rig.camera, k1=b.distortion[0], k2=b.distortion[1])
+    cam_model = rig.camera
+    if b.intrinsics != (1.0, 1.0, 0.0, 0.0):
+        sx, sy, dx, dy = b.intrinsics
+        cam_model = replace(cam_model, fx=cam_model.fx * sx, fy=cam_model.fy * sy, cx=cam_model.cx + dx,
+                            cy=cam_model.cy + dy)
+    if b.distortion != (0.0, 0.0):
+        cam_model = replace(cam_model, k1=b.distortion[0], k2=b.distortion[1])
     world = World(rig.model, cam_model, scene, stage, light, b)
     camera = SimCamera(
         world, name="camera", clock=clock, resolution=(rig.camera.width, rig.camera.height), cfa_pattern=rig.cfa,

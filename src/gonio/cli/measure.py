@@ -92,6 +92,27 @@ def register(sub) -> None:
     rd.add_argument("-o", "--output", required=True, metavar="CAL.json", help="the calibration file to write")
     rd.set_defaults(func=cmd_radiometric)
 
+    cc = csub.add_parser(
+        "camera", help="camera intrinsics and distortion from ChArUco board images",
+        description="Pose a ChArUco board on the sample holder at a spread of angles and capture it (a simulated rig "
+        "renders it; a real rig needs it mounted), or read a folder of raw images of it (--images); detect its "
+        "corners (OpenCV aruco) and fit the camera: focal length, principal point and k1, k2 for a wide field; for "
+        "the narrow field of a goniometer's long lens only the focal length, its scale fixed by the rig's "
+        "camera-to-sample distance. Images without a usable board are listed with the reason.")
+    cc.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4")
+    cc.add_argument("--images", metavar="FOLDER", help="calibrate from these raw images instead of capturing")
+    cc.add_argument("--board-squares", default="5,5", metavar="X,Y", help="chessboard squares (default 5,5)")
+    cc.add_argument("--board-square-mm", type=float, default=9.0, metavar="MM", help="square side (default 9)")
+    cc.add_argument("--board-marker-mm", type=float, default=6.5, metavar="MM", help="marker side (default 6.5)")
+    cc.add_argument("--board-dictionary", default="DICT_4X4_50", metavar="NAME",
+                    help="OpenCV ArUco dictionary (default DICT_4X4_50)")
+    cc.add_argument("--distance-tolerance-mm", type=float, default=1.0, metavar="MM",
+                    help="uncertainty of the rig's camera-to-sample distance (default 1 mm)")
+    cc.add_argument("--scene", metavar="SCENE", help="simulated rigs: the scene whose camera and light to use "
+                    "(default: the rig's own); the board replaces its material")
+    cc.add_argument("-o", "--output", required=True, metavar="CAM.json", help="the calibration file to write")
+    cc.set_defaults(func=cmd_camera)
+
     sh = csub.add_parser("show", help="print a calibration file", description="Print a calibration file: what was "
                          "measured, each estimate with its uncertainty, and its inputs.")
     sh.add_argument("file", metavar="FILE", help="a calibration file")
@@ -213,4 +234,26 @@ def cmd_show(args) -> int:
 
     for line in show_lines(args.file):
         print(line)
+    return 0
+
+
+def cmd_camera(args) -> int:
+    from gonio.calibrate import show_lines
+    from gonio.geometric import BoardSpec, calibrate_camera
+
+    try:
+        sx, sy = (int(v) for v in args.board_squares.split(","))
+    except ValueError:
+        raise InputError("--board-squares", f"expected two integers X,Y, got {args.board_squares!r}") from None
+    if min(sx, sy) < 3 or not (0 < args.board_marker_mm < args.board_square_mm):
+        raise InputError("--board-squares", "a board needs at least 3 × 3 squares and markers smaller than squares")
+    if not args.distance_tolerance_mm > 0:
+        raise InputError("--distance-tolerance-mm", f"expected a number > 0, got {args.distance_tolerance_mm}")
+    board = BoardSpec(sx, sy, args.board_square_mm / 1e3, args.board_marker_mm / 1e3, args.board_dictionary)
+    board.opencv()  # an unknown dictionary fails here, before any capture
+    calibrate_camera(args.rig, Path(args.output), board, images=args.images, scene=args.scene,
+                     distance_tolerance_m=args.distance_tolerance_mm / 1e3)
+    for line in show_lines(args.output):
+        print(line)
+    print(f"wrote {args.output}")
     return 0

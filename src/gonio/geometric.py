@@ -1,0 +1,291 @@
+"""Geometric calibration, camera (issue 7): intrinsics and distortion from
+ChArUco board images (OpenCV's aruco module).
+
+``gonio calibrate camera --rig RIG -o CAM.json`` poses a ChArUco board on the
+sample holder at a spread of yaw / tilt / spin positions (the simulated rig
+renders it; a real rig needs it mounted), or reads a folder of raw images
+(``--images``), detects the board's corners in each, and fits a pinhole model
+with radial distortion k1, k2 (OpenCV's ``calibrateCameraExtended``, which
+also gives each parameter's standard deviation). Images in which the board is
+not found, or too few of its corners, are listed with the reason and left
+out; the file is written only when enough images remain.
+
+Detection works on the raw mosaic itself: the black level is subtracted and
+each CFA site divided by its channel's nominal sensitivity, so that a neutral
+print reads the same through every filter — no demosaicing, whose
+interpolation would move the corners.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+
+from drivers.frame import Frame
+from drivers.raw import read_raw, write_dng
+from gonio import __version__
+from gonio.errors import InputError
+from gonio.files import atomic_write, sha256_file
+from gonio.kinematics import Gonio4
+from gonio.reduce import CAL_FORMAT, CAL_VERSION
+from gonio.rigfile import RigFile, load_rig
+
+__all__ = ["BoardSpec", "board_poses", "detect", "calibrate_camera", "MIN_CORNERS", "MIN_IMAGES"]
+
+#: fewest ChArUco corners an image must show to be used (a homography needs 4;
+#: 6 leave some redundancy against a mis-detected corner)
+MIN_CORNERS = 6
+#: fewest usable images for a calibration (OpenCV needs 3 views of a planar
+#: target for the full pinhole model; more make the uncertainty honest)
+MIN_IMAGES = 6
+RAW_SUFFIXES = {".dng", ".cr2", ".cr3", ".nef", ".arw", ".raf", ".orf", ".rw2", ".pef", ".srw"}
+
+
+@dataclass(frozen=True)
+class BoardSpec:
+    """A ChArUco board: the same fields as a simulator scene's ``[board]``."""
+
+    squares_x: int = 5
+    squares_y: int = 5
+    square_m: float = 0.009
+    marker_m: float = 0.0065
+    dictionary: str = "DICT_4X4_50"
+
+    def opencv(self):
+        import cv2
+
+        if not hasattr(cv2.aruco, self.dictionary):
+            raise InputError("--board-dictionary", f"{self.dictionary!r} is not an OpenCV ArUco dictionary")
+        d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
+        return cv2.aruco.CharucoBoard((self.squares_x, self.squares_y), self.square_m, self.marker_m, d)
+
+
+def board_poses(rig: RigFile) -> list[dict]:
+    """Stage poses that show the board to the camera at a spread of angles
+    (yaw and tilt up to 35°, two spins), lit by the light arm at 30° — the
+    spread of orientations a planar-target calibration needs (Zhang 2000)."""
+    if not isinstance(rig.model, Gonio4):
+        raise InputError(rig.source, "this rig cannot pose a board (no sample stage); calibrate the camera from a "
+                         "folder of board images with --images")
+    names = {r: rig.model.role(r).name for r in ("sample_yaw", "sample_tilt", "sample_spin", "light_arm")}
+    home = rig.model.home_pose()
+    out = []
+    for yaw, tilt in ((0, 0), (-30, 0), (30, 0), (0, -30), (0, 30), (-20, -20), (20, 20), (-20, 20), (20, -20),
+                      (-35, 15), (35, -15), (10, -35), (-10, 35)):
+        for spin in (0.0, 30.0):
+            p = {**home, names["sample_yaw"]: float(yaw), names["sample_tilt"]: float(tilt),
+                 names["sample_spin"]: spin, names["light_arm"]: 30.0}
+            try:
+                rig.model.check_pose(p)
+            except Exception:  # noqa: BLE001 - a pose this rig's limits forbid is left out
+                continue
+            out.append(p)
+    return out
+
+
+def _gray(frame: Frame, sensitivity) -> np.ndarray:
+    """The raw mosaic balanced per CFA site (black subtracted, divided by the
+    channel's sensitivity), scaled to 8 bits at its 99.5th percentile."""
+    sig = frame.raw.astype(np.float64) - frame.black_map()
+    bal = sig / np.asarray(sensitivity, dtype=np.float64)[frame.channel_map()]
+    top = float(np.percentile(bal, 99.5))
+    if not top > 0:
+        return np.zeros(bal.shape, dtype=np.uint8)
+    return np.clip(bal / top * 230.0, 0, 255).astype(np.uint8)
+
+
+def detect(frame: Frame, board: BoardSpec, sensitivity) -> tuple[np.ndarray | None, np.ndarray | None, str]:
+    """(object points (n, 3), image points (n, 2), "") for a usable image, or
+    (None, None, reason)."""
+    import cv2
+
+    b = board.opencv()
+    corners, ids, marker_corners, marker_ids = cv2.aruco.CharucoDetector(b).detectBoard(_gray(frame, sensitivity))
+    if marker_ids is None or len(marker_ids) == 0:
+        return None, None, f"no ArUco markers of {board.dictionary} found (is the board in view, lit, and the one " \
+                           "configured?)"
+    n = 0 if ids is None else len(ids)
+    if n < MIN_CORNERS:
+        return None, None, f"only {n} board corners found from {len(marker_ids)} markers (needs {MIN_CORNERS}; " \
+                           "is the board the configured one, in focus and fully in view?)"
+    obj = b.getChessboardCorners()[ids.reshape(-1)]
+    return obj.astype(np.float64), corners.reshape(-1, 2).astype(np.float64), ""
+
+
+def _capture(rig_spec: str, rig: RigFile, folder: Path, board: BoardSpec, scene) -> list[tuple[Frame, str, dict]]:
+    """Capture the board at :func:`board_poses` (a simulated rig renders it)."""
+    from gonio.demo import scene_variant
+    from gonio.rig import open_rig
+    from gonio.tomlfile import dumps_toml, read_toml
+
+    scene_path = None
+    if rig.backend == "sim":
+        scene_path = scene_variant(Path(scene) if scene else rig.scene, folder / "board-scene.toml",
+                                   {"name": "holder", "model": "lambert", "diffuse": 0.9})
+        doc = read_toml(scene_path, "scene")
+        doc.pop("material", None)
+        doc.setdefault("board", {k: v for k, v in asdict(board).items()})
+        scene_path.write_text(dumps_toml(doc))
+    poses = board_poses(rig)
+    rad = rig.radiometry
+    peak_rate = max(np.asarray(rad.sensitivity) * np.asarray(rad.light_intensity))
+    full = rig.white_level - rig.black_level
+    lo, hi = rig.exposure_range
+    out = []
+    r = open_rig(rig_spec, scene_path)
+    with r:
+        r.light.on()
+        for k, pose in enumerate(poses):
+            r.move(pose)
+            g = rig.model.pixel_geometry(pose, rig.camera)
+            ok = g.hit & (g.wi[..., 2] > 0)
+            irr = float(np.max(g.wi[..., 2][ok] / g.light_distance[ok] ** 2)) if ok.any() else 1.0
+            t = float(min(max(0.6 * full / (peak_rate * 0.9 / math.pi * irr), lo), hi))
+            f = r.camera.capture(t, info={"role": "board", "pose_index": k})
+            path = write_dng(f, folder / f"board-{k:02d}.dng")
+            out.append((f, str(path), pose))
+        r.light.off()
+    return out
+
+
+def _read_folder(folder: Path) -> list[tuple[Frame, str, dict]]:
+    if not folder.is_dir():
+        raise InputError(str(folder), "no such folder of board images")
+    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in RAW_SUFFIXES)
+    if not files:
+        raise InputError(str(folder), f"holds no raw images ({', '.join(sorted(RAW_SUFFIXES))})")
+    out = []
+    for p in files:
+        try:
+            f = read_raw(p)
+        except ValueError as e:
+            raise InputError(str(p), str(e).split(": ", 1)[-1]) from None
+        out.append((f, str(p), dict(f.positions)))
+    return out
+
+
+#: widest normalised image radius (half-diagonal / f) below which the
+#: principal point, the aspect ratio and the distortion are not determinable
+#: from a planar target and are held at their nominal values (decision 0016)
+NARROW_FIELD = 0.15
+
+
+def distance_m(rig: RigFile) -> float:
+    """The nominal camera-to-sample-centre distance, which fixes the scale of a
+    narrow-field calibration."""
+    return float(np.linalg.norm(rig.model.camera_position()))
+
+
+def _fit(used, board: BoardSpec, c, distance, tolerance):
+    """Fit the pinhole model to the detected corners. Returns (estimate, std,
+    rms, per-view errors, mode).
+
+    Wide field ("full"): focal lengths, principal point, k1, k2 (Zhang 2000;
+    OpenCV). Narrow field ("narrow", the usual goniometer camera: a long lens
+    at a metre): only the focal length is fitted, and under near-orthographic
+    projection the image fixes f / d, not f: the fit's f is rescaled by the
+    rig's camera-to-sample distance D over the fitted mean distance of the
+    board's centre, f = f_fit · D / d̄ (the board turns about the sample
+    centre, so its centre stays at D). The uncertainty combines the spread of
+    the per-view distances and the distance's ``tolerance``.
+    """
+    import cv2
+
+    w, h = c.width, c.height
+    K0 = np.array([[c.fx, 0.0, c.cx], [0.0, c.fy, c.cy], [0.0, 0.0, 1.0]])
+    d0 = np.array([c.k1, c.k2, 0.0, 0.0, 0.0])
+    narrow = math.hypot(w / 2, h / 2) / c.fx < NARROW_FIELD
+    flags = cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K3
+    if narrow:
+        flags |= cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_PRINCIPAL_POINT | cv2.CALIB_FIX_ASPECT_RATIO
+    crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 200, 1e-12)
+    rms, K, dist, rvecs, tvecs, std_in, _, per_view = cv2.calibrateCameraExtended(
+        [u[3].astype(np.float32) for u in used], [u[4].astype(np.float32) for u in used], (w, h), K0, d0,
+        flags=flags, criteria=crit)
+    std_in = np.asarray(std_in).reshape(-1)
+    dist = dist.reshape(-1)
+    est = {"fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2]),
+           "k1": float(dist[0]), "k2": float(dist[1])}
+    # OpenCV's standard deviations take the reprojection residuals as the only error
+    std = {"fx": float(std_in[0]), "fy": float(std_in[1]), "cx": float(std_in[2]), "cy": float(std_in[3]),
+           "k1": float(std_in[4]), "k2": float(std_in[5])}
+    if narrow:
+        centre = np.array([board.squares_x * board.square_m / 2, board.squares_y * board.square_m / 2, 0.0])
+        d = np.array([np.linalg.norm(cv2.Rodrigues(rv)[0] @ centre + tv.reshape(-1)) for rv, tv in zip(rvecs, tvecs)])
+        scale = distance / float(np.mean(d))
+        rel = math.hypot(float(np.std(d, ddof=1)) / math.sqrt(len(d)) / float(np.mean(d)), tolerance / distance)
+        for k in ("fx", "fy"):
+            est[k] *= scale
+            std[k] = est[k] * rel
+        for k in ("cx", "cy", "k1", "k2"):
+            std[k] = 0.0  # held at the nominal value, not estimated
+    return est, std, float(rms), np.asarray(per_view).reshape(-1), "narrow" if narrow else "full"
+
+
+def calibrate_camera(rig_spec: str, out, board: BoardSpec = BoardSpec(), images=None, scene=None,
+                     distance_tolerance_m: float = 1e-3, progress=print) -> dict:
+    """Capture (or read) board images, calibrate, write ``out``; returns the document."""
+    rig = load_rig(rig_spec)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if images is not None:
+        shots = _read_folder(Path(images))
+    else:
+        folder = out.with_name(out.stem + ".frames")
+        folder.mkdir(parents=True, exist_ok=True)
+        shots = _capture(rig_spec, rig, folder, board, scene)
+    used, rejected = [], []
+    for f, path, pose in shots:
+        obj, img, why = detect(f, board, rig.radiometry.sensitivity)
+        if obj is None:
+            rejected.append({"file": path, "reason": why})
+        else:
+            used.append((f, path, pose, obj, img))
+    if len(used) < MIN_IMAGES:
+        lines = "; ".join(f"{Path(r['file']).name}: {r['reason']}" for r in rejected[:5])
+        raise InputError(str(images or out), f"only {len(used)} of {len(shots)} images show the board well enough "
+                         f"(needs {MIN_IMAGES}): {lines}")
+    w, h = rig.camera.width, rig.camera.height
+    if any(u[0].raw.shape != (h, w) for u in used):
+        bad = next(u[1] for u in used if u[0].raw.shape != (h, w))
+        raise InputError(bad, f"image of {used[0][0].raw.shape[1]}×{used[0][0].raw.shape[0]} pixels; the rig's "
+                         f"camera is {w}×{h}")
+    c = rig.camera
+    est, std, rms, per_view, mode = _fit(used, board, c, distance_m(rig), distance_tolerance_m)
+    images_doc = [{"file": str(Path(p).relative_to(out.parent)) if Path(p).is_relative_to(out.parent) else p,
+                   "sha256": sha256_file(p), "pose": pose, "corners": int(len(obj)), "error_px": float(e)}
+                  for (_, p, pose, obj, _), e in zip(used, np.asarray(per_view).reshape(-1))]
+    doc = {"format": CAL_FORMAT, "version": CAL_VERSION, "kind": "camera", "rig": rig.name, "rig_source": rig.source,
+           "date": datetime.now(UTC).isoformat(timespec="seconds"), "gonio_version": __version__,
+           "board": asdict(board), "camera": {"width": w, "height": h, **est}, "std": std, "model": mode,
+           "held_nominal": ["cx", "cy", "k1", "k2", "fy/fx"] if mode == "narrow" else [],
+           "distance_m": distance_m(rig), "distance_tolerance_m": distance_tolerance_m,
+           "nominal": {"fx": c.fx, "fy": c.fy, "cx": c.cx, "cy": c.cy, "k1": c.k1, "k2": c.k2},
+           "rms_px": float(rms), "images": images_doc, "rejected": rejected}
+    atomic_write(out, (json.dumps(doc, indent=1, sort_keys=True) + "\n").encode())
+    progress(f"camera: {len(used)} of {len(shots)} images used, reprojection RMS {rms:.3f} px; "
+             f"fx {est['fx']:.2f} ± {std['fx']:.2f} (nominal {c.fx:g})")
+    return doc
+
+
+def camera_lines(doc: dict) -> list[str]:
+    """A camera calibration document, for a person."""
+    cam, std, nom = doc["camera"], doc["std"], doc.get("nominal", {})
+    lines = [f"camera {cam['width']}×{cam['height']}, {doc.get('model', 'full')} field model, reprojection RMS "
+             f"{doc['rms_px']:.3f} px, {len(doc['images'])} images used, {len(doc['rejected'])} rejected"]
+    held = set(doc.get("held_nominal", []))
+    for k in ("fx", "fy", "cx", "cy", "k1", "k2"):
+        n = f" (nominal {nom[k]:g})" if k in nom else ""
+        unc = "held at nominal" if k in held else f"± {std[k]:.2g}"
+        lines.append(f"  {k} = {cam[k]:.6g} {unc}{n}")
+    if doc.get("model") == "narrow":
+        lines.append(f"  scale from the camera-to-sample distance {doc['distance_m']:g} m "
+                     f"± {1e3 * doc['distance_tolerance_m']:g} mm")
+    for r in doc["rejected"]:
+        lines.append(f"  rejected {r['file']}: {r['reason']}")
+    return lines

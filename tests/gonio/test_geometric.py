@@ -1,0 +1,134 @@
+"""Camera calibration from ChArUco images on the simulated rig: the hidden
+true intrinsics are recovered within the stated uncertainty; bad image sets
+are refused, naming the images and why, and write no file."""
+
+import json
+
+import numpy as np
+import pytest
+
+from gonio.cli.main import main
+from gonio.errors import InputError
+from gonio.geometric import BoardSpec, calibrate_camera
+from gonio.rigfile import load_rig
+from gonio.tomlfile import dumps_toml, read_toml
+
+
+def _scene(tmp_path, rig="sim:gonio4", board=None, **effects):
+    r = load_rig(rig)
+    doc = read_toml(r.scene, "scene")
+    doc["scene"]["rig"] = rig
+    doc.setdefault("effects", {}).update(effects)
+    if board is not None:
+        doc["board"] = board
+    p = tmp_path / "scene.toml"
+    p.write_text(dumps_toml(doc))
+    return p
+
+
+@pytest.fixture(scope="module")
+def hidden(tmp_path_factory):
+    """A camera whose true focal length is 1.2 % longer than nominal and whose
+    principal point is 3 px off (the narrow field cannot see the latter)."""
+    d = tmp_path_factory.mktemp("cam")
+    scene = _scene(d, camera_intrinsics={"fx_scale": 1.012, "fy_scale": 1.012, "cx_shift_px": 3.0,
+                                         "cy_shift_px": -2.0})
+    out = d / "cam.json"
+    doc = calibrate_camera("sim:gonio4", out, scene=scene, progress=lambda s: None)
+    return d, out, doc
+
+
+def test_recovers_the_hidden_focal_length(hidden):
+    _, out, doc = hidden
+    truth = 3600.0 * 1.012
+    fx, sx = doc["camera"]["fx"], doc["std"]["fx"]
+    assert doc["model"] == "narrow" and doc["rejected"] == []
+    assert abs(fx / truth - 1) < 0.005  # the issue's 0.5 %
+    assert abs(fx - truth) < 3 * sx  # and within the stated uncertainty
+    assert sx / fx < 0.002  # which is not inflated to pass
+    # the nominal focal length is measurably wrong: 1.2 % is many standard errors
+    assert abs(3600.0 - fx) > 10 * sx
+    assert doc["rms_px"] < 0.5 and len(doc["images"]) >= 20
+    on_disk = json.loads(out.read_text())
+    assert on_disk["camera"] == doc["camera"] and all(len(i["sha256"]) == 64 for i in on_disk["images"])
+
+
+def test_the_same_images_from_a_folder_give_the_same_fit(hidden, tmp_path):
+    d, _, doc = hidden
+    again = calibrate_camera("sim:gonio4", tmp_path / "again.json", images=d / "cam.frames", progress=lambda s: None)
+    assert again["camera"]["fx"] == pytest.approx(doc["camera"]["fx"], rel=1e-9)
+
+
+def test_a_board_that_is_not_the_configured_one_is_refused(tmp_path):
+    scene = _scene(tmp_path, board={})  # the board on the holder: DICT_4X4_50
+    out = tmp_path / "cam.json"
+    with pytest.raises(InputError, match=r"only 0 of \d+ images.*board-00\.dng: no ArUco markers of DICT_5X5_50"):
+        calibrate_camera("sim:gonio4", out, BoardSpec(dictionary="DICT_5X5_50"), scene=scene, progress=lambda s: None)
+    assert not out.exists()
+
+
+def test_a_folder_without_usable_images(tmp_path):
+    (tmp_path / "notes.txt").write_text("no images here")
+    with pytest.raises(InputError, match="holds no raw images"):
+        calibrate_camera("sim:gonio4", tmp_path / "c.json", images=tmp_path, progress=lambda s: None)
+    # raw frames of something else (dark frames of the radiometric calibration)
+    from drivers.raw import write_dng
+    from gonio.rig import open_rig
+
+    r = open_rig("sim:gonio4")
+    with r:
+        for k in range(7):
+            write_dng(r.camera.capture(0.01), tmp_path / f"dark-{k}.dng")
+    with pytest.raises(InputError, match=r"only 0 of 7 images.*dark-0\.dng: no ArUco markers"):
+        calibrate_camera("sim:gonio4", tmp_path / "c.json", images=tmp_path, progress=lambda s: None)
+    assert not (tmp_path / "c.json").exists()
+    with pytest.raises(InputError, match="no such folder"):
+        calibrate_camera("sim:gonio4", tmp_path / "c.json", images=tmp_path / "missing", progress=lambda s: None)
+
+
+def test_a_rig_without_a_sample_stage_needs_images(tmp_path):
+    with pytest.raises(InputError, match="cannot pose a board.*--images"):
+        calibrate_camera("sim:sphere", tmp_path / "c.json", progress=lambda s: None)
+
+
+def test_a_board_in_a_sphere_scene_is_refused(tmp_path):
+    from gonio.rig import open_rig
+
+    scene = _scene(tmp_path, rig="sim:sphere", board={})
+    with pytest.raises(InputError, match="needs a flat sample holder"):
+        open_rig("sim:sphere", scene)
+
+
+def test_wide_field_camera_fits_principal_point_and_distortion(tmp_path):
+    """A short lens close to the sample: the full model (f, principal point,
+    k1) is determinable and found."""
+    from gonio.plan import rig_source_path
+
+    doc = read_toml(rig_source_path("sim:gonio4"), "rig")
+    doc["rig"]["scene"] = str((load_rig("sim:gonio4").scene).resolve())
+    doc["geometry"]["camera_distance_m"] = 0.25
+    doc["camera"].update({"width": 640, "height": 480, "fx": 1400.0})
+    rig_path = tmp_path / "wide.toml"
+    rig_path.write_text(dumps_toml(doc))
+    scene = _scene(tmp_path, rig=str(rig_path), lens_distortion={"k1": -0.08, "k2": 0.0},
+                   camera_intrinsics={"fx_scale": 1.01, "fy_scale": 1.01, "cx_shift_px": 6.0, "cy_shift_px": -4.0})
+    out = calibrate_camera(str(rig_path), tmp_path / "c.json", scene=scene, progress=lambda s: None)
+    c, s = out["camera"], out["std"]
+    assert out["model"] == "full"
+    for k, truth in (("fx", 1414.0), ("fy", 1414.0), ("cx", 319.5 + 6.0), ("cy", 239.5 - 4.0), ("k1", -0.08)):
+        assert abs(c[k] - truth) < max(4 * s[k], 1e-9), (k, c[k], truth, s[k])
+    assert abs(c["fx"] / 1414.0 - 1) < 0.005
+
+
+def test_cli_camera_and_show(hidden, tmp_path, capsys):
+    d, out, _ = hidden
+    assert main(["calibrate", "show", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "narrow field model" in text and "fx = " in text and "held at nominal" in text
+    assert main(["calibrate", "camera", "--rig", "sim:gonio4", "--images", str(d / "cam.frames"),
+                 "-o", str(tmp_path / "c.json")]) == 0
+    assert "wrote" in capsys.readouterr().out
+    assert main(["calibrate", "camera", "--rig", "sim:gonio4", "--board-dictionary", "DICT_NOPE",
+                 "-o", str(tmp_path / "x.json")]) == 2
+    assert "not an OpenCV ArUco dictionary" in capsys.readouterr().err
+    assert not (tmp_path / "x.json").exists()
