@@ -144,6 +144,7 @@ class AcquireOptions:
     saturated_limit: float = 1e-3  # fraction of pixels at the white level that calls for a shorter exposure
     progress: bool = True
     extra: dict = field(default_factory=dict)
+    calibration: tuple = ()  # calibration files to record in the manifest
 
 
 def _check_plan_and_rig(opt: AcquireOptions):
@@ -194,6 +195,7 @@ def _prepare_run(opt: AcquireOptions, plan_data: bytes, rigfile, scene_path) -> 
         return out, manifest
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise InputError(opt.out, "already exists and is not empty; resume it with --resume or choose a new --out")
+    calibration = _calibration_records(opt, rigfile)  # a bad calibration file stops here, before anything is written
     (out / "frames").mkdir(parents=True, exist_ok=True)
     (out / "plan.json").write_bytes(plan_data)
     rig_path = resolve_rig(opt.rig)
@@ -204,12 +206,23 @@ def _prepare_run(opt: AcquireOptions, plan_data: bytes, rigfile, scene_path) -> 
         "plan_sha256": phash,
         "rig": {"spec": opt.rig, "name": rigfile.name, "sha256": sha256_file(rig_path)},
         "scene": None if scene_path is None else {"path": str(scene_path), "sha256": sha256_file(scene_path)},
-        "calibration": [],
+        "calibration": calibration,
         "sessions": [],
         "ended": None,
     }
     _atomic_json(manifest_path, manifest)
     return out, manifest
+
+
+def _calibration_records(opt: AcquireOptions, rigfile) -> list[dict]:
+    """The calibrations given, validated against the rig and recorded with their
+    checksums (absolute paths, so that gonio reduce finds them from anywhere)."""
+    if not opt.calibration:
+        return []
+    from gonio.calibrate import load_calibrations
+
+    cs = load_calibrations([Path(p).resolve() for p in opt.calibration], rigfile)
+    return cs.records
 
 
 def _now(rig) -> dict:

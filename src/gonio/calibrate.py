@@ -69,6 +69,9 @@ class RadiometricOptions:
     warmup_window_s: float = 30.0
     warmup_tolerance: float = 1e-3
     warmup_timeout_s: float = 1800.0
+    #: geometric calibrations for the white reference's cos θi and r (default nominal)
+    camera_file: str | None = None
+    pose_file: str | None = None
 
 
 # ----------------------------------------------------------------- analysis (pure)
@@ -282,12 +285,13 @@ def radiometric(rig_spec: str, out, opts: RadiometricOptions = RadiometricOption
     lin = linearity([f.exposure_s for f in sweep_frames], means, full_scale, names)
     noise = NoiseModel(rig.radiometry.electrons_per_dn, rig.radiometry.read_noise_e)
     usable = [f for f in sweep_frames if not np.any(channel_means(f, mask)[1] > 0)]
-    cal = white_reference(rig, usable, opts.albedo, noise)
+    geo = load_calibrations([p for p in (opts.camera_file, opts.pose_file) if p], rig)
+    cal = white_reference(rig, usable, opts.albedo, noise, camera=geo.camera, stage=geo.stage)
     doc = {"format": CAL_FORMAT, "version": CAL_VERSION, "kind": "radiometric", "rig": rig.name,
            "rig_source": rig.source, "date": datetime.now(UTC).isoformat(timespec="seconds"),
            "gonio_version": __version__, "k_rgb": list(cal.k_rgb), "k_stderr": list(cal.k_stderr),
            "reference_albedo": opts.albedo, "reference_exposure_s": t_ref, "dark": dark, "warmup": warm,
-           "linearity": lin, "saturation": saturation, "inputs": store.inputs,
+           "linearity": lin, "saturation": saturation, "inputs": store.inputs, "geometry": geo.records,
            "scene": str(scene_path) if scene_path else None}
     atomic_write(out, (json.dumps(doc, indent=1, sort_keys=True) + "\n").encode())
     return doc
@@ -308,15 +312,15 @@ def show_lines(path) -> list[str]:
         raise InputError(name, f"not a gonio calibration file (format should be {CAL_FORMAT!r})", field="format")
     head = [f"{path}: {doc.get('kind', 'radiometric')} calibration of rig {doc.get('rig', '?')}, "
             f"{doc.get('date', '?')}, gonio {doc.get('gonio_version', '?')}"]
-    if doc.get("kind") == "camera":
-        from gonio.geometric import camera_lines
+    if doc.get("kind") in ("camera", "pose"):
+        from gonio.geometric import camera_lines, pose_lines
 
         if doc.get("version") != CAL_VERSION:
             raise InputError(name, f"version {doc.get('version')!r}; this gonio reads {CAL_VERSION}", field="version")
         try:
-            return head + camera_lines(doc)
+            return head + (camera_lines if doc["kind"] == "camera" else pose_lines)(doc)
         except (KeyError, TypeError, ValueError) as e:
-            raise InputError(name, f"a camera calibration without a valid {e} entry") from None
+            raise InputError(name, f"a {doc['kind']} calibration without a valid {e} entry") from None
     cal = read_calibration(path)  # validates format, version and K
     lines = head
     lines.append("K (DN/s per unit f·cosθi/r²): " + ", ".join(
@@ -344,3 +348,54 @@ def show_lines(path) -> list[str]:
         lines.append(f"inputs: {len(doc['inputs'])} frames with checksums" + (
             f", e.g. {doc['inputs'][0]['file']}" if doc["inputs"] else ""))
     return lines
+
+
+@dataclass
+class CalibrationSet:
+    """The calibrations a reduction uses, by kind, and their records (file,
+    sha256, kind, date) for the run manifest and the table's metadata."""
+
+    radiometric: object = None
+    camera: object = None
+    stage: object = None
+    records: list = None
+
+
+def kind_of(path) -> str:
+    name = str(path)
+    try:
+        doc = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise InputError(name, "no such calibration file") from None
+    except ValueError as e:
+        raise InputError(name, f"not valid JSON ({e})") from None
+    if not isinstance(doc, dict) or doc.get("format") != CAL_FORMAT:
+        raise InputError(name, f"not a gonio calibration file (format should be {CAL_FORMAT!r})", field="format")
+    kind = doc.get("kind", "radiometric")
+    if kind not in ("radiometric", "camera", "pose"):
+        raise InputError(name, f"unknown calibration kind {kind!r}; gonio reads radiometric, camera and pose",
+                         field="kind")
+    return kind
+
+
+def load_calibrations(paths, rig: RigFile) -> CalibrationSet:
+    """Read calibration files of any kind (one of each at most)."""
+    from gonio.geometric import _camera_from, read_pose
+    from gonio.reduce import read_calibration
+
+    out = CalibrationSet(records=[])
+    for p in paths:
+        kind = kind_of(p)
+        if getattr(out, "stage" if kind == "pose" else kind) is not None:
+            raise InputError(str(p), f"a second {kind} calibration; give one of each kind")
+        doc = json.loads(Path(p).read_text())
+        if doc.get("rig") not in (None, "", rig.name):
+            raise InputError(str(p), f"a calibration of rig {doc.get('rig')!r}, not {rig.name!r}", field="rig")
+        if kind == "radiometric":
+            out.radiometric = read_calibration(p)
+        elif kind == "camera":
+            out.camera = _camera_from(rig, p)[0]
+        else:
+            out.stage = read_pose(p)
+        out.records.append({"file": str(p), "sha256": sha256_file(p), "kind": kind, "date": doc.get("date")})
+    return out

@@ -289,3 +289,197 @@ def camera_lines(doc: dict) -> list[str]:
     for r in doc["rejected"]:
         lines.append(f"  rejected {r['file']}: {r['reason']}")
     return lines
+
+
+# ------------------------------------------------------------------ sample pose and axis zeros
+@dataclass(frozen=True)
+class StageGeometry:
+    """The calibrated geometry of a gonio4-type stage: each sample axis's zero
+    offset (deg; the true angle is the read-back plus it), the sample's
+    misalignment as a small world-frame rotation about x and y (deg; a
+    rotation about z is the yaw zero), and the sample centre's offset (m,
+    world). The same model as the simulator's hidden misalignments."""
+
+    zero_deg: dict
+    tilt_xy_deg: tuple = (0.0, 0.0)
+    offset_m: tuple = (0.0, 0.0, 0.0)
+
+    def misalignment(self) -> np.ndarray:
+        import cv2
+
+        r = np.radians([self.tilt_xy_deg[0], self.tilt_xy_deg[1], 0.0])
+        return cv2.Rodrigues(r)[0]
+
+    def true_pose(self, pose: dict) -> dict:
+        return {k: v + self.zero_deg.get(k, 0.0) for k, v in pose.items()}
+
+    def rotation(self, model, pose: dict) -> np.ndarray:
+        """Sample local → world at a read-back ``pose``."""
+        return self.misalignment() @ model.sample_rotation(self.true_pose(pose))
+
+
+def _camera_frame(cam) -> tuple[np.ndarray, np.ndarray]:
+    """(R_cw, C): world → OpenCV camera coordinates, p_c = R_cw (p_w - C)."""
+    return np.array([cam.right, cam.down, cam.forward], dtype=np.float64), np.asarray(cam.position, dtype=np.float64)
+
+
+def _board_to_local(board: BoardSpec):
+    """Board frame (OpenCV: origin at a corner, z into the board) → sample
+    local: p_local = F p_board + o (simulator.board's convention)."""
+    lx, ly = board.squares_x * board.square_m, board.squares_y * board.square_m
+    return np.diag([1.0, -1.0, -1.0]), np.array([-lx / 2, ly / 2, 0.0])
+
+
+def _project(model, cam, board: BoardSpec, geo: StageGeometry, pose: dict, obj: np.ndarray) -> np.ndarray:
+    import cv2
+
+    R_cw, C = _camera_frame(cam)
+    F, o = _board_to_local(board)
+    R = geo.rotation(model, pose)
+    pw = (obj @ F.T + o) @ R.T + np.asarray(geo.offset_m)
+    pc = (pw - C) @ R_cw.T
+    K = np.array([[cam.fx, 0.0, cam.cx], [0.0, cam.fy, cam.cy], [0.0, 0.0, 1.0]])
+    img, _ = cv2.projectPoints(pc.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K,
+                               np.array([cam.k1, cam.k2, 0.0, 0.0, 0.0]))
+    return img.reshape(-1, 2)
+
+
+def fit_stage(model, cam, board: BoardSpec, views) -> tuple[StageGeometry, dict, float]:
+    """Least-squares fit of the stage geometry to the board corners seen at
+    several stage poses (a bundle adjustment over the 8 parameters, the camera
+    held at its calibrated intrinsics and nominal pose). ``views``: [(pose
+    read back, object points, image points)]. Returns (geometry, 1-σ
+    uncertainties, RMS reprojection error in px); the uncertainties are the
+    residual-scaled inverse normal matrix."""
+    from scipy.optimize import least_squares
+
+    axes = [model.role(r).name for r in ("sample_yaw", "sample_tilt", "sample_spin")]
+
+    def geo_of(x):
+        return StageGeometry({axes[0]: x[0], axes[1]: x[1], axes[2]: x[2]}, (x[3], x[4]), (x[5], x[6], x[7]))
+
+    def resid(x):
+        g = geo_of(x)
+        return np.concatenate([(_project(model, cam, board, g, pose, obj) - img).reshape(-1)
+                               for pose, obj, img in views])
+
+    sol = least_squares(resid, np.zeros(8), x_scale=np.array([0.1, 0.1, 0.1, 0.1, 0.1, 1e-3, 1e-3, 1e-3]),
+                        method="lm", xtol=1e-12, ftol=1e-12)
+    r = sol.fun
+    dof = max(1, r.size - 8)
+    s2 = float(r @ r) / dof
+    J = sol.jac
+    cov = np.linalg.pinv(J.T @ J) * s2
+    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    g = geo_of(sol.x)
+    names = [f"zero_{axes[0]}_deg", f"zero_{axes[1]}_deg", f"zero_{axes[2]}_deg", "tilt_x_deg", "tilt_y_deg",
+             "offset_x_m", "offset_y_m", "offset_z_m"]
+    return g, dict(zip(names, map(float, sd))), math.sqrt(float(r @ r) / max(1, r.size // 2))
+
+
+def _camera_from(rig: RigFile, camera_file):
+    """The rig's camera with the intrinsics of a camera calibration file (or
+    nominal), its record for the manifest, and the focal length's relative
+    uncertainty (0 for nominal: unknown, not zero — the caller says so)."""
+    from dataclasses import replace
+
+    if camera_file is None:
+        return rig.camera, None, 0.0
+    name = str(camera_file)
+    try:
+        doc = json.loads(Path(camera_file).read_text())
+    except FileNotFoundError:
+        raise InputError(name, "no such camera calibration file") from None
+    except ValueError as e:
+        raise InputError(name, f"not valid JSON ({e})") from None
+    if doc.get("format") != CAL_FORMAT or doc.get("kind") != "camera":
+        raise InputError(name, "not a gonio camera calibration (gonio calibrate camera writes one)", field="kind")
+    c = doc["camera"]
+    if (c["width"], c["height"]) != (rig.camera.width, rig.camera.height):
+        raise InputError(name, f"a calibration of a {c['width']}×{c['height']} camera; the rig's is "
+                         f"{rig.camera.width}×{rig.camera.height}", field="camera")
+    rel_f = float(doc["std"]["fx"]) / float(c["fx"])
+    return replace(rig.camera, fx=c["fx"], fy=c["fy"], cx=c["cx"], cy=c["cy"], k1=c["k1"], k2=c["k2"]), \
+        {"file": name, "sha256": sha256_file(camera_file)}, rel_f
+
+
+def calibrate_pose(rig_spec: str, out, board: BoardSpec = BoardSpec(), camera_file=None, images=None, scene=None,
+                   progress=print) -> dict:
+    """Board images at several stage poses → each sample axis's zero offset,
+    the sample's tilt and offset; writes ``out`` (kind "pose")."""
+    rig = load_rig(rig_spec)
+    if not isinstance(rig.model, Gonio4):
+        raise InputError(rig.source, "pose calibration from board images needs a sample stage (a gonio4-type rig)")
+    cam, cam_input, rel_f = _camera_from(rig, camera_file)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if images is not None:
+        shots = _read_folder(Path(images))
+    else:
+        folder = out.with_name(out.stem + ".frames")
+        folder.mkdir(parents=True, exist_ok=True)
+        shots = _capture(rig_spec, rig, folder, board, scene)
+    views, rejected = [], []
+    for f, path, pose in shots:
+        obj, img, why = detect(f, board, rig.radiometry.sensitivity)
+        if obj is None:
+            rejected.append({"file": path, "reason": why})
+        elif not pose:
+            rejected.append({"file": path, "reason": "records no stage positions (not captured by gonio)"})
+        else:
+            views.append((path, {**rig.model.home_pose(), **pose}, obj, img))
+    if len(views) < MIN_IMAGES:
+        lines = "; ".join(f"{Path(r['file']).name}: {r['reason']}" for r in rejected[:5])
+        raise InputError(str(images or out), f"only {len(views)} of {len(shots)} images are usable (needs "
+                         f"{MIN_IMAGES}): {lines}")
+    geo, sd, rms = fit_stage(rig.model, cam, board, [(p, o, i) for _, p, o, i in views])
+    # Along the optical axis the sample's offset trades with the focal length
+    # (a narrow field sees f / distance): the focal length's uncertainty adds
+    # distance × σf/f there.
+    depth = distance_m(rig) * rel_f * np.abs(np.asarray(cam.forward, dtype=np.float64))
+    for a, dz in zip("xyz", depth):
+        sd[f"offset_{a}_m"] = math.hypot(sd[f"offset_{a}_m"], float(dz))
+    doc = {"format": CAL_FORMAT, "version": CAL_VERSION, "kind": "pose", "rig": rig.name, "rig_source": rig.source,
+           "date": datetime.now(UTC).isoformat(timespec="seconds"), "gonio_version": __version__,
+           "board": asdict(board), "zero_deg": geo.zero_deg, "tilt_xy_deg": list(geo.tilt_xy_deg),
+           "offset_m": list(geo.offset_m), "std": sd, "rms_px": rms, "camera": cam_input,
+           "images": [{"file": str(Path(p).relative_to(out.parent)) if Path(p).is_relative_to(out.parent) else p,
+                       "sha256": sha256_file(p), "pose": pose} for p, pose, _, _ in views],
+           "rejected": rejected,
+           "notes": "spin zero is the board's x axis; a rotation of the sample about world z is the yaw zero; "
+                    "the light arm's zero is not seen by board images"}
+    atomic_write(out, (json.dumps(doc, indent=1, sort_keys=True) + "\n").encode())
+    z = ", ".join(f"{k} {v:+.3f}°" for k, v in geo.zero_deg.items())
+    progress(f"pose: {len(views)} views, reprojection RMS {rms:.3f} px; zeros {z}; sample tilt "
+             f"({geo.tilt_xy_deg[0]:+.3f}°, {geo.tilt_xy_deg[1]:+.3f}°)")
+    return doc
+
+
+def read_pose(path) -> StageGeometry:
+    name = str(path)
+    try:
+        doc = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise InputError(name, "no such pose calibration file") from None
+    except ValueError as e:
+        raise InputError(name, f"not valid JSON ({e})") from None
+    if not isinstance(doc, dict) or doc.get("format") != CAL_FORMAT or doc.get("kind") != "pose":
+        raise InputError(name, "not a gonio pose calibration (gonio calibrate pose writes one)", field="kind")
+    try:
+        return StageGeometry({str(k): float(v) for k, v in doc["zero_deg"].items()},
+                             tuple(float(v) for v in doc["tilt_xy_deg"]), tuple(float(v) for v in doc["offset_m"]))
+    except (KeyError, TypeError, ValueError) as e:
+        raise InputError(name, f"a pose calibration without a valid {e} entry") from None
+
+
+def pose_lines(doc: dict) -> list[str]:
+    sd = doc["std"]
+    lines = [f"stage geometry from {len(doc['images'])} board views, reprojection RMS {doc['rms_px']:.3f} px"]
+    for k, v in doc["zero_deg"].items():
+        lines.append(f"  zero of {k}: {v:+.4f}° ± {sd[f'zero_{k}_deg']:.2g}°")
+    lines.append(f"  sample tilt about world x, y: {doc['tilt_xy_deg'][0]:+.4f}° ± {sd['tilt_x_deg']:.2g}°, "
+                 f"{doc['tilt_xy_deg'][1]:+.4f}° ± {sd['tilt_y_deg']:.2g}°")
+    lines.append("  sample offset (mm): " + ", ".join(
+        f"{a} {1e3 * v:+.3f} ± {1e3 * sd[f'offset_{a}_m']:.2g}" for a, v in zip("xyz", doc["offset_m"])))
+    lines.append(f"  {doc['notes']}")
+    return lines

@@ -160,8 +160,13 @@ def merge_bracket(frames: list[Frame], noise: NoiseModel):
 
 
 # ------------------------------------------------------------------ per pose
-def pose_samples(rig: RigFile, frames: list[Frame], cal: Calibration, noise: NoiseModel, pose=None, erode: int = 1):
+def pose_samples(rig: RigFile, frames: list[Frame], cal: Calibration, noise: NoiseModel, pose=None, erode: int = 1,
+                 camera=None, stage=None):
     """The BRDF samples of one pose's bracket.
+
+    ``camera`` (a calibrated CameraModel) and ``stage`` (a calibrated stage
+    geometry, gonio.geometric.StageGeometry: axis zeros, sample tilt and
+    offset) replace the rig file's nominal geometry when given.
 
     Returns a dict: ``mask`` (h, w) pixels used, ``index`` (i, j, k) arrays,
     ``channel`` (n,), ``f`` (n,), ``var`` (n,), ``geometry``. Pixels used:
@@ -171,7 +176,12 @@ def pose_samples(rig: RigFile, frames: list[Frame], cal: Calibration, noise: Noi
     """
     pose = dict(frames[0].positions) if pose is None else pose
     full_pose = {**rig.model.home_pose(), **pose}
-    g = rig.model.pixel_geometry(full_pose, rig.camera)
+    cam = rig.camera if camera is None else camera
+    if stage is None:
+        g = rig.model.pixel_geometry(full_pose, cam)
+    else:
+        g = rig.model.pixel_geometry(stage.true_pose(full_pose), cam, rotation=stage.rotation(rig.model, full_pose),
+                                     offset=np.asarray(stage.offset_m, dtype=np.float64))
     rate, var, valid = merge_bracket(frames, noise)
     inside = g.hit
     if erode:
@@ -226,11 +236,12 @@ def run_frames(run: Path) -> tuple[dict[int, list[dict]], list[str]]:
 
 
 def reduce_run(run, rig: RigFile, cal: Calibration, noise: NoiseModel | None = None, poses=None,
-               shape=MERL_SHAPE, progress=None) -> tuple[BRDFTable, dict]:
+               shape=MERL_SHAPE, progress=None, camera=None, stage=None) -> tuple[BRDFTable, dict]:
     """Reduce a run directory (optionally only ``poses``) to a table; returns
     (table, report). Damaged or unreadable frames are reported and skipped.
     ``progress``, if given, is called once with the number of poses and
-    returns the function called after each pose (a progress bar's update)."""
+    returns the function called after each pose (a progress bar's update).
+    ``camera`` and ``stage``: a geometric calibration (see pose_samples)."""
     run = Path(run)
     noise = noise or NoiseModel(rig.radiometry.electrons_per_dn, rig.radiometry.read_noise_e)
     by_pose, problems = run_frames(run)
@@ -248,7 +259,7 @@ def reduce_run(run, rig: RigFile, cal: Calibration, noise: NoiseModel | None = N
             except ValueError as err:
                 problems.append(f"{e['file']}: {err}; skipped")
         if frames:
-            s = pose_samples(rig, frames, cal, noise)
+            s = pose_samples(rig, frames, cal, noise, camera=camera, stage=stage)
             n_samples += add_samples(table, s)
             n_frames += len(frames)
             n_pixels += sum(f.raw.size for f in frames)
@@ -267,13 +278,15 @@ def reduce_run(run, rig: RigFile, cal: Calibration, noise: NoiseModel | None = N
     return table, report
 
 
-def white_reference(rig: RigFile, frames: list[Frame], albedo: float, noise: NoiseModel | None = None) -> Calibration:
+def white_reference(rig: RigFile, frames: list[Frame], albedo: float, noise: NoiseModel | None = None,
+                    camera=None, stage=None) -> Calibration:
     """K per channel from frames of a Lambertian target of known ``albedo``:
     K_c = rate · π r² / (ρ cos θi), averaged over the target's pixels of
-    channel c; its standard error from their scatter."""
+    channel c; its standard error from their scatter. ``camera``, ``stage``:
+    a geometric calibration for cos θi and r (see pose_samples)."""
     noise = noise or NoiseModel(rig.radiometry.electrons_per_dn, rig.radiometry.read_noise_e)
     unit = Calibration((1.0, 1.0, 1.0))
-    s = pose_samples(rig, frames, unit, noise)  # f here is rate r² / cos θi, i.e. K · ρ/π
+    s = pose_samples(rig, frames, unit, noise, camera=camera, stage=stage)  # f here is rate r² / cos θi = K ρ/π
     k, se = [], []
     for c in range(3):
         v = s["f"][s["channel"] == c] * math.pi / albedo

@@ -109,6 +109,22 @@ class LensDistortion(Effect):
 
 
 @dataclass(frozen=True)
+class AxisZeroOffsets(Effect):
+    """Each axis's true zero is off its nominal one by these degrees (its home
+    switch or index mark is not where the drawing says): the true position
+    is the commanded one plus the offset, the read-back the commanded one."""
+
+    name = "axis_zero_offsets"
+    yaw: float = 0.0
+    tilt: float = 0.0
+    spin: float = 0.0
+    light: float = 0.0
+
+    def configure(self, build) -> None:
+        build.zero_offsets = {"yaw": self.yaw, "tilt": self.tilt, "spin": self.spin, "light": self.light}
+
+
+@dataclass(frozen=True)
 class CameraIntrinsics(Effect):
     """The camera's true intrinsics differ from the rig file's nominal ones:
     focal lengths scaled by ``fx_scale``, ``fy_scale`` and the principal
@@ -205,7 +221,7 @@ class MultipleScattering(Effect):
 EFFECTS = {
     cls.name: cls
     for cls in (
-        StageBacklash, StagePositioningError, SampleMisalignment, CameraIntrinsics, LensDistortion, MultipleScattering,
+        StageBacklash, StagePositioningError, AxisZeroOffsets, SampleMisalignment, CameraIntrinsics, LensDistortion, MultipleScattering,
         LightDrift, AmbientLight, Vignetting, DarkCurrent, HotPixels, ShotNoise, ReadNoise,
     )
 }
@@ -222,7 +238,8 @@ def make_effect(name: str, params: dict):
         if k not in known:
             raise ValueError(f"effect {name!r} has no parameter {k!r}; its parameters: {', '.join(known) or 'none'}")
     kw = {}
-    signed = {"k1", "k2", "per_hour", "tilt_azimuth_deg", "tilt_deg", "cx_shift_px", "cy_shift_px"}
+    signed = {"k1", "k2", "per_hour", "tilt_azimuth_deg", "tilt_deg", "cx_shift_px", "cy_shift_px",
+              "yaw", "tilt", "spin", "light"}
     for k, v in params.items():
         default = known[k].default
         if isinstance(default, tuple):

@@ -93,6 +93,7 @@ class SimAxis(Axis):
         stall_at_move: int = 0,
         readback_offset: float = 0.0,
         readback_at_move: int = 0,
+        zero_offset: float = 0.0,
     ):
         super().__init__(name, limits, max_speed, acceleration, settle_s, requires_homing, clock or VirtualClock())
         self.home_position = float(home)
@@ -109,6 +110,7 @@ class SimAxis(Axis):
         self.stall_at_move = stall_at_move
         self.readback_offset = readback_offset
         self.readback_at_move = readback_at_move
+        self.zero_offset = float(zero_offset)
 
     # the device may be "unplugged" by a test (fault injection)
     def unplug(self) -> None:
@@ -130,9 +132,11 @@ class SimAxis(Axis):
         return p
 
     def true_position(self) -> float:
-        """Where the mechanics really are: the commanded profile plus backlash and positioning error."""
+        """Where the mechanics really are: the commanded profile plus backlash,
+        positioning error and the axis's zero offset (its home switch is not
+        where the drawing puts zero)."""
         self._check_alive()
-        return self._profile.state(self.clock.now())[0] + self._error
+        return self._profile.state(self.clock.now())[0] + self._error + self.zero_offset
 
     def _do_is_moving(self) -> bool:
         self._check_alive()

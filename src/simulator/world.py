@@ -32,6 +32,7 @@ class _Build:
     position_sigma: float = 0.0
     distortion: tuple = (0.0, 0.0)
     intrinsics: tuple = (1.0, 1.0, 0.0, 0.0)  # fx, fy scales; cx, cy shifts (px)
+    zero_offsets: dict = field(default_factory=dict)  # axis (or role) → degrees
     misalignment: np.ndarray = field(default_factory=lambda: np.eye(3))
     offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
@@ -126,6 +127,7 @@ def build(rig, scene: Scene, clock: VirtualClock | None = None) -> SimDevices:
             stall_at_move=faults.get("stall_at_move", 0) if faults.get("stall_axis") == name else 0,
             readback_offset=faults.get("readback_offset_deg", 0.0) if faults.get("readback_axis") == name else 0.0,
             readback_at_move=faults.get("readback_at_move", 0) if faults.get("readback_axis") == name else 0,
+            zero_offset=b.zero_offsets.get(name, 0.0),
         )
     stage = SimStage("stage", axes, clock=clock)
     light = SimLight("light", clock=clock, warmup_s=scene.warmup_s)

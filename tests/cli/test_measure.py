@@ -56,7 +56,7 @@ def test_reduce_bad_input(demo, tmp_path, capsys):
     assert "not a run directory" in capsys.readouterr().err
     assert main(["reduce", str(demo / "run"), "-o", str(tmp_path / "t.npz"), "--quiet",
                  "--calibration", str(tmp_path / "none.json")]) == 2
-    assert "no calibration file" in capsys.readouterr().err
+    assert "no such calibration file" in capsys.readouterr().err
     assert not (tmp_path / "t.npz").exists()
 
 

@@ -24,7 +24,9 @@ def register(sub) -> None:
     )
     r.add_argument("run", metavar="RUN", help="a run directory (gonio acquire --out)")
     r.add_argument("-o", "--output", required=True, metavar="TABLE", help="the table to write (.npz keeps every statistic)")
-    r.add_argument("--calibration", metavar="FILE", help="radiometric calibration (default: RUN/calibration.json)")
+    r.add_argument("--calibration", action="append", metavar="FILE",
+                   help="a calibration file (repeatable, one of each kind: radiometric, camera, pose); default: the "
+                   "run manifest's calibrations, else RUN/calibration.json")
     r.add_argument("--rig", metavar="RIG", help="the rig file (default: the one the run's manifest names)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_reduce)
@@ -87,6 +89,8 @@ def register(sub) -> None:
                     help="rig seconds to wait for the light to settle (default 1800)")
     rd.add_argument("--warmup-tolerance", type=float, default=1e-3, metavar="F",
                     help="relative change over 30 s below which the light counts as stable (default 1e-3)")
+    rd.add_argument("--camera", metavar="CAM.json", help="camera calibration for the reference's geometry")
+    rd.add_argument("--pose", metavar="POSE.json", help="pose calibration for the reference's geometry")
     rd.add_argument("--scene", metavar="SCENE", help="simulated rigs: the scene whose sensor and light to use "
                     "(default: the rig's own); its material is replaced by the target")
     rd.add_argument("-o", "--output", required=True, metavar="CAL.json", help="the calibration file to write")
@@ -113,6 +117,26 @@ def register(sub) -> None:
     cc.add_argument("-o", "--output", required=True, metavar="CAM.json", help="the calibration file to write")
     cc.set_defaults(func=cmd_camera)
 
+    cp = csub.add_parser(
+        "pose", help="each sample axis's zero offset and the sample's tilt and offset, from board views",
+        description="Capture a ChArUco board on the sample holder at a spread of stage poses (or read such images, "
+        "which must record their stage positions: gonio's own DNGs do) and fit, by bundle adjustment of the board "
+        "corners, the zero offset of the yaw, tilt and spin axes, the sample's tilt and its offset from the "
+        "rotation centre, each with its uncertainty. Give the camera calibration (--camera) first: the fit holds "
+        "the camera at it.")
+    cp.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4")
+    cp.add_argument("--camera", metavar="CAM.json", help="camera calibration (default: the nominal camera)")
+    cp.add_argument("--images", metavar="FOLDER", help="board images captured by gonio at known stage poses")
+    cp.add_argument("--board-squares", default="5,5", metavar="X,Y", help="chessboard squares (default 5,5)")
+    cp.add_argument("--board-square-mm", type=float, default=9.0, metavar="MM", help="square side (default 9)")
+    cp.add_argument("--board-marker-mm", type=float, default=6.5, metavar="MM", help="marker side (default 6.5)")
+    cp.add_argument("--board-dictionary", default="DICT_4X4_50", metavar="NAME",
+                    help="OpenCV ArUco dictionary (default DICT_4X4_50)")
+    cp.add_argument("--scene", metavar="SCENE", help="simulated rigs: the scene (default: the rig's own); the board "
+                    "replaces its material")
+    cp.add_argument("-o", "--output", required=True, metavar="POSE.json", help="the calibration file to write")
+    cp.set_defaults(func=cmd_pose)
+
     sh = csub.add_parser("show", help="print a calibration file", description="Print a calibration file: what was "
                          "measured, each estimate with its uncertainty, and its inputs.")
     sh.add_argument("file", metavar="FILE", help="a calibration file")
@@ -120,7 +144,9 @@ def register(sub) -> None:
 
 
 def cmd_reduce(args) -> int:
-    from gonio.reduce import read_calibration, reduce_run
+    from gonio.calibrate import load_calibrations
+    from gonio.files import sha256_file
+    from gonio.reduce import reduce_run
     from gonio.rigfile import load_rig
 
     run = Path(args.run)
@@ -128,10 +154,19 @@ def cmd_reduce(args) -> int:
         raise InputError(args.run, "is not a run directory (no manifest.json)")
     manifest = json.loads((run / "manifest.json").read_text())
     rig = load_rig(args.rig or manifest["rig"]["spec"])
-    cal_path = args.calibration or (run / "calibration.json")
-    if not Path(cal_path).is_file():
-        raise InputError(str(cal_path), "no calibration file; give --calibration (gonio calibrate white-reference)")
-    cal = read_calibration(cal_path)
+    paths = list(args.calibration or [])
+    if not paths:
+        recorded = [c["file"] for c in manifest.get("calibration", [])]
+        for c in manifest.get("calibration", []):
+            if Path(c["file"]).is_file() and sha256_file(c["file"]) != c["sha256"]:
+                raise InputError(c["file"], "this calibration changed since the run recorded it (checksum); give "
+                                 "--calibration explicitly to use it as it is")
+        paths = recorded if recorded else [run / "calibration.json"]
+    cs = load_calibrations(paths, rig)
+    if cs.radiometric is None:
+        raise InputError(str(paths[0]), "no radiometric calibration among the calibration files; give --calibration "
+                         "(gonio calibrate radiometric, or white-reference)")
+    cal = cs.radiometric
     format_of(args.output)
     bars = []
 
@@ -146,7 +181,9 @@ def cmd_reduce(args) -> int:
 
     t0 = time.perf_counter()
     try:
-        table, rep = reduce_run(run, rig, cal, progress=None if args.quiet else progress)
+        table, rep = reduce_run(run, rig, cal, progress=None if args.quiet else progress, camera=cs.camera,
+                                stage=cs.stage)
+        table.metadata["calibrations"] = cs.records
     finally:
         for b in bars:
             b.close()
@@ -221,7 +258,8 @@ def cmd_radiometric(args) -> int:
     from gonio.calibrate import RadiometricOptions, radiometric, show_lines
 
     opts = RadiometricOptions(albedo=args.albedo, exposure_s=args.exposure, gains=tuple(args.gain or (1.0,)),
-                              warmup_timeout_s=args.warmup_timeout, warmup_tolerance=args.warmup_tolerance)
+                              warmup_timeout_s=args.warmup_timeout, warmup_tolerance=args.warmup_tolerance,
+                              camera_file=args.camera, pose_file=args.pose)
     radiometric(args.rig, Path(args.output), opts, scene=args.scene)
     for line in show_lines(args.output):
         print(line)
@@ -237,9 +275,8 @@ def cmd_show(args) -> int:
     return 0
 
 
-def cmd_camera(args) -> int:
-    from gonio.calibrate import show_lines
-    from gonio.geometric import BoardSpec, calibrate_camera
+def _board(args):
+    from gonio.geometric import BoardSpec
 
     try:
         sx, sy = (int(v) for v in args.board_squares.split(","))
@@ -247,10 +284,30 @@ def cmd_camera(args) -> int:
         raise InputError("--board-squares", f"expected two integers X,Y, got {args.board_squares!r}") from None
     if min(sx, sy) < 3 or not (0 < args.board_marker_mm < args.board_square_mm):
         raise InputError("--board-squares", "a board needs at least 3 × 3 squares and markers smaller than squares")
-    if not args.distance_tolerance_mm > 0:
-        raise InputError("--distance-tolerance-mm", f"expected a number > 0, got {args.distance_tolerance_mm}")
     board = BoardSpec(sx, sy, args.board_square_mm / 1e3, args.board_marker_mm / 1e3, args.board_dictionary)
     board.opencv()  # an unknown dictionary fails here, before any capture
+    return board
+
+
+def cmd_pose(args) -> int:
+    from gonio.calibrate import show_lines
+    from gonio.geometric import calibrate_pose
+
+    calibrate_pose(args.rig, Path(args.output), _board(args), camera_file=args.camera, images=args.images,
+                   scene=args.scene)
+    for line in show_lines(args.output):
+        print(line)
+    print(f"wrote {args.output}")
+    return 0
+
+
+def cmd_camera(args) -> int:
+    from gonio.calibrate import show_lines
+    from gonio.geometric import calibrate_camera
+
+    if not args.distance_tolerance_mm > 0:
+        raise InputError("--distance-tolerance-mm", f"expected a number > 0, got {args.distance_tolerance_mm}")
+    board = _board(args)
     calibrate_camera(args.rig, Path(args.output), board, images=args.images, scene=args.scene,
                      distance_tolerance_m=args.distance_tolerance_mm / 1e3)
     for line in show_lines(args.output):

@@ -51,6 +51,9 @@ def register(sub) -> None:
     a.add_argument("--plan", required=True, metavar="PLAN.json", help="the plan to run")
     a.add_argument("--out", required=True, metavar="RUN", help="the run directory")
     a.add_argument("--scene", metavar="SCENE", help="scene file for a simulated rig (default: the rig's own)")
+    a.add_argument("--calibration", action="append", metavar="FILE",
+                   help="a calibration of this rig to record in the run's manifest (repeatable: radiometric, camera, "
+                   "pose); gonio reduce uses them unless told otherwise")
     a.add_argument("--resume", action="store_true", help="continue the run in RUN from its journal")
     a.add_argument("--repair-journal", action="store_true",
                    help="with --resume: drop a journal's cut-short last line (after a backup)")
@@ -83,7 +86,8 @@ def cmd_plan(args) -> int:
 
 def cmd_acquire(args) -> int:
     opt = AcquireOptions(args.rig, args.plan, args.out, scene=args.scene, resume=args.resume,
-                         repair_journal=args.repair_journal, quiet=args.quiet)
+                         repair_journal=args.repair_journal, quiet=args.quiet,
+                         calibration=tuple(args.calibration or ()))
     lines = dry_run(opt) if args.dry_run else acquire(opt)
     print("\n".join(lines))
     return 0
