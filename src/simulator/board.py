@@ -63,7 +63,7 @@ class Board:
         lx, ly = self.size_m
         w, h = int(round(lx * texels_per_m)), int(round(ly * texels_per_m))
         img = self.opencv().generateImage((w, h), marginSize=0, borderBits=1).astype(np.float64) / 255.0
-        k = max(1, int(round(blur_m * texels_per_m)))
+        k = max(1, int(round(blur_m * texels_per_m))) | 1  # odd: an even box is centred half a texel off
         img = cv2.blur(img, (k, k))
         return self.black + (self.white - self.black) * img
 
