@@ -117,7 +117,8 @@ def test_wide_field_camera_fits_principal_point_and_distortion(tmp_path):
     assert out["model"] == "full"
     for k, truth in (("fx", 1414.0), ("fy", 1414.0), ("cx", 319.5 + 6.0), ("cy", 239.5 - 4.0), ("k1", -0.08)):
         assert abs(c[k] - truth) < max(4 * s[k], 1e-9), (k, c[k], truth, s[k])
-    assert abs(c["fx"] / 1414.0 - 1) < 0.005
+    # the 45 mm board spans a third of this field, so k1 and f trade: σf ≈ 0.3 %
+    assert abs(c["fx"] / 1414.0 - 1) < 0.01 and s["fx"] / c["fx"] < 0.005
 
 
 def test_cli_camera_and_show(hidden, tmp_path, capsys):
