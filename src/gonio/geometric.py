@@ -303,6 +303,8 @@ class StageGeometry:
     zero_deg: dict
     tilt_xy_deg: tuple = (0.0, 0.0)
     offset_m: tuple = (0.0, 0.0, 0.0)
+    #: the lamp's displacement on its arm (radial, along, up), m; its zero is zero_deg[arm]
+    light_offset_m: tuple = (0.0, 0.0, 0.0)
 
     def misalignment(self) -> np.ndarray:
         import cv2
@@ -467,7 +469,8 @@ def read_pose(path) -> StageGeometry:
         raise InputError(name, "not a gonio pose calibration (gonio calibrate pose writes one)", field="kind")
     try:
         return StageGeometry({str(k): float(v) for k, v in doc["zero_deg"].items()},
-                             tuple(float(v) for v in doc["tilt_xy_deg"]), tuple(float(v) for v in doc["offset_m"]))
+                             tuple(float(v) for v in doc["tilt_xy_deg"]), tuple(float(v) for v in doc["offset_m"]),
+                             tuple(float(v) for v in doc.get("light_offset_m", (0.0, 0.0, 0.0))))
     except (KeyError, TypeError, ValueError) as e:
         raise InputError(name, f"a pose calibration without a valid {e} entry") from None
 
@@ -481,5 +484,162 @@ def pose_lines(doc: dict) -> list[str]:
                  f"{doc['tilt_xy_deg'][1]:+.4f}° ± {sd['tilt_y_deg']:.2g}°")
     lines.append("  sample offset (mm): " + ", ".join(
         f"{a} {1e3 * v:+.3f} ± {1e3 * sd[f'offset_{a}_m']:.2g}" for a, v in zip("xyz", doc["offset_m"])))
+    if "light" in doc:
+        lo = doc["light_offset_m"]
+        lines.append(f"  light from {doc['light']['spots']} mirror spots (RMS {doc['light']['rms_px']:.3f} px): lamp "
+                     f"{1e3 * lo[2]:+.3f} ± {1e3 * sd['light_up_m']:.2g} mm up, {1e3 * lo[0]:+.2f} ± "
+                     f"{1e3 * sd['light_radial_m']:.2g} mm out")
     lines.append(f"  {doc['notes']}")
     return lines
+
+
+# ------------------------------------------------------------------ the light
+MIRROR = {"name": "mirror", "model": "microfacet", "ndf": "ggx", "alpha": 0.005, "fresnel": "conductor",
+          "eta": [0.15, 0.14, 0.13], "k": [3.6, 3.0, 2.4]}
+
+
+def light_poses(rig: RigFile) -> list[dict]:
+    """Poses that put the light's mirror image on a flat mirror sample near its
+    centre: yaw y with the arm near 2y (the specular configuration for the
+    fixed camera), stepped ±0.6° in arm and ±0.4° in tilt so the spot moves."""
+    names = {r: rig.model.role(r).name for r in ("sample_yaw", "sample_tilt", "sample_spin", "light_arm")}
+    home = rig.model.home_pose()
+    out = []
+    for yaw in (10.0, 17.0, 25.0, 32.0):
+        for d in (-0.6, 0.0, 0.6):
+            for tilt in (-0.4, 0.4):
+                p = {**home, names["sample_yaw"]: yaw, names["sample_tilt"]: tilt, names["sample_spin"]: 0.0,
+                     names["light_arm"]: 2 * yaw + d}
+                try:
+                    rig.model.check_pose(p)
+                except Exception:  # noqa: BLE001 - a pose this rig's limits forbid is left out
+                    continue
+                out.append(p)
+    return out
+
+
+def spot_centroid(frame: Frame, sensitivity) -> tuple[np.ndarray | None, str]:
+    """The intensity-weighted centroid (u, v) of the brightest spot: the
+    pixels above 10 % of the peak connected to it. None with a reason when
+    there is no spot or it is saturated."""
+    from scipy import ndimage
+
+    sig = frame.raw.astype(np.float64) - frame.black_map()
+    bal = sig / np.asarray(sensitivity, dtype=np.float64)[frame.channel_map()]
+    if np.any(frame.raw >= frame.white_level):
+        return None, "the spot is saturated"
+    peak = float(bal.max())
+    noise = float(np.std(bal[bal < np.percentile(bal, 50)])) if bal.size > 4 else 0.0
+    if not peak > 20 * max(noise, 1e-300):
+        return None, "no specular spot stands out of the background"
+    lab, _ = ndimage.label(bal > 0.1 * peak)
+    region = lab == lab[np.unravel_index(np.argmax(bal), bal.shape)]
+    w = np.where(region, bal, 0.0)
+    v, u = np.mgrid[0 : bal.shape[0], 0 : bal.shape[1]]
+    return np.array([float((w * u).sum() / w.sum()), float((w * v).sum() / w.sum())]), ""
+
+
+def predict_spot(model, cam, stage: StageGeometry, pose: dict) -> np.ndarray:
+    """Where the light's mirror image appears (pixel) for a flat mirror sample
+    at ``pose``: mirror the light in the sample's plane; the spot is where the
+    line from the camera to the mirrored light meets the plane."""
+    import cv2
+
+    true = stage.true_pose(pose)
+    R = stage.rotation(model, pose)
+    n, o = R[:, 2], np.asarray(stage.offset_m, dtype=np.float64)
+    L = model.light_position(true, stage.light_offset_m)
+    Lm = L - 2.0 * np.dot(L - o, n) * n
+    C = np.asarray(cam.position, dtype=np.float64)
+    t = np.dot(o - C, n) / np.dot(Lm - C, n)
+    X = C + t * (Lm - C)
+    R_cw, _ = _camera_frame(cam)
+    K = np.array([[cam.fx, 0.0, cam.cx], [0.0, cam.fy, cam.cy], [0.0, 0.0, 1.0]])
+    img, _ = cv2.projectPoints(((X - C) @ R_cw.T).reshape(1, 1, 3), np.zeros(3), np.zeros(3), K,
+                               np.array([cam.k1, cam.k2, 0.0, 0.0, 0.0]))
+    return img.reshape(2)
+
+
+def calibrate_light(rig_spec: str, out, pose_file, camera_file=None, scene=None, progress=print) -> dict:
+    """The light arm's zero and the lamp's height and radial displacement from
+    the spot a mirror sample reflects at a set of near-specular poses; writes
+    ``out``: the pose calibration ``pose_file`` with the light added."""
+    from scipy.optimize import least_squares
+
+    from gonio.demo import scene_variant
+    from gonio.rig import open_rig
+
+    rig = load_rig(rig_spec)
+    if not isinstance(rig.model, Gonio4):
+        raise InputError(rig.source, "light calibration from a mirror's spot needs a sample stage (a gonio4-type "
+                         "rig)")
+    cam, _, _ = _camera_from(rig, camera_file)
+    stage = read_pose(pose_file)
+    base = json.loads(Path(pose_file).read_text())
+    out = Path(out)
+    folder = out.with_name(out.stem + ".frames")
+    folder.mkdir(parents=True, exist_ok=True)
+    scene_path = None
+    if rig.backend == "sim":
+        scene_path = scene_variant(Path(scene) if scene else rig.scene, folder / "mirror-scene.toml", dict(MIRROR))
+    arm = rig.model.role("light_arm").name
+    lo, hi = rig.exposure_range
+    views, rejected, inputs = [], [], []
+    r = open_rig(rig_spec, scene_path)
+    with r:
+        r.light.on()
+        for k, pose in enumerate(light_poses(rig)):
+            r.move(pose)
+            t, level = float(min(max(1e-3, lo), hi)), 1.0
+            for _ in range(12):  # shorten, then dim, until the spot is unsaturated
+                r.light.on(level)
+                f = r.camera.capture(t, info={"role": "light", "pose_index": k, "light_level": level})
+                if not np.any(f.raw >= f.white_level):
+                    break
+                if t > lo:
+                    t = max(lo, t / 8)
+                else:
+                    level /= 10
+            path = write_dng(f, folder / f"spot-{k:02d}.dng")
+            inputs.append({"file": str(Path(path).relative_to(out.parent)), "sha256": sha256_file(path),
+                           "pose": pose})
+            c, why = spot_centroid(f, rig.radiometry.sensitivity)
+            if c is None:
+                rejected.append({"file": str(path), "reason": why})
+            else:
+                views.append((pose, c))
+        r.light.off()
+    if len(views) < 6:
+        lines = "; ".join(f"{Path(x['file']).name}: {x['reason']}" for x in rejected[:5])
+        raise InputError(str(out), f"only {len(views)} usable spots (needs 6): {lines}")
+    L = rig.model.light_distance
+
+    def stage_of(x):
+        return StageGeometry({**stage.zero_deg, arm: x[0]}, stage.tilt_xy_deg, stage.offset_m, (x[2], 0.0, x[1]))
+
+    def resid(x):
+        g = stage_of(x)
+        return np.concatenate([predict_spot(rig.model, cam, g, p) - c for p, c in views])
+
+    sol = least_squares(resid, np.zeros(3), x_scale=np.array([0.1, 1e-3, 1e-2]), method="lm", xtol=1e-14, ftol=1e-14)
+    res = sol.fun
+    s2 = float(res @ res) / max(1, res.size - 3)
+    sd = np.sqrt(np.maximum(np.diag(np.linalg.pinv(sol.jac.T @ sol.jac) * s2), 0.0))
+    # the stage's own uncertainty moves the mirror: a yaw (tilt) error of σ
+    # turns the reflection by 2σ, seen as the arm's zero (the lamp's height)
+    ssd = base.get("std", {})
+    yaw, tilt = rig.model.role("sample_yaw").name, rig.model.role("sample_tilt").name
+    sd_arm = math.hypot(sd[0], 2 * ssd.get(f"zero_{yaw}_deg", 0.0))
+    sd_up = math.hypot(sd[1], 2 * math.radians(ssd.get(f"zero_{tilt}_deg", 0.0)) * L)
+    g = stage_of(sol.x)
+    doc = dict(base)
+    doc.update({"date": datetime.now(UTC).isoformat(timespec="seconds"), "gonio_version": __version__,
+                "zero_deg": g.zero_deg, "light_offset_m": list(g.light_offset_m),
+                "std": {**ssd, f"zero_{arm}_deg": sd_arm, "light_up_m": sd_up, "light_radial_m": float(sd[2])},
+                "light": {"spots": len(views), "rms_px": math.sqrt(float(res @ res) / len(views)),
+                          "inputs": inputs, "rejected": rejected, "from_pose_file": str(pose_file),
+                          "notes": "the lamp's displacement along the arm's sweep is the arm's zero"}})
+    atomic_write(out, (json.dumps(doc, indent=1, sort_keys=True) + "\n").encode())
+    progress(f"light: {len(views)} spots, RMS {doc['light']['rms_px']:.3f} px; arm zero {g.zero_deg[arm]:+.3f}° "
+             f"± {sd_arm:.2g}°, lamp {1e3 * g.light_offset_m[2]:+.2f} mm up, {1e3 * g.light_offset_m[0]:+.1f} mm out")
+    return doc

@@ -216,9 +216,16 @@ class RigModel:
     def home_pose(self) -> dict[str, float]:
         return {n: a.home for n, a in self.axes.items()}
 
-    def light_position(self, pose: Mapping[str, float]) -> np.ndarray:
+    def light_position(self, pose: Mapping[str, float], offset=None) -> np.ndarray:
+        """The light (world, m) at the arm angle of ``pose``; ``offset`` = (radial,
+        along, up) metres in the arm's frame: the lamp displaced on its arm."""
         a = math.radians(pose[self.role("light_arm").name])
-        return self.light_distance * np.array([math.cos(a), math.sin(a), 0.0])
+        radial = np.array([math.cos(a), math.sin(a), 0.0])
+        if offset is None:
+            return self.light_distance * radial
+        dr, dt, dz = (float(v) for v in offset)
+        return (self.light_distance + dr) * radial + dt * np.array([-math.sin(a), math.cos(a), 0.0]) + \
+            np.array([0.0, 0.0, dz])
 
     def camera_position(self) -> np.ndarray:
         return np.array([self.camera_distance, 0.0, 0.0])
@@ -355,12 +362,14 @@ class Gonio4(RigModel):
                     out.append({names["sample_yaw"]: yk, names["sample_tilt"]: td, names["sample_spin"]: sk})
         return out
 
-    def pixel_geometry(self, pose, camera: CameraModel, rotation=None, offset=np.zeros(3)) -> PixelGeometry:
+    def pixel_geometry(self, pose, camera: CameraModel, rotation=None, offset=np.zeros(3),
+                       light_offset=None) -> PixelGeometry:
         """Per pixel: ray–plane intersection with the sample square, and its geometry.
 
         ``rotation`` and ``offset`` override the sample's true orientation and
-        position (the simulator's misalignment effect); by default the sample
-        is where the pose puts it.
+        position (the simulator's misalignment effect, or a calibration); by
+        default the sample is where the pose puts it. ``light_offset``: the
+        lamp's displacement on its arm (see light_position).
         """
         R = self.sample_rotation(pose) if rotation is None else rotation
         n = R[:, 2]
@@ -373,7 +382,7 @@ class Gonio4(RigModel):
         local = (p - offset) @ R
         half = 0.5 * self.sample_size
         hit = ok & (t > 0) & (np.abs(local[..., 0]) <= half) & (np.abs(local[..., 1]) <= half)
-        lp = self.light_position(pose)
+        lp = self.light_position(pose, light_offset)
         to_l = lp - p
         r_l = np.sqrt(dot(to_l, to_l))
         wi = (to_l / r_l[..., None]) @ R
@@ -389,7 +398,8 @@ class Sphere(RigModel):
 
     radius: float = 0.02
 
-    def pixel_geometry(self, pose, camera: CameraModel, rotation=None, offset=np.zeros(3)) -> PixelGeometry:
+    def pixel_geometry(self, pose, camera: CameraModel, rotation=None, offset=np.zeros(3),
+                       light_offset=None) -> PixelGeometry:
         """Per pixel: ray–sphere intersection and the local frame at the hit point.
 
         The local frame's z is the outward normal; its x is the projection of
@@ -397,7 +407,7 @@ class Sphere(RigModel):
         relation of wi and wo to the normal matters for an isotropic sample.
         """
         hit, p, tx, ty, nrm, wo, solid, footprint = self._camera_side(camera, offset)
-        lp = self.light_position(pose)
+        lp = self.light_position(pose, light_offset)
         to_l = lp - p
         r_l = np.sqrt(dot(to_l, to_l))
         li = to_l / r_l[..., None]

@@ -181,7 +181,8 @@ def pose_samples(rig: RigFile, frames: list[Frame], cal: Calibration, noise: Noi
         g = rig.model.pixel_geometry(full_pose, cam)
     else:
         g = rig.model.pixel_geometry(stage.true_pose(full_pose), cam, rotation=stage.rotation(rig.model, full_pose),
-                                     offset=np.asarray(stage.offset_m, dtype=np.float64))
+                                     offset=np.asarray(stage.offset_m, dtype=np.float64),
+                                     light_offset=getattr(stage, "light_offset_m", None))
     rate, var, valid = merge_bracket(frames, noise)
     inside = g.hit
     if erode:

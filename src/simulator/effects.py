@@ -125,6 +125,20 @@ class AxisZeroOffsets(Effect):
 
 
 @dataclass(frozen=True)
+class LightOffset(Effect):
+    """The lamp sits off its nominal place on the arm by ``radial_m`` (away
+    from the sample), ``along_m`` (along the arm's sweep) and ``up_m``."""
+
+    name = "light_offset"
+    radial_m: float = 0.0
+    along_m: float = 0.0
+    up_m: float = 0.0
+
+    def configure(self, build) -> None:
+        build.light_offset = (self.radial_m, self.along_m, self.up_m)
+
+
+@dataclass(frozen=True)
 class CameraIntrinsics(Effect):
     """The camera's true intrinsics differ from the rig file's nominal ones:
     focal lengths scaled by ``fx_scale``, ``fy_scale`` and the principal
@@ -221,7 +235,7 @@ class MultipleScattering(Effect):
 EFFECTS = {
     cls.name: cls
     for cls in (
-        StageBacklash, StagePositioningError, AxisZeroOffsets, SampleMisalignment, CameraIntrinsics, LensDistortion, MultipleScattering,
+        StageBacklash, StagePositioningError, AxisZeroOffsets, SampleMisalignment, LightOffset, CameraIntrinsics, LensDistortion, MultipleScattering,
         LightDrift, AmbientLight, Vignetting, DarkCurrent, HotPixels, ShotNoise, ReadNoise,
     )
 }
@@ -239,7 +253,7 @@ def make_effect(name: str, params: dict):
             raise ValueError(f"effect {name!r} has no parameter {k!r}; its parameters: {', '.join(known) or 'none'}")
     kw = {}
     signed = {"k1", "k2", "per_hour", "tilt_azimuth_deg", "tilt_deg", "cx_shift_px", "cy_shift_px",
-              "yaw", "tilt", "spin", "light"}
+              "yaw", "tilt", "spin", "light", "radial_m", "along_m", "up_m"}
     for k, v in params.items():
         default = known[k].default
         if isinstance(default, tuple):

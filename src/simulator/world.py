@@ -32,7 +32,8 @@ class _Build:
     position_sigma: float = 0.0
     distortion: tuple = (0.0, 0.0)
     intrinsics: tuple = (1.0, 1.0, 0.0, 0.0)  # fx, fy scales; cx, cy shifts (px)
-    zero_offsets: dict = field(default_factory=dict)  # axis (or role) → degrees
+    zero_offsets: dict = field(default_factory=dict)  # axis name → degrees
+    light_offset: tuple | None = None  # (radial, along, up) m on the arm
     misalignment: np.ndarray = field(default_factory=lambda: np.eye(3))
     offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
@@ -48,6 +49,7 @@ class World:
         self.light = light
         self.misalignment = build.misalignment
         self.offset = build.offset
+        self.light_offset = build.light_offset
         rays, _ = camera_model.rays()
         self.cos_off_axis = np.einsum("...i,i->...", rays, camera_model.forward)
         self._cache: tuple | None = None
@@ -74,7 +76,8 @@ class World:
                 rotation = self.misalignment @ self.model.sample_rotation(pose)
             elif not np.array_equal(self.misalignment, np.eye(3)):
                 rotation = self.misalignment
-            g = self.model.pixel_geometry(pose, self.camera_model, rotation=rotation, offset=self.offset)
+            g = self.model.pixel_geometry(pose, self.camera_model, rotation=rotation, offset=self.offset,
+                                          light_offset=self.light_offset)
             self._cache = (key, g, rotation)
         return self._cache[1], self._cache[2]
 

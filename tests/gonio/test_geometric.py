@@ -133,3 +133,24 @@ def test_cli_camera_and_show(hidden, tmp_path, capsys):
                  "-o", str(tmp_path / "x.json")]) == 2
     assert "not an OpenCV ArUco dictionary" in capsys.readouterr().err
     assert not (tmp_path / "x.json").exists()
+
+
+def test_spot_centroid_finds_a_spot_and_refuses_flat_or_saturated_frames():
+    from drivers.frame import Frame
+    from gonio.geometric import spot_centroid
+
+    def frame(raw):
+        return Frame(raw=raw.astype(np.uint16), exposure_s=0.01, gain=1.0, cfa_pattern="RGGB",
+                     black_level=np.full((2, 2), 256.0), white_level=4095, rig_time_s=0.0, wall_time=0.0)
+
+    rng = np.random.default_rng(2)
+    v, u = np.mgrid[0:60, 0:80]
+    spot = 256 + 2000 * np.exp(-((u - 41.3) ** 2 + (v - 22.7) ** 2) / (2 * 2.0**2)) + rng.normal(0, 1.5, (60, 80))
+    sens = (1.0, 1.0, 1.0)
+    c, why = spot_centroid(frame(np.round(spot)), sens)
+    assert why == "" and np.allclose(c, (41.3, 22.7), atol=0.02)
+    c, why = spot_centroid(frame(np.round(256 + rng.normal(0, 1.5, (60, 80)))), sens)
+    assert c is None and "no specular spot" in why
+    sat = np.minimum(np.round(spot * 3), 4095)
+    c, why = spot_centroid(frame(sat), sens)
+    assert c is None and "saturated" in why

@@ -137,6 +137,20 @@ def register(sub) -> None:
     cp.add_argument("-o", "--output", required=True, metavar="POSE.json", help="the calibration file to write")
     cp.set_defaults(func=cmd_pose)
 
+    cl = csub.add_parser(
+        "light", help="the light arm's zero and the lamp's place on it, from a mirror's spot",
+        description="With a flat mirror in the sample's place (a simulated rig renders one), capture the light's "
+        "reflection at near-specular poses and fit the spot's image positions: the light arm's zero, the lamp's "
+        "height and its radial displacement, each with its uncertainty. Writes the pose calibration --pose with "
+        "the light added (the classic goniometer alignment on the specular peak).")
+    cl.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4")
+    cl.add_argument("--pose", required=True, metavar="POSE.json", help="the stage's pose calibration")
+    cl.add_argument("--camera", metavar="CAM.json", help="camera calibration (default: the nominal camera)")
+    cl.add_argument("--scene", metavar="SCENE", help="simulated rigs: the scene (default: the rig's own); the "
+                    "mirror replaces its material")
+    cl.add_argument("-o", "--output", required=True, metavar="POSE.json", help="the pose calibration to write")
+    cl.set_defaults(func=cmd_light)
+
     sh = csub.add_parser("show", help="print a calibration file", description="Print a calibration file: what was "
                          "measured, each estimate with its uncertainty, and its inputs.")
     sh.add_argument("file", metavar="FILE", help="a calibration file")
@@ -287,6 +301,17 @@ def _board(args):
     board = BoardSpec(sx, sy, args.board_square_mm / 1e3, args.board_marker_mm / 1e3, args.board_dictionary)
     board.opencv()  # an unknown dictionary fails here, before any capture
     return board
+
+
+def cmd_light(args) -> int:
+    from gonio.calibrate import show_lines
+    from gonio.geometric import calibrate_light
+
+    calibrate_light(args.rig, Path(args.output), args.pose, camera_file=args.camera, scene=args.scene)
+    for line in show_lines(args.output):
+        print(line)
+    print(f"wrote {args.output}")
+    return 0
 
 
 def cmd_pose(args) -> int:
