@@ -638,7 +638,9 @@ def calibrate_light(rig_spec: str, out, pose_file, camera_file=None, scene=None,
                 "std": {**ssd, f"zero_{arm}_deg": sd_arm, "light_up_m": sd_up, "light_radial_m": float(sd[2])},
                 "light": {"spots": len(views), "rms_px": math.sqrt(float(res @ res) / len(views)),
                           "inputs": inputs, "rejected": rejected, "from_pose_file": str(pose_file),
-                          "notes": "the lamp's displacement along the arm's sweep is the arm's zero"}})
+                          "notes": "the lamp's displacement along the arm's sweep is the arm's zero"},
+                "notes": "spin zero is the board's x axis; a rotation of the sample about world z is the yaw zero; "
+                         "the lamp's place along the arm's sweep is the arm's zero"})
     atomic_write(out, (json.dumps(doc, indent=1, sort_keys=True) + "\n").encode())
     progress(f"light: {len(views)} spots, RMS {doc['light']['rms_px']:.3f} px; arm zero {g.zero_deg[arm]:+.3f}° "
              f"± {sd_arm:.2g}°, lamp {1e3 * g.light_offset_m[2]:+.2f} mm up, {1e3 * g.light_offset_m[0]:+.1f} mm out")
