@@ -315,8 +315,11 @@ class StageGeometry:
     def true_pose(self, pose: dict) -> dict:
         return {k: v + self.zero_deg.get(k, 0.0) for k, v in pose.items()}
 
-    def rotation(self, model, pose: dict) -> np.ndarray:
-        """Sample local → world at a read-back ``pose``."""
+    def rotation(self, model, pose: dict) -> np.ndarray | None:
+        """Sample local → world at a read-back ``pose`` (None for a rig
+        without a sample stage, whose sample does not turn)."""
+        if not hasattr(model, "sample_rotation"):
+            return None
         return self.misalignment() @ model.sample_rotation(self.true_pose(pose))
 
 
@@ -477,13 +480,16 @@ def read_pose(path) -> StageGeometry:
 
 def pose_lines(doc: dict) -> list[str]:
     sd = doc["std"]
-    lines = [f"stage geometry from {len(doc['images'])} board views, reprojection RMS {doc['rms_px']:.3f} px"]
+    lines = []
+    if doc["images"]:
+        lines.append(f"stage geometry from {len(doc['images'])} board views, reprojection RMS {doc['rms_px']:.3f} px")
     for k, v in doc["zero_deg"].items():
-        lines.append(f"  zero of {k}: {v:+.4f}° ± {sd[f'zero_{k}_deg']:.2g}°")
-    lines.append(f"  sample tilt about world x, y: {doc['tilt_xy_deg'][0]:+.4f}° ± {sd['tilt_x_deg']:.2g}°, "
-                 f"{doc['tilt_xy_deg'][1]:+.4f}° ± {sd['tilt_y_deg']:.2g}°")
-    lines.append("  sample offset (mm): " + ", ".join(
-        f"{a} {1e3 * v:+.3f} ± {1e3 * sd[f'offset_{a}_m']:.2g}" for a, v in zip("xyz", doc["offset_m"])))
+        lines.append(f"  zero of {k}: {v:+.4f}° ± {sd.get(f'zero_{k}_deg', 0.0):.2g}°")
+    if doc["images"]:
+        lines.append(f"  sample tilt about world x, y: {doc['tilt_xy_deg'][0]:+.4f}° ± {sd['tilt_x_deg']:.2g}°, "
+                     f"{doc['tilt_xy_deg'][1]:+.4f}° ± {sd['tilt_y_deg']:.2g}°")
+        lines.append("  sample offset (mm): " + ", ".join(
+            f"{a} {1e3 * v:+.3f} ± {1e3 * sd[f'offset_{a}_m']:.2g}" for a, v in zip("xyz", doc["offset_m"])))
     if "light" in doc:
         lo = doc["light_offset_m"]
         lines.append(f"  light from {doc['light']['spots']} mirror spots (RMS {doc['light']['rms_px']:.3f} px): lamp "
@@ -501,7 +507,20 @@ MIRROR = {"name": "mirror", "model": "microfacet", "ndf": "ggx", "alpha": 0.005,
 def light_poses(rig: RigFile) -> list[dict]:
     """Poses that put the light's mirror image on a flat mirror sample near its
     centre: yaw y with the arm near 2y (the specular configuration for the
-    fixed camera), stepped ±0.6° in arm and ±0.4° in tilt so the spot moves."""
+    fixed camera), stepped ±0.6° in arm and ±0.4° in tilt so the spot moves.
+    A sphere rig: the arm at a spread of angles (a mirror sphere shows the
+    lamp's image at every one)."""
+    if not isinstance(rig.model, Gonio4):
+        arm = rig.model.role("light_arm").name
+        out = []
+        for a in (15.0, 30.0, 50.0, 70.0, 90.0, 110.0, 130.0, -20.0, -45.0, -80.0):
+            p = {**rig.model.home_pose(), arm: a}
+            try:
+                rig.model.check_pose(p)
+            except Exception:  # noqa: BLE001 - a pose this rig's limits forbid is left out
+                continue
+            out.append(p)
+        return out
     names = {r: rig.model.role(r).name for r in ("sample_yaw", "sample_tilt", "sample_spin", "light_arm")}
     home = rig.model.home_pose()
     out = []
@@ -546,13 +565,16 @@ def predict_spot(model, cam, stage: StageGeometry, pose: dict) -> np.ndarray:
     import cv2
 
     true = stage.true_pose(pose)
-    R = stage.rotation(model, pose)
-    n, o = R[:, 2], np.asarray(stage.offset_m, dtype=np.float64)
-    L = model.light_position(true, stage.light_offset_m)
-    Lm = L - 2.0 * np.dot(L - o, n) * n
     C = np.asarray(cam.position, dtype=np.float64)
-    t = np.dot(o - C, n) / np.dot(Lm - C, n)
-    X = C + t * (Lm - C)
+    o = np.asarray(stage.offset_m, dtype=np.float64)
+    if isinstance(model, Gonio4):
+        n = stage.rotation(model, pose)[:, 2]
+        L = model.light_position(true, stage.light_offset_m)
+        Lm = L - 2.0 * np.dot(L - o, n) * n
+        t = np.dot(o - C, n) / np.dot(Lm - C, n)
+        X = C + t * (Lm - C)
+    else:  # a mirror sphere: the point whose normal bisects the directions to lamp and camera
+        X = model.specular_point(true, stage.light_offset_m) + o
     R_cw, _ = _camera_frame(cam)
     K = np.array([[cam.fx, 0.0, cam.cx], [0.0, cam.fy, cam.cy], [0.0, 0.0, 1.0]])
     img, _ = cv2.projectPoints(((X - C) @ R_cw.T).reshape(1, 1, 3), np.zeros(3), np.zeros(3), K,
@@ -570,12 +592,17 @@ def calibrate_light(rig_spec: str, out, pose_file, camera_file=None, scene=None,
     from gonio.rig import open_rig
 
     rig = load_rig(rig_spec)
-    if not isinstance(rig.model, Gonio4):
-        raise InputError(rig.source, "light calibration from a mirror's spot needs a sample stage (a gonio4-type "
-                         "rig)")
     cam, _, _ = _camera_from(rig, camera_file)
-    stage = read_pose(pose_file)
-    base = json.loads(Path(pose_file).read_text())
+    if pose_file is not None:
+        stage = read_pose(pose_file)
+        base = json.loads(Path(pose_file).read_text())
+    elif isinstance(rig.model, Gonio4):
+        raise InputError("--pose", "a rig with a sample stage needs its pose calibration first (gonio calibrate pose)")
+    else:  # a sphere rig: nothing but the light moves
+        stage = StageGeometry({})
+        base = {"format": CAL_FORMAT, "version": CAL_VERSION, "kind": "pose", "rig": rig.name,
+                "rig_source": rig.source, "zero_deg": {}, "tilt_xy_deg": [0.0, 0.0], "offset_m": [0.0, 0.0, 0.0],
+                "std": {}, "rms_px": 0.0, "images": [], "rejected": [], "camera": None}
     out = Path(out)
     folder = out.with_name(out.stem + ".frames")
     folder.mkdir(parents=True, exist_ok=True)
@@ -628,9 +655,11 @@ def calibrate_light(rig_spec: str, out, pose_file, camera_file=None, scene=None,
     # the stage's own uncertainty moves the mirror: a yaw (tilt) error of σ
     # turns the reflection by 2σ, seen as the arm's zero (the lamp's height)
     ssd = base.get("std", {})
-    yaw, tilt = rig.model.role("sample_yaw").name, rig.model.role("sample_tilt").name
-    sd_arm = math.hypot(sd[0], 2 * ssd.get(f"zero_{yaw}_deg", 0.0))
-    sd_up = math.hypot(sd[1], 2 * math.radians(ssd.get(f"zero_{tilt}_deg", 0.0)) * L)
+    sd_arm, sd_up = float(sd[0]), float(sd[1])
+    if isinstance(rig.model, Gonio4):
+        yaw, tilt = rig.model.role("sample_yaw").name, rig.model.role("sample_tilt").name
+        sd_arm = math.hypot(sd_arm, 2 * ssd.get(f"zero_{yaw}_deg", 0.0))
+        sd_up = math.hypot(sd_up, 2 * math.radians(ssd.get(f"zero_{tilt}_deg", 0.0)) * L)
     g = stage_of(sol.x)
     doc = dict(base)
     doc.update({"date": datetime.now(UTC).isoformat(timespec="seconds"), "gonio_version": __version__,
@@ -639,8 +668,9 @@ def calibrate_light(rig_spec: str, out, pose_file, camera_file=None, scene=None,
                 "light": {"spots": len(views), "rms_px": math.sqrt(float(res @ res) / len(views)),
                           "inputs": inputs, "rejected": rejected, "from_pose_file": str(pose_file),
                           "notes": "the lamp's displacement along the arm's sweep is the arm's zero"},
-                "notes": "spin zero is the board's x axis; a rotation of the sample about world z is the yaw zero; "
-                         "the lamp's place along the arm's sweep is the arm's zero"})
+                "notes": ("spin zero is the board's x axis; a rotation of the sample about world z is the yaw zero; "
+                          if isinstance(rig.model, Gonio4) else "")
+                + "the lamp's place along the arm's sweep is the arm's zero"})
     atomic_write(out, (json.dumps(doc, indent=1, sort_keys=True) + "\n").encode())
     progress(f"light: {len(views)} spots, RMS {doc['light']['rms_px']:.3f} px; arm zero {g.zero_deg[arm]:+.3f}° "
              f"± {sd_arm:.2g}°, lamp {1e3 * g.light_offset_m[2]:+.2f} mm up, {1e3 * g.light_offset_m[0]:+.1f} mm out")

@@ -154,3 +154,18 @@ def test_spot_centroid_finds_a_spot_and_refuses_flat_or_saturated_frames():
     sat = np.minimum(np.round(spot * 3), 4095)
     c, why = spot_centroid(frame(sat), sens)
     assert c is None and "saturated" in why
+
+
+def test_light_on_a_sphere_rig_from_a_mirror_sphere(tmp_path):
+    """sim:sphere has no stage: its light's arm zero and height come from the
+    lamp's image on a mirror sphere at ten arm angles."""
+    from gonio.geometric import calibrate_light
+
+    scene = _scene(tmp_path, rig="sim:sphere", axis_zero_offsets={"light": 0.3},
+                   light_offset={"radial_m": 0.003, "along_m": 0.0, "up_m": 0.002})
+    doc = calibrate_light("sim:sphere", tmp_path / "pose.json", None, scene=scene, progress=lambda s: None)
+    sd = doc["std"]
+    assert abs(doc["zero_deg"]["light"] - 0.3) < 3 * sd["zero_light_deg"] and sd["zero_light_deg"] < 0.06
+    assert abs(doc["light_offset_m"][2] - 0.002) < 3 * sd["light_up_m"] and sd["light_up_m"] < 1e-3
+    with pytest.raises(InputError, match="needs its pose calibration first"):
+        calibrate_light("sim:gonio4", tmp_path / "x.json", None, progress=lambda s: None)

@@ -142,9 +142,11 @@ def register(sub) -> None:
         description="With a flat mirror in the sample's place (a simulated rig renders one), capture the light's "
         "reflection at near-specular poses and fit the spot's image positions: the light arm's zero, the lamp's "
         "height and its radial displacement, each with its uncertainty. Writes the pose calibration --pose with "
-        "the light added (the classic goniometer alignment on the specular peak).")
+        "the light added (the classic goniometer alignment on the specular peak). On a sphere rig the sample is a "
+        "mirror sphere and the lamp's image on it is fitted at a spread of arm angles.")
     cl.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4")
-    cl.add_argument("--pose", required=True, metavar="POSE.json", help="the stage's pose calibration")
+    cl.add_argument("--pose", metavar="POSE.json", help="the stage's pose calibration (needed where there is a "
+                    "sample stage; a sphere rig has none)")
     cl.add_argument("--camera", metavar="CAM.json", help="camera calibration (default: the nominal camera)")
     cl.add_argument("--scene", metavar="SCENE", help="simulated rigs: the scene (default: the rig's own); the "
                     "mirror replaces its material")
