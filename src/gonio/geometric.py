@@ -414,7 +414,8 @@ def calibrate_pose(rig_spec: str, out, board: BoardSpec = BoardSpec(), camera_fi
     the sample's tilt and offset; writes ``out`` (kind "pose")."""
     rig = load_rig(rig_spec)
     if not isinstance(rig.model, Gonio4):
-        raise InputError(rig.source, "pose calibration from board images needs a sample stage (a gonio4-type rig)")
+        raise InputError(rig.source, "this rig has no sample stage to calibrate from board views; its light arm is "
+                         "calibrated by gonio calibrate light (a mirror sphere in the sample's place)")
     cam, cam_input, rel_f = _camera_from(rig, camera_file)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
