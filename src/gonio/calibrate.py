@@ -299,28 +299,18 @@ def radiometric(rig_spec: str, out, opts: RadiometricOptions = RadiometricOption
 
 def show_lines(path) -> list[str]:
     """A calibration file, for a person."""
-    from gonio.reduce import read_calibration
+    from gonio.reduce import read_calibration, read_calibration_doc
 
-    name = str(path)
-    try:
-        doc = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise InputError(name, "no such calibration file") from None
-    except ValueError as e:
-        raise InputError(name, f"not valid JSON ({e})") from None
-    if not isinstance(doc, dict) or doc.get("format") != CAL_FORMAT:
-        raise InputError(name, f"not a gonio calibration file (format should be {CAL_FORMAT!r})", field="format")
-    head = [f"{path}: {doc.get('kind', 'radiometric')} calibration of rig {doc.get('rig', '?')}, "
+    doc = read_calibration_doc(path)
+    head = [f"{path}: {doc['kind']} calibration of rig {doc.get('rig', '?')}, "
             f"{doc.get('date', '?')}, gonio {doc.get('gonio_version', '?')}"]
-    if doc.get("kind") in ("camera", "pose"):
+    if doc["kind"] in ("camera", "pose"):
         from gonio.geometric import camera_lines, pose_lines
 
-        if doc.get("version") != CAL_VERSION:
-            raise InputError(name, f"version {doc.get('version')!r}; this gonio reads {CAL_VERSION}", field="version")
         try:
             return head + (camera_lines if doc["kind"] == "camera" else pose_lines)(doc)
         except (KeyError, TypeError, ValueError) as e:
-            raise InputError(name, f"a {doc['kind']} calibration without a valid {e} entry") from None
+            raise InputError(str(path), f"a {doc['kind']} calibration without a valid {e} entry") from None
     cal = read_calibration(path)  # validates format, version and K
     lines = head
     lines.append("K (DN/s per unit f·cosθi/r²): " + ", ".join(
@@ -361,34 +351,17 @@ class CalibrationSet:
     records: list = None
 
 
-def kind_of(path) -> str:
-    name = str(path)
-    try:
-        doc = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise InputError(name, "no such calibration file") from None
-    except ValueError as e:
-        raise InputError(name, f"not valid JSON ({e})") from None
-    if not isinstance(doc, dict) or doc.get("format") != CAL_FORMAT:
-        raise InputError(name, f"not a gonio calibration file (format should be {CAL_FORMAT!r})", field="format")
-    kind = doc.get("kind", "radiometric")
-    if kind not in ("radiometric", "camera", "pose"):
-        raise InputError(name, f"unknown calibration kind {kind!r}; gonio reads radiometric, camera and pose",
-                         field="kind")
-    return kind
-
-
 def load_calibrations(paths, rig: RigFile) -> CalibrationSet:
     """Read calibration files of any kind (one of each at most)."""
     from gonio.geometric import _camera_from, read_pose
-    from gonio.reduce import read_calibration
+    from gonio.reduce import read_calibration, read_calibration_doc
 
     out = CalibrationSet(records=[])
     for p in paths:
-        kind = kind_of(p)
+        doc = read_calibration_doc(p)
+        kind = doc["kind"]
         if getattr(out, "stage" if kind == "pose" else kind) is not None:
             raise InputError(str(p), f"a second {kind} calibration; give one of each kind")
-        doc = json.loads(Path(p).read_text())
         if doc.get("rig") not in (None, "", rig.name):
             raise InputError(str(p), f"a calibration of rig {doc.get('rig')!r}, not {rig.name!r}", field="rig")
         if kind == "radiometric":

@@ -29,10 +29,11 @@ import numpy as np
 from drivers.frame import Frame
 from drivers.raw import read_raw, write_dng
 from gonio import __version__
+from gonio.board import BoardSpec
 from gonio.errors import InputError
 from gonio.files import atomic_write, sha256_file
-from gonio.kinematics import Gonio4
-from gonio.reduce import CAL_FORMAT, CAL_VERSION
+from gonio.kinematics import Gonio4, Unreachable
+from gonio.reduce import CAL_FORMAT, CAL_VERSION, read_calibration_doc
 from gonio.rigfile import RigFile, load_rig
 
 __all__ = ["BoardSpec", "board_poses", "detect", "calibrate_camera", "MIN_CORNERS", "MIN_IMAGES"]
@@ -44,25 +45,6 @@ MIN_CORNERS = 6
 #: target for the full pinhole model; more make the uncertainty honest)
 MIN_IMAGES = 6
 RAW_SUFFIXES = {".dng", ".cr2", ".cr3", ".nef", ".arw", ".raf", ".orf", ".rw2", ".pef", ".srw"}
-
-
-@dataclass(frozen=True)
-class BoardSpec:
-    """A ChArUco board: the same fields as a simulator scene's ``[board]``."""
-
-    squares_x: int = 5
-    squares_y: int = 5
-    square_m: float = 0.009
-    marker_m: float = 0.0065
-    dictionary: str = "DICT_4X4_50"
-
-    def opencv(self):
-        import cv2
-
-        if not hasattr(cv2.aruco, self.dictionary):
-            raise InputError("--board-dictionary", f"{self.dictionary!r} is not an OpenCV ArUco dictionary")
-        d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
-        return cv2.aruco.CharucoBoard((self.squares_x, self.squares_y), self.square_m, self.marker_m, d)
 
 
 def board_poses(rig: RigFile) -> list[dict]:
@@ -78,14 +60,21 @@ def board_poses(rig: RigFile) -> list[dict]:
     for yaw, tilt in ((0, 0), (-30, 0), (30, 0), (0, -30), (0, 30), (-20, -20), (20, 20), (-20, 20), (20, -20),
                       (-35, 15), (35, -15), (10, -35), (-10, 35)):
         for spin in (0.0, 30.0):
-            p = {**home, names["sample_yaw"]: float(yaw), names["sample_tilt"]: float(tilt),
-                 names["sample_spin"]: spin, names["light_arm"]: 30.0}
-            try:
-                rig.model.check_pose(p)
-            except Exception:  # noqa: BLE001 - a pose this rig's limits forbid is left out
-                continue
-            out.append(p)
-    return out
+            out.append({**home, names["sample_yaw"]: float(yaw), names["sample_tilt"]: float(tilt),
+                        names["sample_spin"]: spin, names["light_arm"]: 30.0})
+    return _reachable(rig.model, out)
+
+
+def _reachable(model, poses: list[dict]) -> list[dict]:
+    """The poses this rig's limits and light–camera separation allow."""
+    keep = []
+    for p in poses:
+        try:
+            model.check_pose(p)
+        except Unreachable:
+            continue
+        keep.append(p)
+    return keep
 
 
 def _gray(frame: Frame, sensitivity) -> np.ndarray:
@@ -227,11 +216,10 @@ def _fit(used, board: BoardSpec, c, distance, tolerance):
     return est, std, float(rms), np.asarray(per_view).reshape(-1), "narrow" if narrow else "full"
 
 
-def calibrate_camera(rig_spec: str, out, board: BoardSpec = BoardSpec(), images=None, scene=None,
-                     distance_tolerance_m: float = 1e-3, progress=print) -> dict:
-    """Capture (or read) board images, calibrate, write ``out``; returns the document."""
-    rig = load_rig(rig_spec)
-    out = Path(out)
+def _board_views(rig_spec: str, rig: RigFile, out: Path, board: BoardSpec, images, scene):
+    """The board images (captured beside ``out``, or read from ``images``),
+    each detected: (all shots, [(frame, path, pose, object points, image
+    points)], [{file, reason}] of those without a usable board)."""
     out.parent.mkdir(parents=True, exist_ok=True)
     if images is not None:
         shots = _read_folder(Path(images))
@@ -246,10 +234,22 @@ def calibrate_camera(rig_spec: str, out, board: BoardSpec = BoardSpec(), images=
             rejected.append({"file": path, "reason": why})
         else:
             used.append((f, path, pose, obj, img))
+    return shots, used, rejected
+
+
+def _too_few(where, n_used: int, n_shots: int, rejected: list, what: str):
+    lines = "; ".join(f"{Path(r['file']).name}: {r['reason']}" for r in rejected[:5])
+    return InputError(str(where), f"only {n_used} of {n_shots} images {what} (needs {MIN_IMAGES}): {lines}")
+
+
+def calibrate_camera(rig_spec: str, out, board: BoardSpec = BoardSpec(), images=None, scene=None,
+                     distance_tolerance_m: float = 1e-3, progress=print) -> dict:
+    """Capture (or read) board images, calibrate, write ``out``; returns the document."""
+    rig = load_rig(rig_spec)
+    out = Path(out)
+    shots, used, rejected = _board_views(rig_spec, rig, out, board, images, scene)
     if len(used) < MIN_IMAGES:
-        lines = "; ".join(f"{Path(r['file']).name}: {r['reason']}" for r in rejected[:5])
-        raise InputError(str(images or out), f"only {len(used)} of {len(shots)} images show the board well enough "
-                         f"(needs {MIN_IMAGES}): {lines}")
+        raise _too_few(images or out, len(used), len(shots), rejected, "show the board well enough")
     w, h = rig.camera.width, rig.camera.height
     if any(u[0].raw.shape != (h, w) for u in used):
         bad = next(u[1] for u in used if u[0].raw.shape != (h, w))
@@ -391,14 +391,7 @@ def _camera_from(rig: RigFile, camera_file):
     if camera_file is None:
         return rig.camera, None, 0.0
     name = str(camera_file)
-    try:
-        doc = json.loads(Path(camera_file).read_text())
-    except FileNotFoundError:
-        raise InputError(name, "no such camera calibration file") from None
-    except ValueError as e:
-        raise InputError(name, f"not valid JSON ({e})") from None
-    if doc.get("format") != CAL_FORMAT or doc.get("kind") != "camera":
-        raise InputError(name, "not a gonio camera calibration (gonio calibrate camera writes one)", field="kind")
+    doc = read_calibration_doc(camera_file, "camera")
     c = doc["camera"]
     if (c["width"], c["height"]) != (rig.camera.width, rig.camera.height):
         raise InputError(name, f"a calibration of a {c['width']}×{c['height']} camera; the rig's is "
@@ -418,26 +411,15 @@ def calibrate_pose(rig_spec: str, out, board: BoardSpec = BoardSpec(), camera_fi
                          "calibrated by gonio calibrate light (a mirror sphere in the sample's place)")
     cam, cam_input, rel_f = _camera_from(rig, camera_file)
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    if images is not None:
-        shots = _read_folder(Path(images))
-    else:
-        folder = out.with_name(out.stem + ".frames")
-        folder.mkdir(parents=True, exist_ok=True)
-        shots = _capture(rig_spec, rig, folder, board, scene)
-    views, rejected = [], []
-    for f, path, pose in shots:
-        obj, img, why = detect(f, board, rig.radiometry.sensitivity)
-        if obj is None:
-            rejected.append({"file": path, "reason": why})
-        elif not pose:
-            rejected.append({"file": path, "reason": "records no stage positions (not captured by gonio)"})
-        else:
+    shots, used, rejected = _board_views(rig_spec, rig, out, board, images, scene)
+    views = []
+    for _, path, pose, obj, img in used:
+        if pose:
             views.append((path, {**rig.model.home_pose(), **pose}, obj, img))
+        else:
+            rejected.append({"file": path, "reason": "records no stage positions (not captured by gonio)"})
     if len(views) < MIN_IMAGES:
-        lines = "; ".join(f"{Path(r['file']).name}: {r['reason']}" for r in rejected[:5])
-        raise InputError(str(images or out), f"only {len(views)} of {len(shots)} images are usable (needs "
-                         f"{MIN_IMAGES}): {lines}")
+        raise _too_few(images or out, len(views), len(shots), rejected, "are usable")
     geo, sd, rms = fit_stage(rig.model, cam, board, [(p, o, i) for _, p, o, i in views])
     # Along the optical axis the sample's offset trades with the focal length
     # (a narrow field sees f / distance): the focal length's uncertainty adds
@@ -463,14 +445,7 @@ def calibrate_pose(rig_spec: str, out, board: BoardSpec = BoardSpec(), camera_fi
 
 def read_pose(path) -> StageGeometry:
     name = str(path)
-    try:
-        doc = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise InputError(name, "no such pose calibration file") from None
-    except ValueError as e:
-        raise InputError(name, f"not valid JSON ({e})") from None
-    if not isinstance(doc, dict) or doc.get("format") != CAL_FORMAT or doc.get("kind") != "pose":
-        raise InputError(name, "not a gonio pose calibration (gonio calibrate pose writes one)", field="kind")
+    doc = read_calibration_doc(path, "pose")
     try:
         return StageGeometry({str(k): float(v) for k, v in doc["zero_deg"].items()},
                              tuple(float(v) for v in doc["tilt_xy_deg"]), tuple(float(v) for v in doc["offset_m"]),
@@ -513,29 +488,17 @@ def light_poses(rig: RigFile) -> list[dict]:
     lamp's image at every one)."""
     if not isinstance(rig.model, Gonio4):
         arm = rig.model.role("light_arm").name
-        out = []
-        for a in (15.0, 30.0, 50.0, 70.0, 90.0, 110.0, 130.0, -20.0, -45.0, -80.0):
-            p = {**rig.model.home_pose(), arm: a}
-            try:
-                rig.model.check_pose(p)
-            except Exception:  # noqa: BLE001 - a pose this rig's limits forbid is left out
-                continue
-            out.append(p)
-        return out
+        return _reachable(rig.model, [{**rig.model.home_pose(), arm: a}
+                                      for a in (15.0, 30.0, 50.0, 70.0, 90.0, 110.0, 130.0, -20.0, -45.0, -80.0)])
     names = {r: rig.model.role(r).name for r in ("sample_yaw", "sample_tilt", "sample_spin", "light_arm")}
     home = rig.model.home_pose()
     out = []
     for yaw in (10.0, 17.0, 25.0, 32.0):
         for d in (-0.6, 0.0, 0.6):
             for tilt in (-0.4, 0.4):
-                p = {**home, names["sample_yaw"]: yaw, names["sample_tilt"]: tilt, names["sample_spin"]: 0.0,
-                     names["light_arm"]: 2 * yaw + d}
-                try:
-                    rig.model.check_pose(p)
-                except Exception:  # noqa: BLE001 - a pose this rig's limits forbid is left out
-                    continue
-                out.append(p)
-    return out
+                out.append({**home, names["sample_yaw"]: yaw, names["sample_tilt"]: tilt, names["sample_spin"]: 0.0,
+                            names["light_arm"]: 2 * yaw + d})
+    return _reachable(rig.model, out)
 
 
 def spot_centroid(frame: Frame, sensitivity) -> tuple[np.ndarray | None, str]:

@@ -96,7 +96,13 @@ def write_calibration(cal: Calibration, path) -> None:
     Path(path).write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n")
 
 
-def read_calibration(path) -> Calibration:
+CAL_KINDS = ("radiometric", "camera", "pose")
+
+
+def read_calibration_doc(path, kind: str | None = None) -> dict:
+    """A calibration file's document, its format, version and kind checked
+    (``kind`` None: any of :data:`CAL_KINDS`; files without a kind are
+    radiometric, as the first version wrote them)."""
     name = str(path)
     try:
         doc = json.loads(Path(path).read_text())
@@ -108,6 +114,19 @@ def read_calibration(path) -> Calibration:
         raise InputError(name, f"not a gonio calibration file (format should be {CAL_FORMAT!r})", field="format")
     if doc.get("version") != CAL_VERSION:
         raise InputError(name, f"version {doc.get('version')!r}; this gonio reads {CAL_VERSION}", field="version")
+    doc.setdefault("kind", "radiometric")
+    if doc["kind"] not in CAL_KINDS:
+        raise InputError(name, f"unknown calibration kind {doc['kind']!r}; gonio reads {', '.join(CAL_KINDS)}",
+                         field="kind")
+    if kind is not None and doc["kind"] != kind:
+        raise InputError(name, f"a {doc['kind']} calibration where a {kind} one is needed (gonio calibrate {kind} "
+                         "writes one)", field="kind")
+    return doc
+
+
+def read_calibration(path) -> Calibration:
+    name = str(path)
+    doc = read_calibration_doc(path, "radiometric")
     k = doc.get("k_rgb")
     if not (isinstance(k, list) and len(k) == 3 and all(isinstance(x, int | float) and x > 0 for x in k)):
         raise InputError(name, f"expected three numbers > 0, got {k!r}", field="k_rgb")

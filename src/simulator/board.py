@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gonio.board import BoardSpec
 from gonio.errors import InputError
 
 __all__ = ["Board", "board_from_table"]
@@ -36,25 +37,11 @@ _KEYS = {"squares_x", "squares_y", "square_m", "marker_m", "dictionary", "white"
 
 
 @dataclass(frozen=True)
-class Board:
-    squares_x: int = 5
-    squares_y: int = 5
-    square_m: float = 0.009
-    marker_m: float = 0.0065
-    dictionary: str = "DICT_4X4_50"
+class Board(BoardSpec):
+    """A printed board: the layout, and the albedo of paper and ink."""
+
     white: float = 0.9
     black: float = 0.04
-
-    @property
-    def size_m(self) -> tuple[float, float]:
-        return self.squares_x * self.square_m, self.squares_y * self.square_m
-
-    def opencv(self):
-        """The cv2.aruco.CharucoBoard this describes."""
-        import cv2
-
-        d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
-        return cv2.aruco.CharucoBoard((self.squares_x, self.squares_y), self.square_m, self.marker_m, d)
 
     def texture(self, texels_per_m: float = 40_000.0, blur_m: float = 1.5e-4) -> np.ndarray:
         """Albedo image of the board, float64, row 0 at board Y = 0."""

@@ -105,11 +105,7 @@ def register(sub) -> None:
         "camera-to-sample distance. Images without a usable board are listed with the reason.")
     cc.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4")
     cc.add_argument("--images", metavar="FOLDER", help="calibrate from these raw images instead of capturing")
-    cc.add_argument("--board-squares", default="5,5", metavar="X,Y", help="chessboard squares (default 5,5)")
-    cc.add_argument("--board-square-mm", type=float, default=9.0, metavar="MM", help="square side (default 9)")
-    cc.add_argument("--board-marker-mm", type=float, default=6.5, metavar="MM", help="marker side (default 6.5)")
-    cc.add_argument("--board-dictionary", default="DICT_4X4_50", metavar="NAME",
-                    help="OpenCV ArUco dictionary (default DICT_4X4_50)")
+    _board_arguments(cc)
     cc.add_argument("--distance-tolerance-mm", type=float, default=1.0, metavar="MM",
                     help="uncertainty of the rig's camera-to-sample distance (default 1 mm)")
     cc.add_argument("--scene", metavar="SCENE", help="simulated rigs: the scene whose camera and light to use "
@@ -127,11 +123,7 @@ def register(sub) -> None:
     cp.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4")
     cp.add_argument("--camera", metavar="CAM.json", help="camera calibration (default: the nominal camera)")
     cp.add_argument("--images", metavar="FOLDER", help="board images captured by gonio at known stage poses")
-    cp.add_argument("--board-squares", default="5,5", metavar="X,Y", help="chessboard squares (default 5,5)")
-    cp.add_argument("--board-square-mm", type=float, default=9.0, metavar="MM", help="square side (default 9)")
-    cp.add_argument("--board-marker-mm", type=float, default=6.5, metavar="MM", help="marker side (default 6.5)")
-    cp.add_argument("--board-dictionary", default="DICT_4X4_50", metavar="NAME",
-                    help="OpenCV ArUco dictionary (default DICT_4X4_50)")
+    _board_arguments(cp)
     cp.add_argument("--scene", metavar="SCENE", help="simulated rigs: the scene (default: the rig's own); the board "
                     "replaces its material")
     cp.add_argument("-o", "--output", required=True, metavar="POSE.json", help="the calibration file to write")
@@ -291,8 +283,16 @@ def cmd_show(args) -> int:
     return 0
 
 
+def _board_arguments(p) -> None:
+    p.add_argument("--board-squares", default="5,5", metavar="X,Y", help="chessboard squares (default 5,5)")
+    p.add_argument("--board-square-mm", type=float, default=9.0, metavar="MM", help="square side (default 9)")
+    p.add_argument("--board-marker-mm", type=float, default=6.5, metavar="MM", help="marker side (default 6.5)")
+    p.add_argument("--board-dictionary", default="DICT_4X4_50", metavar="NAME",
+                   help="OpenCV ArUco dictionary (default DICT_4X4_50)")
+
+
 def _board(args):
-    from gonio.geometric import BoardSpec
+    from gonio.board import BoardSpec
 
     try:
         sx, sy = (int(v) for v in args.board_squares.split(","))
