@@ -180,7 +180,7 @@ def merge_bracket(frames: list[Frame], noise: NoiseModel):
 
 # ------------------------------------------------------------------ per pose
 def pose_samples(rig: RigFile, frames: list[Frame], cal: Calibration, noise: NoiseModel, pose=None, erode: int = 1,
-                 camera=None, stage=None):
+                 camera=None, stage=None, shape=MERL_SHAPE):
     """The BRDF samples of one pose's bracket.
 
     ``camera`` (a calibrated CameraModel) and ``stage`` (a calibrated stage
@@ -191,7 +191,8 @@ def pose_samples(rig: RigFile, frames: list[Frame], cal: Calibration, noise: Noi
     ``channel`` (n,), ``f`` (n,), ``var`` (n,), ``geometry``. Pixels used:
     those that see the sample with both directions above its surface, the
     sample's image eroded by ``erode`` pixels (edge pixels of a real image mix
-    sample and background), and valid in the merge.
+    sample and background), and valid in the merge. ``index``: bins of a
+    table of ``shape``.
     """
     pose = dict(frames[0].positions) if pose is None else pose
     full_pose = {**rig.model.home_pose(), **pose}
@@ -213,7 +214,7 @@ def pose_samples(rig: RigFile, frames: list[Frame], cal: Calibration, noise: Noi
     f = rate[mask] / (K * geom)
     v = var[mask] / (K * geom) ** 2
     th, _, td, pd = to_half_diff(g.wi[mask], g.wo[mask])
-    return {"mask": mask, "index": bin_index(th, td, pd), "channel": ch, "f": f, "var": v, "geometry": g,
+    return {"mask": mask, "index": bin_index(th, td, pd, shape), "channel": ch, "f": f, "var": v, "geometry": g,
             "rate": rate[mask]}
 
 
@@ -279,7 +280,7 @@ def reduce_run(run, rig: RigFile, cal: Calibration, noise: NoiseModel | None = N
             except ValueError as err:
                 problems.append(f"{e['file']}: {err}; skipped")
         if frames:
-            s = pose_samples(rig, frames, cal, noise, camera=camera, stage=stage)
+            s = pose_samples(rig, frames, cal, noise, camera=camera, stage=stage, shape=shape)
             n_samples += add_samples(table, s)
             n_frames += len(frames)
             n_pixels += sum(f.raw.size for f in frames)

@@ -155,10 +155,11 @@ def test_damaged_frames_are_skipped_and_chunks_merge_exactly(tmp_path):
     run(tmp_path, "sim:gonio4")
     rf = load_rig("sim:gonio4")
     out = tmp_path / "run"
-    whole, _ = reduce_run(out, rf, EXACT)
+    shape = (30, 30, 60)  # the merge is exact at any resolution; a small table keeps the test quick
+    whole, _ = reduce_run(out, rf, EXACT, shape=shape)
     poses = sorted({e["pose"] for e in Journal(out / "journal.jsonl").read() if e["type"] == "frame"})
-    a, _ = reduce_run(out, rf, EXACT, poses=poses[: len(poses) // 2])
-    b, _ = reduce_run(out, rf, EXACT, poses=poses[len(poses) // 2 :])
+    a, _ = reduce_run(out, rf, EXACT, poses=poses[: len(poses) // 2], shape=shape)
+    b, _ = reduce_run(out, rf, EXACT, poses=poses[len(poses) // 2 :], shape=shape)
     merged = a.merge(b)
     assert np.array_equal(merged.count, whole.count)
     np.testing.assert_allclose(merged.mean, whole.mean, rtol=1e-12, atol=1e-300)
@@ -166,6 +167,6 @@ def test_damaged_frames_are_skipped_and_chunks_merge_exactly(tmp_path):
     frames = [e for e in Journal(out / "journal.jsonl").read() if e["type"] == "frame"]
     victim = out / frames[0]["file"]
     victim.write_bytes(victim.read_bytes()[: len(victim.read_bytes()) // 2])  # truncated
-    table, rep = reduce_run(out, rf, EXACT)
+    table, rep = reduce_run(out, rf, EXACT, shape=shape)
     assert len(rep["problems"]) == 1 and "checksum" in rep["problems"][0] and frames[0]["file"] in rep["problems"][0]
     assert rep["frames"] == len(frames) - 1
