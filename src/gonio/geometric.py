@@ -47,6 +47,32 @@ MIN_IMAGES = 6
 RAW_SUFFIXES = {".dng", ".cr2", ".cr3", ".nef", ".arw", ".raf", ".orf", ".rw2", ".pef", ".srw"}
 
 
+def held_board_poses(rig: RigFile, board: BoardSpec) -> list[list[float]]:
+    """For a rig without a sample stage (simulated): the board held at the
+    sample's place, facing the camera, at the spread of orientations
+    :func:`board_poses` gives a stage — [rx, ry, rz (deg), x, y, z (m)], board
+    frame to world, the board's centre at the origin."""
+    import cv2
+
+    # board x along image right (world +y), y along image down (world -z), z away from the camera
+    R0 = np.array([[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    centre = np.array([board.size_m[0] / 2, board.size_m[1] / 2, 0.0])
+    out = []
+    for yaw, tilt in _ORIENTATIONS:
+        for spin in (0.0, 30.0):
+            from gonio.kinematics import rot_x, rot_y, rot_z
+
+            R = rot_z(math.radians(yaw)) @ rot_y(math.radians(tilt)) @ rot_x(math.radians(spin)) @ R0
+            rv = np.degrees(cv2.Rodrigues(R)[0].reshape(-1))
+            out.append([*map(float, rv), *map(float, -R @ centre)])
+    return out
+
+
+#: (yaw, tilt) of the board views, degrees: frontal, ±30° about each axis, four diagonals, four steep ones
+_ORIENTATIONS = ((0, 0), (-30, 0), (30, 0), (0, -30), (0, 30), (-20, -20), (20, 20), (-20, 20), (20, -20),
+                 (-35, 15), (35, -15), (10, -35), (-10, 35))
+
+
 def board_poses(rig: RigFile) -> list[dict]:
     """Stage poses that show the board to the camera at a spread of angles
     (yaw and tilt up to 35°, two spins), lit by the light arm at 30° — the
@@ -57,8 +83,7 @@ def board_poses(rig: RigFile) -> list[dict]:
     names = {r: rig.model.role(r).name for r in ("sample_yaw", "sample_tilt", "sample_spin", "light_arm")}
     home = rig.model.home_pose()
     out = []
-    for yaw, tilt in ((0, 0), (-30, 0), (30, 0), (0, -30), (0, 30), (-20, -20), (20, 20), (-20, 20), (20, -20),
-                      (-35, 15), (35, -15), (10, -35), (-10, 35)):
+    for yaw, tilt in _ORIENTATIONS:
         for spin in (0.0, 30.0):
             out.append({**home, names["sample_yaw"]: float(yaw), names["sample_tilt"]: float(tilt),
                         names["sample_spin"]: spin, names["light_arm"]: 30.0})
@@ -119,8 +144,13 @@ def _capture(rig_spec: str, rig: RigFile, folder: Path, board: BoardSpec, scene)
         doc = read_toml(scene_path, "scene")
         doc.pop("material", None)
         doc.setdefault("board", {k: v for k, v in asdict(board).items()})
+        held = not isinstance(rig.model, Gonio4)
+        if held:  # no stage to pose it: the board is held in front of the sample
+            doc["board"]["poses"] = held_board_poses(rig, board)
         scene_path.write_text(dumps_toml(doc))
-    poses = board_poses(rig)
+        poses = ([rig.model.home_pose()] * len(doc["board"]["poses"])) if held else board_poses(rig)
+    else:
+        poses = board_poses(rig)
     rad = rig.radiometry
     peak_rate = max(np.asarray(rad.sensitivity) * np.asarray(rad.light_intensity))
     full = rig.white_level - rig.black_level

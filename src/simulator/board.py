@@ -10,13 +10,20 @@
     dictionary = "DICT_4X4_50" # an OpenCV predefined ArUco dictionary
     white = 0.9                # albedo of the paper and of the white squares
     black = 0.04               # albedo of the ink
+    poses = [[0, 0, 0, 0, 0, 0.01], ...]  # optional: a board held in front of the sample
 
 The board is printed centred on the flat sample, as OpenCV's
 ``CharucoBoard.generateImage`` draws it: board point (X, Y, 0) (OpenCV's
 board frame: origin at a corner, x along the first row, y down the columns, z
 into the board) is the sample-local point (X - Lx/2, Ly/2 - Y, 0), so the
 board seen from the front is not mirrored. Around it the holder is the white
-paper. The texture is drawn at 40 texels per millimetre and box-filtered to
+paper.
+
+With ``poses`` the board is not printed on the sample but held in front of it
+(how a rig without a sample stage, the sphere, is calibrated): each pose is
+a rotation vector (deg) and a translation (m) taking OpenCV's board frame to
+the world, and the camera's k-th capture (its ``pose_index``) sees pose
+k mod len(poses), lit by the light, in front of whatever else is in view. The texture is drawn at 40 texels per millimetre and box-filtered to
 about a pixel's footprint, standing in for the pixel's area integral at
 pixel-centre sampling.
 """
@@ -33,7 +40,7 @@ from gonio.errors import InputError
 
 __all__ = ["Board", "board_from_table"]
 
-_KEYS = {"squares_x", "squares_y", "square_m", "marker_m", "dictionary", "white", "black"}
+_KEYS = {"squares_x", "squares_y", "square_m", "marker_m", "dictionary", "white", "black", "poses"}
 
 
 @dataclass(frozen=True)
@@ -42,6 +49,14 @@ class Board(BoardSpec):
 
     white: float = 0.9
     black: float = 0.04
+    poses: tuple = ()  # held boards: (rx, ry, rz deg, x, y, z m) each
+
+    def held(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(R, t) of held pose k: world point = R · board point + t."""
+        import cv2
+
+        p = self.poses[k % len(self.poses)]
+        return cv2.Rodrigues(np.radians(np.asarray(p[:3], dtype=np.float64)))[0], np.asarray(p[3:], dtype=np.float64)
 
     def texture(self, texels_per_m: float = 40_000.0, blur_m: float = 1.5e-4) -> np.ndarray:
         """Albedo image of the board, float64, row 0 at board Y = 0."""
@@ -90,5 +105,11 @@ def board_from_table(source: str, t) -> Board:
     if not (isinstance(d, str) and d.startswith("DICT_") and hasattr(cv2.aruco, d)):
         raise InputError(source, f"{d!r} is not an OpenCV ArUco dictionary (e.g. DICT_4X4_50, DICT_5X5_100)",
                          field="[board].dictionary")
+    poses = vals["poses"]
+    if not (isinstance(poses, list | tuple) and all(
+            isinstance(q, list | tuple) and len(q) == 6
+            and all(isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) for x in q)
+            for q in poses)):
+        raise InputError(source, "expected a list of [rx, ry, rz, x, y, z] (deg, m) poses", field="[board].poses")
     return Board(int(vals["squares_x"]), int(vals["squares_y"]), float(vals["square_m"]), float(vals["marker_m"]),
-                 d, float(vals["white"]), float(vals["black"]))
+                 d, float(vals["white"]), float(vals["black"]), tuple(tuple(float(x) for x in q) for q in poses))

@@ -81,7 +81,7 @@ class SimCamera(Camera):
         self._count += 1
         if self._count == self.error_at_capture:
             raise CaptureError(self.name, "the camera did not deliver the frame (injected fault)", "idle, no frame")
-        L = world.radiance(self._channels, t0)
+        L = world.radiance(self._channels, t0, shot=pose_index)
         ctx = RenderContext(scene.seed, exposure_s, gain, t0, self._channels, world.cos_off_axis)
         for eff in scene.effects:
             if hasattr(eff, "radiance"):

@@ -55,7 +55,7 @@ class World:
         self._cache: tuple | None = None
         self.board = scene.board
         if self.board is not None:
-            if not hasattr(model, "sample_rotation"):
+            if not self.board.poses and not hasattr(model, "sample_rotation"):
                 raise InputError(scene.source, "a calibration board needs a flat sample holder (a gonio4-type rig)",
                                  field="[board]")
             self._texture = self.board.texture()
@@ -81,12 +81,13 @@ class World:
             self._cache = (key, g, rotation)
         return self._cache[1], self._cache[2]
 
-    def radiance(self, channels: np.ndarray, t: float) -> np.ndarray:
-        """Radiance per pixel for its CFA colour, at rig time t (no effects)."""
+    def radiance(self, channels: np.ndarray, t: float, shot: int = 0) -> np.ndarray:
+        """Radiance per pixel for its CFA colour, at rig time t (no effects);
+        ``shot``: the capture's index, which held board pose is in view."""
         g, rotation = self._geometry()
         hit = g.hit
         ch = channels[hit].astype(np.intp)
-        if self.board is not None:
+        if self.board is not None and not self.board.poses:
             # a Lambertian print: albedo / π, the same in every channel
             local = (g.point[hit] - self.offset) @ rotation
             fc = self.board.albedo(local[:, 0], local[:, 1], self._texture) / np.pi
@@ -98,7 +99,32 @@ class World:
         intensity = self.scene.intensity[ch] * self.light.output(t)
         cos_i = np.maximum(g.wi[hit][:, 2], 0.0)
         out[hit] = fc * intensity * cos_i / g.light_distance[hit] ** 2
+        if self.board is not None and self.board.poses:
+            self._held_board(out, channels, t, shot)
         return out
+
+    def _held_board(self, out: np.ndarray, channels: np.ndarray, t: float, shot: int) -> None:
+        """Overwrite the pixels that see the held board with its radiance: a
+        Lambertian print, albedo/π · I cos θi / r², seen in front of the rest."""
+        R, tb = self.board.held(shot)
+        d, _ = self.camera_model.rays()
+        C = np.asarray(self.camera_model.position, dtype=np.float64)
+        n = R[:, 2]
+        den = d @ n
+        ok = np.abs(den) > 1e-12
+        s = np.where(ok, ((tb - C) @ n) / np.where(ok, den, 1.0), -1.0)
+        p = C + s[..., None] * d
+        pb = (p - tb) @ R  # board coordinates
+        lx, ly = self.board.size_m
+        on = ok & (s > 0) & (pb[..., 0] >= 0) & (pb[..., 0] < lx) & (pb[..., 1] >= 0) & (pb[..., 1] < ly)
+        lp = self.model.light_position(self.true_pose(), self.light_offset)
+        to_l = lp - p[on]
+        r = np.sqrt(np.einsum("ij,ij->i", to_l, to_l))
+        cos_i = np.maximum(-(to_l @ n) / r, 0.0)  # lit on its front (board z points into the board)
+        # the board coordinates as simulator.board's sample-local ones: (X - Lx/2, Ly/2 - Y)
+        alb = self.board.albedo(pb[on][:, 0] - lx / 2, ly / 2 - pb[on][:, 1], self._texture)
+        ch = channels[on].astype(np.intp)
+        out[on] = alb / np.pi * self.scene.intensity[ch] * self.light.output(t) * cos_i / r**2
 
 
 @dataclass

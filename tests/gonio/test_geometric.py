@@ -86,9 +86,19 @@ def test_a_folder_without_usable_images(tmp_path):
         calibrate_camera("sim:gonio4", tmp_path / "c.json", images=tmp_path / "missing", progress=lambda s: None)
 
 
-def test_a_rig_without_a_sample_stage_needs_images(tmp_path):
+def test_a_rig_without_a_sample_stage_is_calibrated_with_a_held_board(tmp_path):
+    """sim:sphere cannot pose a board: the simulator shows it held in front of
+    the sphere at the same spread of orientations; the focal length is found."""
+    scene = _scene(tmp_path, rig="sim:sphere", camera_intrinsics={"fx_scale": 1.01, "fy_scale": 1.01,
+                                                                  "cx_shift_px": 0.0, "cy_shift_px": 0.0})
+    doc = calibrate_camera("sim:sphere", tmp_path / "c.json", scene=scene, progress=lambda s: None)
+    fx, sx = doc["camera"]["fx"], doc["std"]["fx"]
+    assert doc["rejected"] == [] and abs(fx - 4040.0) < 3 * sx and abs(fx / 4040.0 - 1) < 0.005
+    # a real rig without a stage has no one to hold the board: it needs images
+    from gonio.geometric import board_poses
+
     with pytest.raises(InputError, match="cannot pose a board.*--images"):
-        calibrate_camera("sim:sphere", tmp_path / "c.json", progress=lambda s: None)
+        board_poses(load_rig("sim:sphere"))
 
 
 def test_a_board_in_a_sphere_scene_is_refused(tmp_path):

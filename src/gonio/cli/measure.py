@@ -99,7 +99,8 @@ def register(sub) -> None:
     cc = csub.add_parser(
         "camera", help="camera intrinsics and distortion from ChArUco board images",
         description="Pose a ChArUco board on the sample holder at a spread of angles and capture it (a simulated rig "
-        "renders it; a real rig needs it mounted), or read a folder of raw images of it (--images); detect its "
+        "renders it; a real rig needs it mounted; a simulated rig without a stage shows it held in front of the "
+        "sample), or read a folder of raw images of it (--images); detect its "
         "corners (OpenCV aruco) and fit the camera: focal length, principal point and k1, k2 for a wide field; for "
         "the narrow field of a goniometer's long lens only the focal length, its scale fixed by the rig's "
         "camera-to-sample distance. Images without a usable board are listed with the reason.")
