@@ -431,14 +431,149 @@ def _camera_from(rig: RigFile, camera_file):
         {"file": name, "sha256": sha256_file(camera_file)}, rel_f
 
 
+def _superpixels(frame: Frame) -> np.ndarray:
+    """The black-subtracted raw over 2 × 2 CFA blocks, each site scaled by its
+    own bright level (90th percentile) before the four are summed: a coloured
+    sample would otherwise weight the block towards one site and move its
+    centre off the block's (a red sphere's edges came out 0.4 px off)."""
+    sig = frame.raw.astype(np.float64) - frame.black_map()
+    h, w = (sig.shape[0] // 2) * 2, (sig.shape[1] // 2) * 2
+    out = np.zeros((h // 2, w // 2))
+    for a in (0, 1):
+        for b in (0, 1):
+            site = sig[a:h:2, b:w:2]
+            top = float(np.percentile(site, 90.0))
+            out += site / top if top > 0 else 0.0
+    return out
+
+
+def limb_points(img: np.ndarray, centre, radius: float, rays: int = 360) -> np.ndarray:
+    """Sub-pixel points (u, v) of a bright disk's edge: along rays from
+    ``centre``, the steepest fall of the profile (the limb is a step onto the
+    dark background; the shading inside is smooth), located by a parabola
+    through the derivative's three samples around its minimum. Rays whose
+    inside is dark (an unlit limb) are left out."""
+    from scipy import ndimage
+
+    cu, cv = centre
+    step = 0.25
+    rs = np.arange(0.85 * radius, 1.2 * radius, step)  # the limb, not a highlight inside it
+    top = float(np.percentile(img, 90.0))  # a typical lit level (specular highlights are a few percent)
+    out = []
+    for a in np.linspace(0.0, 2 * np.pi, rays, endpoint=False):
+        u, v = cu + rs * np.cos(a), cv + rs * np.sin(a)
+        prof = ndimage.map_coordinates(img, [v, u], order=1, mode="nearest")
+        if float(np.median(prof[rs <= 0.92 * radius])) < 0.2 * top:
+            continue
+        der = np.diff(prof)
+        k = int(np.argmin(der))
+        if not 0 < k < der.size - 1 or der[k] > -0.1 * top * step:
+            continue
+        y0, y1, y2 = der[k - 1], der[k], der[k + 1]
+        den = y0 - 2 * y1 + y2
+        off = 0.5 * (y0 - y2) / den if den != 0 else 0.0
+        r = rs[k] + (0.5 + off) * step  # the derivative sample k sits between rs[k] and rs[k + 1]
+        out.append((cu + r * np.cos(a), cv + r * np.sin(a)))
+    return np.asarray(out)
+
+
+def calibrate_sphere_pose(rig: RigFile, rig_spec: str, out: Path, cam, cam_input, rel_f: float, scene,
+                          progress=print) -> dict:
+    """A sphere rig's sample pose: the sphere's centre, from its silhouette.
+    Frames lit from four arm angles are combined (each pixel's brightest), the
+    limb is found to a fraction of a pixel, and the centre fitted so that every
+    limb pixel's ray passes the sphere tangentially: |(o − C) × d| = R."""
+    from scipy.optimize import least_squares
+
+    from gonio.rig import open_rig
+
+    folder = out.with_name(out.stem + ".frames")
+    folder.mkdir(parents=True, exist_ok=True)
+    arm = rig.model.role("light_arm").name
+    poses = _reachable(rig.model, [{**rig.model.home_pose(), arm: a} for a in (-100.0, -50.0, 50.0, 100.0)])
+    rad = rig.radiometry
+    full = rig.white_level - rig.black_level
+    peak = max(np.asarray(rad.sensitivity) * np.asarray(rad.light_intensity)) / rig.model.light_distance ** 2
+    lo, hi = rig.exposure_range
+    best, inputs = None, []
+    r = open_rig(rig_spec, scene)
+    with r:
+        r.light.on()
+        for k, pose in enumerate(poses):
+            r.move(pose)
+            t = float(min(max(0.3 * full / peak, lo), hi))
+            f = r.camera.capture(t, info={"role": "silhouette", "pose_index": k})
+            path = write_dng(f, folder / f"silhouette-{k:02d}.dng")
+            inputs.append({"file": str(Path(path).relative_to(out.parent)), "sha256": sha256_file(path),
+                           "pose": pose})
+            g = _superpixels(f)
+            best = g if best is None else np.maximum(best, g)
+        r.light.off()
+    # first guess: the nominal image of the sphere's centre and its radius in pixels
+    c0 = np.array([cam.cx, cam.cy])
+    r0 = cam.fx * rig.model.radius / float(np.linalg.norm(rig.model.camera_position()))
+    # on 2 × 2 superpixels (a coloured sample makes the raw mosaic a checkerboard);
+    # superpixel (i, j) is centred on pixel (2i + 0.5, 2j + 0.5)
+    pts = 2.0 * limb_points(best, (c0 - 0.5) / 2.0, r0 / 2.0) + 0.5
+    if len(pts) < 30:
+        raise InputError(str(folder), f"only {len(pts)} points of the sphere's limb stand out; is the sphere in "
+                         "view and lit?")
+    d, _ = cam.rays(pts[:, 0], pts[:, 1])
+    C = np.asarray(cam.position, dtype=np.float64)
+    R = rig.model.radius
+
+    def resid(o):
+        return np.linalg.norm(np.cross(o - C, d), axis=1) - R
+
+    # robust (soft L1 beyond a tenth of a pixel's footprint): a limb point on a
+    # highlight's edge or a shadow must not pull the fit
+    px = float(np.linalg.norm(C)) / cam.fx
+    sol = least_squares(resid, np.zeros(3), x_scale=1e-3, loss="soft_l1", f_scale=0.3 * px, xtol=1e-14,
+                        ftol=1e-14)
+    res = resid(sol.x)
+    inl = np.abs(res) < px  # within a pixel of the fitted limb
+    s2 = float(res[inl] @ res[inl]) / max(1, int(inl.sum()) - 3)
+    # The limb's detection bias depends on how each part of it is lit, which
+    # the residuals do not show; a jackknife over eight sectors of the limb
+    # (refit leaving each out) measures it, and is the uncertainty reported.
+    ang = np.arctan2(pts[:, 1] - c0[1], pts[:, 0] - c0[0])
+    sector = ((ang + np.pi) / (2 * np.pi) * 8).astype(int) % 8
+    fits = []
+    for k in range(8):
+        keep = sector != k
+        if keep.sum() > 10:
+            fits.append(least_squares(lambda o, keep=keep: resid(o)[keep], sol.x, x_scale=1e-3, loss="soft_l1",
+                                      f_scale=0.3 * px).x)
+    fits = np.asarray(fits)
+    n = len(fits)
+    sd = np.sqrt((n - 1) / n * np.sum((fits - fits.mean(axis=0)) ** 2, axis=0)) if n > 1 else np.full(3, np.inf)
+    depth = float(np.linalg.norm(rig.model.camera_position())) * rel_f * np.abs(np.asarray(cam.forward, float))
+    sd = np.hypot(sd, depth)
+    doc = {"format": CAL_FORMAT, "version": CAL_VERSION, "kind": "pose", "rig": rig.name, "rig_source": rig.source,
+           "date": datetime.now(UTC).isoformat(timespec="seconds"), "gonio_version": __version__,
+           "zero_deg": {}, "tilt_xy_deg": [0.0, 0.0], "offset_m": [float(v) for v in sol.x],
+           "std": {f"offset_{a}_m": float(v) for a, v in zip("xyz", sd)},
+           "rms_px": float(np.sqrt(s2)) / px, "camera": cam_input,
+           "images": inputs, "rejected": [], "silhouette_points": int(len(pts)),
+           "silhouette_outliers": int((~inl).sum()),
+           "notes": "the sphere's centre from its silhouette; the light arm is calibrated by gonio calibrate light"}
+    atomic_write(out, (json.dumps(doc, indent=1, sort_keys=True) + "\n").encode())
+    progress(f"pose: sphere centre from {len(pts)} limb points: offset (mm) "
+             + ", ".join(f"{a} {1e3 * v:+.3f} ± {1e3 * e:.2g}" for a, v, e in zip("xyz", sol.x, sd)))
+    return doc
+
+
 def calibrate_pose(rig_spec: str, out, board: BoardSpec = BoardSpec(), camera_file=None, images=None, scene=None,
                    progress=print) -> dict:
     """Board images at several stage poses → each sample axis's zero offset,
-    the sample's tilt and offset; writes ``out`` (kind "pose")."""
+    the sample's tilt and offset; writes ``out`` (kind "pose"). A sphere rig:
+    the sphere's centre from its silhouette (:func:`calibrate_sphere_pose`)."""
     rig = load_rig(rig_spec)
     if not isinstance(rig.model, Gonio4):
-        raise InputError(rig.source, "this rig has no sample stage to calibrate from board views; its light arm is "
-                         "calibrated by gonio calibrate light (a mirror sphere in the sample's place)")
+        cam, cam_input, rel_f = _camera_from(rig, camera_file)
+        out = Path(out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        return calibrate_sphere_pose(rig, rig_spec, out, cam, cam_input, rel_f, scene, progress)
     cam, cam_input, rel_f = _camera_from(rig, camera_file)
     out = Path(out)
     shots, used, rejected = _board_views(rig_spec, rig, out, board, images, scene)
@@ -487,13 +622,17 @@ def read_pose(path) -> StageGeometry:
 def pose_lines(doc: dict) -> list[str]:
     sd = doc["std"]
     lines = []
-    if doc["images"]:
+    if "silhouette_points" in doc:
+        lines.append(f"sphere centre from {doc['silhouette_points']} points of its silhouette "
+                     f"({doc.get('silhouette_outliers', 0)} outliers), RMS {doc['rms_px']:.3f} px")
+    elif doc["images"]:
         lines.append(f"stage geometry from {len(doc['images'])} board views, reprojection RMS {doc['rms_px']:.3f} px")
     for k, v in doc["zero_deg"].items():
         lines.append(f"  zero of {k}: {v:+.4f}° ± {sd.get(f'zero_{k}_deg', 0.0):.2g}°")
-    if doc["images"]:
+    if "tilt_x_deg" in sd:
         lines.append(f"  sample tilt about world x, y: {doc['tilt_xy_deg'][0]:+.4f}° ± {sd['tilt_x_deg']:.2g}°, "
                      f"{doc['tilt_xy_deg'][1]:+.4f}° ± {sd['tilt_y_deg']:.2g}°")
+    if "offset_x_m" in sd:
         lines.append("  sample offset (mm): " + ", ".join(
             f"{a} {1e3 * v:+.3f} ± {1e3 * sd[f'offset_{a}_m']:.2g}" for a, v in zip("xyz", doc["offset_m"])))
     if "light" in doc:
@@ -568,7 +707,7 @@ def predict_spot(model, cam, stage: StageGeometry, pose: dict) -> np.ndarray:
         t = np.dot(o - C, n) / np.dot(Lm - C, n)
         X = C + t * (Lm - C)
     else:  # a mirror sphere: the point whose normal bisects the directions to lamp and camera
-        X = model.specular_point(true, stage.light_offset_m) + o
+        X = model.specular_point(true, stage.light_offset_m, centre=o)
     R_cw, _ = _camera_frame(cam)
     K = np.array([[cam.fx, 0.0, cam.cx], [0.0, cam.fy, cam.cy], [0.0, 0.0, 1.0]])
     img, _ = cv2.projectPoints(((X - C) @ R_cw.T).reshape(1, 1, 3), np.zeros(3), np.zeros(3), K,

@@ -447,13 +447,14 @@ class Sphere(RigModel):
         object.__setattr__(self, "_camera_cache", (camera, key, out))  # a cache, not state: fields are frozen
         return out
 
-    def specular_point(self, pose, light_offset=None) -> np.ndarray:
-        """The point of the sphere that mirrors the light into the camera
-        (its normal bisects the directions to light and camera; the distances
-        are finite, so this is found by a few fixed-point steps)."""
-        lp, cp = self.light_position(pose, light_offset), self.camera_position()
+    def specular_point(self, pose, light_offset=None, centre=np.zeros(3)) -> np.ndarray:
+        """The point of the sphere (at ``centre``) that mirrors the light into
+        the camera (its normal bisects the directions to light and camera; the
+        distances are finite, so this is found by a few fixed-point steps)."""
+        lp = self.light_position(pose, light_offset) - centre
+        cp = self.camera_position() - centre
         n = normalize(normalize(lp) + normalize(cp))
         for _ in range(50):
             p = self.radius * n
             n = normalize(normalize(lp - p) + normalize(cp - p))
-        return self.radius * n
+        return centre + self.radius * n

@@ -179,3 +179,22 @@ def test_light_on_a_sphere_rig_from_a_mirror_sphere(tmp_path):
     assert abs(doc["light_offset_m"][2] - 0.002) < 3 * sd["light_up_m"] and sd["light_up_m"] < 1e-3
     with pytest.raises(InputError, match="needs its pose calibration first"):
         calibrate_light("sim:gonio4", tmp_path / "x.json", None, progress=lambda s: None)
+
+
+def test_sphere_centre_from_its_silhouette(tmp_path):
+    """sim:sphere's pose: the sphere sits 2, −1.5, 1 mm off; its silhouette
+    under four lights gives the centre within the stated (jackknife)
+    uncertainty, across the view to a few hundredths of a millimetre."""
+    from gonio.calibrate import show_lines
+    from gonio.geometric import calibrate_pose
+
+    truth = (0.002, -0.0015, 0.001)
+    scene = _scene(tmp_path, rig="sim:sphere",
+                   sample_misalignment={"tilt_deg": 0.0, "tilt_azimuth_deg": 0.0, "offset_m": list(truth)})
+    doc = calibrate_pose("sim:sphere", tmp_path / "pose.json", scene=scene, progress=lambda s: None)
+    for k, axis in enumerate("xyz"):
+        est, sd = doc["offset_m"][k], doc["std"][f"offset_{axis}_m"]
+        assert abs(est - truth[k]) < 3 * sd, (axis, est, truth[k], sd)
+    assert doc["std"]["offset_y_m"] < 5e-5 and doc["std"]["offset_z_m"] < 5e-5
+    assert doc["silhouette_points"] > 200
+    assert "sphere's centre" in "\n".join(show_lines(tmp_path / "pose.json"))

@@ -120,7 +120,7 @@ def register(sub) -> None:
         "which must record their stage positions: gonio's own DNGs do) and fit, by bundle adjustment of the board "
         "corners, the zero offset of the yaw, tilt and spin axes, the sample's tilt and its offset from the "
         "rotation centre, each with its uncertainty. Give the camera calibration (--camera) first: the fit holds "
-        "the camera at it.")
+        "the camera at it. A sphere rig (no stage): the sphere's centre from its silhouette under four lights.")
     cp.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4")
     cp.add_argument("--camera", metavar="CAM.json", help="camera calibration (default: the nominal camera)")
     cp.add_argument("--images", metavar="FOLDER", help="board images captured by gonio at known stage poses")
