@@ -55,11 +55,12 @@ class SimCamera(Camera):
     """A camera rendering a :class:`~simulator.world.World` (the rig's stage, light and scene)."""
 
     def __init__(self, world, name: str = "camera", clock: Clock | None = None, readout_s: float = 0.05,
-                 error_at_capture: int = 0, **camera_kw):
+                 error_at_capture: int = 0, lamp_fails_at_capture: int = 0, **camera_kw):
         super().__init__(name, clock=clock, **camera_kw)
         self.world = world
         self.readout_s = float(readout_s)
         self.error_at_capture = int(error_at_capture)  # fault injection: the N-th capture fails
+        self.lamp_fails_at_capture = int(lamp_fails_at_capture)  # fault injection: the lamp burns out
         self._count = 0
         w, h = self.resolution
         self._channels = cfa_channel_map(self.cfa_pattern, h, w)
@@ -82,6 +83,8 @@ class SimCamera(Camera):
         if self._count == self.error_at_capture:
             raise CaptureError(self.name, "the camera did not deliver the frame (injected fault)", "idle, no frame")
         L = world.radiance(self._channels, t0, shot=pose_index)
+        if self.lamp_fails_at_capture and self._count >= self.lamp_fails_at_capture:
+            L = np.zeros_like(L)  # the lamp has burnt out: only what the effects add remains
         ctx = RenderContext(scene.seed, exposure_s, gain, t0, self._channels, world.cos_off_axis)
         for eff in scene.effects:
             if hasattr(eff, "radiance"):

@@ -138,3 +138,18 @@ def test_cli_radiometric_and_show(tmp_path, capsys):
     assert "not a gonio calibration file" in capsys.readouterr().err
     assert main(["calibrate", "radiometric", "--rig", "sim:sphere", "--albedo", "1.5", "-o", str(tmp_path / "x.json")]) == 2
     assert not (tmp_path / "x.json").exists()
+
+
+def test_a_lamp_failing_during_the_sweep_is_a_non_monotone_error(tmp_path):
+    """The lamp burns out in the middle of the exposure sweep (captures 1–18
+    are the dark frames, 19–22 the warm-up, 23–31 the sweep; it fails at the
+    27th): the signal falls as the exposure rises; the error names the frames,
+    and no calibration file is written."""
+    scene, _ = _scene(tmp_path)
+    doc = read_toml(scene, "scene")
+    doc["faults"] = {"lamp_fails_at_capture": 27}
+    scene.write_text(dumps_toml(doc))
+    out = tmp_path / "cal.json"
+    with pytest.raises(InputError, match=r"sweep-.*\.dng.*not monotone in channel R.*\(.*sweep-.*\.dng\)"):
+        radiometric("sim:gonio4", out, RadiometricOptions(), scene=scene, progress=lambda s: None)
+    assert not out.exists()
