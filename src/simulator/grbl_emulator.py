@@ -1,0 +1,304 @@
+"""A GRBL 1.1 firmware emulator on a pseudo-terminal, for testing the real
+driver through a real serial device node (issue 8).
+
+It speaks the protocol of shared/reference/grbl-protocol.md: the banner on
+start and after a soft reset (and, with homing enabled, the alarm lock and
+its message), ``ok`` / ``error:N`` for every line, ``$$`` and ``$N=value``,
+``$H`` and ``$X``, ``G90``/``G91``, ``G0``/``G1`` with a feed rate, ``G4``,
+``M3 S…``/``M5`` (the PWM output a light may hang on), status reports on ``?``
+and the real-time bytes ``!`` ``~`` 0x18 0x85 wherever they appear in the
+stream. Soft limits ($20) refuse a target outside [-$13x, 0] (GRBL's machine
+space after homing) with ALARM:2.
+
+Time: motion advances by ``step_s`` of machine time at each status poll, at
+the commanded feed rate (units/min, capped by $11x), so a driver that polls
+moves the machine and a test never waits on the wall clock.
+
+Faults for tests: :meth:`trip_hard_limit` (ALARM:1 mid-move, position lost),
+:meth:`unplug` (the port vanishes), :meth:`push` (an unsolicited line in the
+middle of an exchange), :meth:`garble_next` (the next reply corrupted),
+:meth:`mute` (stop answering).
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import threading
+import tty
+
+__all__ = ["GrblEmulator", "DEFAULT_SETTINGS"]
+
+DEFAULT_SETTINGS = {
+    0: 10.0, 1: 25.0, 20: 1.0, 21: 1.0, 22: 1.0, 23: 0.0, 27: 1.0,
+    100: 88.889, 101: 88.889, 102: 88.889, 110: 1800.0, 111: 1800.0, 112: 1800.0,
+    120: 50.0, 121: 50.0, 122: 50.0, 130: 360.0, 131: 360.0, 132: 360.0,
+}
+
+
+class GrblEmulator:
+    """``axes``: the GRBL axis letters (X, Y, Z; forks add A, B, C)."""
+
+    def __init__(self, settings: dict | None = None, axes: str = "XYZ", step_s: float = 0.2,
+                 version: str = "1.1h"):
+        self.settings = dict(DEFAULT_SETTINGS if settings is None else settings)
+        self.axes = axes
+        self.step_s = float(step_s)
+        self.version = version
+        self.mpos = {a: 0.0 for a in axes}
+        self.target = dict(self.mpos)
+        self.feed = None  # the modal F word (units/min)
+        self.rate = 0.0  # the current move's rate (units/min)
+        self.absolute = True
+        self.state = "Idle"
+        self.homed = False
+        self.held = False
+        self.spindle = 0.0
+        self.lines: list[str] = []  # every line received (for the tests' byte-exact checks)
+        self._master = self._slave = None
+        self._thread = None
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._buf = b""
+        self._garble = False
+        self._mute = False
+
+    # ------------------------------------------------------------ life
+    @property
+    def port(self) -> str:
+        """The device node a driver opens."""
+        return os.ttyname(self._slave)
+
+    def start(self) -> GrblEmulator:
+        self._master, self._slave = os.openpty()
+        # raw at once, as a serial line is: a terminal in its default cooked mode
+        # would echo the board's own output back to it and translate line ends
+        tty.setraw(self._slave)
+        self._reset(banner=True)
+        self._thread = threading.Thread(target=self._run, name="grbl-emulator", daemon=True)
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(2.0)
+        for fd in (self._master, self._slave):
+            if fd is not None:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+        self._master = self._slave = None
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # ------------------------------------------------------------ faults
+    def trip_hard_limit(self) -> None:
+        with self._lock:
+            self.state, self.homed, self.target = "Alarm", False, dict(self.mpos)
+            self._send("ALARM:1")
+
+    def unplug(self) -> None:
+        """The USB cable is pulled: the port goes away under the driver."""
+        self._stop.set()
+        fd, self._master = self._master, None
+        if fd is not None:
+            os.close(fd)
+
+    def push(self, line: str) -> None:
+        with self._lock:
+            self._send(line)
+
+    def garble_next(self) -> None:
+        self._garble = True
+
+    def mute(self) -> None:
+        self._mute = True
+
+    # ------------------------------------------------------------ the machine
+    def _reset(self, banner: bool) -> None:
+        moving = self.state in ("Run", "Jog", "Home")
+        self.target = dict(self.mpos)
+        self.held = False
+        self.feed = None
+        self.absolute = True
+        self.spindle = 0.0
+        if moving:
+            self.state, self.homed = "Alarm", False
+            self._send("ALARM:3")
+        elif self.settings.get(22, 0.0) == 1.0 and not self.homed:
+            self.state = "Alarm"
+        elif self.state != "Alarm":
+            self.state = "Idle"
+        if banner:
+            self._send(f"Grbl {self.version} ['$' for help]")
+            if self.state == "Alarm":
+                self._send("[MSG:'$H'|'$X' to unlock]")
+
+    def _advance(self) -> None:
+        """One status poll's worth of motion."""
+        if self.state != "Run" or self.held:
+            return
+        rate = self.rate / 60.0  # units/min → units/s
+        dist = {a: self.target[a] - self.mpos[a] for a in self.axes}
+        far = max(abs(d) for d in dist.values())
+        if far == 0:
+            self.state = "Idle"
+            return
+        step = rate * self.step_s
+        if step >= far:
+            self.mpos = dict(self.target)
+            self.state = "Idle"
+        else:
+            for a in self.axes:
+                self.mpos[a] += dist[a] * step / far
+
+    def _status(self) -> str:
+        self._advance()
+        state = "Hold:0" if self.held and self.state == "Run" else self.state
+        pos = ",".join(f"{self.mpos[a]:.3f}" for a in self.axes)
+        return f"<{state}|MPos:{pos}|FS:{0 if state != 'Run' else self.rate:.0f},{self.spindle:.0f}>"
+
+    def _line(self, line: str) -> str:
+        """The reply to one line (an ok, an error, or lines ending in ok)."""
+        self.lines.append(line)
+        s = line.strip().upper().replace(" ", "")
+        if len(line) > 80:
+            return "error:11"
+        if s == "":
+            return "ok"
+        if s == "$$":
+            body = [f"${k}={v:.3f}" if v != int(v) or k >= 100 else f"${k}={int(v)}"
+                    for k, v in sorted(self.settings.items())]
+            return "\n".join(body + ["ok"])
+        if s == "$X":
+            if self.state == "Alarm":
+                self.state = "Idle"
+                return "[MSG:Caution: Unlocked]\nok"
+            return "ok"
+        if s == "$H":
+            if self.settings.get(22, 0.0) != 1.0:
+                return "error:5"
+            self.mpos = {a: 0.0 for a in self.axes}
+            self.target = dict(self.mpos)
+            self.homed, self.state = True, "Idle"
+            return "ok"
+        if s.startswith("$") and "=" in s:
+            k, _, v = s[1:].partition("=")
+            try:
+                self.settings[int(k)] = float(v)
+            except ValueError:
+                return "error:2"
+            return "ok"
+        if s.startswith("$"):
+            return "error:3"
+        if self.state == "Alarm":
+            return "error:9"
+        return self._gcode(s)
+
+    def _gcode(self, s: str) -> str:
+        words, i = [], 0
+        while i < len(s):
+            letter = s[i]
+            if not letter.isalpha():
+                return "error:1"
+            j = i + 1
+            while j < len(s) and (s[j].isdigit() or s[j] in ".-+"):
+                j += 1
+            try:
+                words.append((letter, float(s[i + 1 : j])))
+            except ValueError:
+                return "error:2"
+            i = j
+        motion, target = None, {}
+        for letter, v in words:
+            if letter == "G" and v in (90.0, 91.0):
+                self.absolute = v == 90.0
+            elif letter == "G" and v in (0.0, 1.0):
+                motion = v
+            elif letter == "G" and v == 4.0:
+                pass
+            elif letter == "P":
+                pass
+            elif letter == "F":
+                self.feed = v
+            elif letter == "M" and v in (3.0, 4.0):
+                pass
+            elif letter == "M" and v == 5.0:
+                self.spindle = 0.0
+            elif letter == "S":
+                self.spindle = v
+            elif letter in self.axes:
+                target[letter] = v
+            else:
+                return "error:20"
+        if target and motion is None:
+            motion = 1.0
+        if motion is not None and target:
+            if motion == 1.0 and not self.feed:
+                return "error:22"
+            new = dict(self.target)
+            for a, v in target.items():
+                new[a] = v if self.absolute else self.target[a] + v
+            if self.settings.get(20, 0.0) == 1.0:
+                for k, a in enumerate(self.axes):
+                    if not -self.settings.get(130 + k, 1e9) <= new[a] <= 0.0:
+                        self.state, self.target = "Alarm", dict(self.mpos)
+                        return "ALARM:2"
+            cap = min(self.settings.get(110 + k, 1e9) for k, a in enumerate(self.axes) if a in target)
+            self.rate = min(self.feed, cap) if motion == 1.0 else cap  # $11x caps every axis's rate
+            self.target = new
+            self.state = "Run"
+        return "ok"
+
+    # ------------------------------------------------------------ I/O
+    def _send(self, text: str) -> None:
+        if self._master is None or self._mute:
+            return
+        data = (text + "\r\n").encode()
+        if self._garble:
+            self._garble = False
+            data = data[: max(1, len(data) // 2)] + b"\xff\xfe garbled\r\n"
+        try:
+            os.write(self._master, data)
+        except OSError:
+            pass
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            fd = self._master
+            if fd is None:
+                return
+            try:
+                ready, _, _ = select.select([fd], [], [], 0.05)
+                if not ready:
+                    continue
+                chunk = os.read(fd, 1024)
+            except OSError:
+                return
+            with self._lock:
+                for b in chunk:
+                    c = bytes([b])
+                    if c == b"?":
+                        self._send(self._status())
+                    elif c == b"!":
+                        self.held = True
+                    elif c == b"~":
+                        self.held = False
+                    elif c == b"\x18":
+                        self._reset(banner=True)
+                    elif c == b"\x85":
+                        if self.state == "Jog":
+                            self.state, self.target = "Idle", dict(self.mpos)
+                    elif c == b"\n":
+                        line = self._buf.decode("ascii", "replace").rstrip("\r")
+                        self._buf = b""
+                        for out in self._line(line).split("\n"):
+                            self._send(out)
+                    else:
+                        self._buf += c
