@@ -146,7 +146,7 @@ class GrblEmulator:
             return
         rate = self.rate / 60.0  # units/min → units/s
         dist = {a: self.target[a] - self.mpos[a] for a in self.axes}
-        far = max(abs(d) for d in dist.values())
+        far = sum(d * d for d in dist.values()) ** 0.5  # the rate is along the path (GRBL's vector feed)
         if far == 0:
             self.state = "Idle"
             return
@@ -250,8 +250,13 @@ class GrblEmulator:
                     if not -self.settings.get(130 + k, 1e9) <= new[a] <= 0.0:
                         self.state, self.target = "Alarm", dict(self.mpos)
                         return "ALARM:2"
-            cap = min(self.settings.get(110 + k, 1e9) for k, a in enumerate(self.axes) if a in target)
-            self.rate = min(self.feed, cap) if motion == 1.0 else cap  # $11x caps every axis's rate
+            # $11x caps each axis's own rate: the vector rate is the fastest at
+            # which no moving axis exceeds its cap (G0 moves at that rate)
+            d = {a: abs(new[a] - self.target[a]) for a in self.axes}
+            norm = sum(v * v for v in d.values()) ** 0.5
+            cap = min((self.settings.get(110 + k, 1e9) * norm / d[a] for k, a in enumerate(self.axes) if d[a] > 0),
+                      default=1e9)
+            self.rate = min(self.feed, cap) if motion == 1.0 else cap
             self.target = new
             self.state = "Run"
         return "ok"

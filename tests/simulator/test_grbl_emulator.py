@@ -45,7 +45,7 @@ def test_settings_homing_moves_and_status(board):
     assert link.exchange("G90 G1 X-10.000 Y-5.000 F600.0", 2.0) == "ok"
     link.write(b"?")
     first = link.read_line(2.0)
-    assert first.startswith("<Run|MPos:-2.000,-1.000,0.000")  # 600/min for 0.2 s: 2 units along X
+    assert first.startswith("<Run|MPos:-1.789,-0.894,0.000")  # 600/min for 0.2 s: 2 units along the path
     for _ in range(10):
         link.write(b"?")
         last = link.read_line(2.0)

@@ -1,0 +1,302 @@
+"""GRBL 1.1 motion controller over a serial link (issue 8, first driver).
+
+One controller drives several gonio axes, each mapped to a GRBL axis letter;
+degrees are GRBL "units" (steps per unit make them so). GRBL's machine space
+after homing is [-max travel, 0]; a gonio axis whose home switch sits at
+``home_deg`` has machine coordinate ``deg - home_deg``.
+
+Connect resets the board (0x18: a known state and its banner, whatever the
+board did before), reads ``$$`` and compares the settings the rig expects
+(warnings, or a refusal with ``strict``). Every line is sent and its ``ok`` /
+``error:N`` awaited before the next (send-response: the robust mode, and the
+only one for settings). Status is polled with ``?`` at ``poll_s`` (≥ 0.2 s:
+GRBL's 5 Hz) on the rig clock. Pushed lines (status reports, ``[MSG:…]``,
+``ALARM:N``) are handled wherever they arrive. Soft limits are checked in
+degrees before any line is sent. An alarm that loses the position (hard
+limit, reset while moving, a failed homing) leaves the axes not homed; a
+vanished port leaves them not homed and disconnected.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from collections.abc import Mapping
+
+from drivers.clock import Clock, WallClock
+from drivers.devices import Axis, AxisLimits, Stage
+from drivers.errors import ConfigurationError, DeviceError, DeviceTimeout, Disconnected, NotHomed
+from drivers.grbl_protocol import (POSITION_LOST, REALTIME, Status, alarm_message, classify, error_message,
+                                   move_line, parse_settings, parse_status)
+from drivers.serialio import SerialLink
+
+__all__ = ["GrblAxisSpec", "GrblController", "GrblAxis", "GrblStage", "ControllerError", "ControllerAlarm"]
+
+
+class ControllerError(DeviceError):
+    """The controller refused a line (``error:N``)."""
+
+
+class ControllerAlarm(DeviceError):
+    """The controller raised an alarm (``ALARM:N``); ``code`` says which."""
+
+    def __init__(self, device: str, code: int, state: str | None = None):
+        self.code = int(code)
+        super().__init__(device, alarm_message(code), state)
+
+
+@dataclass(frozen=True)
+class GrblAxisSpec:
+    name: str
+    letter: str
+    min: float
+    max: float
+    max_speed: float  # deg/s
+    acceleration: float  # deg/s²
+    settle_s: float = 0.0
+    home_deg: float | None = None  # the angle at the home switch (machine 0); default: max
+
+    @property
+    def zero(self) -> float:
+        return self.max if self.home_deg is None else float(self.home_deg)
+
+
+class GrblController:
+    """The board behind one serial port."""
+
+    def __init__(self, url: str, clock: Clock | None = None, poll_s: float = 0.2, timeout_s: float = 2.0,
+                 homing_timeout_s: float = 120.0, name: str = "grbl"):
+        self.link = SerialLink(url, terminator=b"\n", timeout_s=timeout_s, name=name)
+        self.clock = clock or WallClock()
+        self.poll_s = max(0.2, float(poll_s))
+        self.homing_timeout_s = float(homing_timeout_s)
+        self.name = name
+        self.version = None
+        self.homed = False
+        self.settings: dict[int, float] = {}
+        self.status: Status | None = None
+        self.messages: list[str] = []
+        self._wco = None
+
+    # ------------------------------------------------------------ lines
+    def _handle_pushed(self, kind, value, line) -> None:
+        if kind == "status":
+            self.status = parse_status(value, self._wco)
+            self._wco = self.status.wco
+        elif kind == "alarm":
+            if value in POSITION_LOST:
+                self.homed = False
+            raise ControllerAlarm(self.name, value, "alarm: unlock with $X or home" if value not in POSITION_LOST
+                                  else "alarm: position lost, not homed")
+        elif kind in ("msg", "feedback"):
+            self.messages.append(value)
+        elif kind == "banner":
+            self.version = value
+            self.homed = False  # a board that reset on its own has lost its position
+        elif kind == "unknown":
+            raise DeviceError(self.name, f"a reply that is not GRBL's: {line!r} (sent {self.link.last_sent!r})",
+                              "unknown")
+
+    def _read(self, timeout: float | None = None):
+        try:
+            line = self.link.read_line(timeout)
+        except Disconnected:
+            self.homed = False
+            raise
+        return line, *classify(line)
+
+    def command(self, text: str, timeout: float | None = None) -> list[str]:
+        """Send one line, return the lines before its ``ok``; ``error:N`` raises
+        ControllerError, ``ALARM:N`` ControllerAlarm."""
+        try:
+            self.link.write_line(text)
+        except Disconnected:
+            self.homed = False
+            raise
+        out = []
+        while True:
+            line, kind, value = self._read(timeout)
+            if kind == "ok":
+                return out
+            if kind == "error":
+                raise ControllerError(self.name, f"{error_message(value)} (line {text!r})", "idle, line refused")
+            if kind == "setting":
+                out.append(line)
+                continue
+            self._handle_pushed(kind, value, line)
+            if kind in ("msg", "feedback"):
+                out.append(line)
+
+    def poll(self) -> Status:
+        """One status report (``?``)."""
+        try:
+            self.link.write(REALTIME["status"])
+        except Disconnected:
+            self.homed = False
+            raise
+        while True:
+            line, kind, value = self._read()
+            self._handle_pushed(kind, value, line)
+            if kind == "status":
+                return self.status
+
+    # ------------------------------------------------------------ life
+    def connect(self, expected: Mapping[int, float] | None = None, strict: bool = False) -> list[str]:
+        """Open, reset, read the settings; returns warnings about settings that
+        differ from ``expected`` (a refusal with ``strict``)."""
+        self.link.open()
+        self.link.write(REALTIME["reset"])
+        deadline = self.clock.now() + 5.0
+        while self.version is None:
+            try:
+                line, kind, value = self._read(self.link.timeout_s)
+            except DeviceTimeout:
+                self.link.close()
+                raise DeviceTimeout(self.name, f"no GRBL banner after a reset on {self.link.url} (is it a GRBL "
+                                    "board, at 115200 baud?)", "not connected") from None
+            if kind == "banner":
+                self.version = value
+            elif self.clock.now() > deadline:
+                break
+        self.homed = False
+        self.settings = parse_settings(self.command("$$"))
+        warnings = []
+        for k, v in (expected or {}).items():
+            have = self.settings.get(k)
+            if have is None or not math.isclose(have, v, rel_tol=1e-6, abs_tol=1e-9):
+                warnings.append(f"${k} is {have!r} on the board, the rig file expects {v:g}")
+        if warnings and strict:
+            self.link.close()
+            raise ConfigurationError(self.name, "; ".join(warnings) + " (fix the board's settings or the rig file)")
+        return warnings
+
+    def close(self) -> None:
+        self.link.close()
+
+    def home(self) -> None:
+        self.command("$H", timeout=self.homing_timeout_s)
+        self.homed = True
+
+    def unlock(self) -> None:
+        self.command("$X")
+
+    def move(self, machine: Mapping[str, float], feed: float) -> None:
+        letters = {k: k for k in machine}
+        self.command(move_line(dict(machine), letters, feed))
+
+    def wait_idle(self, timeout: float) -> Status:
+        deadline = self.clock.now() + timeout
+        while True:
+            st = self.poll()
+            if st.state == "Idle":
+                return st
+            if st.state == "Alarm":
+                raise DeviceError(self.name, f"the board went into alarm during the move ({self.messages[-1:]})",
+                                  "alarm: unlock with $X or home")
+            if self.clock.now() >= deadline:
+                self.hold()
+                raise DeviceTimeout(self.name, f"the move did not end within {timeout:.1f} s (last status "
+                                    f"{st.state}); feed hold sent", "held")
+            self.clock.sleep(self.poll_s)
+
+    def hold(self) -> None:
+        self.link.write(REALTIME["hold"])
+
+    def resume(self) -> None:
+        self.link.write(REALTIME["resume"])
+
+    def soft_reset(self) -> None:
+        self.link.write(REALTIME["reset"])
+
+
+class GrblAxis(Axis):
+    """One gonio axis on a :class:`GrblController`."""
+
+    def __init__(self, controller: GrblController, spec: GrblAxisSpec, clock: Clock | None = None):
+        super().__init__(f"{controller.name}.{spec.name}", AxisLimits(spec.min, spec.max), spec.max_speed,
+                         spec.acceleration, spec.settle_s, requires_homing=True, clock=clock or controller.clock,
+                         poll_s=controller.poll_s)
+        self.ctl = controller
+        self.spec = spec
+
+    def _machine(self, deg: float) -> float:
+        return deg - self.spec.zero
+
+    def _do_position(self) -> float:
+        st = self.ctl.poll()
+        if st.mpos is None:
+            raise DeviceError(self.name, "the board reports work positions without their offset yet", "unknown")
+        return st.mpos["XYZABC".index(self.spec.letter)] + self.spec.zero
+
+    def _do_start_move(self, target: float) -> None:
+        self.ctl.move({self.spec.letter: self._machine(target)}, self.max_speed * 60.0)
+
+    def _do_is_moving(self) -> bool:
+        return self.ctl.poll().state in ("Run", "Jog", "Home", "Hold")
+
+    def _do_wait(self, timeout: float) -> bool:
+        try:
+            self.ctl.wait_idle(timeout)
+        except DeviceTimeout:
+            return False
+        return True
+
+    def _do_stop(self) -> None:
+        self.ctl.hold()
+
+    def _do_home(self, timeout: float) -> None:
+        self.ctl.home()
+
+    def _do_is_homed(self) -> bool:
+        return self.ctl.homed
+
+
+class GrblStage(Stage):
+    """The axes of one GRBL board, moved together in one G1 line (GRBL runs
+    lines one after the other: separate lines would not be coordinated)."""
+
+    def __init__(self, controller: GrblController, specs: list[GrblAxisSpec], expected_settings=None,
+                 strict: bool = False):
+        self.ctl = controller
+        self.expected_settings = dict(expected_settings or {})
+        self.strict = strict
+        self.warnings: list[str] = []
+        letters = [s.letter for s in specs]
+        if len(set(letters)) != len(letters) or not set(letters) <= set("XYZABC"):
+            raise ConfigurationError(controller.name, f"axis letters must be distinct GRBL axes (X Y Z A B C), got "
+                                     f"{letters}")
+        super().__init__(controller.name, {s.name: GrblAxis(controller, s) for s in specs}, controller.clock)
+
+    def _do_connect(self) -> None:
+        self.warnings = self.ctl.connect(self.expected_settings, self.strict)
+        for a in self.axes.values():
+            a.connect()
+
+    def _do_close(self) -> None:
+        self.ctl.close()
+
+    def home(self) -> None:
+        with self._lock:
+            self._require_connected()
+            self.ctl.home()
+
+    def move(self, targets: Mapping[str, float], wait: bool = True, timeout: float | None = None) -> dict[str, float]:
+        with self._lock:
+            self._require_connected()
+            checked = self.check_targets(targets)  # names and soft limits, before any line is sent
+            if not self.ctl.homed:
+                raise NotHomed(self.name, "needs homing before a move (the board's position is not known); "
+                               "call home()", "not homed")
+            if timeout is None:
+                timeout = max((self.axes[n]._default_timeout(t) for n, t in checked.items()), default=0.0)
+            here = self.positions()
+            dist = {n: abs(t - here[n]) for n, t in checked.items()}
+            norm = math.sqrt(sum(d * d for d in dist.values()))
+            if norm == 0:
+                return here
+            # the vector feed at which no axis exceeds its own speed
+            feed = min(self.axes[n].max_speed * 60.0 * norm / d for n, d in dist.items() if d > 0)
+            self.ctl.move({self.axes[n].spec.letter: self.axes[n]._machine(t) for n, t in checked.items()}, feed)
+            if wait:
+                self.ctl.wait_idle(timeout)
+            return self.positions()

@@ -1,0 +1,110 @@
+"""The GRBL driver against the GRBL emulator through a pseudo-terminal: the
+real driver through a real device node. The rig clock is virtual, so status
+polling costs no wall time; only the one no-reply test waits (50 ms)."""
+
+import pytest
+
+from drivers.clock import VirtualClock
+from drivers.errors import ConfigurationError, DeviceError, DeviceTimeout, Disconnected, LimitViolation, NotHomed
+from drivers.grbl import ControllerAlarm, ControllerError, GrblAxisSpec, GrblController, GrblStage
+from simulator.grbl_emulator import GrblEmulator
+
+SPECS = [GrblAxisSpec("yaw", "X", -180.0, 180.0, 30.0, 60.0, 0.0),
+         GrblAxisSpec("light", "Y", -170.0, 170.0, 20.0, 30.0, 0.0)]
+
+
+@pytest.fixture
+def rig():
+    with GrblEmulator(settings={0: 10, 20: 1, 22: 1, 100: 88.889, 101: 88.889, 110: 1800.0, 111: 1200.0,
+                                130: 360.0, 131: 340.0, 132: 10.0}) as emu:
+        clock = VirtualClock()
+        ctl = GrblController(emu.port, clock=clock, timeout_s=2.0)
+        stage = GrblStage(ctl, SPECS, expected_settings={100: 88.889, 22: 1})
+        stage.connect()
+        yield emu, ctl, stage, clock
+        stage.close()
+
+
+def test_connect_reads_the_banner_and_settings(rig):
+    emu, ctl, stage, _ = rig
+    assert ctl.version == "1.1h" and ctl.settings[130] == 360.0 and stage.warnings == []
+    assert not stage.is_homed
+
+
+def test_settings_the_rig_does_not_expect_warn_or_refuse():
+    with GrblEmulator() as emu:
+        ctl = GrblController(emu.port, clock=VirtualClock())
+        stage = GrblStage(ctl, SPECS, expected_settings={100: 100.0})
+        stage.connect()
+        assert stage.warnings == ["$100 is 88.889 on the board, the rig file expects 100"]
+        stage.close()
+        strict = GrblStage(GrblController(emu.port, clock=VirtualClock()), SPECS, {100: 100.0}, strict=True)
+        with pytest.raises(ConfigurationError, match=r"\$100 is 88.889"):
+            strict.connect()
+
+
+def test_home_then_a_coordinated_move_in_one_line(rig):
+    emu, ctl, stage, clock = rig
+    with pytest.raises(NotHomed):
+        stage.move({"yaw": 10.0})
+    stage.home()
+    assert stage.positions() == {"yaw": 180.0, "light": 170.0}  # the switches: machine 0
+    t0 = clock.now()
+    pos = stage.move({"yaw": 20.0, "light": 110.0})
+    assert pos == pytest.approx({"yaw": 20.0, "light": 110.0})
+    # one line, both axes, at the vector feed that keeps each under its own speed
+    assert emu.lines[-1].startswith("G90 G1 X-160.000 Y-60.000 F")
+    feed = float(emu.lines[-1].split("F")[1])
+    assert feed == pytest.approx(30.0 * 60 * (160**2 + 60**2) ** 0.5 / 160, rel=1e-3)
+    assert clock.now() - t0 == pytest.approx(160 / 30.0, abs=0.45)  # polled at 5 Hz on the rig clock
+
+
+def test_soft_limits_are_checked_before_any_line(rig):
+    emu, ctl, stage, _ = rig
+    stage.home()
+    n = len(emu.lines)
+    with pytest.raises(LimitViolation):
+        stage.move({"yaw": 10.0, "light": 175.0})
+    assert len(emu.lines) == n
+
+
+def test_a_hard_limit_alarm_mid_move_leaves_the_rig_not_homed(rig):
+    emu, ctl, stage, _ = rig
+    stage.home()
+    stage.move({"yaw": 0.0}, wait=False)
+    emu.trip_hard_limit()
+    with pytest.raises(ControllerAlarm, match="ALARM:1: Hard limit triggered.*home again"):
+        ctl.wait_idle(30.0)
+    assert not stage.is_homed
+    with pytest.raises(NotHomed):
+        stage.move({"yaw": 10.0})
+
+
+def test_refused_lines_pushed_messages_and_garbage(rig):
+    emu, ctl, stage, _ = rig
+    with pytest.raises(ControllerError, match=r"error:9: G-code locked out during alarm or jog state.*'G1 X-1 F10'"):
+        ctl.command("G1 X-1 F10")
+    emu.push("[MSG:Caution: door]")
+    ctl.unlock()  # the pushed message in the middle of the exchange is taken and kept
+    assert "Caution: door" in ctl.messages
+    emu.garble_next()
+    with pytest.raises(DeviceError, match="not GRBL's"):
+        ctl.command("G4 P0")
+
+
+def test_no_reply_is_a_timeout_with_the_exchange(rig):
+    emu, ctl, stage, _ = rig
+    emu.mute()
+    with pytest.raises(DeviceTimeout, match=r"no complete reply within 0.05 s \(sent b'\$\$\\n'"):
+        ctl.command("$$", timeout=0.05)
+
+
+def test_the_port_vanishing_mid_move_is_disconnected_and_not_homed(rig):
+    emu, ctl, stage, _ = rig
+    stage.home()
+    stage.move({"yaw": 0.0}, wait=False)
+    emu.unplug()
+    with pytest.raises(Disconnected):
+        for _ in range(20):
+            ctl.poll()
+    assert not ctl.homed
