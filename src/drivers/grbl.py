@@ -77,6 +77,7 @@ class GrblController:
         self.status: Status | None = None
         self.messages: list[str] = []
         self._wco = None
+        self._reset_sent = False
 
     # ------------------------------------------------------------ lines
     def _handle_pushed(self, kind, value, line) -> None:
@@ -92,7 +93,9 @@ class GrblController:
             self.messages.append(value)
         elif kind == "banner":
             self.version = value
-            self.homed = False  # a board that reset on its own has lost its position
+            if not self._reset_sent:
+                self.homed = False  # a board that reset on its own has lost its position
+            self._reset_sent = False
         elif kind == "unknown":
             raise DeviceError(self.name, f"a reply that is not GRBL's: {line!r} (sent {self.link.last_sent!r})",
                               "unknown")
@@ -202,6 +205,24 @@ class GrblController:
     def hold(self) -> None:
         self.link.write(REALTIME["hold"])
 
+    def stop(self) -> None:
+        """Stop now, keeping the position: feed hold, wait until the hold is
+        complete (Hold:0), then a soft reset to drop the rest of the move
+        (GRBL keeps its position through a reset in a completed hold)."""
+        self.hold()
+        for _ in range(50):
+            st = self.poll()
+            if st.state not in ("Run", "Jog") and not (st.state == "Hold" and st.substate != 0):
+                break
+            self.clock.sleep(self.poll_s)
+        self._reset_sent = True
+        self.link.write(REALTIME["reset"])
+        while True:
+            line, kind, value = self._read()
+            self._handle_pushed(kind, value, line)
+            if kind == "banner":
+                return
+
     def resume(self) -> None:
         self.link.write(REALTIME["resume"])
 
@@ -242,7 +263,7 @@ class GrblAxis(Axis):
         return True
 
     def _do_stop(self) -> None:
-        self.ctl.hold()
+        self.ctl.stop()
 
     def _do_home(self, timeout: float) -> None:
         self.ctl.home()

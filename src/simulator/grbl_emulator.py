@@ -122,7 +122,7 @@ class GrblEmulator:
 
     # ------------------------------------------------------------ the machine
     def _reset(self, banner: bool) -> None:
-        moving = self.state in ("Run", "Jog", "Home")
+        moving = self.state in ("Run", "Jog", "Home") and not self.held  # a reset after a feed hold keeps position
         self.target = dict(self.mpos)
         self.held = False
         self.feed = None
@@ -131,6 +131,8 @@ class GrblEmulator:
         if moving:
             self.state, self.homed = "Alarm", False
             self._send("ALARM:3")
+        elif self.state in ("Run", "Jog"):
+            self.state = "Idle"
         elif self.settings.get(22, 0.0) == 1.0 and not self.homed:
             self.state = "Alarm"
         elif self.state != "Alarm":

@@ -43,14 +43,52 @@ def sim_camera():
     return rig.camera, rig.clock
 
 
-@pytest.fixture(params=[sim_axis], ids=["SimAxis"])
+def _grbl(request, specs, start):
+    """A GRBL stage on the emulator, connected, homed and moved to ``start``
+    (the simulated devices' home positions: homing leaves GRBL at its
+    switches, the axes' maxima); closed at teardown."""
+    from drivers.grbl import GrblController, GrblStage
+    from simulator.grbl_emulator import GrblEmulator
+
+    emu = GrblEmulator().start()
+    clock = VirtualClock()
+    stage = GrblStage(GrblController(emu.port, clock=clock), specs)
+    stage.connect()
+    stage.home()
+    stage.move(start)
+    request.addfinalizer(lambda: (stage.close(), emu.close()))
+    return stage, clock
+
+
+def grbl_axis(request):
+    from drivers.grbl import GrblAxisSpec
+
+    def make():
+        stage, clock = _grbl(request, [GrblAxisSpec("axis", "X", -90.0, 90.0, 20.0, 40.0, 0.1)], {"axis": 0.0})
+        return stage.axes["axis"], clock
+
+    return make
+
+
+def grbl_stage(request):
+    from drivers.grbl import GrblAxisSpec
+
+    def make():
+        specs = [GrblAxisSpec("yaw", "X", -180.0, 180.0, 30.0, 60.0, 0.2),
+                 GrblAxisSpec("light", "Y", -170.0, 170.0, 20.0, 30.0, 0.3)]
+        return _grbl(request, specs, {"yaw": 0.0, "light": 30.0})
+
+    return make
+
+
+@pytest.fixture(params=["SimAxis", "GrblAxis"])
 def axis_factory(request):
-    return request.param
+    return sim_axis if request.param == "SimAxis" else grbl_axis(request)
 
 
-@pytest.fixture(params=[sim_stage], ids=["SimStage"])
+@pytest.fixture(params=["SimStage", "GrblStage"])
 def stage_factory(request):
-    return request.param
+    return sim_stage if request.param == "SimStage" else grbl_stage(request)
 
 
 @pytest.fixture(params=[sim_light], ids=["SimLight"])
