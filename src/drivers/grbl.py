@@ -277,8 +277,9 @@ class GrblStage(Stage):
     lines one after the other: separate lines would not be coordinated)."""
 
     def __init__(self, controller: GrblController, specs: list[GrblAxisSpec], expected_settings=None,
-                 strict: bool = False):
+                 strict: bool = False, after_close=None):
         self.ctl = controller
+        self._after_close = after_close  # e.g. an emulator's shutdown
         self.expected_settings = dict(expected_settings or {})
         self.strict = strict
         self.warnings: list[str] = []
@@ -295,6 +296,8 @@ class GrblStage(Stage):
 
     def _do_close(self) -> None:
         self.ctl.close()
+        if self._after_close is not None:
+            self._after_close()
 
     def home(self) -> None:
         with self._lock:
@@ -320,4 +323,6 @@ class GrblStage(Stage):
             self.ctl.move({self.axes[n].spec.letter: self.axes[n]._machine(t) for n, t in checked.items()}, feed)
             if wait:
                 self.ctl.wait_idle(timeout)
+                # the mechanics ring after the steps stop: the slowest-settling axis moved
+                self.clock.sleep(max(self.axes[n].settle_s for n in checked))
             return self.positions()

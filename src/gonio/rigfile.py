@@ -28,6 +28,10 @@
     [axes.yaw]                     # one table per axis
     role = "sample_yaw"            # sample_yaw | sample_tilt | sample_spin | light_arm
     min = -180.0
+    ...
+
+    [controller]                   # optional: the back end's own settings, which it validates
+    port = "/dev/ttyUSB0"          # (e.g. a GRBL board's port and axis letters: drivers.grbl)
     max = 180.0
     max_speed = 30.0               # deg/s
     acceleration = 60.0            # deg/s²
@@ -42,7 +46,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
@@ -97,6 +101,8 @@ class RigFile:
     readout_s: float = 0.05
     radiometry: Radiometry = Radiometry()
     description: str = ""
+    #: the back end's own table (a controller's port, axis letters, …), validated by the back end
+    controller: dict = field(default_factory=dict)
 
 
 def bundled_rigs() -> dict[str, Path]:
@@ -173,8 +179,13 @@ def load_rig(spec: str | Path) -> RigFile:
     src = str(spec) if str(spec).startswith("sim:") else str(path)
     doc = read_toml(path, "rig", name=src)
     for sec in doc:
-        if sec not in ("rig", "geometry", "camera", "axes", "radiometry"):
-            raise InputError(src, f"unknown table [{sec}]; a rig file has [rig], [geometry], [camera], [radiometry], [axes.NAME]")
+        if sec not in ("rig", "geometry", "camera", "axes", "radiometry", "controller"):
+            raise InputError(src, f"unknown table [{sec}]; a rig file has [rig], [geometry], [camera], [radiometry], "
+                             "[axes.NAME], [controller]")
+    controller = doc.get("controller", {})
+    if not isinstance(controller, Mapping):
+        raise InputError(src, "must be a table (the back end's own settings: port, axis letters, …)",
+                         field="[controller]")
     rad = _T(doc.get("radiometry", {}), src, "radiometry", _RAD_KEYS)
 
     def rgb(key, default):
@@ -244,5 +255,5 @@ def load_rig(spec: str | Path) -> RigFile:
         white_level=white, exposure_range=cam.pair("exposure_range_s", (1e-5, 30.0)),
         gain_range=cam.pair("gain_range", (1.0, 16.0)), scene=(path.parent / scene) if scene else None,
         readout_s=cam.num("readout_s", default=0.05, lo=0.0), radiometry=radiometry,
-        description=str(rig.t.get("description", "")),
+        description=str(rig.t.get("description", "")), controller=dict(controller),
     )

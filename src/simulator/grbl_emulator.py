@@ -40,7 +40,7 @@ class GrblEmulator:
     """``axes``: the GRBL axis letters (X, Y, Z; forks add A, B, C)."""
 
     def __init__(self, settings: dict | None = None, axes: str = "XYZ", step_s: float = 0.2,
-                 version: str = "1.1h"):
+                 version: str = "1.1h", hard_limit_at_move: int = 0):
         self.settings = dict(DEFAULT_SETTINGS if settings is None else settings)
         self.axes = axes
         self.step_s = float(step_s)
@@ -62,6 +62,8 @@ class GrblEmulator:
         self._buf = b""
         self._garble = False
         self._mute = False
+        self.moves = 0
+        self.hard_limit_at_move = int(hard_limit_at_move)  # fault: the N-th move runs into a limit switch
 
     # ------------------------------------------------------------ life
     @property
@@ -145,6 +147,11 @@ class GrblEmulator:
     def _advance(self) -> None:
         """One status poll's worth of motion."""
         if self.state != "Run" or self.held:
+            return
+        if self.hard_limit_at_move and self.moves == self.hard_limit_at_move:
+            self.hard_limit_at_move = 0
+            self.state, self.homed, self.target = "Alarm", False, dict(self.mpos)
+            self._send("ALARM:1")
             return
         rate = self.rate / 60.0  # units/min → units/s
         dist = {a: self.target[a] - self.mpos[a] for a in self.axes}
@@ -261,6 +268,7 @@ class GrblEmulator:
             self.rate = min(self.feed, cap) if motion == 1.0 else cap
             self.target = new
             self.state = "Run"
+            self.moves += 1
         return "ok"
 
     # ------------------------------------------------------------ I/O

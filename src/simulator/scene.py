@@ -30,6 +30,7 @@
     readback_at_move = 2
     camera_error_at_capture = 7       # the N-th capture fails
     lamp_fails_at_capture = 9         # from the N-th capture on, the lamp emits nothing
+    grbl_hard_limit_at_move = 4       # sim-grbl: the N-th move runs into a limit switch (ALARM:1)
 
 A relative ``material`` path is resolved against the scene file's folder.
 Every problem raises :class:`gonio.errors.InputError` naming the file and field.
@@ -60,7 +61,7 @@ _SECTIONS = {
     "material": None,
     "board": None,
     "faults": {"stall_axis", "stall_at_move", "readback_axis", "readback_offset_deg", "readback_at_move",
-               "camera_error_at_capture", "lamp_fails_at_capture"},
+               "camera_error_at_capture", "lamp_fails_at_capture", "grbl_hard_limit_at_move"},
 }
 
 

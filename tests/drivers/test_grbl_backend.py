@@ -1,0 +1,72 @@
+"""gonio acquire through the GRBL driver and its emulator (sim-grbl back end):
+a plan end to end, a run gonio reduce accepts, and a hard-limit alarm that
+stops the run with the journal consistent and resumable."""
+
+import json
+
+import pytest
+
+from gonio.acquire import AcquireOptions, Journal, RunStopped, acquire
+from gonio.plan import PlanOptions, make_plan, rig_source_path, write_plan
+from gonio.reduce import Calibration, reduce_run
+from gonio.rigfile import load_rig
+from gonio.tomlfile import dumps_toml, read_toml
+
+LETTERS = {"yaw": "X", "tilt": "Y", "spin": "Z", "light": "A"}
+
+
+def _rig(tmp_path, faults=None):
+    """The bundled gonio4 on the sim-grbl back end (its scene, with faults)."""
+    base = load_rig("sim:gonio4")
+    scene = tmp_path / "scene.toml"
+    doc = read_toml(base.scene, "scene")
+    doc["scene"]["rig"] = str(tmp_path / "rig.toml")
+    if faults:
+        doc["faults"] = faults
+    scene.write_text(dumps_toml(doc))
+    text = rig_source_path("sim:gonio4").read_text()
+    text = text.replace('backend = "sim"', 'backend = "sim-grbl"').replace('scene = "gonio4-scene.toml"',
+                                                                      f'scene = "{scene}"')
+    text += "".join(f'\n[controller.axes.{a}]\nletter = "{x}"\n' for a, x in LETTERS.items())
+    (tmp_path / "rig.toml").write_text(text)
+    return str(tmp_path / "rig.toml")
+
+
+def test_a_plan_end_to_end_through_the_grbl_driver(tmp_path):
+    rig = _rig(tmp_path)
+    plan = make_plan(rig, PlanOptions("merl-grid", stride=(30, 30, 60)))
+    write_plan(plan, tmp_path / "plan.json")
+    lines = acquire(AcquireOptions(rig, str(tmp_path / "plan.json"), str(tmp_path / "run"), quiet=True))
+    assert any("run complete" in ln for ln in lines)
+    frames = [e for e in Journal(tmp_path / "run" / "journal.jsonl").read() if e["type"] == "frame"]
+    assert len({e["pose"] for e in frames}) == len(plan["poses"])
+    # every frame's read-back is the planned pose: the board went where it was told
+    want = {i: p["axes"] for i, p in enumerate(plan["poses"])}
+    for e in frames:
+        for axis, v in want[e["pose"]].items():
+            assert e["positions"][axis] == pytest.approx(v, abs=2e-3)
+    rf = load_rig(rig)
+    table, rep = reduce_run(tmp_path / "run", rf, Calibration(tuple(rf.radiometry.sensitivity)))
+    assert rep["frames"] == len(frames) and rep["problems"] == [] and table.coverage() > 0
+
+
+def test_a_hard_limit_alarm_stops_the_run_consistently_and_it_resumes(tmp_path):
+    rig = _rig(tmp_path, faults={"grbl_hard_limit_at_move": 4})
+    write_plan(make_plan(rig, PlanOptions("merl-grid", stride=(30, 30, 60))), tmp_path / "plan.json")
+    opt = AcquireOptions(rig, str(tmp_path / "plan.json"), str(tmp_path / "run"), quiet=True)
+    with pytest.raises(RunStopped, match=r"ALARM:1: Hard limit triggered.*journal is consistent.*resume"):
+        acquire(opt)
+    done = {e["pose"] for e in Journal(tmp_path / "run" / "journal.jsonl").read() if e["type"] == "pose_done"}
+    assert 0 < len(done) < 21
+    # a new session (the board reset, homed again): the fault was the emulator's first life
+    doc = read_toml(tmp_path / "scene.toml", "scene")
+    doc.pop("faults")
+    (tmp_path / "scene.toml").write_text(dumps_toml(doc))
+    from dataclasses import replace
+
+    lines = acquire(replace(opt, resume=True))
+    assert any("run complete" in ln for ln in lines)
+    manifest = json.loads((tmp_path / "run" / "manifest.json").read_text())
+    assert len(manifest["sessions"]) == 2
+    poses = {e["pose"] for e in Journal(tmp_path / "run" / "journal.jsonl").read() if e["type"] == "pose_done"}
+    assert poses == set(range(21))
