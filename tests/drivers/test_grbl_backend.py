@@ -70,3 +70,22 @@ def test_a_hard_limit_alarm_stops_the_run_consistently_and_it_resumes(tmp_path):
     assert len(manifest["sessions"]) == 2
     poses = {e["pose"] for e in Journal(tmp_path / "run" / "journal.jsonl").read() if e["type"] == "pose_done"}
     assert poses == set(range(21))
+
+
+def test_commissioning_commands_on_the_grbl_rig(tmp_path, capsys):
+    from gonio.cli.main import main
+
+    rig = _rig(tmp_path)
+    assert main(["rig", "status", "--rig", rig]) == 0
+    out = capsys.readouterr().out
+    assert "not homed" in out and "controller: GRBL 1.1h" in out
+    assert main(["rig", "move", "--rig", rig, "yaw=10", "light=40"]) == 0
+    out = capsys.readouterr().out
+    assert "homing first" in out and "yaw = 10.0000 deg" in out and "light = 40.0000 deg" in out
+    assert main(["rig", "home", "--rig", rig]) == 0
+    assert main(["rig", "move", "--rig", rig, "light=2"]) == 2  # inside the light–camera separation
+    assert "nothing moved" in capsys.readouterr().err
+    assert main(["capture", "--rig", rig, "--at", "yaw=20,light=45", "--exposure", "0.01",
+                 "-o", str(tmp_path / "f.dng")]) == 0
+    assert (tmp_path / "f.dng").is_file()
+    assert main(["rig", "status", "--rig", "sim:sphere"]) == 0

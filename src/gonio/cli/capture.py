@@ -93,6 +93,9 @@ def cmd_capture(args) -> int:
     try:
         with rig:
             if args.at:
+                if not rig.stage.is_homed:
+                    print("homing first: the stage's position is not known")
+                    rig.stage.home()
                 rig.move(args.at)
             rig.light.on()
             frame = rig.camera.capture(args.exposure, args.gain)

@@ -15,6 +15,7 @@ from gonio import __version__
 from gonio.cli import capture as capture_cmd
 from gonio.cli import demo as demo_cmd
 from gonio.cli import measure as measure_cmd
+from gonio.cli import rigcmd as rig_cmd
 from gonio.cli import run as run_cmd
 from gonio.cli import tradeoff as tradeoff_cmd
 from gonio.cli import table as table_cmd
@@ -33,6 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
     table_cmd.register(sub)
     capture_cmd.register(sub)
+    rig_cmd.register(sub)
     run_cmd.register(sub)
     measure_cmd.register(sub)
     demo_cmd.register(sub)
