@@ -24,13 +24,14 @@ from dataclasses import dataclass
 from collections.abc import Mapping
 
 from drivers.clock import Clock, WallClock
-from drivers.devices import Axis, AxisLimits, Stage
+from drivers.devices import Axis, AxisLimits, Light, Stage
 from drivers.errors import ConfigurationError, DeviceError, DeviceTimeout, Disconnected, NotHomed
 from drivers.grbl_protocol import (POSITION_LOST, REALTIME, Status, alarm_message, classify, error_message,
                                    move_line, parse_settings, parse_status)
 from drivers.serialio import SerialLink
 
-__all__ = ["GrblAxisSpec", "GrblController", "GrblAxis", "GrblStage", "ControllerError", "ControllerAlarm"]
+__all__ = ["GrblAxisSpec", "GrblController", "GrblAxis", "GrblStage", "GrblLight", "ControllerError",
+           "ControllerAlarm"]
 
 
 class ControllerError(DeviceError):
@@ -176,8 +177,20 @@ class GrblController:
     def close(self) -> None:
         self.link.close()
 
+    def homing_timeout(self) -> float:
+        """How long ``$H`` may take: the search at the seek rate ($25) over
+        1.5 × the longest travel ($13x) — GRBL's own search distance — and the
+        locate at the feed rate ($24) over 5 × the pull-off ($27), twice, plus
+        a margin; never less than ``homing_timeout_s``'s floor of 10 s."""
+        st = self.settings
+        travel = max((st.get(130 + i, 0.0) for i in range(6)), default=0.0)
+        seek = max(st.get(25, 500.0), 1e-6) / 60.0
+        feed = max(st.get(24, 25.0), 1e-6) / 60.0
+        pull = st.get(27, 1.0)
+        return max(10.0, 1.5 * travel / seek + 2 * 5 * pull / feed + 10.0)
+
     def home(self) -> None:
-        self.command("$H", timeout=self.homing_timeout_s)
+        self.command("$H", timeout=self.homing_timeout() if self.settings else self.homing_timeout_s)
         self.homed = True
 
     def unlock(self) -> None:
@@ -326,3 +339,19 @@ class GrblStage(Stage):
                 # the mechanics ring after the steps stop: the slowest-settling axis moved
                 self.clock.sleep(max(self.axes[n].settle_s for n in checked))
             return self.positions()
+
+
+class GrblLight(Light):
+    """A light on the controller's spindle PWM output: ``M3 S<level × $30>``
+    on, ``M5`` off ($30 is the PWM's full scale, "max spindle speed")."""
+
+    def __init__(self, controller: GrblController, name: str = "light"):
+        super().__init__(f"{controller.name}.{name}", controller.clock)
+        self.ctl = controller
+
+    def _do_set(self, on: bool, level: float) -> None:
+        if on:
+            full = self.ctl.settings.get(30, 1000.0)
+            self.ctl.command(f"M3 S{level * full:.0f}")
+        else:
+            self.ctl.command("M5")

@@ -108,3 +108,26 @@ def test_the_port_vanishing_mid_move_is_disconnected_and_not_homed(rig):
         for _ in range(20):
             ctl.poll()
     assert not ctl.homed
+
+
+def test_homing_timeout_scales_with_travel_and_rates(rig):
+    emu, ctl, stage, _ = rig
+    ctl.settings.update({25: 500.0, 24: 25.0, 27: 1.0, 130: 360.0, 131: 340.0})
+    # 1.5 × 360 at 500/min, 2 × 5 × 1 at 25/min, 10 s margin
+    assert ctl.homing_timeout() == pytest.approx(1.5 * 360 / (500 / 60) + 10 / (25 / 60) + 10.0)
+    ctl.settings[25] = 5000.0
+    assert ctl.homing_timeout() < 60.0
+
+
+def test_a_light_on_the_pwm_output(rig):
+    from drivers.grbl import GrblLight
+
+    emu, ctl, stage, _ = rig
+    ctl.settings[30] = 1000.0
+    light = GrblLight(ctl)
+    light.connect()
+    stage.home()
+    light.on(0.5)
+    assert emu.lines[-1] == "M3 S500" and emu.spindle == 500.0 and light.is_on
+    light.off()
+    assert emu.lines[-1] == "M5" and emu.spindle == 0.0
