@@ -81,14 +81,55 @@ def grbl_stage(request):
     return make
 
 
-@pytest.fixture(params=["SimAxis", "GrblAxis"])
+def _smc(request, specs, start):
+    """SMC100 stages on their emulator (sharing the rig clock), connected,
+    homed and moved to ``start``; closed at teardown."""
+    from drivers.smc100 import Smc100Bus, Smc100Stage
+    from simulator.smc100_emulator import Smc100Emulator
+
+    clock = VirtualClock()
+    emu = Smc100Emulator(addresses=[s.address for s in specs], clock=clock).start()
+    stage = Smc100Stage(Smc100Bus(emu.port, clock=clock), specs)
+    stage.connect()
+    stage.home()
+    stage.move(start)
+    request.addfinalizer(lambda: (stage.close(), emu.close()))
+    return stage, clock
+
+
+def smc_axis(request):
+    from drivers.smc100 import Smc100AxisSpec
+
+    def make():
+        stage, clock = _smc(request, [Smc100AxisSpec("axis", 1, -90.0, 90.0, 20.0, 40.0, 0.1)], {"axis": 0.0})
+        return stage.axes["axis"], clock
+
+    return make
+
+
+def smc_stage(request):
+    from drivers.smc100 import Smc100AxisSpec
+
+    def make():
+        specs = [Smc100AxisSpec("yaw", 1, -180.0, 180.0, 30.0, 60.0, 0.2),
+                 Smc100AxisSpec("light", 2, -170.0, 170.0, 20.0, 30.0, 0.3)]
+        return _smc(request, specs, {"yaw": 0.0, "light": 30.0})
+
+    return make
+
+
+_AXES = {"SimAxis": lambda r: sim_axis, "GrblAxis": grbl_axis, "Smc100Axis": smc_axis}
+_STAGES = {"SimStage": lambda r: sim_stage, "GrblStage": grbl_stage, "Smc100Stage": smc_stage}
+
+
+@pytest.fixture(params=list(_AXES))
 def axis_factory(request):
-    return sim_axis if request.param == "SimAxis" else grbl_axis(request)
+    return _AXES[request.param](request)
 
 
-@pytest.fixture(params=["SimStage", "GrblStage"])
+@pytest.fixture(params=list(_STAGES))
 def stage_factory(request):
-    return sim_stage if request.param == "SimStage" else grbl_stage(request)
+    return _STAGES[request.param](request)
 
 
 @pytest.fixture(params=[sim_light], ids=["SimLight"])
