@@ -218,9 +218,15 @@ class Smc100Stage(Stage):
     """Several SMC100 axes on one port. Each controller moves on its own, so
     the base Stage's start-all-then-wait-all is a coordinated move here."""
 
-    def __init__(self, bus: Smc100Bus, specs: list[Smc100AxisSpec]):
+    def __init__(self, bus: Smc100Bus, specs: list[Smc100AxisSpec], after_close=None):
+        self._after_close = after_close  # e.g. an emulator's shutdown
         addresses = [s.address for s in specs]
         if len(set(addresses)) != len(addresses):
             raise ConfigurationError(bus.name, f"each axis needs its own controller address, got {addresses}")
         self.bus = bus
         super().__init__(bus.name, {s.name: Smc100Axis(bus, s) for s in specs}, bus.clock)
+
+    def _do_close(self) -> None:
+        super()._do_close()
+        if self._after_close is not None:
+            self._after_close()

@@ -1,4 +1,4 @@
-"""gonio acquire through the GRBL driver and its emulator (sim-grbl back end):
+"""gonio acquire through the real drivers on their emulators (sim-grbl, sim-smc100):
 a plan end to end, a run gonio reduce accepts, and a hard-limit alarm that
 stops the run with the journal consistent and resumable."""
 
@@ -15,8 +15,8 @@ from gonio.tomlfile import dumps_toml, read_toml
 LETTERS = {"yaw": "X", "tilt": "Y", "spin": "Z", "light": "A"}
 
 
-def _rig(tmp_path, faults=None):
-    """The bundled gonio4 on the sim-grbl back end (its scene, with faults)."""
+def _rig(tmp_path, faults=None, backend="sim-grbl"):
+    """The bundled gonio4 on the sim-grbl (or sim-smc100) back end (its scene, with faults)."""
     base = load_rig("sim:gonio4")
     scene = tmp_path / "scene.toml"
     doc = read_toml(base.scene, "scene")
@@ -25,15 +25,19 @@ def _rig(tmp_path, faults=None):
         doc["faults"] = faults
     scene.write_text(dumps_toml(doc))
     text = rig_source_path("sim:gonio4").read_text()
-    text = text.replace('backend = "sim"', 'backend = "sim-grbl"').replace('scene = "gonio4-scene.toml"',
-                                                                      f'scene = "{scene}"')
-    text += "".join(f'\n[controller.axes.{a}]\nletter = "{x}"\n' for a, x in LETTERS.items())
+    text = text.replace('backend = "sim"', f'backend = "{backend}"').replace('scene = "gonio4-scene.toml"',
+                                                                       f'scene = "{scene}"')
+    if backend == "sim-grbl":
+        text += "".join(f'\n[controller.axes.{a}]\nletter = "{x}"\n' for a, x in LETTERS.items())
+    else:
+        text += "".join(f"\n[controller.axes.{a}]\naddress = {k + 1}\n" for k, a in enumerate(LETTERS))
     (tmp_path / "rig.toml").write_text(text)
     return str(tmp_path / "rig.toml")
 
 
-def test_a_plan_end_to_end_through_the_grbl_driver(tmp_path):
-    rig = _rig(tmp_path)
+@pytest.mark.parametrize("backend", ["sim-grbl", "sim-smc100"])
+def test_a_plan_end_to_end_through_a_real_driver(tmp_path, backend):
+    rig = _rig(tmp_path, backend=backend)
     plan = make_plan(rig, PlanOptions("merl-grid", stride=(30, 30, 60)))
     write_plan(plan, tmp_path / "plan.json")
     lines = acquire(AcquireOptions(rig, str(tmp_path / "plan.json"), str(tmp_path / "run"), quiet=True))
