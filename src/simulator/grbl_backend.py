@@ -25,8 +25,7 @@ from drivers.clock import VirtualClock
 from drivers.grbl import GrblAxisSpec, GrblController, GrblStage
 from gonio.errors import InputError
 from simulator.grbl_emulator import DEFAULT_SETTINGS, GrblEmulator
-from simulator.scene import load_scene
-from simulator.world import build
+from simulator.backend import scene_for, simulated_around
 
 __all__ = ["create", "axis_specs"]
 
@@ -68,10 +67,7 @@ class _Truth:
 
 
 def create(rigfile, scene=None):
-    source = scene if scene is not None else rigfile.scene
-    if source is None:
-        raise InputError(rigfile.source, "a simulated rig needs a scene: give one, or name a default in [rig].scene")
-    sc = load_scene(source)
+    sc = scene_for(rigfile, scene)
     specs = axis_specs(rigfile)
     letters = "".join(s.letter for s in specs)
     axes = "".join(a for a in "XYZABC" if a in letters or a in "XYZ")
@@ -87,7 +83,6 @@ def create(rigfile, scene=None):
     poll_s = rigfile.controller.get("poll_s", 0.2)
     stage = GrblStage(GrblController(emulator.port, clock=clock, poll_s=float(poll_s)), specs,
                       after_close=emulator.close)
-    dev = build(rigfile, sc, clock=clock)
-    dev.world.stage = _Truth(emulator, specs)
+    dev = simulated_around(rigfile, sc, clock, _Truth(emulator, specs))
     # homing is the engine's or the user's to ask for; the emulator starts locked, as a board does
     return stage, dev.camera, dev.light, clock, {"emulator": emulator, "world": dev.world}

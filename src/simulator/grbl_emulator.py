@@ -22,10 +22,7 @@ middle of an exchange), :meth:`garble_next` (the next reply corrupted),
 
 from __future__ import annotations
 
-import os
-import select
-import threading
-import tty
+from simulator.pty_device import PtyDevice
 
 __all__ = ["GrblEmulator", "DEFAULT_SETTINGS"]
 
@@ -36,11 +33,14 @@ DEFAULT_SETTINGS = {
 }
 
 
-class GrblEmulator:
+class GrblEmulator(PtyDevice):
     """``axes``: the GRBL axis letters (X, Y, Z; forks add A, B, C)."""
+
+    thread_name = "grbl-emulator"
 
     def __init__(self, settings: dict | None = None, axes: str = "XYZ", step_s: float = 0.2,
                  version: str = "1.1h", hard_limit_at_move: int = 0):
+        super().__init__()
         self.settings = dict(DEFAULT_SETTINGS if settings is None else settings)
         self.axes = axes
         self.step_s = float(step_s)
@@ -55,49 +55,12 @@ class GrblEmulator:
         self.held = False
         self.spindle = 0.0
         self.lines: list[str] = []  # every line received (for the tests' byte-exact checks)
-        self._master = self._slave = None
-        self._thread = None
-        self._stop = threading.Event()
-        self._lock = threading.Lock()
         self._buf = b""
-        self._garble = False
-        self._mute = False
         self.moves = 0
         self.hard_limit_at_move = int(hard_limit_at_move)  # fault: the N-th move runs into a limit switch
 
-    # ------------------------------------------------------------ life
-    @property
-    def port(self) -> str:
-        """The device node a driver opens."""
-        return os.ttyname(self._slave)
-
-    def start(self) -> GrblEmulator:
-        self._master, self._slave = os.openpty()
-        # raw at once, as a serial line is: a terminal in its default cooked mode
-        # would echo the board's own output back to it and translate line ends
-        tty.setraw(self._slave)
+    def _on_start(self) -> None:
         self._reset(banner=True)
-        self._thread = threading.Thread(target=self._run, name="grbl-emulator", daemon=True)
-        self._thread.start()
-        return self
-
-    def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(2.0)
-        for fd in (self._master, self._slave):
-            if fd is not None:
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
-        self._master = self._slave = None
-
-    def __enter__(self):
-        return self.start()
-
-    def __exit__(self, *exc):
-        self.close()
 
     # ------------------------------------------------------------ faults
     def trip_hard_limit(self) -> None:
@@ -105,22 +68,10 @@ class GrblEmulator:
             self.state, self.homed, self.target = "Alarm", False, dict(self.mpos)
             self._send("ALARM:1")
 
-    def unplug(self) -> None:
-        """The USB cable is pulled: the port goes away under the driver."""
-        self._stop.set()
-        fd, self._master = self._master, None
-        if fd is not None:
-            os.close(fd)
-
     def push(self, line: str) -> None:
+        """An unsolicited line, e.g. in the middle of an exchange."""
         with self._lock:
             self._send(line)
-
-    def garble_next(self) -> None:
-        self._garble = True
-
-    def mute(self) -> None:
-        self._mute = True
 
     # ------------------------------------------------------------ the machine
     def _reset(self, banner: bool) -> None:
@@ -272,48 +223,24 @@ class GrblEmulator:
         return "ok"
 
     # ------------------------------------------------------------ I/O
-    def _send(self, text: str) -> None:
-        if self._master is None or self._mute:
-            return
-        data = (text + "\r\n").encode()
-        if self._garble:
-            self._garble = False
-            data = data[: max(1, len(data) // 2)] + b"\xff\xfe garbled\r\n"
-        try:
-            os.write(self._master, data)
-        except OSError:
-            pass
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            fd = self._master
-            if fd is None:
-                return
-            try:
-                ready, _, _ = select.select([fd], [], [], 0.05)
-                if not ready:
-                    continue
-                chunk = os.read(fd, 1024)
-            except OSError:
-                return
-            with self._lock:
-                for b in chunk:
-                    c = bytes([b])
-                    if c == b"?":
-                        self._send(self._status())
-                    elif c == b"!":
-                        self.held = True
-                    elif c == b"~":
-                        self.held = False
-                    elif c == b"\x18":
-                        self._reset(banner=True)
-                    elif c == b"\x85":
-                        if self.state == "Jog":
-                            self.state, self.target = "Idle", dict(self.mpos)
-                    elif c == b"\n":
-                        line = self._buf.decode("ascii", "replace").rstrip("\r")
-                        self._buf = b""
-                        for out in self._line(line).split("\n"):
-                            self._send(out)
-                    else:
-                        self._buf += c
+    def _feed(self, chunk: bytes) -> None:
+        for b in chunk:
+            c = bytes([b])
+            if c == b"?":
+                self._send(self._status())
+            elif c == b"!":
+                self.held = True
+            elif c == b"~":
+                self.held = False
+            elif c == b"\x18":
+                self._reset(banner=True)
+            elif c == b"\x85":
+                if self.state == "Jog":
+                    self.state, self.target = "Idle", dict(self.mpos)
+            elif c == b"\n":
+                line = self._buf.decode("ascii", "replace").rstrip("\r")
+                self._buf = b""
+                for out in self._line(line).split("\n"):
+                    self._send(out)
+            else:
+                self._buf += c

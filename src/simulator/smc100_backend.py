@@ -18,9 +18,8 @@ from collections.abc import Mapping
 from drivers.clock import VirtualClock
 from drivers.smc100 import Smc100AxisSpec, Smc100Bus, Smc100Stage
 from gonio.errors import InputError
-from simulator.scene import load_scene
+from simulator.backend import scene_for, simulated_around
 from simulator.smc100_emulator import Smc100Emulator
-from simulator.world import build
 
 __all__ = ["create", "axis_specs"]
 
@@ -58,10 +57,7 @@ class _Truth:
 
 
 def create(rigfile, scene=None):
-    source = scene if scene is not None else rigfile.scene
-    if source is None:
-        raise InputError(rigfile.source, "a simulated rig needs a scene: give one, or name a default in [rig].scene")
-    sc = load_scene(source)
+    sc = scene_for(rigfile, scene)
     specs = axis_specs(rigfile)
     clock = VirtualClock()
     emulator = Smc100Emulator(addresses=[s.address for s in specs], clock=clock).start()
@@ -69,6 +65,5 @@ def create(rigfile, scene=None):
         c = emulator.controllers[s.address]
         c.low, c.high, c.velocity = s.min, s.max, s.max_speed
     stage = Smc100Stage(Smc100Bus(emulator.port, clock=clock), specs, after_close=emulator.close)
-    dev = build(rigfile, sc, clock=clock)
-    dev.world.stage = _Truth(emulator, specs)
+    dev = simulated_around(rigfile, sc, clock, _Truth(emulator, specs))
     return stage, dev.camera, dev.light, clock, {"emulator": emulator, "world": dev.world}

@@ -13,11 +13,9 @@ a move there is refused (TE: H), as is a target outside its software limits
 
 from __future__ import annotations
 
-import os
-import select
-import threading
-import tty
 from dataclasses import dataclass
+
+from simulator.pty_device import PtyDevice
 
 __all__ = ["Smc100Emulator", "Controller"]
 
@@ -35,64 +33,19 @@ class Controller:
     bits: int = 0
 
 
-class Smc100Emulator:
+class Smc100Emulator(PtyDevice):
+    thread_name = "smc100-emulator"
+
     def __init__(self, addresses=(1,), clock=None, **controller_kw):
         from drivers.clock import VirtualClock
 
+        super().__init__()
         # where each stage happens to be at power-up: unknown until it is homed
         controller_kw.setdefault("position", 12.3)
         self.controllers = {int(a): Controller(**controller_kw) for a in addresses}
         self.clock = clock or VirtualClock()
         self.lines: list[str] = []
-        self._master = self._slave = None
-        self._stop = threading.Event()
-        self._lock = threading.Lock()
         self._buf = b""
-        self._mute = False
-        self._garble = 0
-        self._thread = None
-
-    @property
-    def port(self) -> str:
-        return os.ttyname(self._slave)
-
-    def start(self) -> Smc100Emulator:
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._slave)  # a serial line: no echo, no line-end translation
-        self._thread = threading.Thread(target=self._run, name="smc100-emulator", daemon=True)
-        self._thread.start()
-        return self
-
-    def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(2.0)
-        for fd in (self._master, self._slave):
-            if fd is not None:
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
-        self._master = self._slave = None
-
-    def __enter__(self):
-        return self.start()
-
-    def __exit__(self, *exc):
-        self.close()
-
-    # faults
-    def mute(self) -> None:
-        self._mute = True
-
-    def garble_next(self, n: int = 1) -> None:
-        self._garble = int(n)
-
-    def unplug(self) -> None:
-        self._stop.set()
-        fd, self._master = self._master, None
-        if fd is not None:
-            os.close(fd)
 
     def end_of_run(self, address: int = 1) -> None:
         with self._lock:
@@ -178,34 +131,10 @@ class Smc100Emulator:
         c.error = "A"
         return None
 
-    def _send(self, text: str) -> None:
-        if self._master is None or self._mute:
-            return
-        data = (text + "\r\n").encode()
-        if self._garble:
-            self._garble -= 1
-            data = b"\xff" + data[len(data) // 2 :]
-        try:
-            os.write(self._master, data)
-        except OSError:
-            pass
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            fd = self._master
-            if fd is None:
-                return
-            try:
-                ready, _, _ = select.select([fd], [], [], 0.05)
-                if not ready:
-                    continue
-                chunk = os.read(fd, 1024)
-            except OSError:
-                return
-            with self._lock:
-                self._buf += chunk
-                while b"\r\n" in self._buf:
-                    raw, self._buf = self._buf.split(b"\r\n", 1)
-                    out = self._reply(raw.decode("ascii", "replace"))
-                    if out is not None:
-                        self._send(out)
+    def _feed(self, chunk: bytes) -> None:
+        self._buf += chunk
+        while b"\r\n" in self._buf:
+            raw, self._buf = self._buf.split(b"\r\n", 1)
+            out = self._reply(raw.decode("ascii", "replace"))
+            if out is not None:
+                self._send(out)
