@@ -352,6 +352,13 @@ class GrblLight(Light):
     def _do_set(self, on: bool, level: float) -> None:
         if on:
             full = self.ctl.settings.get(30, 1000.0)
-            self.ctl.command(f"M3 S{level * full:.0f}")
+            try:
+                self.ctl.command(f"M3 S{level * full:.0f}")
+            except ControllerError as e:
+                raise ControllerError(self.name, f"the light hangs on the board's PWM output, which a locked board "
+                                      f"refuses: home the rig first ({e})", "off") from None
         else:
-            self.ctl.command("M5")
+            try:
+                self.ctl.command("M5")
+            except ControllerError:
+                pass  # a board in alarm refuses M5, and has switched its PWM output off itself

@@ -13,6 +13,7 @@ from __future__ import annotations
 from importlib.metadata import entry_points
 from pathlib import Path
 
+from drivers.errors import DeviceError
 from gonio.errors import InputError
 from gonio.rigfile import RigFile, load_rig
 
@@ -78,5 +79,8 @@ def open_rig(spec: str | Path, scene: str | Path | None = None) -> Rig:
         raise InputError(rf.source, f"unknown back end {rf.backend!r}; installed: {', '.join(sorted(eps)) or 'none'}",
                          field="[rig].backend")
     factory = eps[rf.backend].load()
-    stage, camera, light, clock, extra = factory(rf, scene)
+    try:
+        stage, camera, light, clock, extra = factory(rf, scene)
+    except DeviceError as e:  # a back end refusing the rig file's [controller] table
+        raise InputError(rf.source, str(e)) from None
     return Rig(rf, stage, camera, light, clock, extra=extra)

@@ -1,0 +1,72 @@
+"""The hardware back end assembles real drivers from a rig file: here a GRBL
+board (its emulator on a pseudo-terminal), a watch-folder camera fed by a
+stand-in vendor tool, and a light on the board's PWM output — commissioned
+with gonio rig and gonio capture as a user would."""
+
+import sys
+from pathlib import Path
+
+import pytest
+
+from gonio.cli.main import main
+from gonio.plan import rig_source_path
+from simulator.grbl_emulator import DEFAULT_SETTINGS, GrblEmulator
+
+SHOOT = Path(__file__).with_name("fakes") / "vendor_shoot.py"
+
+
+def _rig(tmp_path, port, camera_type="watch-folder", light="grbl-pwm"):
+    text = rig_source_path("sim:gonio4").read_text()
+    text = text.replace('backend = "sim"', 'backend = "hardware"').replace('scene = "gonio4-scene.toml"\n', "")
+    (tmp_path / "incoming").mkdir(exist_ok=True)
+    text += f'''
+[controller]
+type = "grbl"
+port = "{port}"
+[controller.settings]
+"22" = 1
+[controller.axes.yaw]
+letter = "X"
+[controller.axes.tilt]
+letter = "Y"
+[controller.axes.spin]
+letter = "Z"
+[controller.axes.light]
+letter = "A"
+[controller.camera]
+type = "{camera_type}"
+folder = "{tmp_path / 'incoming'}"
+trigger = ["{sys.executable}", "{SHOOT}", "{tmp_path / 'incoming'}", "{{exposure}}"]
+[controller.light]
+type = "{light}"
+'''
+    p = tmp_path / "hw.toml"
+    p.write_text(text)
+    return str(p)
+
+
+@pytest.fixture
+def board():
+    with GrblEmulator(settings={**DEFAULT_SETTINGS, 30: 1000.0}, axes="XYZA") as emu:
+        yield emu
+
+
+def test_commission_a_grbl_rig_with_a_watch_folder_camera(tmp_path, board, capsys):
+    rig = _rig(tmp_path, board.port)
+    assert main(["rig", "status", "--rig", rig]) == 0
+    assert "controller: GRBL 1.1h" in capsys.readouterr().out
+    # near the switches, so the wall-clock polling of real hardware stays short
+    assert main(["capture", "--rig", rig, "--at", "yaw=178,light=168", "--exposure", "0.01",
+                 "-o", str(tmp_path / "f.dng")]) == 0
+    assert (tmp_path / "f.dng").is_file()
+    assert "$H" in board.lines and any(ln.startswith("G90 G1 X-2.000") for ln in board.lines)
+    assert any(ln.startswith("M3 S") for ln in board.lines)  # the light on the PWM output
+
+
+def test_bad_controller_tables_name_the_key(tmp_path, board, capsys):
+    rig = _rig(tmp_path, board.port, camera_type="webcam")
+    assert main(["rig", "status", "--rig", rig]) == 2
+    assert "[controller.camera].type: 'webcam'" in capsys.readouterr().err
+    rig = _rig(tmp_path, "/dev/does-not-exist")
+    assert main(["rig", "status", "--rig", rig]) == 2
+    assert "cannot open /dev/does-not-exist" in capsys.readouterr().err
