@@ -70,3 +70,11 @@ def test_bad_controller_tables_name_the_key(tmp_path, board, capsys):
     rig = _rig(tmp_path, "/dev/does-not-exist")
     assert main(["rig", "status", "--rig", rig]) == 2
     assert "cannot open /dev/does-not-exist" in capsys.readouterr().err
+
+
+def test_the_documented_example_rig_file_is_valid():
+    from gonio.rig import open_rig
+
+    rig = open_rig(Path(__file__).parents[2] / "docs" / "rigs" / "grbl-gonio4.toml")  # builds, does not connect
+    assert type(rig.stage).__name__ == "GrblStage" and type(rig.camera).__name__ == "WatchFolderCamera"
+    assert rig.stage.ctl.link.url == "hwgrep://1a86:7523" and rig.stage.expected_settings[100] == 160.0
