@@ -14,7 +14,7 @@ file's ``[controller]`` table (issue 8)::
     folder = "/data/incoming"      # watch-folder: where the vendor software saves raw files
     trigger = ["shoot", "{exposure}"]  # optional: a command that makes it shoot
     [controller.light]
-    type = "grbl-pwm"              # or "manual" (switched by hand: always on)
+    type = "grbl-pwm"              # or "serial-relay" (drivers.relay), or "manual" (switched by hand)
 
 The camera's resolution, CFA, levels and ranges are the rig file's
 ``[camera]``. Every problem is a ConfigurationError naming the key.
@@ -112,13 +112,23 @@ def create(rigfile, scene=None):
     else:
         raise ConfigurationError(src, f"[controller.camera].type: {ctype!r}; expected 'watch-folder' or 'gphoto2'")
 
-    ltype = _table(c, "light", src).get("type", "manual")
-    if ltype == "grbl-pwm":
+    lt = _table(c, "light", src)
+    ltype = lt.get("type", "manual")
+    if ltype == "serial-relay":
+        from drivers.relay import SerialRelayLight
+
+        for key in ("port", "on", "off"):
+            if not isinstance(lt.get(key), str):
+                raise ConfigurationError(src, f"[controller.light].{key}: a serial relay needs its {key} (a string)")
+        light = SerialRelayLight(lt["port"], lt["on"], lt["off"], reply=str(lt.get("reply", "OK")),
+                                 baudrate=int(lt.get("baudrate", 9600)), clock=clock)
+    elif ltype == "grbl-pwm":
         if ctl is None:
             raise ConfigurationError(src, "[controller.light].type: 'grbl-pwm' needs a GRBL controller")
         light = GrblLight(ctl)
     elif ltype == "manual":
         light = ManualLight("light", clock)
     else:
-        raise ConfigurationError(src, f"[controller.light].type: {ltype!r}; expected 'grbl-pwm' or 'manual'")
+        raise ConfigurationError(src, f"[controller.light].type: {ltype!r}; expected 'grbl-pwm', 'serial-relay' or "
+                                 "'manual'")
     return stage, camera, light, clock, {}

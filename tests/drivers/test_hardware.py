@@ -72,9 +72,13 @@ def test_bad_controller_tables_name_the_key(tmp_path, board, capsys):
     assert "cannot open /dev/does-not-exist" in capsys.readouterr().err
 
 
-def test_the_documented_example_rig_file_is_valid():
+def test_the_documented_example_rig_files_are_valid():
     from gonio.rig import open_rig
 
     rig = open_rig(Path(__file__).parents[2] / "docs" / "rigs" / "grbl-gonio4.toml")  # builds, does not connect
     assert type(rig.stage).__name__ == "GrblStage" and type(rig.camera).__name__ == "WatchFolderCamera"
     assert rig.stage.ctl.link.url == "hwgrep://1a86:7523" and rig.stage.expected_settings[100] == 160.0
+    rig = open_rig(Path(__file__).parents[2] / "docs" / "rigs" / "smc100-gonio4.toml")
+    assert type(rig.stage).__name__ == "Smc100Stage" and type(rig.camera).__name__ == "Gphoto2Camera"
+    assert type(rig.light).__name__ == "SerialRelayLight" and sorted(a.address for a in rig.stage.axes.values()) \
+        == [1, 2, 3, 4]
