@@ -242,6 +242,9 @@ class GrblController:
     def soft_reset(self) -> None:
         self.link.write(REALTIME["reset"])
 
+    def jog_cancel(self) -> None:
+        self.link.write(REALTIME["jog_cancel"])
+
 
 class GrblAxis(Axis):
     """One gonio axis on a :class:`GrblController`."""
@@ -252,15 +255,16 @@ class GrblAxis(Axis):
                          poll_s=controller.poll_s)
         self.ctl = controller
         self.spec = spec
+        self.zero = spec.zero  # the angle at machine 0: the home switch, or a manual zero
 
     def _machine(self, deg: float) -> float:
-        return deg - self.spec.zero
+        return deg - self.zero
 
     def _do_position(self) -> float:
         st = self.ctl.poll()
         if st.mpos is None:
             raise DeviceError(self.name, "the board reports work positions without their offset yet", "unknown")
-        return st.mpos["XYZABC".index(self.spec.letter)] + self.spec.zero
+        return st.mpos["XYZABC".index(self.spec.letter)] + self.zero
 
     def _do_start_move(self, target: float) -> None:
         self.ctl.move({self.spec.letter: self._machine(target)}, self.max_speed * 60.0)
@@ -290,8 +294,9 @@ class GrblStage(Stage):
     lines one after the other: separate lines would not be coordinated)."""
 
     def __init__(self, controller: GrblController, specs: list[GrblAxisSpec], expected_settings=None,
-                 strict: bool = False, after_close=None):
+                 strict: bool = False, after_close=None, homing: bool = True):
         self.ctl = controller
+        self.homing = bool(homing)  # False: a rig without home switches, zeroed by hand (set_zero)
         self._after_close = after_close  # e.g. an emulator's shutdown
         self.expected_settings = dict(expected_settings or {})
         self.strict = strict
@@ -315,7 +320,34 @@ class GrblStage(Stage):
     def home(self) -> None:
         with self._lock:
             self._require_connected()
+            if not self.homing:
+                raise NotHomed(self.name, "this rig has no home switches (homing = false): bring the axes to known "
+                               "angles by hand and declare them with set_zero (gonio rig zero AXIS=DEG …)",
+                               "not zeroed")
             self.ctl.home()
+            for a in self.axes.values():
+                a.zero = a.spec.zero
+
+    def set_zero(self, angles: Mapping[str, float]) -> None:
+        """Declare that the axes stand at ``angles`` now (a rig without home
+        switches, or a re-zero after a lost position): every axis must be
+        named; the board is unlocked ($X) if it was in its alarm lock."""
+        with self._lock:
+            self._require_connected()
+            missing = [n for n in self.axes if n not in angles]
+            if missing:
+                raise ConfigurationError(self.name, f"a zero names every axis; missing: {', '.join(missing)}")
+            checked = self.check_targets(angles)
+            st = self.ctl.poll()
+            if st.state == "Alarm":
+                self.ctl.unlock()
+                st = self.ctl.poll()
+            if st.state != "Idle" or st.mpos is None:
+                raise DeviceError(self.name, f"cannot zero while {st.state}", st.state)
+            for n, deg in checked.items():
+                a = self.axes[n]
+                a.zero = deg - st.mpos["XYZABC".index(a.spec.letter)]
+            self.ctl.homed = True
 
     def move(self, targets: Mapping[str, float], wait: bool = True, timeout: float | None = None) -> dict[str, float]:
         with self._lock:

@@ -5,6 +5,7 @@ file's ``[controller]`` table (issue 8)::
     type = "grbl"                  # or "smc100"
     port = "/dev/ttyUSB0"          # any pyserial URL: socket://…, hwgrep://VID:PID, spy://…
     strict = false                 # grbl: refuse a board whose $$ differs from [controller.settings]
+    homing = true                  # grbl: false for a rig without home switches (gonio rig zero …)
     [controller.settings]          # grbl: the $$ values the rig assumes (checked on connect)
     "100" = 88.889
     [controller.axes.yaw]          # one per axis
@@ -70,7 +71,8 @@ def create(rigfile, scene=None):
         except (TypeError, ValueError):
             raise ConfigurationError(src, "[controller.settings]: keys are $ numbers, values numbers") from None
         ctl = GrblController(port, clock=clock)
-        stage = GrblStage(ctl, specs, expected_settings=expected, strict=bool(c.get("strict", False)))
+        stage = GrblStage(ctl, specs, expected_settings=expected, strict=bool(c.get("strict", False)),
+                          homing=bool(c.get("homing", True)))
     elif kind == "smc100":
         from drivers.smc100 import Smc100AxisSpec, Smc100Bus, Smc100Stage
 

@@ -93,3 +93,7 @@ def test_commissioning_commands_on_the_grbl_rig(tmp_path, capsys):
                  "-o", str(tmp_path / "f.dng")]) == 0
     assert (tmp_path / "f.dng").is_file()
     assert main(["rig", "status", "--rig", "sim:sphere"]) == 0
+    assert main(["rig", "zero", "--rig", "sim:sphere", "light=40"]) == 2
+    assert "takes no manual zero" in capsys.readouterr().err
+    assert main(["rig", "zero", "--rig", rig, "yaw=0", "tilt=0", "spin=0", "light=90"]) == 0
+    assert "; homed" in capsys.readouterr().out  # zeroed: the position is known

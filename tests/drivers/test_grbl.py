@@ -131,3 +131,24 @@ def test_a_light_on_the_pwm_output(rig):
     assert emu.lines[-1] == "M3 S500" and emu.spindle == 500.0 and light.is_on
     light.off()
     assert emu.lines[-1] == "M5" and emu.spindle == 0.0
+
+
+def test_a_rig_without_home_switches_is_zeroed_by_hand():
+    """homing = false: $22=0 on the board (no lock at start); home() says how
+    to zero; set_zero declares the angles the axes stand at, after which
+    moves and read-backs are in those angles."""
+    with GrblEmulator(settings={0: 10, 20: 0, 22: 0, 110: 1800.0, 111: 1200.0}) as emu:
+        ctl = GrblController(emu.port, clock=VirtualClock())
+        stage = GrblStage(ctl, SPECS, homing=False)
+        stage.connect()
+        with pytest.raises(NotHomed, match="no home switches.*gonio rig zero"):
+            stage.home()
+        with pytest.raises(NotHomed):
+            stage.move({"yaw": 1.0})
+        with pytest.raises(ConfigurationError, match="missing: light"):
+            stage.set_zero({"yaw": 10.0})
+        stage.set_zero({"yaw": 10.0, "light": 45.0})
+        assert stage.positions() == {"yaw": 10.0, "light": 45.0}
+        assert stage.move({"yaw": 25.0})["yaw"] == pytest.approx(25.0)
+        assert emu.lines[-1].startswith("G90 G1 X15.000")  # machine = angle − the declared zero
+        stage.close()

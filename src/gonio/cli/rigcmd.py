@@ -16,11 +16,13 @@ def register(sub) -> None:
     rs = p.add_subparsers(dest="rig_command", metavar="ACTION", required=True)
     for name, helptext in (("status", "connect and report the axes, homing and the controller"),
                            ("home", "home every axis"),
-                           ("move", "move axes to angles: AXIS=DEG …")):
+                           ("move", "move axes to angles: AXIS=DEG …"),
+                           ("zero", "declare the angles the axes stand at now (a rig without home switches): "
+                                    "AXIS=DEG for every axis")):
         q = rs.add_parser(name, help=helptext, description=helptext[0].upper() + helptext[1:] + ".")
         q.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4 / sim:sphere")
         q.add_argument("--scene", metavar="SCENE", help="scene file for a simulated rig (default: the rig's own)")
-        if name == "move":
+        if name in ("move", "zero"):
             q.add_argument("targets", nargs="+", metavar="AXIS=DEG", help="e.g. yaw=10 light=45")
         q.set_defaults(func=cmd_rig)
 
@@ -58,11 +60,15 @@ def _report(rig) -> list[str]:
 
 def cmd_rig(args) -> int:
     rig = open_rig(args.rig, args.scene)
-    targets = _targets(rig, args.targets) if args.rig_command == "move" else None
+    targets = _targets(rig, args.targets) if args.rig_command in ("move", "zero") else None
     try:
         with rig:
             if args.rig_command == "home":
                 rig.stage.home()
+            elif args.rig_command == "zero":
+                if not hasattr(rig.stage, "set_zero"):
+                    raise InputError(rig.file.source, "this rig's stage homes itself; it takes no manual zero")
+                rig.stage.set_zero(targets)
             elif args.rig_command == "move":
                 if not rig.stage.is_homed:
                     print("homing first: the stage's position is not known")
