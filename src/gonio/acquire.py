@@ -396,13 +396,20 @@ def _adapt(exposures: list[float], frames: dict, rigfile, opt: AcquireOptions):
     emin, emax = rigfile.exposure_range
     shortest = min(range(len(exposures)), key=lambda i: exposures[i])
     longest = max(range(len(exposures)), key=lambda i: exposures[i])
+    speeds = getattr(rigfile, "shutter_speeds", None)
     if shortest in frames and frames[shortest]["saturated_fraction"] > opt.saturated_limit:
         t = exposures[shortest] / 4.0
-        return t if t >= emin and t not in exposures else None
+        if speeds:  # a discrete camera: the longest of its speeds at or below a quarter
+            below = [s for s in speeds if s <= t * (1 + 1e-12)]
+            t = max(below) if below else None
+        return t if t is not None and t >= emin and t not in exposures else None
     full = rigfile.white_level - rigfile.black_level
     if longest in frames and frames[longest]["max_signal_dn"] < 0.05 * full:
         t = exposures[longest] * 4.0
-        return t if t <= emax and t not in exposures else None
+        if speeds:  # the shortest of its speeds at or above four times
+            above = [s for s in speeds if s >= t * (1 - 1e-12)]
+            t = min(above) if above else None
+        return t if t is not None and t <= emax and t not in exposures else None
     return None
 
 

@@ -186,7 +186,10 @@ def _dn_for_snr(snr: float, k: float, read_e: float) -> float:
 def bracket_for(rig: RigFile, radiance: np.ndarray, opt: PlanOptions) -> tuple[list[float], int]:
     """The fewest exposures (seconds, longest first) that give every predicted
     pixel one unsaturated frame at the SNR; and the number of pixels no
-    exposure in the camera's range can serve."""
+    exposure in the camera's range can serve. A camera with discrete shutter
+    speeds (the rig file's ``shutter_speeds_s``) gets only those: the greedy
+    stabbing then takes the longest speed inside each interval, which is
+    still the fewest."""
     rad = rig.radiometry
     S = np.asarray(rad.sensitivity)
     k = rad.electrons_per_dn / opt.gain
@@ -195,8 +198,10 @@ def bracket_for(rig: RigFile, radiance: np.ndarray, opt: PlanOptions) -> tuple[l
     rate = (radiance * S * opt.gain).reshape(-1)  # DN per second
     rate = rate[rate > 0]
     emin, emax = rig.exposure_range
+    speeds = None if rig.shutter_speeds is None else np.asarray(rig.shutter_speeds, dtype=np.float64)
     if rate.size == 0:  # the prior predicts nothing lit: one frame at 10 ms (or the nearest the camera allows)
-        return [min(max(0.01, emin), emax)], 0
+        t = min(max(0.01, emin), emax)
+        return [float(speeds[np.argmin(np.abs(np.log(speeds / t)))]) if speeds is not None else t], 0
     rate = rate[rate >= rate.max() * opt.dynamic_range]
     t_lo, t_hi = lo_dn / rate, full / rate  # each pixel is served by t in [t_lo, t_hi]
     order = np.argsort(t_hi)
@@ -207,7 +212,14 @@ def bracket_for(rig: RigFile, radiance: np.ndarray, opt: PlanOptions) -> tuple[l
         if covered[n]:
             continue
         t = min(t_hi[n], emax)
-        if t < emin or t < t_lo[n]:
+        if speeds is not None:
+            inside = speeds[(speeds <= t * (1 + 1e-12)) & (speeds >= t_lo[n] * (1 - 1e-12))]
+            if inside.size:
+                t = float(inside.max())
+            else:  # no speed serves this pixel: the nearest one (in stops), counted as unserved
+                t = float(speeds[np.argmin(np.abs(np.log(speeds / min(max(t_lo[n], emin), emax))))])
+                unserved += 1
+        elif t < emin or t < t_lo[n]:
             # too bright for the shortest exposure, or too dark for the longest
             t = min(max(t_lo[n], emin), emax)
             unserved += 1

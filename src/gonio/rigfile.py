@@ -77,7 +77,7 @@ _GEOM_KEYS = {
     "gonio4": {"camera_distance_m", "light_distance_m", "min_separation_deg", "sample_size_m"},
     "sphere": {"camera_distance_m", "light_distance_m", "min_separation_deg", "sphere_radius_m"},
 }
-_CAM_KEYS = {"width", "height", "fx", "fy", "cx", "cy", "cfa", "black_level", "white_level",
+_CAM_KEYS = {"width", "height", "fx", "fy", "cx", "cy", "cfa", "black_level", "white_level", "shutter_speeds_s",
              "exposure_range_s", "gain_range", "readout_s"}
 _RAD_KEYS = {"sensitivity", "light_intensity", "electrons_per_dn", "read_noise_e"}
 _AXIS_KEYS = {"role", "min", "max", "max_speed", "acceleration", "settle_s", "home"}
@@ -103,6 +103,8 @@ class RigFile:
     description: str = ""
     #: the back end's own table (a controller's port, axis letters, …), validated by the back end
     controller: dict = field(default_factory=dict)
+    #: a camera with discrete shutter speeds (a DSLR): the exposures it can take; None: any in range
+    shutter_speeds: tuple | None = None
 
 
 def bundled_rigs() -> dict[str, Path]:
@@ -223,6 +225,15 @@ def load_rig(spec: str | Path) -> RigFile:
     if black >= white or white > 65535:
         raise InputError(src, f"need black_level < white_level <= 65535, got {black:g} and {white}", field="[camera].white_level")
 
+    speeds = cam.t.get("shutter_speeds_s")
+    if speeds is not None:
+        lo_e, hi_e = cam.pair("exposure_range_s", (1e-5, 30.0))
+        if not (isinstance(speeds, list) and speeds and all(
+                isinstance(x, int | float) and not isinstance(x, bool) and lo_e <= x <= hi_e for x in speeds)):
+            raise InputError(src, f"expected a list of exposures (s) within the exposure range [{lo_e:g}, {hi_e:g}], "
+                             f"got {speeds!r}", field="[camera].shutter_speeds_s")
+        speeds = tuple(sorted(float(x) for x in speeds))
+
     axes_doc = doc.get("axes", {})
     if not isinstance(axes_doc, Mapping) or not axes_doc:
         raise InputError(src, "missing; a rig needs one [axes.NAME] table per axis", field="[axes]")
@@ -255,5 +266,5 @@ def load_rig(spec: str | Path) -> RigFile:
         white_level=white, exposure_range=cam.pair("exposure_range_s", (1e-5, 30.0)),
         gain_range=cam.pair("gain_range", (1.0, 16.0)), scene=(path.parent / scene) if scene else None,
         readout_s=cam.num("readout_s", default=0.05, lo=0.0), radiometry=radiometry,
-        description=str(rig.t.get("description", "")), controller=dict(controller),
+        description=str(rig.t.get("description", "")), controller=dict(controller), shutter_speeds=speeds,
     )

@@ -161,3 +161,27 @@ def test_move_time_bound_holds_and_is_tight_for_a_one_axis_sweep(g4_plan):
     one = rig.model.move_time(home, poses[0])
     assert move_time_bound(rig.model, poses, home) == pytest.approx(10 * one, rel=1e-12)
     assert "at most" in summary(g4_plan)[4]
+
+
+def test_a_camera_with_discrete_shutter_speeds_gets_only_those(tmp_path):
+    """A DSLR's speeds in the rig file: every bracket exposure is one of them,
+    and the brackets still serve every predicted pixel (as with free
+    exposures, up to the speeds' spacing)."""
+    from gonio.plan import rig_source_path
+
+    speeds = [1 / 4000, 1 / 2000, 1 / 1000, 1 / 500, 1 / 250, 1 / 125, 1 / 60, 1 / 30, 1 / 15, 1 / 8, 1 / 4, 1 / 2, 1.0]
+    text = rig_source_path("sim:gonio4").read_text().replace(
+        "readout_s = 0.05", "readout_s = 0.05\nshutter_speeds_s = [" + ", ".join(f"{s!r}" for s in speeds) + "]")
+    text = text.replace('scene = "gonio4-scene.toml"', f'scene = "{load_rig("sim:gonio4").scene}"')
+    (tmp_path / "dslr.toml").write_text(text)
+    rig = load_rig(tmp_path / "dslr.toml")
+    assert rig.shutter_speeds == tuple(sorted(speeds))
+    plan = make_plan(str(tmp_path / "dslr.toml"), PlanOptions("merl-grid", stride=(18, 18, 36)))
+    used = {t for p in plan["poses"] for t in p["bracket"]}
+    assert used and all(any(abs(t - s) < 1e-12 for s in speeds) for t in used)
+    free = make_plan("sim:gonio4", PlanOptions("merl-grid", stride=(18, 18, 36)))
+    assert plan["exposure"]["pixels_out_of_range"] <= free["exposure"]["pixels_out_of_range"] + 5
+    bad = text.replace("shutter_speeds_s = [", "shutter_speeds_s = [99.0, ")
+    (tmp_path / "bad.toml").write_text(bad)
+    with pytest.raises(InputError, match=r"shutter_speeds_s.*within the exposure range"):
+        load_rig(tmp_path / "bad.toml")
