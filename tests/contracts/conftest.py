@@ -132,9 +132,39 @@ def stage_factory(request):
     return _STAGES[request.param](request)
 
 
-@pytest.fixture(params=[sim_light], ids=["SimLight"])
+def grbl_light(request):
+    """A light on a GRBL board's PWM output (the board homed: a locked board refuses M3)."""
+    from drivers.grbl import GrblAxisSpec, GrblLight
+
+    def make():
+        stage, clock = _grbl(request, [GrblAxisSpec("axis", "X", -90.0, 90.0, 20.0, 40.0)], {"axis": 0.0})
+        lt = GrblLight(stage.ctl)
+        lt.connect()
+        return lt, clock
+
+    return make
+
+
+def relay_light(request):
+    from drivers.relay import SerialRelayLight
+    from simulator.relay_emulator import RelayEmulator
+
+    def make():
+        relay = RelayEmulator().start()
+        lt = SerialRelayLight(relay.port, on="LAMP {level}", off="LAMP OFF", clock=VirtualClock())
+        lt.connect()
+        request.addfinalizer(lambda: (lt.close(), relay.close()))
+        return lt, lt.clock
+
+    return make
+
+
+_LIGHTS = {"SimLight": lambda r: sim_light, "GrblLight": grbl_light, "SerialRelayLight": relay_light}
+
+
+@pytest.fixture(params=list(_LIGHTS))
 def light_factory(request):
-    return request.param
+    return _LIGHTS[request.param](request)
 
 
 @pytest.fixture(params=[sim_camera], ids=["SimCamera"])

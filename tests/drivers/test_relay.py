@@ -4,22 +4,10 @@ import pytest
 
 from drivers.errors import DeviceError
 from drivers.relay import SerialRelayLight
-from simulator.pty_device import PtyDevice
+from simulator.relay_emulator import RelayEmulator
 
 
-class Relay(PtyDevice):
-    eol = b"\n"
-
-    def __init__(self, answer="OK"):
-        super().__init__()
-        self.answer, self.lines, self._buf = answer, [], b""
-
-    def _feed(self, chunk):
-        self._buf += chunk
-        while b"\n" in self._buf:
-            line, self._buf = self._buf.split(b"\n", 1)
-            self.lines.append(line.decode())
-            self._send(self.answer)
+Relay = RelayEmulator
 
 
 def test_on_off_and_level():
