@@ -99,6 +99,14 @@ class Gphoto2Camera(Camera):
         return best
 
     def _do_capture(self, exposure_s: float, gain: float, info: dict) -> Frame:
+        self._t0 = self.clock.now()
+        frame = self._shoot(exposure_s, gain, info)
+        # a frame cannot come back before its exposure has passed (a virtual clock would not know)
+        if self.clock.now() < self._t0 + exposure_s:
+            self.clock.sleep(self._t0 + exposure_s - self.clock.now())
+        return frame
+
+    def _shoot(self, exposure_s: float, gain: float, info: dict) -> Frame:
         speed = self.speed_for(exposure_s)
         iso = int(round(gain * self.iso_per_gain))
         target = Path(self._scratch.name) / f"shot-{len(list(Path(self._scratch.name).iterdir())):05d}.%C"

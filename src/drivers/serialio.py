@@ -20,6 +20,22 @@ from drivers.errors import Disconnected, DeviceTimeout
 __all__ = ["SerialLink"]
 
 
+def _io_errors() -> tuple:
+    """What a port that went away raises: pyserial's exception, the OS's, and
+    on POSIX termios's (pyserial's in_waiting asks an ioctl, whose failure is
+    a termios.error, not an OSError)."""
+    import serial
+
+    errs = [serial.SerialException, OSError]
+    try:
+        import termios
+
+        errs.append(termios.error)
+    except ImportError:  # pragma: no cover - Windows
+        pass
+    return tuple(errs)
+
+
 class SerialLink:
     """Lines over a serial URL. ``terminator``: what ends a line in both
     directions (GRBL: LF; SMC100: CR LF)."""
@@ -77,13 +93,11 @@ class SerialLink:
 
     def write(self, data: bytes) -> None:
         """Send raw bytes (a real-time command, or a line with its terminator)."""
-        import serial
-
         port = self._require_open()
         try:
             port.write(data)
             port.flush()
-        except (serial.SerialException, OSError) as e:
+        except _io_errors() as e:
             self.close()
             raise Disconnected(self.name, f"the port went away while writing {data!r}: {e}",
                                "disconnected; position unknown") from None
@@ -96,8 +110,6 @@ class SerialLink:
     def read_line(self, timeout_s: float | None = None) -> str:
         """The next line, without its terminator. DeviceTimeout (with the bytes
         received so far) when none completes within ``timeout_s``."""
-        import serial
-
         port = self._require_open()
         timeout = self.timeout_s if timeout_s is None else float(timeout_s)
         deadline = time.monotonic() + timeout
@@ -109,7 +121,7 @@ class SerialLink:
                 return line.decode("ascii", "replace").strip("\r\n")
             try:
                 chunk = port.read(max(1, getattr(port, "in_waiting", 0) or 1))
-            except (serial.SerialException, OSError) as e:
+            except _io_errors() as e:
                 self.close()
                 raise Disconnected(self.name, f"the port went away while reading (sent {self.last_sent!r}, "
                                    f"received {self.last_received + self._pending!r}): {e}",

@@ -65,6 +65,14 @@ class WatchFolderCamera(Camera):
                                f"{(done.stderr or done.stdout).strip()[:200]}", "idle, no frame")
 
     def _do_capture(self, exposure_s: float, gain: float, info: dict) -> Frame:
+        self._t0 = self.clock.now()
+        frame = self._shoot(exposure_s, gain, info)
+        # a frame cannot come back before its exposure has passed (a virtual clock would not know)
+        if self.clock.now() < self._t0 + exposure_s:
+            self.clock.sleep(self._t0 + exposure_s - self.clock.now())
+        return frame
+
+    def _shoot(self, exposure_s: float, gain: float, info: dict) -> Frame:
         self._fire(exposure_s, gain)
         deadline = self.clock.now() + self.timeout_s
         sizes: dict[str, int] = {}

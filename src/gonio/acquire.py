@@ -372,7 +372,7 @@ def _move_verified(rig, axes: dict, opt: AcquireOptions) -> None:
 
 def _capture_and_write(rig, out: Path, pose: int, k: int, exposure: float, journal: Journal, crash, plan) -> dict:
     gain = float(plan.get("exposure", {}).get("gain", 1.0))
-    frame = rig.camera.capture(exposure, gain, info={"pose_index": pose, "exposure_index": k})
+    frame = rig.capture(exposure, gain, info={"pose_index": pose, "exposure_index": k})
     rel = f"frames/p{pose:05d}_e{k:02d}.dng"
     path = write_dng(frame, out / rel)
     crash("frame-written")

@@ -218,7 +218,7 @@ def radiometric(rig_spec: str, out, opts: RadiometricOptions = RadiometricOption
         darks: dict[float, list[Frame]] = {}
         for t in sweep:
             for k in range(max(1, opts.dark_repeats)):
-                f = r.camera.capture(t, info={"role": "dark"})
+                f = r.capture(t, info={"role": "dark"})
                 store.keep(f, f"dark-{t:.6g}s-{k}", "dark")
                 darks.setdefault(t, []).append(f)
         dark = dark_statistics(darks)
@@ -229,7 +229,7 @@ def radiometric(rig_spec: str, out, opts: RadiometricOptions = RadiometricOption
         t0 = r.clock.now()
         series = []
         while True:
-            f = r.camera.capture(t_ref, info={"role": "warm-up"})
+            f = r.capture(t_ref, info={"role": "warm-up"})
             m, _ = channel_means(f, mask)
             series.append((r.clock.now() - t0, float(np.mean(m))))
             window = _window(series, opts.warmup_window_s)
@@ -258,7 +258,7 @@ def radiometric(rig_spec: str, out, opts: RadiometricOptions = RadiometricOption
         # 3. linearity sweep (and the white reference's frames)
         sweep_frames, names = [], []
         for t in sweep:
-            f = r.camera.capture(t, info={"role": "linearity"})
+            f = r.capture(t, info={"role": "linearity"})
             names.append(store.keep(f, f"sweep-{t:.6g}s", "linearity"))
             sweep_frames.append(f)
         # 4. saturation per gain: 4 × full scale at each gain
@@ -268,7 +268,7 @@ def radiometric(rig_spec: str, out, opts: RadiometricOptions = RadiometricOption
             if not glo <= gain <= ghi:
                 raise InputError("--gain", f"{gain:g} is outside the camera's [{glo:g}, {ghi:g}]")
             t_sat = float(min(hi, 8.0 * t_ref / gain))
-            f = r.camera.capture(t_sat, gain=gain, info={"role": "saturation"})
+            f = r.capture(t_sat, gain=gain, info={"role": "saturation"})
             store.keep(f, f"saturation-gain{gain:g}", "saturation")
             level = float(np.median(f.raw[mask]))
             saturation.append({"gain": gain, "exposure_s": t_sat, "level_dn": level,

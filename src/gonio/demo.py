@@ -69,7 +69,7 @@ def measure_white_reference(rig_spec: str, albedo: float, out: Path, scene: str 
     r = open_rig(rig_spec, scene_path)
     with r:
         r.light.on()
-        frames = [r.camera.capture(t, info={"pose_index": 0, "exposure_index": k}) for k, t in enumerate(bracket)]
+        frames = [r.capture(t, info={"pose_index": 0, "exposure_index": k}) for k, t in enumerate(bracket)]
     cal = white_reference(rig, frames, albedo)
     from dataclasses import replace
 

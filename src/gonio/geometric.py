@@ -165,7 +165,7 @@ def _capture(rig_spec: str, rig: RigFile, folder: Path, board: BoardSpec, scene)
             ok = g.hit & (g.wi[..., 2] > 0)
             irr = float(np.max(g.wi[..., 2][ok] / g.light_distance[ok] ** 2)) if ok.any() else 1.0
             t = float(min(max(0.6 * full / (peak_rate * 0.9 / math.pi * irr), lo), hi))
-            f = r.camera.capture(t, info={"role": "board", "pose_index": k})
+            f = r.capture(t, info={"role": "board", "pose_index": k})
             path = write_dng(f, folder / f"board-{k:02d}.dng")
             out.append((f, str(path), pose))
         r.light.off()
@@ -502,7 +502,7 @@ def calibrate_sphere_pose(rig: RigFile, rig_spec: str, out: Path, cam, cam_input
         for k, pose in enumerate(poses):
             r.move(pose)
             t = float(min(max(0.3 * full / peak, lo), hi))
-            f = r.camera.capture(t, info={"role": "silhouette", "pose_index": k})
+            f = r.capture(t, info={"role": "silhouette", "pose_index": k})
             path = write_dng(f, folder / f"silhouette-{k:02d}.dng")
             inputs.append({"file": str(Path(path).relative_to(out.parent)), "sha256": sha256_file(path),
                            "pose": pose})
@@ -753,7 +753,7 @@ def calibrate_light(rig_spec: str, out, pose_file, camera_file=None, scene=None,
             t, level = float(min(max(1e-3, lo), hi)), 1.0
             for _ in range(12):  # shorten, then dim, until the spot is unsaturated
                 r.light.on(level)
-                f = r.camera.capture(t, info={"role": "light", "pose_index": k, "light_level": level})
+                f = r.capture(t, info={"role": "light", "pose_index": k, "light_level": level})
                 if not np.any(f.raw >= f.white_level):
                     break
                 if t > lo:

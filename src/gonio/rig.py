@@ -61,6 +61,20 @@ class Rig:
     def __exit__(self, *exc):
         self.close()
 
+    def capture(self, exposure_s: float, gain: float = 1.0, info: dict | None = None):
+        """One frame, stamped with what the rig knows and a real camera does
+        not: the stage's read-back positions (the reducer's geometry comes
+        from them) and the rig time the capture began."""
+        from dataclasses import replace
+
+        t0 = self.clock.now()
+        frame = self.camera.capture(exposure_s, gain, info=info)
+        if not frame.positions:
+            frame = replace(frame, positions=self.stage.positions())
+        if not frame.rig_time_s:
+            frame = replace(frame, rig_time_s=t0)
+        return frame
+
     def move(self, pose: dict[str, float]) -> dict[str, float]:
         """Validate a pose against the model (limits, light–camera separation),
         then move the stage; returns the positions read back."""

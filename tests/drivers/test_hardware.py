@@ -58,7 +58,10 @@ def test_commission_a_grbl_rig_with_a_watch_folder_camera(tmp_path, board, capsy
     # near the switches, so the wall-clock polling of real hardware stays short
     assert main(["capture", "--rig", rig, "--at", "yaw=178,light=168", "--exposure", "0.01",
                  "-o", str(tmp_path / "f.dng")]) == 0
-    assert (tmp_path / "f.dng").is_file()
+    from drivers.raw import read_raw
+
+    f = read_raw(tmp_path / "f.dng")  # the rig stamps the stage's read-back on a real camera's frame
+    assert f.positions["yaw"] == pytest.approx(178.0, abs=1e-3) and f.positions["light"] == pytest.approx(168.0, abs=1e-3)
     assert "$H" in board.lines and any(ln.startswith("G90 G1 X-2.000") for ln in board.lines)
     assert any(ln.startswith("M3 S") for ln in board.lines)  # the light on the PWM output
 

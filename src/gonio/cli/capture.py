@@ -98,7 +98,7 @@ def cmd_capture(args) -> int:
                     rig.stage.home()
                 rig.move(args.at)
             rig.light.on()
-            frame = rig.camera.capture(args.exposure, args.gain)
+            frame = rig.capture(args.exposure, args.gain)
     except DeviceError as e:
         raise InputError(rig.file.source, str(e)) from None
     write_dng(frame, out)
