@@ -65,8 +65,13 @@ class WatchFolderCamera(Camera):
                                f"{(done.stderr or done.stdout).strip()[:200]}", "idle, no frame")
 
     def _do_capture(self, exposure_s: float, gain: float, info: dict) -> Frame:
-        self._t0 = self.clock.now()
+        import dataclasses
+        import time
+
+        self._t0, wall = self.clock.now(), time.time()
         frame = self._shoot(exposure_s, gain, info)
+        # when the capture began, on the rig clock and the wall clock: the camera's to say, not the file's
+        frame = dataclasses.replace(frame, rig_time_s=self._t0, wall_time=wall)
         # a frame cannot come back before its exposure has passed (a virtual clock would not know)
         if self.clock.now() < self._t0 + exposure_s:
             self.clock.sleep(self._t0 + exposure_s - self.clock.now())

@@ -167,6 +167,61 @@ def light_factory(request):
     return _LIGHTS[request.param](request)
 
 
-@pytest.fixture(params=[sim_camera], ids=["SimCamera"])
+def watch_folder_camera(request):
+    """A watch-folder camera fed by a stand-in vendor tool that saves the
+    frame it is asked for (its exposure and gain) into the folder."""
+    import tempfile
+
+    import numpy as np
+
+    from drivers.frame import Frame
+    from drivers.raw import write_dng
+    from drivers.watchfolder import WatchFolderCamera
+
+    def make():
+        folder = tempfile.mkdtemp(prefix="gonio-watch-")
+        n = [0]
+
+        def vendor(exposure, gain):
+            n[0] += 1
+            raw = np.random.default_rng(n[0]).integers(256, 4000, (48, 64)).astype(np.uint16)
+            write_dng(Frame(raw=raw, exposure_s=exposure, gain=gain, cfa_pattern="RGGB",
+                            black_level=np.full((2, 2), 256.0), white_level=4095, rig_time_s=0.0, wall_time=0.0),
+                      f"{folder}/IMG_{n[0]:04d}.dng")
+
+        clock = VirtualClock()
+        cam = WatchFolderCamera(folder, trigger=vendor, clock=clock, resolution=(64, 48), cfa_pattern="RGGB",
+                                black_level=256, white_level=4095)
+        cam.connect()
+        request.addfinalizer(cam.close)
+        return cam, clock
+
+    return make
+
+
+def gphoto2_camera(request):
+    """The gphoto2 driver on a stand-in gphoto2 program."""
+    import sys
+    from pathlib import Path
+
+    from drivers.gphoto2cam import Gphoto2Camera
+
+    def make():
+        fake = Path(__file__).parents[1] / "drivers" / "fakes" / "gphoto2"
+        clock = VirtualClock()
+        cam = Gphoto2Camera(program=[sys.executable, str(fake)], clock=clock, resolution=(64, 48), cfa_pattern="RGGB",
+                            black_level=256, white_level=4095, exposure_range=(1 / 500, 30.0))
+        cam.connect()
+        request.addfinalizer(cam.close)
+        return cam, clock
+
+    return make
+
+
+_CAMERAS = {"SimCamera": lambda r: sim_camera, "WatchFolderCamera": watch_folder_camera,
+            "Gphoto2Camera": gphoto2_camera}
+
+
+@pytest.fixture(params=list(_CAMERAS))
 def camera_factory(request):
-    return request.param
+    return _CAMERAS[request.param](request)

@@ -236,3 +236,15 @@ def test_stage_faults_unplug_and_hard_limit():
     with pytest.raises(Disconnected, match="stopped answering"):
         d.stage.move({"light": 40.0})
     assert not light.is_homed
+
+
+def test_frames_carry_the_stage_read_back():
+    """The simulated camera stamps its stage's read-back; Rig.capture does for
+    any camera that cannot (tests/drivers/test_hardware.py)."""
+    from gonio.rig import open_rig
+
+    rig = open_rig("sim:gonio4")
+    with rig:
+        rig.move({"yaw": 12.0, "light": 50.0})
+        f = rig.capture(0.01)
+    assert f.positions["yaw"] == 12.0 and f.positions["light"] == 50.0 and set(f.positions) == set(rig.model.axes)
