@@ -424,6 +424,28 @@ class Camera(Device):
         """Expose, read out and return the frame (blocking)."""
 
 
+class RawFileCamera(Camera):
+    """A camera whose frames are raw files another program writes (a vendor's
+    software, gphoto2): subclasses implement :meth:`_shoot`, which returns the
+    decoded frame; this stamps when the capture began — on the rig clock and
+    the wall clock, the camera's to say, not the file's — and returns no
+    sooner than the exposure allows (a virtual clock would not know)."""
+
+    def _do_capture(self, exposure_s: float, gain: float, info: dict) -> Frame:
+        import dataclasses
+        import time
+
+        t0, wall = self.clock.now(), time.time()
+        frame = dataclasses.replace(self._shoot(exposure_s, gain, info), rig_time_s=t0, wall_time=wall)
+        if self.clock.now() < t0 + exposure_s:
+            self.clock.sleep(t0 + exposure_s - self.clock.now())
+        return frame
+
+    @abstractmethod
+    def _shoot(self, exposure_s: float, gain: float, info: dict) -> Frame:
+        """Shoot and return the decoded frame."""
+
+
 class Light(Device):
     """A light source: on/off and a level in [0, 1] of full power.
 

@@ -25,7 +25,7 @@ from fractions import Fraction
 from pathlib import Path
 
 from drivers.clock import Clock
-from drivers.devices import Camera
+from drivers.devices import RawFileCamera
 from drivers.errors import CaptureError, ConfigurationError, Disconnected, LimitViolation
 from drivers.frame import Frame
 from drivers.raw import read_raw
@@ -47,7 +47,7 @@ def parse_choices(out: str) -> list[str]:
     return [m.group(1).strip() for m in re.finditer(r"^Choice:\s*\d+\s+(.*)$", out, flags=re.M)]
 
 
-class Gphoto2Camera(Camera):
+class Gphoto2Camera(RawFileCamera):
     def __init__(self, *, program: str | list = "gphoto2", port: str | None = None, iso_per_gain: float = 100.0,
                  timeout_s: float = 60.0, clock: Clock | None = None, name: str = "camera", **camera_kw):
         super().__init__(name, clock=clock, **camera_kw)
@@ -97,19 +97,6 @@ class Gphoto2Camera(Camera):
             raise LimitViolation(self.name, f"exposure {exposure_s:g} s is not a shutter speed of this camera; the "
                                  f"nearest are {', '.join(f'{s:g} s' for s in sorted(near))}", "idle")
         return best
-
-    def _do_capture(self, exposure_s: float, gain: float, info: dict) -> Frame:
-        import dataclasses
-        import time
-
-        self._t0, wall = self.clock.now(), time.time()
-        frame = self._shoot(exposure_s, gain, info)
-        # when the capture began, on the rig clock and the wall clock: the camera's to say, not the file's
-        frame = dataclasses.replace(frame, rig_time_s=self._t0, wall_time=wall)
-        # a frame cannot come back before its exposure has passed (a virtual clock would not know)
-        if self.clock.now() < self._t0 + exposure_s:
-            self.clock.sleep(self._t0 + exposure_s - self.clock.now())
-        return frame
 
     def _shoot(self, exposure_s: float, gain: float, info: dict) -> Frame:
         speed = self.speed_for(exposure_s)

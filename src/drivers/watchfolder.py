@@ -18,7 +18,7 @@ import subprocess
 from pathlib import Path
 
 from drivers.clock import Clock
-from drivers.devices import Camera
+from drivers.devices import RawFileCamera
 from drivers.errors import CaptureError, ConfigurationError
 from drivers.frame import Frame
 from drivers.raw import read_raw
@@ -28,7 +28,7 @@ __all__ = ["WatchFolderCamera", "RAW_SUFFIXES"]
 RAW_SUFFIXES = {".dng", ".cr2", ".cr3", ".nef", ".arw", ".raf", ".orf", ".rw2", ".pef", ".srw", ".iiq", ".3fr"}
 
 
-class WatchFolderCamera(Camera):
+class WatchFolderCamera(RawFileCamera):
     def __init__(self, folder, *, trigger=None, timeout_s: float = 30.0, poll_s: float = 0.1,
                  clock: Clock | None = None, name: str = "camera", **camera_kw):
         super().__init__(name, clock=clock, **camera_kw)
@@ -63,19 +63,6 @@ class WatchFolderCamera(Camera):
         if done.returncode != 0:
             raise CaptureError(self.name, f"the trigger command exited {done.returncode}: "
                                f"{(done.stderr or done.stdout).strip()[:200]}", "idle, no frame")
-
-    def _do_capture(self, exposure_s: float, gain: float, info: dict) -> Frame:
-        import dataclasses
-        import time
-
-        self._t0, wall = self.clock.now(), time.time()
-        frame = self._shoot(exposure_s, gain, info)
-        # when the capture began, on the rig clock and the wall clock: the camera's to say, not the file's
-        frame = dataclasses.replace(frame, rig_time_s=self._t0, wall_time=wall)
-        # a frame cannot come back before its exposure has passed (a virtual clock would not know)
-        if self.clock.now() < self._t0 + exposure_s:
-            self.clock.sleep(self._t0 + exposure_s - self.clock.now())
-        return frame
 
     def _shoot(self, exposure_s: float, gain: float, info: dict) -> Frame:
         self._fire(exposure_s, gain)
