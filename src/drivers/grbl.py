@@ -150,8 +150,7 @@ class GrblController:
         differ from ``expected`` (a refusal with ``strict``)."""
         self.link.open()
         self.link.write(REALTIME["reset"])
-        deadline = self.clock.now() + 5.0
-        while self.version is None:
+        for _ in range(50):  # what a board sends before its banner: a few lines at most
             try:
                 line, kind, value = self._read(self.link.timeout_s)
             except DeviceTimeout:
@@ -160,8 +159,11 @@ class GrblController:
                                     "board, at 115200 baud?)", "not connected") from None
             if kind == "banner":
                 self.version = value
-            elif self.clock.now() > deadline:
                 break
+        else:
+            self.link.close()
+            raise DeviceError(self.name, f"50 lines after a reset on {self.link.url} and no GRBL banner (last "
+                              f"{line!r})", "not connected")
         self.homed = False
         self.settings = parse_settings(self.command("$$"))
         warnings = []
@@ -316,6 +318,15 @@ class GrblStage(Stage):
         self.ctl.close()
         if self._after_close is not None:
             self._after_close()
+
+    def positions(self) -> dict[str, float]:
+        """Every axis from one status report (the base Stage would poll once per axis)."""
+        with self._lock:
+            self._require_connected()
+            st = self.ctl.poll()
+            if st.mpos is None:
+                raise DeviceError(self.name, "the board reports work positions without their offset yet", "unknown")
+            return {n: st.mpos["XYZABC".index(a.spec.letter)] + a.zero for n, a in self.axes.items()}
 
     def home(self) -> None:
         with self._lock:

@@ -36,7 +36,7 @@ class ManualLight(Light):
     """A light switched by hand (or always on): on/off change nothing."""
 
     def _do_set(self, on: bool, level: float) -> None:
-        pass
+        pass  # nothing to command: the state is recorded by Light, the lamp is the user's to switch
 
 
 def _table(c, key, src):

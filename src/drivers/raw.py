@@ -100,6 +100,11 @@ def write_dng(frame: Frame, path: str | os.PathLike) -> Path:
     return path
 
 
+#: file suffixes of the raw formats gonio looks for in a folder (LibRaw reads more)
+RAW_SUFFIXES = frozenset({".dng", ".cr2", ".cr3", ".nef", ".arw", ".raf", ".orf", ".rw2", ".pef", ".srw", ".iiq",
+                          ".3fr"})
+
+
 def read_raw(path: str | os.PathLike) -> Frame:
     """A Frame from any raw file LibRaw reads (DNG, CR2, NEF, ARW, …).
 

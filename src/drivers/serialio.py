@@ -31,7 +31,7 @@ def _io_errors() -> tuple:
         import termios
 
         errs.append(termios.error)
-    except ImportError:  # pragma: no cover - Windows
+    except ImportError:  # pragma: no cover - Windows has no termios
         pass
     return tuple(errs)
 

@@ -21,11 +21,9 @@ from drivers.clock import Clock
 from drivers.devices import RawFileCamera
 from drivers.errors import CaptureError, ConfigurationError
 from drivers.frame import Frame
-from drivers.raw import read_raw
+from drivers.raw import RAW_SUFFIXES, read_raw
 
-__all__ = ["WatchFolderCamera", "RAW_SUFFIXES"]
-
-RAW_SUFFIXES = {".dng", ".cr2", ".cr3", ".nef", ".arw", ".raf", ".orf", ".rw2", ".pef", ".srw", ".iiq", ".3fr"}
+__all__ = ["WatchFolderCamera"]
 
 
 class WatchFolderCamera(RawFileCamera):

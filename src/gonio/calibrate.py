@@ -311,7 +311,7 @@ def show_lines(path) -> list[str]:
             return head + (camera_lines if doc["kind"] == "camera" else pose_lines)(doc)
         except (KeyError, TypeError, ValueError) as e:
             raise InputError(str(path), f"a {doc['kind']} calibration without a valid {e} entry") from None
-    cal = read_calibration(path)  # validates format, version and K
+    cal = read_calibration(path, doc)  # validates K
     lines = head
     lines.append("K (DN/s per unit f·cosθi/r²): " + ", ".join(
         f"{c} {k:.6g} ± {s:.2g}" for c, k, s in zip("RGB", cal.k_rgb, cal.k_stderr)))
@@ -365,10 +365,10 @@ def load_calibrations(paths, rig: RigFile) -> CalibrationSet:
         if doc.get("rig") not in (None, "", rig.name):
             raise InputError(str(p), f"a calibration of rig {doc.get('rig')!r}, not {rig.name!r}", field="rig")
         if kind == "radiometric":
-            out.radiometric = read_calibration(p)
+            out.radiometric = read_calibration(p, doc)
         elif kind == "camera":
-            out.camera = _camera_from(rig, p)[0]
+            out.camera = _camera_from(rig, p, doc)[0]
         else:
-            out.stage = read_pose(p)
+            out.stage = read_pose(p, doc)
         out.records.append({"file": str(p), "sha256": sha256_file(p), "kind": kind, "date": doc.get("date")})
     return out

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from drivers.frame import Frame
-from drivers.raw import read_raw, write_dng
+from drivers.raw import RAW_SUFFIXES, read_raw, write_dng
 from gonio import __version__
 from gonio.board import BoardSpec
 from gonio.errors import InputError
@@ -44,7 +44,6 @@ MIN_CORNERS = 6
 #: fewest usable images for a calibration (OpenCV needs 3 views of a planar
 #: target for the full pinhole model; more make the uncertainty honest)
 MIN_IMAGES = 6
-RAW_SUFFIXES = {".dng", ".cr2", ".cr3", ".nef", ".arw", ".raf", ".orf", ".rw2", ".pef", ".srw"}
 
 
 def held_board_poses(rig: RigFile, board: BoardSpec) -> list[list[float]]:
@@ -412,7 +411,7 @@ def fit_stage(model, cam, board: BoardSpec, views) -> tuple[StageGeometry, dict,
     return g, dict(zip(names, map(float, sd))), math.sqrt(float(r @ r) / max(1, r.size // 2))
 
 
-def _camera_from(rig: RigFile, camera_file):
+def _camera_from(rig: RigFile, camera_file, doc: dict | None = None):
     """The rig's camera with the intrinsics of a camera calibration file (or
     nominal), its record for the manifest, and the focal length's relative
     uncertainty (0 for nominal: unknown, not zero — the caller says so)."""
@@ -421,7 +420,7 @@ def _camera_from(rig: RigFile, camera_file):
     if camera_file is None:
         return rig.camera, None, 0.0
     name = str(camera_file)
-    doc = read_calibration_doc(camera_file, "camera")
+    doc = read_calibration_doc(camera_file, "camera") if doc is None else doc
     c = doc["camera"]
     if (c["width"], c["height"]) != (rig.camera.width, rig.camera.height):
         raise InputError(name, f"a calibration of a {c['width']}×{c['height']} camera; the rig's is "
@@ -608,9 +607,10 @@ def calibrate_pose(rig_spec: str, out, board: BoardSpec = BoardSpec(), camera_fi
     return doc
 
 
-def read_pose(path) -> StageGeometry:
+def read_pose(path, doc: dict | None = None) -> StageGeometry:
+    """A pose calibration's stage geometry (``doc``: its document, if already read)."""
     name = str(path)
-    doc = read_calibration_doc(path, "pose")
+    doc = read_calibration_doc(path, "pose") if doc is None else doc
     try:
         return StageGeometry({str(k): float(v) for k, v in doc["zero_deg"].items()},
                              tuple(float(v) for v in doc["tilt_xy_deg"]), tuple(float(v) for v in doc["offset_m"]),

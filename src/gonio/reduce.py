@@ -124,9 +124,10 @@ def read_calibration_doc(path, kind: str | None = None) -> dict:
     return doc
 
 
-def read_calibration(path) -> Calibration:
+def read_calibration(path, doc: dict | None = None) -> Calibration:
+    """A radiometric calibration (``doc``: its document, if already read)."""
     name = str(path)
-    doc = read_calibration_doc(path, "radiometric")
+    doc = read_calibration_doc(path, "radiometric") if doc is None else doc
     k = doc.get("k_rgb")
     if not (isinstance(k, list) and len(k) == 3 and all(isinstance(x, int | float) and x > 0 for x in k)):
         raise InputError(name, f"expected three numbers > 0, got {k!r}", field="k_rgb")

@@ -181,14 +181,10 @@ class GrblEmulator(PtyDevice):
                 self.absolute = v == 90.0
             elif letter == "G" and v in (0.0, 1.0):
                 motion = v
-            elif letter == "G" and v == 4.0:
-                pass
-            elif letter == "P":
-                pass
+            elif (letter == "G" and v == 4.0) or letter == "P" or (letter == "M" and v in (3.0, 4.0)):
+                pass  # a dwell (G4 P…) takes no machine time here; M3/M4 switch the PWM on at its S level
             elif letter == "F":
                 self.feed = v
-            elif letter == "M" and v in (3.0, 4.0):
-                pass
             elif letter == "M" and v == 5.0:
                 self.spindle = 0.0
             elif letter == "S":

@@ -55,7 +55,7 @@ class PtyDevice:
                 try:
                     os.close(fd)
                 except OSError:
-                    pass
+                    pass  # already closed (unplugged)
         self._master = self._slave = None
 
     def __enter__(self):
@@ -91,7 +91,7 @@ class PtyDevice:
         try:
             os.write(self._master, data)
         except OSError:
-            pass
+            pass  # the driver's side has gone: a device talking to no one
 
     def _feed(self, chunk: bytes) -> None:
         raise NotImplementedError
