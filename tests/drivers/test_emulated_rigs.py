@@ -97,3 +97,18 @@ def test_commissioning_commands_on_the_grbl_rig(tmp_path, capsys):
     assert "takes no manual zero" in capsys.readouterr().err
     assert main(["rig", "zero", "--rig", rig, "yaw=0", "tilt=0", "spin=0", "light=90"]) == 0
     assert "; homed" in capsys.readouterr().out  # zeroed: the position is known
+
+
+def test_an_emulated_rig_without_axis_letters_or_addresses_is_refused(tmp_path, capsys):
+    from gonio.cli.main import main
+
+    from pathlib import Path
+
+    rig = Path(_rig(tmp_path))
+    rig.write_text(rig.read_text().replace('[controller.axes.tilt]\nletter = "Y"\n', ""))
+    assert main(["rig", "status", "--rig", str(rig)]) == 2
+    assert "[controller.axes.tilt].letter" in capsys.readouterr().err
+    rig = Path(_rig(tmp_path, backend="sim-smc100"))
+    rig.write_text(rig.read_text().replace("address = 2", "address = 40"))
+    assert main(["rig", "status", "--rig", str(rig)]) == 2
+    assert "[controller.axes.tilt].address" in capsys.readouterr().err

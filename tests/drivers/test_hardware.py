@@ -85,3 +85,26 @@ def test_the_documented_example_rig_files_are_valid():
     assert type(rig.stage).__name__ == "Smc100Stage" and type(rig.camera).__name__ == "Gphoto2Camera"
     assert type(rig.light).__name__ == "SerialRelayLight" and sorted(a.address for a in rig.stage.axes.values()) \
         == [1, 2, 3, 4]
+
+
+@pytest.mark.parametrize("edit, words", [
+    (lambda t: t.replace('type = "grbl"', 'type = "tinyg"'), "[controller].type: 'tinyg'"),
+    (lambda t: t.replace('[controller.axes.spin]\nletter = "Z"', '[controller.axes.spin]\nletter = "Q"'),
+     "[controller.axes.spin].letter"),
+    (lambda t: t.replace('"22" = 1', '"x22" = 1'), "[controller.settings]"),
+    (lambda t: t.replace('type = "grbl-pwm"', 'type = "torch"'), "[controller.light].type: 'torch'"),
+    (lambda t: t.replace('trigger = [', 'trigger = "shoot" #['), "[controller.camera].trigger"),
+])
+def test_each_bad_controller_key_is_named(tmp_path, board, capsys, edit, words):
+    rig = _rig(tmp_path, board.port)
+    Path(rig).write_text(edit(Path(rig).read_text()))
+    assert main(["rig", "status", "--rig", rig]) == 2
+    assert words in capsys.readouterr().err
+
+
+def test_bad_rig_command_arguments(tmp_path, board, capsys):
+    rig = _rig(tmp_path, board.port)
+    assert main(["rig", "move", "--rig", rig, "yaw10"]) == 2
+    assert "expected AXIS=DEG" in capsys.readouterr().err
+    assert main(["rig", "move", "--rig", rig, "roll=3"]) == 2
+    assert "no axis 'roll'" in capsys.readouterr().err

@@ -198,3 +198,13 @@ def test_sphere_centre_from_its_silhouette(tmp_path):
     assert doc["std"]["offset_y_m"] < 5e-5 and doc["std"]["offset_z_m"] < 5e-5
     assert doc["silhouette_points"] > 200
     assert "sphere's centre" in "\n".join(show_lines(tmp_path / "pose.json"))
+
+
+def test_bad_camera_command_arguments(tmp_path, capsys):
+    for args, words in ((["--board-squares", "5"], "expected two integers X,Y"),
+                        (["--board-squares", "2,5"], "at least 3 × 3 squares"),
+                        (["--board-marker-mm", "12"], "markers smaller than squares"),
+                        (["--distance-tolerance-mm", "0"], "expected a number > 0")):
+        assert main(["calibrate", "camera", "--rig", "sim:gonio4", "-o", str(tmp_path / "c.json"), *args]) == 2
+        assert words in capsys.readouterr().err
+    assert not (tmp_path / "c.json").exists()
