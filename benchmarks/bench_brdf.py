@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from gonio import __version__
-from gonio.brdf import GGX, Beckmann, Fresnel, Microfacet
-from gonio.geometry import from_half_diff, to_half_diff
-from gonio.table import BRDFTable, read_table, write_table
+from gonio.physics.brdf import GGX, Beckmann, Fresnel, Microfacet
+from gonio.physics.geometry import from_half_diff, to_half_diff
+from gonio.physics.table import BRDFTable, read_table, write_table
 
 RESULTS = Path(__file__).with_name("results.json")
 

@@ -14,7 +14,8 @@ import time
 from pathlib import Path
 
 from gonio import __version__
-from gonio.plan import PlanOptions, make_plan
+from gonio.acquisition.planner import PlanOptions, make_plan
+from gonio.rigs.rigfile import load_rig
 
 RESULTS = Path(__file__).with_name("results.json")
 EXAMPLES = [
@@ -30,7 +31,7 @@ def main():
     rows = []
     for rig, opt, args in EXAMPLES:
         t0 = time.perf_counter()
-        plan = make_plan(rig, opt)
+        plan = make_plan(load_rig(rig), opt)  # the rig file's parse is part of planning, as in gonio plan
         dt = time.perf_counter() - t0
         e, u = plan["estimate"], plan["estimate_unordered"]
         rows.append({"rig": rig, "args": args, "targets": plan["n_targets"],

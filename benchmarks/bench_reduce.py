@@ -22,10 +22,13 @@ import numpy as np
 import rawpy
 
 from gonio import __version__
-from gonio.acquire import AcquireOptions, Journal, acquire
-from gonio.plan import PlanOptions, make_plan, write_plan
-from gonio.reduce import Calibration, reduce_run
-from gonio.rigfile import load_rig
+from gonio.acquisition.engine import AcquireOptions, acquire
+from gonio.acquisition.rundir import Journal
+from gonio.acquisition.planfile import write_plan
+from gonio.acquisition.planner import PlanOptions, make_plan
+from gonio.reduction.reducer import reduce_run
+from gonio.rigs.caldocs import Calibration
+from gonio.rigs.rigfile import load_rig
 
 RESULTS = Path(__file__).with_name("results.json")
 
@@ -39,8 +42,8 @@ def main(argv=None):
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
         opt = PlanOptions("merl-grid", stride=(1, 2, 1)) if "sphere" in args.rig else PlanOptions("merl-grid", stride=(12, 12, 24))
-        write_plan(make_plan(args.rig, opt), d / "plan.json")
-        acquire(AcquireOptions(args.rig, str(d / "plan.json"), str(d / "run"), quiet=True))
+        write_plan(make_plan(rig, opt), d / "plan.json")
+        acquire(AcquireOptions(rig, str(d / "plan.json"), str(d / "run"), quiet=True))
         files = [d / "run" / e["file"] for e in Journal(d / "run" / "journal.jsonl").read() if e["type"] == "frame"]
         pixels = sum(1 for _ in files) * rig.camera.width * rig.camera.height
         cal = Calibration(tuple(rig.radiometry.sensitivity))

@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 from gonio import __version__
-from gonio.rigfile import load_rig
+from gonio.rigs.rigfile import load_rig
 from simulator.scene import load_scene
 from simulator.world import build
 

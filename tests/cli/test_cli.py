@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from gonio.brdf.fresnel import fresnel_conductor, fresnel_dielectric
+from gonio.physics.brdf.fresnel import fresnel_conductor, fresnel_dielectric
 from gonio.cli.main import main
 
 
@@ -34,7 +34,7 @@ def test_help_describes_every_command_and_option(capsys):
 
 
 def test_console_script_module_runs():
-    r = subprocess.run([sys.executable, "-m", "gonio", "--version"], capture_output=True, text=True, timeout=60)
+    r = subprocess.run([sys.executable, "-P", "-m", "gonio", "--version"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and r.stdout.startswith("gonio ")
 
 

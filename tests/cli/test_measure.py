@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from gonio.cli.main import main
-from gonio.table import read_table
+from gonio.physics.table import read_table
 
 
 @pytest.fixture(scope="module")

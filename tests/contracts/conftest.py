@@ -7,6 +7,7 @@ from drivers.clock import VirtualClock
 from drivers.devices import AxisLimits
 from simulator.light import SimLight
 from simulator.stage import SimAxis, SimStage
+from gonio.rigs.rigfile import load_rig
 
 
 def sim_axis():
@@ -35,9 +36,9 @@ def sim_light():
 
 
 def sim_camera():
-    from gonio.rig import open_rig
+    from gonio.rigs.rig import open_rig
 
-    rig = open_rig("sim:gonio4")
+    rig = open_rig(load_rig("sim:gonio4"))
     rig.connect()
     rig.light.on()
     return rig.camera, rig.clock

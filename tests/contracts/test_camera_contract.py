@@ -16,7 +16,7 @@ def test_capture_metadata_complete(camera_factory):
     assert f.cfa_pattern == cam.cfa_pattern and f.white_level == cam.white_level
     assert np.array_equal(f.black_level, cam.black_level)
     assert f.rig_time_s == t0 and f.wall_time > 1.6e9
-    # (read-back positions are the rig's to stamp, not the camera's: gonio.rig.Rig.capture)
+    # (read-back positions are the rig's to stamp, not the camera's: gonio.rigs.rig.Rig.capture)
     assert all(isinstance(v, float) for v in f.positions.values())
     assert f.info["pose_index"] == 7
     assert clock.now() >= t0 + 0.004  # exposing takes rig time

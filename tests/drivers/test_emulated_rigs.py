@@ -6,11 +6,14 @@ import json
 
 import pytest
 
-from gonio.acquire import AcquireOptions, Journal, RunStopped, acquire
-from gonio.plan import PlanOptions, make_plan, rig_source_path, write_plan
-from gonio.reduce import Calibration, reduce_run
-from gonio.rigfile import load_rig
-from gonio.tomlfile import dumps_toml, read_toml
+from gonio.acquisition.engine import AcquireOptions, RunStopped, acquire
+from gonio.acquisition.rundir import Journal
+from gonio.acquisition.planfile import write_plan
+from gonio.acquisition.planner import PlanOptions, make_plan
+from gonio.reduction.reducer import reduce_run
+from gonio.rigs.caldocs import Calibration
+from gonio.rigs.rigfile import load_rig, resolve_rig
+from gonio.base.tomlfile import dumps_toml, read_toml
 
 LETTERS = {"yaw": "X", "tilt": "Y", "spin": "Z", "light": "A"}
 
@@ -24,7 +27,7 @@ def _rig(tmp_path, faults=None, backend="sim-grbl"):
     if faults:
         doc["faults"] = faults
     scene.write_text(dumps_toml(doc))
-    text = rig_source_path("sim:gonio4").read_text()
+    text = resolve_rig("sim:gonio4").read_text()
     text = text.replace('backend = "sim"', f'backend = "{backend}"').replace('scene = "gonio4-scene.toml"',
                                                                        f'scene = "{scene}"')
     if backend == "sim-grbl":
@@ -37,7 +40,7 @@ def _rig(tmp_path, faults=None, backend="sim-grbl"):
 
 @pytest.mark.parametrize("backend", ["sim-grbl", "sim-smc100"])
 def test_a_plan_end_to_end_through_a_real_driver(tmp_path, backend):
-    rig = _rig(tmp_path, backend=backend)
+    rig = load_rig(_rig(tmp_path, backend=backend))
     plan = make_plan(rig, PlanOptions("merl-grid", stride=(30, 30, 60)))
     write_plan(plan, tmp_path / "plan.json")
     lines = acquire(AcquireOptions(rig, str(tmp_path / "plan.json"), str(tmp_path / "run"), quiet=True))
@@ -49,13 +52,12 @@ def test_a_plan_end_to_end_through_a_real_driver(tmp_path, backend):
     for e in frames:
         for axis, v in want[e["pose"]].items():
             assert e["positions"][axis] == pytest.approx(v, abs=2e-3)
-    rf = load_rig(rig)
-    table, rep = reduce_run(tmp_path / "run", rf, Calibration(tuple(rf.radiometry.sensitivity)))
+    table, rep = reduce_run(tmp_path / "run", rig, Calibration(tuple(rig.radiometry.sensitivity)))
     assert rep["frames"] == len(frames) and rep["problems"] == [] and table.coverage() > 0
 
 
 def test_a_hard_limit_alarm_stops_the_run_consistently_and_it_resumes(tmp_path):
-    rig = _rig(tmp_path, faults={"grbl_hard_limit_at_move": 4})
+    rig = load_rig(_rig(tmp_path, faults={"grbl_hard_limit_at_move": 4}))
     write_plan(make_plan(rig, PlanOptions("merl-grid", stride=(30, 30, 60))), tmp_path / "plan.json")
     opt = AcquireOptions(rig, str(tmp_path / "plan.json"), str(tmp_path / "run"), quiet=True)
     with pytest.raises(RunStopped, match=r"ALARM:1: Hard limit triggered.*journal is consistent.*resume"):

@@ -9,14 +9,15 @@ from pathlib import Path
 import pytest
 
 from gonio.cli.main import main
-from gonio.plan import rig_source_path
+from gonio.rigs.rigfile import resolve_rig
 from simulator.grbl_emulator import DEFAULT_SETTINGS, GrblEmulator
+from gonio.rigs.rigfile import load_rig
 
 SHOOT = Path(__file__).with_name("fakes") / "vendor_shoot.py"
 
 
 def _rig(tmp_path, port, camera_type="watch-folder", light="grbl-pwm"):
-    text = rig_source_path("sim:gonio4").read_text()
+    text = resolve_rig("sim:gonio4").read_text()
     text = text.replace('backend = "sim"', 'backend = "hardware"').replace('scene = "gonio4-scene.toml"\n', "")
     (tmp_path / "incoming").mkdir(exist_ok=True)
     text += f'''
@@ -76,12 +77,12 @@ def test_bad_controller_tables_name_the_key(tmp_path, board, capsys):
 
 
 def test_the_documented_example_rig_files_are_valid():
-    from gonio.rig import open_rig
+    from gonio.rigs.rig import open_rig
 
-    rig = open_rig(Path(__file__).parents[2] / "docs" / "rigs" / "grbl-gonio4.toml")  # builds, does not connect
+    rig = open_rig(load_rig(Path(__file__).parents[2] / "docs" / "rigs" / "grbl-gonio4.toml"))  # builds, does not connect
     assert type(rig.stage).__name__ == "GrblStage" and type(rig.camera).__name__ == "WatchFolderCamera"
     assert rig.stage.ctl.link.url == "hwgrep://1a86:7523" and rig.stage.expected_settings[100] == 160.0
-    rig = open_rig(Path(__file__).parents[2] / "docs" / "rigs" / "smc100-gonio4.toml")
+    rig = open_rig(load_rig(Path(__file__).parents[2] / "docs" / "rigs" / "smc100-gonio4.toml"))
     assert type(rig.stage).__name__ == "Smc100Stage" and type(rig.camera).__name__ == "Gphoto2Camera"
     assert type(rig.light).__name__ == "SerialRelayLight" and sorted(a.address for a in rig.stage.axes.values()) \
         == [1, 2, 3, 4]

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from drivers.frame import cfa_channel_map
-from gonio.rigfile import load_rig
+from gonio.rigs.rigfile import load_rig
 from simulator import effects as fx
 from simulator.scene import load_scene
 from simulator.world import build
@@ -241,9 +241,9 @@ def test_stage_faults_unplug_and_hard_limit():
 def test_frames_carry_the_stage_read_back():
     """The simulated camera stamps its stage's read-back; Rig.capture does for
     any camera that cannot (tests/drivers/test_hardware.py)."""
-    from gonio.rig import open_rig
+    from gonio.rigs.rig import open_rig
 
-    rig = open_rig("sim:gonio4")
+    rig = open_rig(load_rig("sim:gonio4"))
     with rig:
         rig.move({"yaw": 12.0, "light": 50.0})
         f = rig.capture(0.01)

@@ -4,7 +4,7 @@ import pytest
 
 from drivers.clock import VirtualClock
 from drivers.devices import AxisLimits
-from gonio.kinematics import trapezoid_time
+from gonio.rigs.kinematics import trapezoid_time
 from simulator.stage import Profile, SimAxis
 
 

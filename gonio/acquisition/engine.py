@@ -1,0 +1,337 @@
+"""The acquisition engine: runs a plan on a rig and never loses a frame.
+
+For each pose, in the plan's order: move, verify the read-back (retry, then
+stop), capture the bracket (adding a shorter exposure when the shortest frame
+saturates, a longer one when the longest is too dark), write each frame as a
+DNG atomically, then append a line to ``journal.jsonl`` and fsync it. The
+journal is the truth of a run: ``--resume`` replays it, keeps every frame whose
+file still matches its checksum and captures the rest again; frames are seeded
+by (scene seed, pose, exposure index) on simulated rigs, so a resumed run
+repeats an uninterrupted one bit for bit.
+
+The run directory's format (manifest, journal, frame files, checksums) is
+:mod:`gonio.acquisition.rundir`.
+
+Crash-test hook: ``GONIO_CRASH_AT=POINT:N`` (POINT ``frame-written`` — after
+the DNG's rename, before its journal line —, ``journal-appended`` or
+``pose-done``) makes the process kill itself with SIGKILL at the N-th such
+point (``POINT:N:INT`` sends SIGINT instead, as Ctrl+C would); the tests use
+it to stop a run at exact places without timing races.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import shutil
+import signal
+import sys
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+
+from drivers.errors import DeviceError
+from drivers.raw import write_dng
+from gonio import __version__
+from gonio.acquisition.planfile import check_plan_against_rig, plan_hash, read_plan, summary
+from gonio.acquisition.rundir import (RUN_FORMAT, RUN_VERSION, Journal, frame_file, frame_problem, last_frames,
+                                      read_manifest, write_json)
+from gonio.base.errors import GonioError, InputError
+from gonio.base.files import sha256_file
+from gonio.rigs.caldocs import load_calibrations
+from gonio.rigs.rig import open_rig
+from gonio.rigs.rigfile import RigFile
+
+__all__ = ["RunStopped", "AcquireOptions", "acquire", "dry_run"]
+
+
+class RunStopped(GonioError):
+    """A run stopped on a device failure or an interrupt; it can be resumed."""
+
+    exit_status = 1
+
+
+class _Crash:
+    """The GONIO_CRASH_AT hook (see the module docstring)."""
+
+    def __init__(self):
+        parts = os.environ.get("GONIO_CRASH_AT", "").split(":")
+        self.point = parts[0]
+        self.n = int(parts[1]) if len(parts) > 1 and parts[1].isdigit() else 0
+        self.signal = signal.SIGINT if len(parts) > 2 and parts[2] == "INT" else signal.SIGKILL
+        self.count = 0
+
+    def __call__(self, point: str) -> None:
+        if self.n and point == self.point:
+            self.count += 1
+            if self.count == self.n:
+                os.kill(os.getpid(), self.signal)
+
+
+@dataclass
+class AcquireOptions:
+    rig: RigFile  # loaded once by the caller (gonio.rigs.rigfile.load_rig)
+    plan: str
+    out: str
+    scene: str | None = None
+    resume: bool = False
+    repair_journal: bool = False
+    quiet: bool = False
+    tolerance_deg: float = 0.01
+    retries: int = 2
+    max_extra_exposures: int = 3
+    saturated_limit: float = 1e-3  # fraction of pixels at the white level that calls for a shorter exposure
+    progress: bool = True
+    extra: dict = field(default_factory=dict)
+    calibration: tuple = ()  # calibration files to record in the manifest
+
+
+def _check_plan_and_rig(opt: AcquireOptions):
+    plan, data = read_plan(opt.plan)
+    rigfile = opt.rig
+    if plan["rig"].get("name") != rigfile.name:
+        raise InputError(opt.plan, f"this plan is for rig {plan['rig'].get('name')!r}, not {rigfile.name!r}",
+                         field="rig")
+    check_plan_against_rig(plan, rigfile, opt.plan)
+    return plan, data, rigfile
+
+
+def _frame_bytes(rigfile) -> int:
+    return rigfile.camera.width * rigfile.camera.height * 2 + 16384
+
+
+def dry_run(opt: AcquireOptions) -> list[str]:
+    """Check a plan against a rig (limits, separation, exposures, disk space)
+    and return the summary lines; nothing moves."""
+    plan, _, rigfile = _check_plan_and_rig(opt)
+    frames = plan["estimate"]["frames"]
+    need = frames * _frame_bytes(rigfile)
+    out = Path(opt.out)
+    probe = out if out.exists() else out.parent if str(out.parent) else Path(".")
+    free = shutil.disk_usage(probe).free
+    if need > free:
+        raise InputError(opt.out, f"the run needs about {need / 1e9:.2f} GB for {frames:,} frames; {free / 1e9:.2f} GB free")
+    return summary(plan) + [f"disk: about {need / 1e6:.1f} MB for {frames:,} frames ({free / 1e9:.1f} GB free)",
+                            "dry run: every pose is within the rig's limits; nothing moved"]
+
+
+def _prepare_run(opt: AcquireOptions, plan_data: bytes, rigfile, scene_path) -> tuple[Path, dict]:
+    out = Path(opt.out)
+    manifest_path = out / "manifest.json"
+    phash = plan_hash(plan_data)
+    if opt.resume:
+        if not manifest_path.is_file():
+            raise InputError(opt.out, "is not a run directory (no manifest.json); start a run without --resume")
+        manifest = read_manifest(manifest_path)
+        if manifest.get("plan_sha256") != phash:
+            raise InputError(opt.out, "this run belongs to another plan (the plan's checksum differs); "
+                             "give the plan it was started with, or a new --out")
+        return out, manifest
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise InputError(opt.out, "already exists and is not empty; resume it with --resume or choose a new --out")
+    calibration = _calibration_records(opt, rigfile)  # a bad calibration file stops here, before anything is written
+    (out / "frames").mkdir(parents=True, exist_ok=True)
+    (out / "plan.json").write_bytes(plan_data)
+    manifest = {
+        "format": RUN_FORMAT,
+        "version": RUN_VERSION,
+        "gonio_version": __version__,
+        "plan_sha256": phash,
+        "rig": {"spec": rigfile.source, "name": rigfile.name, "sha256": rigfile.sha256},
+        "scene": None if scene_path is None else {"path": str(scene_path), "sha256": sha256_file(scene_path)},
+        "calibration": calibration,
+        "sessions": [],
+        "ended": None,
+    }
+    write_json(manifest_path, manifest)
+    return out, manifest
+
+
+def _calibration_records(opt: AcquireOptions, rigfile) -> list[dict]:
+    """The calibrations given, validated against the rig and recorded with their
+    checksums (absolute paths, so that gonio reduce finds them from anywhere)."""
+    if not opt.calibration:
+        return []
+    cs = load_calibrations([Path(p).resolve() for p in opt.calibration], rigfile)
+    return cs.records
+
+
+def _now(rig) -> dict:
+    return {"rig_time_s": rig.clock.now(), "wall_time": datetime.now(UTC).isoformat(timespec="milliseconds")}
+
+
+def acquire(opt: AcquireOptions) -> list[str]:
+    """Run (or resume) a plan; returns summary lines. Raises RunStopped on a
+    device failure or Ctrl+C (the run is then resumable), InputError on bad input."""
+    plan, plan_data, rigfile = _check_plan_and_rig(opt)
+    scene_path = Path(opt.scene) if opt.scene else (rigfile.scene if rigfile.backend == "sim" else None)
+    out, manifest = _prepare_run(opt, plan_data, rigfile, scene_path)
+    journal = Journal(out / "journal.jsonl")
+    entries = journal.read(repair=opt.repair_journal)
+    crash = _Crash()
+
+    # What the journal says is done, checked against the files.
+    frames = last_frames(entries)
+    verified = {key: e for key, e in frames.items() if frame_problem(out, e) is None}
+    bad = len(frames) - len(verified)
+    poses_done = {e["pose"] for e in entries if e.get("type") == "pose_done"}
+
+    rig = open_rig(rigfile, opt.scene)
+    resume_cmd = (f"gonio acquire --rig {rigfile.source} --plan {opt.plan} --out {opt.out}"
+                  + (f" --scene {opt.scene}" if opt.scene else "") + " --resume")
+    interrupted = {"flag": False}
+
+    def on_sigint(signum, frame):
+        interrupted["flag"] = True
+
+    old_handler = signal.signal(signal.SIGINT, on_sigint) if _main_thread() else None
+    bar = None
+    total_frames = plan["estimate"]["frames"]
+    try:
+        rig.connect()
+        if not rig.stage.is_homed:
+            rig.stage.home()
+        session = {"started": _now(rig), "resumed": bool(opt.resume), "verified_frames": len(verified),
+                   "frames_to_recapture": bad,
+                   # the scene this session rendered (simulated rigs): a resume may use a repaired one
+                   "scene": None if scene_path is None else {"path": str(scene_path), "sha256": sha256_file(scene_path)}}
+        manifest["sessions"].append(session)
+        write_json(out / "manifest.json", manifest)
+        journal.append({"type": "session", **session})
+        rig.light.on()
+        if opt.progress and not opt.quiet:
+            from tqdm import tqdm
+
+            # disable=None: no bar when stderr is not a terminal (logs, CI)
+            bar = tqdm(total=total_frames, unit="frame", desc="acquire", file=sys.stderr, dynamic_ncols=True,
+                       disable=None)
+            bar.update(min(len(verified), total_frames))
+        written = 0
+        est_total = plan["estimate"]["total_s"]
+        for step, idx in enumerate(plan["order"]):
+            pose = plan["poses"][idx]
+            planned = list(pose["bracket"])
+            have = {k: e for (p, k), e in verified.items() if p == idx}
+            if idx in poses_done and all(k in have for k in range(len(planned))):
+                continue
+            _move_verified(rig, pose["axes"], opt)
+            exposures = list(planned)
+            got = dict(have)
+            k = 0
+            while k < len(exposures):
+                if interrupted["flag"]:
+                    raise KeyboardInterrupt
+                if k not in got:
+                    got[k] = _capture_and_write(rig, out, idx, k, exposures[k], journal, crash, plan)
+                    written += 1
+                    if bar is not None:
+                        bar.update(1)
+                k += 1
+                if k == len(exposures) and len(exposures) - len(planned) < opt.max_extra_exposures:
+                    nxt = _adapt(exposures, got, rigfile, opt)
+                    if nxt is not None:
+                        exposures.append(nxt)
+                        if bar is not None:
+                            bar.total += 1
+                            bar.refresh()
+            journal.append({"type": "pose_done", "pose": idx, "exposures": exposures, **_now(rig)})
+            crash("pose-done")
+            if bar is not None:
+                done_share = (step + 1) / max(1, len(plan["order"]))
+                bar.set_postfix_str(f"poses {step + 1}/{len(plan['order'])}, rig ETA "
+                                    f"{max(0.0, est_total * (1 - done_share)):.0f} s")
+        ended = _now(rig)
+        journal.append({"type": "end", **ended})
+        manifest["ended"] = ended
+        session["ended"] = ended
+        write_json(out / "manifest.json", manifest)
+        return [f"run complete: {len(plan['order'])} poses, {written} frames written this session "
+                f"({len(verified)} kept from before, {bad} recaptured); rig time {rig.clock.now():.1f} s",
+                f"run directory: {out}"]
+    except KeyboardInterrupt:
+        _safe_stop(rig, journal, "interrupted")
+        raise RunStopped(f"interrupted; the frames written are kept. Resume with: {resume_cmd}") from None
+    except DeviceError as e:
+        _safe_stop(rig, journal, str(e))
+        raise RunStopped(f"stopped: {e}. The journal is consistent; after fixing the rig, resume with: "
+                         f"{resume_cmd}") from None
+    finally:
+        if bar is not None:
+            bar.close()
+        if old_handler is not None:
+            signal.signal(signal.SIGINT, old_handler)
+        with contextlib.suppress(DeviceError):  # closing a failed rig must not hide why it failed
+            rig.close()
+
+
+def _main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
+def _safe_stop(rig, journal, why: str) -> None:
+    """Motors stop, the light goes off, the journal says why; never raises."""
+    for action in (rig.stage.stop, rig.light.off):
+        with contextlib.suppress(Exception):  # the rig may be the thing that failed
+            action()
+    with contextlib.suppress(OSError):  # a full disk must not hide the original error
+        journal.append({"type": "stopped", "reason": why, **_now(rig)})
+
+
+def _move_verified(rig, axes: dict, opt: AcquireOptions) -> None:
+    """Move, then check every axis's read-back against its target; retry the
+    move ``opt.retries`` times, then stop with a DeviceError naming the axis."""
+    for attempt in range(opt.retries + 1):
+        got = rig.move(axes)
+        off = {n: got[n] - t for n, t in axes.items() if abs(got[n] - t) > opt.tolerance_deg}
+        if not off:
+            return
+    n, d = next(iter(off.items()))
+    raise DeviceError(f"stage.{n}", f"read-back {got[n]:.4f} deg is {d:+.4f} deg off the target {axes[n]:.4f} deg "
+                      f"after {opt.retries + 1} attempts (tolerance {opt.tolerance_deg:g} deg)", "stopped")
+
+
+def _capture_and_write(rig, out: Path, pose: int, k: int, exposure: float, journal: Journal, crash, plan) -> dict:
+    gain = float(plan.get("exposure", {}).get("gain", 1.0))
+    frame = rig.capture(exposure, gain, info={"pose_index": pose, "exposure_index": k})
+    rel = frame_file(pose, k)
+    path = write_dng(frame, out / rel)
+    crash("frame-written")
+    stats = frame.statistics()
+    signal_max = int(frame.raw.max()) - int(frame.black_level.max())
+    entry = {
+        "type": "frame", "pose": pose, "exposure": k, "exposure_s": exposure, "gain": gain, "file": rel,
+        "sha256": sha256_file(path), "data_sha256": hashlib.sha256(frame.raw.tobytes()).hexdigest(),
+        "rig_time_s": frame.rig_time_s, "positions": frame.positions,
+        "saturated_fraction": max(s["saturated_fraction"] for s in stats.values()), "max_signal_dn": signal_max,
+    }
+    journal.append(entry)
+    crash("journal-appended")
+    return entry
+
+
+def _adapt(exposures: list[float], frames: dict, rigfile, opt: AcquireOptions):
+    """A further exposure when the bracket's shortest frame saturates (a
+    quarter of it) or its longest is too dark (four times it), within the
+    camera's range; None when the bracket is good."""
+    emin, emax = rigfile.exposure_range
+    shortest = min(range(len(exposures)), key=lambda i: exposures[i])
+    longest = max(range(len(exposures)), key=lambda i: exposures[i])
+    speeds = getattr(rigfile, "shutter_speeds", None)
+    if shortest in frames and frames[shortest]["saturated_fraction"] > opt.saturated_limit:
+        t = exposures[shortest] / 4.0
+        if speeds:  # a discrete camera: the longest of its speeds at or below a quarter
+            below = [s for s in speeds if s <= t * (1 + 1e-12)]
+            t = max(below) if below else None
+        return t if t is not None and t >= emin and t not in exposures else None
+    full = rigfile.white_level - rigfile.black_level
+    if longest in frames and frames[longest]["max_signal_dn"] < 0.05 * full:
+        t = exposures[longest] * 4.0
+        if speeds:  # the shortest of its speeds at or above four times
+            above = [s for s in speeds if s >= t * (1 - 1e-12)]
+            t = min(above) if above else None
+        return t if t is not None and t <= emax and t not in exposures else None
+    return None
+

@@ -1,0 +1,301 @@
+"""The acquisition planner: a pure function from a rig and a scheme to a plan.
+
+A plan is data (a versioned JSON file): the targets in half/difference angles,
+the ones the rig cannot reach and why, one pose per reachable target (gonio4)
+or per θd slice (sphere: one frame holds a slice), an exposure bracket per
+pose, the order the poses are visited in, and the rig time that costs, split
+into moving, settling, exposing and read-out. Nothing here touches a device.
+
+Schemes, over the reciprocity domain θh ∈ [0, π/2), θd ∈ [0, π/2), φd ∈ [0, π):
+
+* ``merl-grid`` — the centres of MERL's bins, every ``stride``-th per axis;
+* ``uniform`` — a scrambled Halton sequence (scipy.stats.qmc; unlike Sobol it
+  keeps its balance for any number of points), ``samples`` points;
+* ``specular-dense`` — the same with θh = (π/2) u³, which puts the density
+  near θh = 0, where microfacet lobes live (MERL's own θh bins use u²).
+
+Brackets: each pose's frame is predicted from a prior material through the
+rig's nominal radiometry (rig file ``[radiometry]``) on a coarse grid of the
+camera's pixels; the exposures are the fewest that give every predicted pixel
+(down to ``dynamic_range`` of the brightest) one frame that is unsaturated,
+with headroom, and reaches ``snr`` — an interval-stabbing problem the greedy
+choice "longest exposure that saturates no uncovered pixel" solves optimally.
+
+Order and rig time: :mod:`gonio.acquisition.ordering`; the plan file:
+:mod:`gonio.acquisition.planfile`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from datetime import UTC, datetime
+
+import numpy as np
+from scipy.stats import qmc
+
+from gonio import __version__
+from gonio.acquisition.ordering import estimate, move_time_bound, order_poses
+from gonio.acquisition.planfile import PLAN_FORMAT, PLAN_VERSION
+from gonio.base.errors import InputError
+from gonio.base.tomlfile import read_toml
+from gonio.physics.brdf import load_material, resolve_material
+from gonio.physics.table.core import MERL_SHAPE
+from gonio.rigs.kinematics import Gonio4, Sphere, Unreachable
+from gonio.rigs.rigfile import RigFile
+
+__all__ = [
+    "SCHEMES",
+    "GENERIC_PRIOR",
+    "PlanOptions",
+    "make_plan",
+    "targets_for",
+    "bracket_for",
+    "predicted_radiance",
+    "group_unreachable",
+    "plan_targets",
+]
+
+SCHEMES = ("merl-grid", "uniform", "specular-dense")
+HALF_PI = 0.5 * math.pi
+
+#: The default prior: a grey plastic — a GGX coat (α = 0.15, η = 1.5) over a
+#: diffuse base of albedo 0.5 — bright enough at the peak and in the tails
+#: that brackets planned for it cover most real samples after the engine's
+#: adaptive exposures.
+GENERIC_PRIOR = {"material": {"name": "generic-prior", "model": "microfacet", "ndf": "ggx", "alpha": 0.15,
+                              "fresnel": "dielectric", "eta": 1.5, "diffuse": [0.5, 0.5, 0.5]}}
+
+
+@dataclass(frozen=True)
+class PlanOptions:
+    """A scheme and its settings."""
+
+    scheme: str = "merl-grid"
+    stride: tuple[int, int, int] = (8, 8, 16)
+    samples: int = 512
+    seed: int = 0
+    snr: float = 20.0
+    headroom: float = 0.2  # fraction of full scale kept free for misprediction
+    dynamic_range: float = 1e-3  # pixels dimmer than this × the brightest are not planned for
+    gain: float = 1.0
+    prior: str | None = None  # a material file or bundled name; None: GENERIC_PRIOR
+    optimise: bool = True
+    repeats: int = 1  # frames per planned exposure (averaged by the HDR merge: √repeats more SNR)
+
+
+# --------------------------------------------------------------------- targets
+def targets_for(opt: PlanOptions) -> np.ndarray:
+    """(n, 3) targets (θh, θd, φd) in radians for a scheme."""
+    if opt.scheme == "merl-grid":
+        nh, nd, nphi = MERL_SHAPE
+        sh, sd, sp = opt.stride
+        i = np.arange(sh // 2, nh, sh)
+        j = np.arange(sd // 2, nd, sd)
+        k = np.arange(sp // 2, nphi, sp)
+        I, J, K = np.meshgrid(i, j, k, indexing="ij")
+        th = ((I + 0.5) / nh) ** 2 * HALF_PI  # bin centres: halfway in the square-root index
+        td = (J + 0.5) * HALF_PI / nd
+        pd = (K + 0.5) * math.pi / nphi
+        return np.stack((th.ravel(), td.ravel(), pd.ravel()), axis=1)
+    if opt.scheme in ("uniform", "specular-dense"):
+        u = qmc.Halton(d=3, scramble=True, seed=opt.seed).random(opt.samples)
+        power = 3.0 if opt.scheme == "specular-dense" else 1.0
+        return np.stack((HALF_PI * u[:, 0] ** power, HALF_PI * u[:, 1], math.pi * u[:, 2]), axis=1)
+    raise InputError("--scheme", f"unknown scheme {opt.scheme!r}; expected one of: {', '.join(SCHEMES)}")
+
+
+# ---------------------------------------------------------------------- poses
+def _poses_gonio4(model: Gonio4, targets):
+    poses, unreachable = [], []
+    current = model.home_pose()
+    for n, (th, td, pd) in enumerate(targets):
+        try:
+            pose = model.inverse(th, td, pd, None, current=current)
+        except Unreachable as e:
+            unreachable.append({"target": n, "reason": str(e)})
+            continue
+        poses.append({"targets": [n], "axes": pose})
+    return poses, unreachable
+
+
+def _poses_sphere(model: Sphere, targets, opt: PlanOptions):
+    """One light position per θd slice the targets fall in (MERL's θd bins)."""
+    nd = MERL_SHAPE[1]
+    arm = model.role("light_arm")
+    th, td, pd = targets[:, 0], targets[:, 1], targets[:, 2]
+    ci = np.cos(th) * np.cos(td) - np.sin(th) * np.sin(td) * np.cos(pd)
+    co = np.cos(th) * np.cos(td) + np.sin(th) * np.sin(td) * np.cos(pd)
+    j = np.minimum((td / HALF_PI * nd).astype(np.intp), nd - 1)
+    sep = np.degrees(2 * (j + 0.5) * HALF_PI / nd)
+    below = (ci <= 0) | (co <= 0)
+    near = ~below & (sep < model.min_separation_deg)
+    far = ~below & ~near & (sep > arm.max)
+    unreachable = []
+    for n in np.nonzero(below | near | far)[0]:
+        if below[n]:
+            why = "the target puts the light or the camera below the horizon"
+        elif near[n]:
+            why = (f"its θd slice needs a light–camera separation of {sep[n]:.2f} deg, "
+                   f"below the minimum {model.min_separation_deg:g} deg")
+        else:
+            why = f"its θd slice needs a light–camera separation of {sep[n]:.2f} deg, beyond the light arm's limit {arm.max:g} deg"
+        unreachable.append({"target": int(n), "reason": why})
+    ok = ~(below | near | far)
+    poses = []
+    for jj in np.unique(j[ok]):
+        members = np.nonzero(ok & (j == jj))[0]
+        poses.append({"slice": int(jj), "n_targets": int(members.size), "axes": {arm.name: float(sep[members[0]])}})
+    return poses, unreachable
+
+
+# -------------------------------------------------------------------- brackets
+def _coarse_camera(camera, step: int = 8):
+    w, h = max(2, camera.width // step), max(2, camera.height // step)
+    sx, sy = w / camera.width, h / camera.height
+    return replace(camera, width=w, height=h, fx=camera.fx * sx, fy=camera.fy * sy,
+                   cx=(camera.cx + 0.5) * sx - 0.5, cy=(camera.cy + 0.5) * sy - 0.5)
+
+
+def predicted_radiance(rig: RigFile, prior, pose) -> np.ndarray:
+    """Predicted radiance (per channel) of the lit sample pixels on a coarse
+    pixel grid, (n, 3): f · I · cos θi / r² with the rig's nominal light."""
+    cam = _coarse_camera(rig.camera)
+    g = rig.model.pixel_geometry(pose, cam)
+    ok = g.hit & (g.wi[..., 2] > 0) & (g.wo[..., 2] > 0)
+    f = prior.eval(g.wi[ok], g.wo[ok])
+    I = np.asarray(rig.radiometry.light_intensity)
+    return f * I * (g.wi[ok][:, 2] / g.light_distance[ok] ** 2)[:, None]
+
+
+def _dn_for_snr(snr: float, k: float, read_e: float) -> float:
+    """Signal (DN) at which e/sqrt(e + σr²) = snr, e = DN · k electrons."""
+    s2 = snr * snr
+    e = 0.5 * (s2 + math.sqrt(s2 * s2 + 4.0 * s2 * read_e * read_e))
+    return e / k
+
+
+def bracket_for(rig: RigFile, radiance: np.ndarray, opt: PlanOptions) -> tuple[list[float], int]:
+    """The fewest exposures (seconds, longest first) that give every predicted
+    pixel one unsaturated frame at the SNR; and the number of pixels no
+    exposure in the camera's range can serve. A camera with discrete shutter
+    speeds (the rig file's ``shutter_speeds_s``) gets only those: the greedy
+    stabbing then takes the longest speed inside each interval, which is
+    still the fewest."""
+    rad = rig.radiometry
+    S = np.asarray(rad.sensitivity)
+    k = rad.electrons_per_dn / opt.gain
+    full = (rig.white_level - rig.black_level) * (1.0 - opt.headroom)
+    lo_dn = min(_dn_for_snr(opt.snr, k, rad.read_noise_e), full)
+    rate = (radiance * S * opt.gain).reshape(-1)  # DN per second
+    rate = rate[rate > 0]
+    emin, emax = rig.exposure_range
+    speeds = None if rig.shutter_speeds is None else np.asarray(rig.shutter_speeds, dtype=np.float64)
+    if rate.size == 0:  # the prior predicts nothing lit: one frame at 10 ms (or the nearest the camera allows)
+        t = min(max(0.01, emin), emax)
+        return [float(speeds[np.argmin(np.abs(np.log(speeds / t)))]) if speeds is not None else t], 0
+    rate = rate[rate >= rate.max() * opt.dynamic_range]
+    t_lo, t_hi = lo_dn / rate, full / rate  # each pixel is served by t in [t_lo, t_hi]
+    order = np.argsort(t_hi)
+    t_lo, t_hi = t_lo[order], t_hi[order]
+    chosen, unserved = [], 0
+    covered = np.zeros(len(t_hi), dtype=bool)
+    for n in range(len(t_hi)):
+        if covered[n]:
+            continue
+        t = min(t_hi[n], emax)
+        if speeds is not None:
+            inside = speeds[(speeds <= t * (1 + 1e-12)) & (speeds >= t_lo[n] * (1 - 1e-12))]
+            if inside.size:
+                t = float(inside.max())
+            else:  # no speed serves this pixel: the nearest one (in stops), counted as unserved
+                t = float(speeds[np.argmin(np.abs(np.log(speeds / min(max(t_lo[n], emin), emax))))])
+                unserved += 1
+        elif t < emin or t < t_lo[n]:
+            # too bright for the shortest exposure, or too dark for the longest
+            t = min(max(t_lo[n], emin), emax)
+            unserved += 1
+        chosen.append(float(t))
+        covered |= (t_lo <= t * (1 + 1e-12)) & (t <= t_hi * (1 + 1e-12))
+        covered[n] = True
+    return sorted(set(chosen), reverse=True), unserved
+
+
+# ------------------------------------------------------------------------ plan
+def _prior(opt: PlanOptions):
+    if opt.prior is None:
+        return load_material(GENERIC_PRIOR, name="generic prior"), GENERIC_PRIOR
+    path = resolve_material(opt.prior)
+    doc = read_toml(path, "material")
+    return load_material(doc, name=str(path)), doc
+
+
+def make_plan(rig: RigFile, opt: PlanOptions) -> dict:
+    """The plan (a JSON-serialisable dict) for a loaded rig file and a scheme."""
+    targets = targets_for(opt)
+    prior, prior_doc = _prior(opt)
+    if isinstance(rig.model, Gonio4):
+        poses, unreachable = _poses_gonio4(rig.model, targets)
+    else:
+        poses, unreachable = _poses_sphere(rig.model, targets, opt)
+    home = rig.model.home_pose()
+    unserved = 0
+    for p in poses:
+        full_pose = {**home, **p["axes"]}
+        bracket, u = bracket_for(rig, predicted_radiance(rig, prior, full_pose), opt)
+        p["bracket"] = [t for t in bracket for _ in range(max(1, opt.repeats))]
+        unserved += u
+    given = list(range(len(poses)))
+    order = order_poses(rig.model, [{**home, **p["axes"]} for p in poses], home) if opt.optimise else given
+    est = estimate(rig.model, poses, order, home, rig.readout_s)
+    est_given = estimate(rig.model, poses, given, home, rig.readout_s)
+    # the highest exposure fraction any order could reach on this rig
+    floor = move_time_bound(rig.model, [{**home, **p["axes"]} for p in poses], home)
+    busy = est["exposing_s"] + est["readout_s"]
+    est["moving_settling_bound_s"] = floor
+    est["exposure_fraction_bound"] = est["exposing_s"] / (floor + busy) if floor + busy > 0 else 0.0
+    return {
+        "format": PLAN_FORMAT,
+        "version": PLAN_VERSION,
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+        "gonio_version": __version__,
+        "rig": {"spec": rig.source, "name": rig.name, "sha256": rig.sha256},
+        "scheme": {"name": opt.scheme, "stride": list(opt.stride), "samples": opt.samples, "seed": opt.seed},
+        "exposure": {"snr": opt.snr, "headroom": opt.headroom, "dynamic_range": opt.dynamic_range, "gain": opt.gain,
+                     "repeats": opt.repeats,
+                     "prior": prior_doc, "pixels_out_of_range": unserved},
+        "n_targets": int(len(targets)),
+        "unreachable": group_unreachable(unreachable),
+        "poses": poses,
+        "order": order,
+        "estimate": est,
+        "estimate_unordered": est_given,
+    }
+
+
+def _category(reason: str) -> str:
+    if "horizon" in reason:
+        return "below the horizon"
+    if "separation" in reason:
+        return "light–camera separation"
+    return "axis limits"
+
+
+def group_unreachable(items: list[dict]) -> dict:
+    """Unreachable targets by constraint: count, the target indices, one reason
+    in full (the targets themselves are regenerated from the scheme)."""
+    out: dict[str, dict] = {}
+    for it in items:
+        g = out.setdefault(_category(it["reason"]), {"count": 0, "targets": [], "example": it["reason"]})
+        g["count"] += 1
+        g["targets"].append(int(it["target"]))
+    return out
+
+
+def plan_targets(plan: dict) -> np.ndarray:
+    """The plan's targets (n, 3), regenerated from its scheme (deterministic)."""
+    sc = plan["scheme"]
+    t = targets_for(PlanOptions(sc["name"], tuple(sc["stride"]), sc["samples"], sc["seed"]))
+    if len(t) != plan["n_targets"]:
+        raise InputError("plan", f"the scheme gives {len(t)} targets, the plan says {plan['n_targets']}")
+    return t

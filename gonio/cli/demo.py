@@ -1,0 +1,27 @@
+"""``gonio demo``: the main job on the built-in simulated rig."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def register(sub) -> None:
+    d = sub.add_parser(
+        "demo", help="measure a simulated material end to end and compare with the truth",
+        description="Plan, measure a white reference, acquire on the simulated rig, reduce, export a MERL table and "
+        "compare it with the scene's true material. Writes the plan, the run, the tables (.npz, .binary), the "
+        "report and a PNG of BRDF slices into --out, and prints the rig time, compute time, coverage and error.",
+    )
+    d.add_argument("--out", default="gonio-demo", metavar="DIR", help="output folder (default gonio-demo)")
+    d.add_argument("--rig", default="sim:sphere", choices=["sim:sphere", "sim:gonio4"], help="default sim:sphere")
+    d.add_argument("--quick", action="store_true", help="a coarse plan that finishes in seconds")
+    d.add_argument("--quiet", action="store_true", help="no progress bar")
+    d.set_defaults(func=cmd_demo)
+
+
+def cmd_demo(args) -> int:
+    from gonio.rigs.rigfile import load_rig
+    from gonio.studies.demo import run_demo
+
+    print("\n".join(run_demo(Path(args.out), load_rig(args.rig), args.quick, args.quiet)))
+    return 0

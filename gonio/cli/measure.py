@@ -1,0 +1,347 @@
+"""``gonio reduce``, ``gonio export``, ``gonio compare``, ``gonio calibrate white-reference``."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from gonio.base.errors import InputError
+from gonio.physics.brdf import load_material, resolve_material
+from gonio.physics.table import fill_nearest, read_table, write_table
+from gonio.physics.table.formats import format_of, write_npz
+from gonio.rigs.rigfile import load_rig
+from gonio.studies.compare import compare, material_table, report_lines
+
+
+def register(sub) -> None:
+    r = sub.add_parser(
+        "reduce", help="reduce a run's raw brackets to a BRDF table",
+        description="Decode every frame of a run (rawpy), merge each bracket (inverse-variance HDR), turn radiance "
+        "into BRDF with the radiometric calibration and the rig's kinematics, and bin the samples into a table with "
+        "a standard error per bin. Frames whose checksum fails are reported and skipped.",
+    )
+    r.add_argument("run", metavar="RUN", help="a run directory (gonio acquire --out)")
+    r.add_argument("-o", "--output", required=True, metavar="TABLE", help="the table to write (.npz keeps every statistic)")
+    r.add_argument("--calibration", action="append", metavar="FILE",
+                   help="a calibration file (repeatable, one of each kind: radiometric, camera, pose); default: the "
+                   "run manifest's calibrations, else RUN/calibration.json")
+    r.add_argument("--rig", metavar="RIG", help="the rig file (default: the one the run's manifest names)")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(func=cmd_reduce)
+
+    e = sub.add_parser(
+        "export", help="write a table in another format, optionally with a flagged filled layer",
+        description="Write a table as MERL .binary (unmeasured bins negative), .npz or .csv. --fill nearest adds a "
+        "hole-filled layer (each unmeasured bin above the horizon takes its nearest measured bin's value), kept apart: "
+        "in .npz as the arrays filled_mean and filled_mask, in .binary written into the holes with the mask beside "
+        "it in OUT.filled.npz.",
+    )
+    e.add_argument("table", metavar="TABLE", help="input table: .binary, .npz or .csv")
+    e.add_argument("--format", choices=["merl", "npz", "csv"], help="output format (default: from OUT's extension)")
+    e.add_argument("-o", "--output", required=True, metavar="OUT", help="output file")
+    e.add_argument("--fill", choices=["nearest"], help="add a flagged, hole-filled layer")
+    e.set_defaults(func=cmd_export)
+
+    c = sub.add_parser(
+        "compare", help="compare a table with a material or a reference table",
+        description="Coverage, cosine-weighted RMS (Ngan 2005), log error (Löw 2012), relative-error percentiles and "
+        "z-scores of the differences against the table's own standard errors.",
+    )
+    c.add_argument("table", metavar="TABLE", help="the measured table")
+    g = c.add_mutually_exclusive_group(required=True)
+    g.add_argument("--material", metavar="M", help="a material file or bundled name (evaluated at the bin centres)")
+    g.add_argument("--reference", metavar="OTHER", help="another table")
+    c.add_argument("--json", metavar="FILE", help="also write the metrics as JSON")
+    c.set_defaults(func=cmd_compare)
+
+    cal = sub.add_parser("calibrate", help="calibration measurements",
+                         description="Calibration measurements. radiometric: dark frames, linearity, saturation, the "
+                         "light's warm-up and the white reference; white-reference: the white reference alone; "
+                         "show: print a calibration file.")
+    csub = cal.add_subparsers(dest="calibrate_command", metavar="KIND", required=True)
+    w = csub.add_parser("white-reference", help="radiometric calibration from a white reference target",
+                        description="Capture a bracket of a Lambertian target of known albedo at the rig's current "
+                        "pose (a simulated rig renders one in place of its sample) and write the calibration "
+                        "K = sensitivity × intensity per channel, with its standard error.")
+    w.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4 / sim:sphere")
+    w.add_argument("--albedo", type=float, default=0.98, help="the target's albedo (default 0.98)")
+    w.add_argument("--scene", metavar="SCENE", help="simulated rigs: the scene whose sensor and light to use "
+                   "(default: the rig's own); its material is replaced by the target")
+    w.add_argument("-o", "--output", required=True, metavar="CAL.json", help="the calibration file to write")
+    w.set_defaults(func=cmd_white_reference)
+
+    rd = csub.add_parser(
+        "radiometric", help="dark frames, linearity, saturation, warm-up and the white reference",
+        description="With a Lambertian target of known albedo in the sample's place (a simulated rig renders one): "
+        "dark frames at each exposure of a sweep (black level per CFA site, read noise, dark current); wait until "
+        "the light is stable (reports the drift); an exposure sweep (linearity deviation per channel); the "
+        "saturation level per gain; the light's intensity per channel K from the unsaturated frames. Every frame "
+        "is kept in CAL.frames/ with its checksum; nothing is written from bad data.")
+    rd.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4 / sim:sphere")
+    rd.add_argument("--albedo", type=float, default=0.98, help="the target's albedo (default 0.98)")
+    rd.add_argument("--exposure", type=float, metavar="S",
+                    help="the reference exposure, the sweep's middle (default: half of full scale on the target)")
+    rd.add_argument("--gain", type=float, action="append", metavar="G",
+                    help="a gain whose saturation level to measure (repeatable; default 1)")
+    rd.add_argument("--warmup-timeout", type=float, default=1800.0, metavar="S",
+                    help="rig seconds to wait for the light to settle (default 1800)")
+    rd.add_argument("--warmup-tolerance", type=float, default=1e-3, metavar="F",
+                    help="relative change over 30 s below which the light counts as stable (default 1e-3)")
+    rd.add_argument("--camera", metavar="CAM.json", help="camera calibration for the reference's geometry")
+    rd.add_argument("--pose", metavar="POSE.json", help="pose calibration for the reference's geometry")
+    rd.add_argument("--scene", metavar="SCENE", help="simulated rigs: the scene whose sensor and light to use "
+                    "(default: the rig's own); its material is replaced by the target")
+    rd.add_argument("-o", "--output", required=True, metavar="CAL.json", help="the calibration file to write")
+    rd.set_defaults(func=cmd_radiometric)
+
+    cc = csub.add_parser(
+        "camera", help="camera intrinsics and distortion from ChArUco board images",
+        description="Pose a ChArUco board on the sample holder at a spread of angles and capture it (a simulated rig "
+        "renders it; a real rig needs it mounted; a simulated rig without a stage shows it held in front of the "
+        "sample), or read a folder of raw images of it (--images); detect its "
+        "corners (OpenCV aruco) and fit the camera: focal length, principal point and k1, k2 for a wide field; for "
+        "the narrow field of a goniometer's long lens only the focal length, its scale fixed by the rig's "
+        "camera-to-sample distance. Images without a usable board are listed with the reason.")
+    cc.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4")
+    cc.add_argument("--images", metavar="FOLDER", help="calibrate from these raw images instead of capturing")
+    _board_arguments(cc)
+    cc.add_argument("--distance-tolerance-mm", type=float, default=1.0, metavar="MM",
+                    help="uncertainty of the rig's camera-to-sample distance (default 1 mm)")
+    cc.add_argument("--scene", metavar="SCENE", help="simulated rigs: the scene whose camera and light to use "
+                    "(default: the rig's own); the board replaces its material")
+    cc.add_argument("-o", "--output", required=True, metavar="CAM.json", help="the calibration file to write")
+    cc.set_defaults(func=cmd_camera)
+
+    cp = csub.add_parser(
+        "pose", help="each sample axis's zero offset and the sample's tilt and offset, from board views",
+        description="Capture a ChArUco board on the sample holder at a spread of stage poses (or read such images, "
+        "which must record their stage positions: gonio's own DNGs do) and fit, by bundle adjustment of the board "
+        "corners, the zero offset of the yaw, tilt and spin axes, the sample's tilt and its offset from the "
+        "rotation centre, each with its uncertainty. Give the camera calibration (--camera) first: the fit holds "
+        "the camera at it. A sphere rig (no stage): the sphere's centre from its silhouette under four lights.")
+    cp.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4")
+    cp.add_argument("--camera", metavar="CAM.json", help="camera calibration (default: the nominal camera)")
+    cp.add_argument("--images", metavar="FOLDER", help="board images captured by gonio at known stage poses")
+    _board_arguments(cp)
+    cp.add_argument("--scene", metavar="SCENE", help="simulated rigs: the scene (default: the rig's own); the board "
+                    "replaces its material")
+    cp.add_argument("-o", "--output", required=True, metavar="POSE.json", help="the calibration file to write")
+    cp.set_defaults(func=cmd_pose)
+
+    cl = csub.add_parser(
+        "light", help="the light arm's zero and the lamp's place on it, from a mirror's spot",
+        description="With a flat mirror in the sample's place (a simulated rig renders one), capture the light's "
+        "reflection at near-specular poses and fit the spot's image positions: the light arm's zero, the lamp's "
+        "height and its radial displacement, each with its uncertainty. Writes the pose calibration --pose with "
+        "the light added (the classic goniometer alignment on the specular peak). On a sphere rig the sample is a "
+        "mirror sphere and the lamp's image on it is fitted at a spread of arm angles.")
+    cl.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4")
+    cl.add_argument("--pose", metavar="POSE.json", help="the stage's pose calibration (needed where there is a "
+                    "sample stage; a sphere rig has none)")
+    cl.add_argument("--camera", metavar="CAM.json", help="camera calibration (default: the nominal camera)")
+    cl.add_argument("--scene", metavar="SCENE", help="simulated rigs: the scene (default: the rig's own); the "
+                    "mirror replaces its material")
+    cl.add_argument("-o", "--output", required=True, metavar="POSE.json", help="the pose calibration to write")
+    cl.set_defaults(func=cmd_light)
+
+    sh = csub.add_parser("show", help="print a calibration file", description="Print a calibration file: what was "
+                         "measured, each estimate with its uncertainty, and its inputs.")
+    sh.add_argument("file", metavar="FILE", help="a calibration file")
+    sh.set_defaults(func=cmd_show)
+
+
+def cmd_reduce(args) -> int:
+    from gonio.acquisition.rundir import read_manifest
+    from gonio.base.files import sha256_file
+    from gonio.reduction.reducer import reduce_run
+    from gonio.rigs.caldocs import load_calibrations
+
+    run = Path(args.run)
+    if not (run / "manifest.json").is_file():
+        raise InputError(args.run, "is not a run directory (no manifest.json)")
+    manifest = read_manifest(run / "manifest.json")
+    rig = load_rig(args.rig or manifest["rig"]["spec"])
+    paths = list(args.calibration or [])
+    if not paths:
+        recorded = [c["file"] for c in manifest.get("calibration", [])]
+        for c in manifest.get("calibration", []):
+            if Path(c["file"]).is_file() and sha256_file(c["file"]) != c["sha256"]:
+                raise InputError(c["file"], "this calibration changed since the run recorded it (checksum); give "
+                                 "--calibration explicitly to use it as it is")
+        paths = recorded if recorded else [run / "calibration.json"]
+    cs = load_calibrations(paths, rig)
+    if cs.radiometric is None:
+        raise InputError(str(paths[0]), "no radiometric calibration among the calibration files; give --calibration "
+                         "(gonio calibrate radiometric, or white-reference)")
+    cal = cs.radiometric
+    format_of(args.output)
+    bars = []
+
+    def progress(total):
+        import sys
+
+        from tqdm import tqdm
+
+        bars.append(tqdm(total=total, unit="pose", desc="reduce", file=sys.stderr, dynamic_ncols=True,
+                         disable=None))
+        return bars[0].update
+
+    t0 = time.perf_counter()
+    try:
+        table, rep = reduce_run(run, rig, cal, progress=None if args.quiet else progress, camera=cs.camera,
+                                stage=cs.stage)
+        table.metadata["calibrations"] = cs.records
+    finally:
+        for b in bars:
+            b.close()
+    dt = time.perf_counter() - t0
+    write_table(table, args.output)
+    for p in rep["problems"]:
+        print(f"warning: {p}")
+    print(f"reduced {rep['frames']:,} frames of {rep['poses']:,} poses: {rep['samples']:,} samples into "
+          f"{rep['bins_filled']:,} bins; coverage {100 * rep['coverage']:.2f} % of the bins above the horizon "
+          f"(all channels); median relative standard error {100 * rep['median_relative_stderr']:.2f} %")
+    print(f"compute time {dt:.2f} s ({rep['pixels'] / 1e6 / max(dt, 1e-9):.1f} MP/s, "
+          f"{rep['frames'] / max(dt, 1e-9):.1f} frames/s); wrote {args.output}")
+    return 0
+
+
+def cmd_export(args) -> int:
+    fmt = args.format or format_of(args.output)
+    ext = {"merl": ".binary", "npz": ".npz", "csv": ".csv"}[fmt]
+    if Path(args.output).suffix.lower() != ext:
+        raise InputError(args.output, f"--format {fmt} writes {ext} files; give an output ending in {ext}")
+    table = read_table(args.table)
+    if not args.fill:
+        n = write_table(table, args.output)
+        print(f"wrote {args.output}" + (f" ({n} negative means written as 0)" if n else ""))
+        return 0
+    if fmt == "csv":
+        raise InputError(args.output, "--fill is not written to CSV (it has no place for a flag); use .npz or .binary")
+    vals, mask = fill_nearest(table)
+    if fmt == "npz":
+        write_npz(table, args.output, extra={"filled_mean": vals, "filled_mask": mask})
+    else:
+        filled = table.copy()
+        filled.mean[mask] = vals[mask]
+        filled.count[mask] = 1
+        write_table(filled, args.output)
+        side = Path(str(args.output) + ".filled.npz")
+        np.savez_compressed(side, filled_mask=mask)
+        print(f"note: {int(mask.any(axis=-1).sum()):,} bins were filled, not measured; their mask is in {side}")
+    print(f"wrote {args.output} with a filled layer ({int(mask.any(axis=-1).sum()):,} bins, flagged)")
+    return 0
+
+
+def cmd_compare(args) -> int:
+    table = read_table(args.table)
+    if args.material:
+        path = resolve_material(args.material)
+        ref, ref_meas = material_table(load_material(path), table.shape), None
+    else:
+        other = read_table(args.reference)
+        if other.shape != table.shape:
+            raise InputError(args.reference, f"resolution {other.shape} differs from the table's {table.shape}")
+        ref, ref_meas = other.mean, other.measured
+    m = compare(table, ref, ref_meas)
+    print("\n".join(report_lines(m)))
+    if args.json:
+        Path(args.json).write_text(json.dumps(m, indent=1) + "\n")
+    return 0
+
+
+def cmd_white_reference(args) -> int:
+    from gonio.calibration.white import measure_white_reference
+
+    if not 0 < args.albedo <= 1:
+        raise InputError("--albedo", f"expected an albedo in (0, 1], got {args.albedo}")
+    cal = measure_white_reference(load_rig(args.rig), args.albedo, Path(args.output), scene=args.scene)
+    print(f"K (sensitivity × intensity) = R {cal.k_rgb[0]:.6g} ± {cal.k_stderr[0]:.2g}, G {cal.k_rgb[1]:.6g} ± "
+          f"{cal.k_stderr[1]:.2g}, B {cal.k_rgb[2]:.6g} ± {cal.k_stderr[2]:.2g}; wrote {args.output}")
+    return 0
+
+
+def cmd_radiometric(args) -> int:
+    from gonio.calibration.radiometric import RadiometricOptions, radiometric
+    from gonio.calibration.show import show_lines
+
+    opts = RadiometricOptions(albedo=args.albedo, exposure_s=args.exposure, gains=tuple(args.gain or (1.0,)),
+                              warmup_timeout_s=args.warmup_timeout, warmup_tolerance=args.warmup_tolerance,
+                              camera_file=args.camera, pose_file=args.pose)
+    radiometric(load_rig(args.rig), Path(args.output), opts, scene=args.scene)
+    for line in show_lines(args.output):
+        print(line)
+    print(f"wrote {args.output}")
+    return 0
+
+
+def cmd_show(args) -> int:
+    from gonio.calibration.show import show_lines
+
+    for line in show_lines(args.file):
+        print(line)
+    return 0
+
+
+def _board_arguments(p) -> None:
+    p.add_argument("--board-squares", default="5,5", metavar="X,Y", help="chessboard squares (default 5,5)")
+    p.add_argument("--board-square-mm", type=float, default=9.0, metavar="MM", help="square side (default 9)")
+    p.add_argument("--board-marker-mm", type=float, default=6.5, metavar="MM", help="marker side (default 6.5)")
+    p.add_argument("--board-dictionary", default="DICT_4X4_50", metavar="NAME",
+                   help="OpenCV ArUco dictionary (default DICT_4X4_50)")
+
+
+def _board(args):
+    from gonio.rigs.board import BoardSpec
+
+    try:
+        sx, sy = (int(v) for v in args.board_squares.split(","))
+    except ValueError:
+        raise InputError("--board-squares", f"expected two integers X,Y, got {args.board_squares!r}") from None
+    if min(sx, sy) < 3 or not (0 < args.board_marker_mm < args.board_square_mm):
+        raise InputError("--board-squares", "a board needs at least 3 × 3 squares and markers smaller than squares")
+    board = BoardSpec(sx, sy, args.board_square_mm / 1e3, args.board_marker_mm / 1e3, args.board_dictionary)
+    board.opencv()  # an unknown dictionary fails here, before any capture
+    return board
+
+
+def cmd_light(args) -> int:
+    from gonio.calibration.light import calibrate_light
+    from gonio.calibration.show import show_lines
+
+    calibrate_light(load_rig(args.rig), Path(args.output), args.pose, camera_file=args.camera, scene=args.scene)
+    for line in show_lines(args.output):
+        print(line)
+    print(f"wrote {args.output}")
+    return 0
+
+
+def cmd_pose(args) -> int:
+    from gonio.calibration.pose import calibrate_pose
+    from gonio.calibration.show import show_lines
+
+    board = _board(args)
+    calibrate_pose(load_rig(args.rig), Path(args.output), board, camera_file=args.camera, images=args.images,
+                   scene=args.scene)
+    for line in show_lines(args.output):
+        print(line)
+    print(f"wrote {args.output}")
+    return 0
+
+
+def cmd_camera(args) -> int:
+    from gonio.calibration.camera import calibrate_camera
+    from gonio.calibration.show import show_lines
+
+    if not args.distance_tolerance_mm > 0:
+        raise InputError("--distance-tolerance-mm", f"expected a number > 0, got {args.distance_tolerance_mm}")
+    board = _board(args)
+    calibrate_camera(load_rig(args.rig), Path(args.output), board, images=args.images, scene=args.scene,
+                     distance_tolerance_m=args.distance_tolerance_mm / 1e3)
+    for line in show_lines(args.output):
+        print(line)
+    print(f"wrote {args.output}")
+    return 0

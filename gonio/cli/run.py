@@ -1,0 +1,95 @@
+"""``gonio plan`` and ``gonio acquire``."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from gonio.acquisition.engine import AcquireOptions, acquire, dry_run
+from gonio.acquisition.planfile import read_plan, summary, write_plan
+from gonio.acquisition.planner import SCHEMES, PlanOptions, make_plan
+from gonio.base.errors import InputError
+from gonio.rigs.rigfile import load_rig
+
+
+def _stride(text: str) -> tuple[int, int, int]:
+    try:
+        parts = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        parts = ()
+    if len(parts) != 3 or min(parts) < 1:
+        raise argparse.ArgumentTypeError(f"expected three positive strides θh,θd,φd in MERL bins (e.g. 4,4,8), got {text!r}")
+    return parts
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "plan", help="plan an acquisition (pure: touches no device)",
+        description="Choose targets in half/difference angles by a scheme, turn them into rig poses (listing the "
+        "unreachable), plan an exposure bracket per pose from a prior material, order the poses for the least rig "
+        "time, and write the plan as JSON with its rig-time estimate. Or print a plan again with --show.",
+    )
+    p.add_argument("--rig", metavar="RIG", help="a rig file, or sim:gonio4 / sim:sphere")
+    p.add_argument("--scheme", choices=SCHEMES, default="merl-grid", help="target scheme (default merl-grid)")
+    p.add_argument("--stride", type=_stride, default=(8, 8, 16), metavar="H,D,P",
+                   help="merl-grid: take every H-th θh, D-th θd, P-th φd MERL bin (default 8,8,16)")
+    p.add_argument("--samples", type=int, default=512, metavar="N", help="uniform / specular-dense: targets (default 512)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the low-discrepancy sequence (default 0)")
+    p.add_argument("--snr", type=float, default=20.0, help="signal-to-noise every predicted pixel reaches (default 20)")
+    p.add_argument("--prior", metavar="M", help="prior material for the brackets (file or bundled name; "
+                   "default: a generic grey plastic)")
+    p.add_argument("--no-optimise", action="store_true", help="keep the scheme's order (to measure what ordering saves)")
+    p.add_argument("-o", "--output", metavar="PLAN.json", help="where to write the plan")
+    p.add_argument("--show", metavar="PLAN.json", help="print the summary of an existing plan and exit")
+    p.set_defaults(func=cmd_plan)
+
+    a = sub.add_parser(
+        "acquire", help="run a plan on a rig",
+        description="Run a plan: move, verify, light, capture each bracket, write every frame atomically as DNG "
+        "with its checksum and journal it (fsynced). Ctrl+C finishes the frame in flight and stops; --resume "
+        "continues a stopped or crashed run from its journal.",
+    )
+    a.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4 / sim:sphere")
+    a.add_argument("--plan", required=True, metavar="PLAN.json", help="the plan to run")
+    a.add_argument("--out", required=True, metavar="RUN", help="the run directory")
+    a.add_argument("--scene", metavar="SCENE", help="scene file for a simulated rig (default: the rig's own)")
+    a.add_argument("--calibration", action="append", metavar="FILE",
+                   help="a calibration of this rig to record in the run's manifest (repeatable: radiometric, camera, "
+                   "pose); gonio reduce uses them unless told otherwise")
+    a.add_argument("--resume", action="store_true", help="continue the run in RUN from its journal")
+    a.add_argument("--repair-journal", action="store_true",
+                   help="with --resume: drop a journal's cut-short last line (after a backup)")
+    a.add_argument("--dry-run", action="store_true",
+                   help="check the plan against the rig and the disk, print the estimate, move nothing")
+    a.add_argument("--quiet", action="store_true", help="no progress bar")
+    a.set_defaults(func=cmd_acquire)
+
+
+def cmd_plan(args) -> int:
+    if args.show:
+        plan, _ = read_plan(args.show)
+        print("\n".join(summary(plan)))
+        return 0
+    if not args.rig or not args.output:
+        raise InputError("gonio plan", "needs --rig and -o PLAN.json (or --show PLAN.json)")
+    if args.samples < 1 or not args.snr > 0:
+        raise InputError("gonio plan", "--samples must be >= 1 and --snr > 0")
+    out = Path(args.output)
+    if str(out.parent) and not out.parent.is_dir():
+        raise InputError(args.output, f"the folder {str(out.parent)!r} does not exist")
+    opt = PlanOptions(args.scheme, tuple(args.stride), args.samples, args.seed, args.snr, prior=args.prior,
+                      optimise=not args.no_optimise)
+    plan = make_plan(load_rig(args.rig), opt)
+    write_plan(plan, out)
+    print("\n".join(summary(plan)))
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_acquire(args) -> int:
+    opt = AcquireOptions(load_rig(args.rig), args.plan, args.out, scene=args.scene, resume=args.resume,
+                         repair_journal=args.repair_journal, quiet=args.quiet,
+                         calibration=tuple(args.calibration or ()))
+    lines = dry_run(opt) if args.dry_run else acquire(opt)
+    print("\n".join(lines))
+    return 0

@@ -1,0 +1,171 @@
+"""Analytic BRDF models, per RGB channel, in 1/sr.
+
+* :class:`Lambert` — f = ρ/π.
+* :class:`Microfacet` — the Cook–Torrance microfacet reflection term
+  f_s = D(h) F(wi·h) G2(wi, wo) / (4 cos θi cos θo) (Walter 2007 eq. 20;
+  Cook & Torrance 1982) plus an optional Lambertian term ρ/π and an optional
+  Kulla–Conty multiple-scattering lobe.
+
+``eval(wi, wo)`` takes unit vectors of shape (..., 3) in the local frame and
+returns (..., 3); the value is 0 unless both directions are strictly above the
+surface (cos θ > 0).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from gonio.physics._numerics import as_float, float_dtype, huge
+from gonio.physics.brdf import fresnel as fr
+from gonio.physics.brdf import kernels as _kernels
+from gonio.physics.brdf.microfacet import GGX, Beckmann, MicrofacetDistribution
+from gonio.physics.brdf.multiscatter import KullaConty
+from gonio.physics.geometry import dot, half_vector
+
+__all__ = ["Fresnel", "Lambert", "Microfacet"]
+
+
+def _rgb(v, name: str) -> np.ndarray:
+    a = np.broadcast_to(np.asarray(v, dtype=np.float64), (3,)).copy()
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be finite, got {a.tolist()}")
+    return a
+
+
+@dataclass(frozen=True)
+class Fresnel:
+    """A Fresnel term per RGB channel.
+
+    kind "dielectric": exact, real index ``eta``; "conductor": exact, complex
+    index ``eta`` + i ``k``; "schlick": Schlick's approximation with ``f0``.
+    """
+
+    kind: Literal["dielectric", "conductor", "schlick"]
+    eta: np.ndarray | None = None
+    k: np.ndarray | None = None
+    f0: np.ndarray | None = None
+
+    def __call__(self, cos_theta) -> np.ndarray:
+        """Reflectance for cosines of shape (...), returned as (..., 3)."""
+        c = np.asarray(cos_theta)[..., None]
+        dt = float_dtype(c)
+        if self.kind == "dielectric":
+            return fr.fresnel_dielectric(c, self.eta.astype(dt))
+        if self.kind == "conductor":
+            return fr.fresnel_conductor(c, self.eta.astype(dt), self.k.astype(dt))
+        return fr.fresnel_schlick(c, self.f0.astype(dt))
+
+    def average(self) -> np.ndarray:
+        """Cosine-weighted hemispherical average per channel (Kulla & Conty's F_avg)."""
+        return fr.hemispherical_average(lambda mu: self(mu[..., 0]))
+
+
+@dataclass(frozen=True)
+class Lambert:
+    """Lambertian reflector: f = albedo / π per channel."""
+
+    albedo: np.ndarray
+
+    def eval(self, wi, wo) -> np.ndarray:
+        wi = np.asarray(wi)
+        wo = np.asarray(wo)
+        dt = float_dtype(wi, wo)
+        up = (as_float(wi, dt)[..., 2] > 0) & (as_float(wo, dt)[..., 2] > 0)
+        return np.where(up[..., None], (self.albedo / np.pi).astype(dt), dt.type(0))
+
+
+@dataclass(frozen=True)
+class Microfacet:
+    """Microfacet specular reflection plus optional diffuse and multiple scattering.
+
+    Parameters
+    ----------
+    distribution : MicrofacetDistribution
+    fresnel : Fresnel
+    diffuse : (3,) Lambertian albedo added as diffuse/π (0 by default)
+    correlated : height-correlated G2 (True) or separable (False)
+    multiple_scattering : add the Kulla–Conty lobe; its albedo table is
+        computed here, once, and only when this is True.
+    """
+
+    distribution: MicrofacetDistribution
+    fresnel: Fresnel
+    diffuse: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    correlated: bool = True
+    multiple_scattering: bool = False
+    _ms: KullaConty | None = field(default=None, init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "diffuse", _rgb(self.diffuse, "diffuse"))
+        if self.multiple_scattering:
+            ms = KullaConty.build(self.distribution, self.fresnel.average(), self.correlated)
+            object.__setattr__(self, "_ms", ms)
+
+    def _kernel_ndf(self) -> str | None:
+        """The compiled kernel's name for this distribution, or None (numpy path)."""
+        if not _kernels.AVAILABLE:
+            return None
+        return {GGX: "ggx", Beckmann: "beckmann"}.get(type(self.distribution))
+
+    def _compiled(self, wi, wo, ndf, diffuse=None) -> np.ndarray:
+        wi = np.asarray(wi)
+        wo = np.asarray(wo)
+        dt = float_dtype(wi, wo)
+        ax, ay = self.distribution._alphas(np.dtype(np.float64))
+        fr_ = self.fresnel
+        return _kernels.microfacet_specular(wi, wo, ndf, float(ax), float(ay), fr_.kind, fr_.eta, fr_.k, fr_.f0,
+                                            self.correlated, dt, diffuse)
+
+    def specular(self, wi, wo) -> np.ndarray:
+        """The single-scattering term D F G2 / (4 cos θi cos θo), shape (..., 3).
+
+        A GGX or Beckmann lobe is evaluated by the compiled kernels
+        (gonio.physics.brdf.kernels) when numba is there; they compute the same
+        formulas and guards as :meth:`specular_numpy`, 10–40 times faster.
+        """
+        ndf = self._kernel_ndf()
+        if ndf is not None:
+            return self._compiled(wi, wo, ndf)
+        return self.specular_numpy(wi, wo)
+
+    def specular_numpy(self, wi, wo) -> np.ndarray:
+        """:meth:`specular` in numpy array expressions (any distribution)."""
+        wi = np.asarray(wi)
+        wo = np.asarray(wo)
+        dt = float_dtype(wi, wo)
+        wi = as_float(wi, dt)
+        wo = as_float(wo, dt)
+        h = half_vector(wi, wo)
+        d = self.distribution.D(h)
+        v = self.distribution.visibility(wi, wo, self.correlated)
+        f = self.fresnel(dot(wi, h))
+        # D, F and V are finite by construction. (D F) V may overflow only at
+        # the mirror configuration at grazing incidence, where the true value
+        # diverges like 1/cos θ: the largest finite value stands in. D F comes
+        # first so that F = 0 gives 0, where D V could give inf · 0 = NaN.
+        with np.errstate(over="ignore"):
+            out = (d[..., None] * f) * v[..., None]
+        return np.minimum(out, huge(dt)).astype(dt, copy=False)
+
+    def eval(self, wi, wo) -> np.ndarray:
+        """BRDF value in 1/sr, shape (..., 3)."""
+        wi = np.asarray(wi)
+        wo = np.asarray(wo)
+        dt = float_dtype(wi, wo)
+        ndf = self._kernel_ndf()
+        if ndf is not None and self._ms is None:
+            return self._compiled(wi, wo, ndf, self.diffuse)  # the kernel adds the diffuse term
+        out = self.specular(wi, wo)
+        added = False
+        if np.any(self.diffuse):
+            up = (as_float(wi, dt)[..., 2] > 0) & (as_float(wo, dt)[..., 2] > 0)
+            out = out + np.where(up[..., None], (self.diffuse / np.pi).astype(dt), dt.type(0))
+            added = True
+        if self._ms is not None:
+            out = out + self._ms.eval(wi, wo)
+            added = True
+        # the specular term is already clamped to the largest finite value; a sum may pass it
+        return np.minimum(out, huge(dt)).astype(dt, copy=False) if added else out

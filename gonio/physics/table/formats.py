@@ -1,0 +1,302 @@
+"""Table files: MERL ``.binary``, ``.npz`` and ``.csv``, chosen by extension.
+
+MERL ``.binary`` (Matusik et al. 2003; facts in shared/reference/merl-format.md):
+three little-endian int32 (90, 90, 180), then 3 × 1,458,000 little-endian
+float64, all red, then all green, then all blue, φd fastest. Stored value =
+BRDF / scale with scale = (1/1500, 1.15/1500, 1.66/1500); unmeasured bins are
+negative (−1). The channel scales are not powers of two, so scaling is not
+exactly invertible in float64: a table read from a ``.binary`` keeps the stored
+values it came from and writes them back unchanged while it still holds
+exactly the values read (docs/decisions/0004-merl-round-trip.md).
+
+``.npz``: every statistic (count, sum_w, sum_w2, mean, m2, var_num) and a JSON
+metadata record; no object arrays, read with ``allow_pickle=False``.
+
+``.csv``: one row per bin measured in at least one channel: indices, the
+angles the bin stands for (radians), per-channel mean, standard error and
+count; an unmeasured channel's fields are empty. Read back, a CSV table keeps
+the means, standard errors and counts (not the weights or the scatter apart).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+from gonio.base.errors import InputError
+from gonio.base.files import atomic_write
+from gonio.physics.table.core import MERL_SHAPE, BRDFTable, bin_angles
+
+__all__ = [
+    "MERL_SCALE",
+    "FORMATS",
+    "read_table",
+    "write_table",
+    "read_merl",
+    "write_merl",
+    "read_npz",
+    "write_npz",
+    "read_csv",
+    "write_csv",
+]
+
+MERL_SCALE = np.array([1.0 / 1500.0, 1.15 / 1500.0, 1.66 / 1500.0])
+_MERL_N = int(np.prod(MERL_SHAPE))
+_MERL_SIZE = 12 + 3 * _MERL_N * 8
+NPZ_FORMAT = "gonio-brdf-table"
+NPZ_VERSION = 1
+_STAT_FIELDS = ("count", "sum_w", "sum_w2", "mean", "m2", "var_num")
+FORMATS = {".binary": "merl", ".npz": "npz", ".csv": "csv"}
+CSV_HEADER = (
+    "i_theta_h,i_theta_d,i_phi_d,theta_h,theta_d,phi_d,"
+    "mean_r,mean_g,mean_b,stderr_r,stderr_g,stderr_b,count_r,count_g,count_b"
+)
+
+
+def format_of(path) -> str:
+    """The format name of a table path, from its extension."""
+    ext = Path(path).suffix.lower()
+    if ext not in FORMATS:
+        raise InputError(str(path), f"unknown table format {ext or '(no extension)'!r}; expected one of: {', '.join(FORMATS)}")
+    return FORMATS[ext]
+
+
+def _read_bytes(path) -> bytes:
+    try:
+        return Path(path).read_bytes()
+    except FileNotFoundError:
+        raise InputError(str(path), "no such file") from None
+    except IsADirectoryError:
+        raise InputError(str(path), "is a directory, not a table file") from None
+    except OSError as e:
+        raise InputError(str(path), f"cannot be read ({e.strerror})") from None
+
+
+# ----------------------------------------------------------------------- MERL
+def read_merl(path) -> BRDFTable:
+    """Read a MERL ``.binary`` table; negative values are unmeasured bins."""
+    data = _read_bytes(path)
+    if len(data) < 12:
+        raise InputError(str(path), f"truncated: {len(data)} bytes, too short for the 12-byte MERL header")
+    dims = tuple(int(x) for x in np.frombuffer(data[:12], dtype="<i4"))
+    if dims != MERL_SHAPE:
+        raise InputError(
+            str(path), f"header dimensions {dims}, expected {MERL_SHAPE} (n_theta_h, n_theta_d, n_phi_d) of a MERL table"
+        )
+    if len(data) != _MERL_SIZE:
+        what = "truncated" if len(data) < _MERL_SIZE else "oversized"
+        raise InputError(str(path), f"{what}: {len(data):,} bytes, expected {_MERL_SIZE:,} for a 90×90×180 MERL table")
+    stored = np.frombuffer(data, dtype="<f8", offset=12).astype(np.float64).reshape(3, _MERL_N)
+    bad = ~np.isfinite(stored)
+    if bad.any():
+        raise InputError(str(path), f"{int(bad.sum())} stored values are NaN or infinite; a MERL table holds finite numbers")
+    t = BRDFTable(MERL_SHAPE, {"source": f"merl:{Path(path).name}", "uncertainty": "unknown"})
+    ok = stored >= 0
+    values = np.where(ok, stored * MERL_SCALE[:, None], 0.0)
+    t.mean[...] = values.T.reshape(MERL_SHAPE + (3,))
+    meas = ok.T.reshape(MERL_SHAPE + (3,))
+    t.count[...] = meas
+    t.sum_w[...] = meas
+    t.sum_w2[...] = meas
+    t._merl_stored = stored
+    return t
+
+
+def _merl_body(table: BRDFTable) -> tuple[np.ndarray, int]:
+    """Stored values (3, N) for a table, and the number of negative means written as 0."""
+    if table.shape != MERL_SHAPE:
+        raise InputError(
+            "<table>", f"a MERL .binary holds a {MERL_SHAPE} table, this one is {table.shape}; write .npz or .csv instead"
+        )
+    mean = table.mean.reshape(-1, 3).T
+    meas = table.measured.reshape(-1, 3).T
+    src = table._merl_stored
+    if src is not None:
+        # Written back verbatim while the table holds exactly what was read.
+        same = np.array_equal(meas, src >= 0) and np.array_equal(np.where(meas, mean, 0.0), np.where(meas, src * MERL_SCALE[:, None], 0.0))
+        if same:
+            return src, 0
+    negative = meas & (mean < 0)
+    # MERL reserves negative values for missing bins: a measured mean below 0
+    # (noise around a zero BRDF) is written as 0 and counted, never as "missing".
+    body = np.where(meas, np.maximum(mean, 0.0) / MERL_SCALE[:, None], -1.0)
+    return body, int(negative.sum())
+
+
+def write_merl(table: BRDFTable, path) -> int:
+    """Write a MERL ``.binary`` atomically; returns the number of negative means clipped to 0."""
+    body, clipped = _merl_body(table)
+    header = np.array(MERL_SHAPE, dtype="<i4").tobytes()
+    payload = np.ascontiguousarray(body, dtype="<f8").tobytes()
+    atomic_write(path, lambda f: (f.write(header), f.write(payload)))
+    return clipped
+
+
+# ------------------------------------------------------------------------ NPZ
+def write_npz(table: BRDFTable, path, extra: dict | None = None) -> int:
+    """Write every statistic and the metadata; ``extra`` arrays (e.g. a flagged
+    filled layer) are stored beside them under their own names."""
+    arrays = {f: getattr(table, f) for f in _STAT_FIELDS}
+    for k in extra or {}:
+        if k in arrays or k in ("format", "version", "shape", "metadata"):
+            raise ValueError(f"extra array {k!r} would overwrite a table field")
+    arrays.update(extra or {})
+    meta = json.dumps(table.metadata, sort_keys=True)
+    buf = io.BytesIO()
+    np.savez_compressed(
+        buf,
+        format=np.array(NPZ_FORMAT),
+        version=np.array(NPZ_VERSION),
+        shape=np.array(table.shape, dtype=np.int64),
+        metadata=np.array(meta),
+        **arrays,
+    )
+    atomic_write(path, lambda f: f.write(buf.getvalue()))
+    return 0
+
+
+def read_npz(path) -> BRDFTable:
+    data = _read_bytes(path)
+    name = str(path)
+    try:
+        z = np.load(io.BytesIO(data), allow_pickle=False)
+        files = set(z.files)
+    except Exception as e:  # zipfile and numpy raise many kinds for a corrupt archive
+        raise InputError(name, f"not a readable .npz archive ({type(e).__name__}: {e})") from None
+    need = {"format", "version", "shape", "metadata", *_STAT_FIELDS}
+    missing = sorted(need - files)
+    if missing:
+        raise InputError(name, f"not a gonio table: missing arrays {missing}")
+    try:
+        fmt = str(z["format"][()])
+        version = int(z["version"][()])
+        shape = tuple(int(x) for x in z["shape"])
+        meta = json.loads(str(z["metadata"][()]))
+        arrays = {f: z[f] for f in _STAT_FIELDS}
+    except (ValueError, TypeError, json.JSONDecodeError) as e:
+        raise InputError(name, f"malformed gonio table ({e})") from None
+    if fmt != NPZ_FORMAT:
+        raise InputError(name, f"format {fmt!r}, expected {NPZ_FORMAT!r}", field="format")
+    if version != NPZ_VERSION:
+        raise InputError(name, f"version {version}, this gonio reads version {NPZ_VERSION}", field="version")
+    if len(shape) != 3 or min(shape) < 1 or not isinstance(meta, dict):
+        raise InputError(name, f"shape {shape} is not three positive bin counts", field="shape")
+    t = BRDFTable(shape, meta)
+    for f, a in arrays.items():
+        if a.shape != shape + (3,):
+            raise InputError(name, f"has shape {a.shape}, expected {shape + (3,)}", field=f)
+        if not np.all(np.isfinite(a)):
+            raise InputError(name, "holds NaN or infinite values", field=f)
+        getattr(t, f)[...] = a
+    if (t.count < 0).any() or (t.sum_w < 0).any() or (t.m2 < 0).any() or (t.var_num < 0).any():
+        raise InputError(name, "negative counts, weights or variances", field="count")
+    return t
+
+
+# ------------------------------------------------------------------------ CSV
+def write_csv(table: BRDFTable, path) -> int:
+    meas = table.measured
+    rows = np.nonzero(np.any(meas, axis=-1))
+    th, td, pd = bin_angles(table.shape)
+    i, j, k = rows
+    m = meas[rows]
+    # repr of a float is the shortest string that reads back to the same float.
+    mean = np.where(m, table.mean[rows], np.nan).T.tolist()
+    se = np.where(m, table.std_error()[rows], np.nan).T.tolist()
+
+    def floats(xs):
+        return ["" if x != x else repr(x) for x in xs]  # x != x: an unmeasured channel
+
+    cols = [list(map(str, i.tolist())), list(map(str, j.tolist())), list(map(str, k.tolist()))]
+    cols += [list(map(repr, th[i].tolist())), list(map(repr, td[j].tolist())), list(map(repr, pd[k].tolist()))]
+    cols += [floats(c) for c in mean] + [floats(c) for c in se]
+    cols += [list(map(str, c)) for c in table.count[rows].T.tolist()]
+    lines = [CSV_HEADER] + [",".join(r) for r in zip(*cols)]
+    text = "\n".join(lines) + "\n"
+    atomic_write(path, lambda f: f.write(text.encode("ascii")))
+    return 0
+
+
+def read_csv(path, shape=None) -> BRDFTable:
+    """Read a gonio CSV table. The resolution is MERL's unless ``shape`` says otherwise."""
+    name = str(path)
+    text = _read_bytes(path).decode("ascii", errors="replace")
+    head, _, body = text.partition("\n")
+    if head.strip() != CSV_HEADER:
+        raise InputError(name, "not a gonio table CSV: the first line must be the header " + CSV_HEADER)
+    t = BRDFTable(shape or MERL_SHAPE, {"source": f"csv:{Path(path).name}", "uncertainty": "propagated"})
+    if not body.strip():
+        return t
+    # An empty field (an unmeasured channel) becomes NaN for numpy's C parser;
+    # a NaN where a value is required is caught by the checks below.
+    while ",," in body:
+        body = body.replace(",,", ",nan,")
+    try:
+        a = np.loadtxt(io.StringIO(body), delimiter=",", dtype=np.float64, ndmin=2, comments=None)
+    except ValueError as e:
+        raise InputError(name, f"malformed CSV: {e} (rows count from 0 after the header)") from None
+    if a.shape[1] != 15:
+        raise InputError(name, f"{a.shape[1]} fields per line, expected 15")
+
+    def first_bad(mask):
+        return int(np.argmax(mask)) + 2  # line number in the file
+
+    ints = a[:, [0, 1, 2, 12, 13, 14]]
+    bad = ~np.all(np.isfinite(ints) & (ints == np.round(ints)), axis=1)
+    if bad.any():
+        raise InputError(name, f"line {first_bad(bad)}: bin indices and counts must be integers")
+    idx = a[:, :3].astype(np.int64)
+    cnt = a[:, 12:15].astype(np.int64)
+    mean, se = a[:, 6:9], a[:, 9:12]
+    nh, nd, nphi = t.shape
+    bad = ~((idx >= 0) & (idx < np.array([nh, nd, nphi]))).all(axis=1)
+    if bad.any():
+        n = int(np.argmax(bad))
+        raise InputError(name, f"line {n + 2}: bin {tuple(idx[n].tolist())} outside a {t.shape} table")
+    has = cnt > 0
+    ok = (cnt >= 0) & np.where(has, np.isfinite(mean) & np.isfinite(se) & (se >= 0), np.isnan(mean) & np.isnan(se))
+    bad = ~ok.all(axis=1)
+    if bad.any():
+        raise InputError(
+            name,
+            f"line {first_bad(bad)}: each channel needs a finite mean, a standard error >= 0 and a count > 0, "
+            "or none of them and count 0",
+        )
+    i, j, k = idx.T
+    if len(np.unique((i * nd + j) * nphi + k)) != len(i):
+        raise InputError(name, "a bin appears on more than one line")
+    w = cnt.astype(np.float64)
+    t.count[i, j, k] = cnt
+    t.sum_w[i, j, k] = w
+    t.sum_w2[i, j, k] = w
+    t.mean[i, j, k] = np.where(has, mean, 0.0)
+    t.var_num[i, j, k] = np.where(has, (se * w) ** 2, 0.0)
+    return t
+
+
+# ----------------------------------------------------------------- dispatch
+_READERS = {"merl": read_merl, "npz": read_npz, "csv": read_csv}
+_WRITERS = {"merl": write_merl, "npz": write_npz, "csv": write_csv}
+
+
+def read_table(path) -> BRDFTable:
+    """Read a table file, format by extension (.binary, .npz, .csv)."""
+    return _READERS[format_of(path)](path)
+
+
+def write_table(table: BRDFTable, path) -> int:
+    """Write a table, format by extension, atomically. Returns the number of
+    values the format could not hold as they were (negative means in MERL)."""
+    fmt = format_of(path)
+    parent = Path(path).parent
+    if not parent.is_dir():
+        raise InputError(str(path), f"the folder {str(parent)!r} does not exist")
+    try:
+        return _WRITERS[fmt](table, path)
+    except InputError as e:
+        if e.source == "<table>":
+            raise InputError(str(path), e.message) from None
+        raise

@@ -1,0 +1,128 @@
+"""The reducer: raw brackets of a run to a binned BRDF table with uncertainties.
+
+Each pose's bracket is decoded and merged (:mod:`gonio.reduction.hdr`). Radiance to BRDF: the rate is K_c · f · cos θi / r², K_c = sensitivity × the
+light's radiant intensity per channel, which a white-reference measurement
+calibrates (a Lambertian target of albedo ρ: K_c = rate · π r² / (ρ cos θi)).
+So f = rate · r² / (K_c cos θi), with cos θi and r from the rig's forward
+kinematics at the read-back pose, per pixel.
+
+Binning: (θh, θd, φd) of each pixel's (wi, wo) into the table with equal
+weights (the bin mean is then the plain mean of its pixels' values) and each
+sample's propagated variance, so the standard error is the measurement's.
+Tables of parts merge exactly (gonio.physics.table), so a run can be reduced in chunks.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+from scipy import ndimage
+
+from drivers.frame import Frame
+from drivers.raw import read_raw
+from gonio import __version__
+from gonio.acquisition.rundir import run_frames
+from gonio.physics.geometry import to_half_diff
+from gonio.physics.table import MERL_SHAPE, BRDFTable, above_horizon, bin_index
+from gonio.reduction.hdr import NoiseModel, merge_bracket
+from gonio.rigs.caldocs import Calibration
+from gonio.rigs.rigfile import RigFile
+
+__all__ = ["add_samples", "pose_samples", "reduce_run"]
+
+
+# ------------------------------------------------------------------ per pose
+def pose_samples(rig: RigFile, frames: list[Frame], cal: Calibration, noise: NoiseModel, pose=None, erode: int = 1,
+                 camera=None, stage=None, shape=MERL_SHAPE):
+    """The BRDF samples of one pose's bracket.
+
+    ``camera`` (a calibrated CameraModel) and ``stage`` (a calibrated stage
+    geometry, gonio.rigs.caldocs.StageGeometry: axis zeros, sample tilt and
+    offset) replace the rig file's nominal geometry when given.
+
+    Returns a dict: ``mask`` (h, w) pixels used, ``index`` (i, j, k) arrays,
+    ``channel`` (n,), ``f`` (n,), ``var`` (n,), ``geometry``. Pixels used:
+    those that see the sample with both directions above its surface, the
+    sample's image eroded by ``erode`` pixels (edge pixels of a real image mix
+    sample and background), and valid in the merge. ``index``: bins of a
+    table of ``shape``.
+    """
+    pose = dict(frames[0].positions) if pose is None else pose
+    full_pose = {**rig.model.home_pose(), **pose}
+    cam = rig.camera if camera is None else camera
+    if stage is None:
+        g = rig.model.pixel_geometry(full_pose, cam)
+    else:
+        g = rig.model.pixel_geometry(stage.true_pose(full_pose), cam, rotation=stage.rotation(rig.model, full_pose),
+                                     offset=np.asarray(stage.offset_m, dtype=np.float64),
+                                     light_offset=getattr(stage, "light_offset_m", None))
+    rate, var, valid = merge_bracket(frames, noise)
+    inside = g.hit
+    if erode:
+        inside = ndimage.binary_erosion(inside, iterations=erode)
+    mask = inside & valid & (g.wi[..., 2] > 0) & (g.wo[..., 2] > 0)
+    ch = frames[0].channel_map()[mask].astype(np.intp)
+    K = np.asarray(cal.k_rgb)[ch]
+    geom = g.wi[..., 2][mask] / g.light_distance[mask] ** 2  # cos θi / r²
+    f = rate[mask] / (K * geom)
+    v = var[mask] / (K * geom) ** 2
+    th, _, td, pd = to_half_diff(g.wi[mask], g.wo[mask])
+    return {"mask": mask, "index": bin_index(th, td, pd, shape), "channel": ch, "f": f, "var": v, "geometry": g,
+            "rate": rate[mask]}
+
+
+def add_samples(table: BRDFTable, s) -> int:
+    n = len(s["f"])
+    if n == 0:
+        return 0
+    onehot = np.zeros((n, 3))
+    onehot[np.arange(n), s["channel"]] = 1.0
+    table.add(s["index"], np.repeat(s["f"][:, None], 3, axis=1), weights=onehot,
+              variances=np.repeat(s["var"][:, None], 3, axis=1))
+    return n
+
+
+# ------------------------------------------------------------------- per run
+def reduce_run(run, rig: RigFile, cal: Calibration, noise: NoiseModel | None = None, poses=None,
+               shape=MERL_SHAPE, progress=None, camera=None, stage=None) -> tuple[BRDFTable, dict]:
+    """Reduce a run directory (optionally only ``poses``) to a table; returns
+    (table, report). Damaged or unreadable frames are reported and skipped.
+    ``progress``, if given, is called once with the number of poses and
+    returns the function called after each pose (a progress bar's update).
+    ``camera`` and ``stage``: a geometric calibration (see pose_samples)."""
+    run = Path(run)
+    noise = noise or NoiseModel(rig.radiometry.electrons_per_dn, rig.radiometry.read_noise_e)
+    by_pose, problems = run_frames(run)
+    if poses is not None:
+        by_pose = {p: v for p, v in by_pose.items() if p in set(poses)}
+    step = progress(len(by_pose)) if progress is not None else None
+    table = BRDFTable(shape, {"source": f"run:{run.name}", "uncertainty": "propagated", "rig": rig.name,
+                              "calibration": cal.source, "gonio_version": __version__})
+    n_frames = n_samples = n_pixels = 0
+    for p in sorted(by_pose):
+        frames = []
+        for e in by_pose[p]:
+            try:
+                frames.append(read_raw(run / e["file"]))
+            except ValueError as err:
+                problems.append(f"{e['file']}: {err}; skipped")
+        if frames:
+            s = pose_samples(rig, frames, cal, noise, camera=camera, stage=stage, shape=shape)
+            n_samples += add_samples(table, s)
+            n_frames += len(frames)
+            n_pixels += sum(f.raw.size for f in frames)
+        if step is not None:
+            step(1)
+    up = above_horizon(table.shape)
+    green = np.zeros(table.count.shape, dtype=bool)
+    green[..., 1] = True
+    ok = np.flatnonzero(green & (table.count > 0) & (table.mean > 0))  # measured green bins, mean > 0
+    se, mean = table.std_error(where=np.unravel_index(ok, green.shape)), table.mean.reshape(-1)[ok]
+    ok = ok.size > 0
+    report = {"frames": n_frames, "poses": len(by_pose), "samples": n_samples, "pixels": n_pixels,
+              "bins_filled": int(np.any(table.measured, axis=-1).sum()), "coverage": table.coverage(up),
+              "median_relative_stderr": float(np.median(se / mean)) if ok else math.nan,
+              "problems": problems}
+    return table, report

@@ -1,0 +1,39 @@
+"""A ChArUco calibration board: its layout, as OpenCV's aruco module builds it.
+
+Shared by the calibration (gonio.calibration.camera), which detects it, and the
+simulator, which prints it on the sample holder (simulator.board).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from gonio.base.errors import InputError
+
+__all__ = ["BoardSpec"]
+
+
+@dataclass(frozen=True)
+class BoardSpec:
+    """``squares_x`` × ``squares_y`` chessboard squares of ``square_m``, ArUco
+    markers of ``marker_m`` from the OpenCV predefined ``dictionary``."""
+
+    squares_x: int = 5
+    squares_y: int = 5
+    square_m: float = 0.009
+    marker_m: float = 0.0065
+    dictionary: str = "DICT_4X4_50"
+
+    @property
+    def size_m(self) -> tuple[float, float]:
+        return self.squares_x * self.square_m, self.squares_y * self.square_m
+
+    def opencv(self):
+        """The cv2.aruco.CharucoBoard this describes."""
+        import cv2
+
+        if not (self.dictionary.startswith("DICT_") and hasattr(cv2.aruco, self.dictionary)):
+            raise InputError("--board-dictionary", f"{self.dictionary!r} is not an OpenCV ArUco dictionary (e.g. "
+                             "DICT_4X4_50, DICT_5X5_100)")
+        d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
+        return cv2.aruco.CharucoBoard((self.squares_x, self.squares_y), self.square_m, self.marker_m, d)

@@ -1,0 +1,102 @@
+"""A rig: a stage, a camera, a light and the kinematic model that relates them.
+
+The application loads a rig file once per command (:func:`gonio.rigs.rigfile.load_rig`:
+``sim:gonio4``, ``sim:sphere`` or a path), opens it here and never imports a
+back end: the rig file's ``backend`` names an entry
+point of the ``gonio.backends`` group (``sim`` is the simulator's), whose
+function builds the devices from the validated rig file and, for simulated
+back ends, a scene, and returns them as (stage, camera, light, clock, extra)
+for :class:`Rig` to compose.
+"""
+
+from __future__ import annotations
+
+from importlib.metadata import entry_points
+from pathlib import Path
+
+from drivers.errors import DeviceError
+from gonio.base.errors import InputError
+from gonio.rigs.rigfile import RigFile
+
+__all__ = ["Rig", "open_rig", "backends"]
+
+
+def backends() -> dict:
+    """The installed back ends, by name."""
+    return {ep.name: ep for ep in entry_points(group="gonio.backends")}
+
+
+class Rig:
+    """The devices of one rig and its kinematic model.
+
+    Use as a context manager: connecting connects every device, closing
+    switches the light off and closes them all.
+    """
+
+    def __init__(self, rigfile: RigFile, stage, camera, light, clock, extra=None):
+        self.file = rigfile
+        self.model = rigfile.model
+        self.stage = stage
+        self.camera = camera
+        self.light = light
+        self.clock = clock
+        self.extra = extra
+
+    def connect(self) -> None:
+        self.stage.connect()
+        self.camera.connect()
+        self.light.connect()
+
+    def close(self) -> None:
+        try:
+            if self.light.connected:
+                self.light.off()
+        finally:
+            for d in (self.light, self.camera, self.stage):
+                d.close()
+
+    def __enter__(self):
+        self.connect()
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def capture(self, exposure_s: float, gain: float = 1.0, info: dict | None = None):
+        """One frame, stamped with what the rig knows and a real camera does
+        not: the stage's read-back positions (the reducer's geometry comes
+        from them) and the rig time the capture began."""
+        from dataclasses import replace
+
+        t0 = self.clock.now()
+        frame = self.camera.capture(exposure_s, gain, info=info)
+        if not frame.positions:
+            frame = replace(frame, positions=self.stage.positions())
+        if not frame.rig_time_s:
+            frame = replace(frame, rig_time_s=t0)
+        return frame
+
+    def move(self, pose: dict[str, float]) -> dict[str, float]:
+        """Validate a pose against the model (limits, light–camera separation),
+        then move the stage; returns the positions read back."""
+        self.model.check_pose({**self.stage.positions(), **pose})
+        return self.stage.move(pose)
+
+
+def open_rig(rf: RigFile, scene: str | Path | None = None) -> Rig:
+    """The devices of the loaded rig file ``rf``, built by its back end (not yet connected).
+
+    ``scene`` (simulated back ends) overrides the rig file's default scene.
+    """
+    if not isinstance(rf, RigFile):  # a spec string would be parsed again here: load it once, pass it down
+        raise TypeError(f"open_rig takes a loaded RigFile (gonio.rigs.rigfile.load_rig), not {type(rf).__name__}")
+    eps = backends()
+    if rf.backend not in eps:
+        raise InputError(rf.source, f"unknown back end {rf.backend!r}; installed: {', '.join(sorted(eps)) or 'none'}",
+                         field="[rig].backend")
+    factory = eps[rf.backend].load()
+    try:
+        stage, camera, light, clock, extra = factory(rf, scene)
+    except DeviceError as e:  # a back end refusing the rig file's [controller] table
+        raise InputError(rf.source, str(e)) from None
+    return Rig(rf, stage, camera, light, clock, extra=extra)

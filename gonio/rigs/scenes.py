@@ -1,0 +1,44 @@
+"""Scene files as the application handles them: a simulated rig's scene (its
+material, sensor, light and effects; the simulator's :mod:`simulator.scene`
+validates and renders them) read for its true material, or copied with another
+material — the white reference, the ChArUco board, the mirror — for the
+calibrations, the demo and the studies."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from gonio.base.tomlfile import dumps_toml, read_toml
+from gonio.physics.brdf import load_material, resolve_material
+
+__all__ = ["scene_material", "scene_variant"]
+
+
+def scene_material(scene_path: Path):
+    """The true material of a simulated scene (its [material] table or [scene].material)."""
+    doc = read_toml(scene_path, "scene")
+    if "material" in doc:
+        return load_material({"material": doc["material"]}, name=str(scene_path)), doc["material"].get("name", "inline")
+    spec = doc.get("scene", {}).get("material")
+    cand = scene_path.parent / str(spec)
+    path = cand if cand.is_file() else resolve_material(spec)
+    return load_material(path), Path(path).stem
+
+
+def scene_variant(src: Path, path: Path, material, noise: bool = False) -> Path:
+    """Write a copy of scene ``src`` (its sensor, light and effects) with another
+    material — an inline material table (dict) or a material file's path — and,
+    with ``noise``, shot and read noise at least. Returns ``path``."""
+    doc = read_toml(src, "scene")
+    doc.setdefault("scene", {}).pop("material", None)
+    doc.pop("material", None)
+    if isinstance(material, dict):
+        doc["material"] = dict(material)
+    else:
+        doc["scene"]["material"] = str(Path(material).resolve())
+    if noise:
+        effects = doc.setdefault("effects", {})
+        effects.setdefault("shot_noise", {})
+        effects.setdefault("read_noise", {"sigma_e": 3.0})
+    path.write_text(dumps_toml(doc))
+    return path

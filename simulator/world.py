@@ -1,0 +1,177 @@
+"""The simulated rig: stage, light and camera around one scene, on one virtual clock.
+
+:func:`build` is the back end behind the ``sim`` entry point of the
+``gonio.backends`` group: it takes a validated rig file and scene and returns
+the devices. The world keeps what only the simulator knows — the true axis
+positions, a hidden sample misalignment, the lens distortion — and computes
+the radiance every pixel sees.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from drivers.clock import VirtualClock
+from drivers.devices import AxisLimits
+from simulator.camera import SimCamera
+from simulator.light import SimLight
+from gonio.base.errors import InputError
+from simulator.scene import Scene
+from simulator.stage import SimAxis, SimStage
+
+__all__ = ["World", "SimDevices", "build"]
+
+
+@dataclass
+class _Build:
+    """Build-time settings the scene's effects may change (their configure hooks)."""
+
+    backlash: float = 0.0
+    position_sigma: float = 0.0
+    distortion: tuple = (0.0, 0.0)
+    intrinsics: tuple = (1.0, 1.0, 0.0, 0.0)  # fx, fy scales; cx, cy shifts (px)
+    zero_offsets: dict = field(default_factory=dict)  # axis name → degrees
+    light_offset: tuple | None = None  # (radial, along, up) m on the arm
+    misalignment: np.ndarray = field(default_factory=lambda: np.eye(3))
+    offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+
+class World:
+    """What the simulated camera looks at."""
+
+    def __init__(self, model, camera_model, scene: Scene, stage: SimStage, light: SimLight, build: _Build):
+        self.model = model
+        self.camera_model = camera_model
+        self.scene = scene
+        self.stage = stage
+        self.light = light
+        self.misalignment = build.misalignment
+        self.offset = build.offset
+        self.light_offset = build.light_offset
+        rays, _ = camera_model.rays()
+        self.cos_off_axis = np.einsum("...i,i->...", rays, camera_model.forward)
+        self._cache: tuple | None = None
+        self.board = scene.board
+        if self.board is not None:
+            if not self.board.poses and not hasattr(model, "sample_rotation"):
+                raise InputError(scene.source, "a calibration board needs a flat sample holder (a gonio4-type rig)",
+                                 field="[board]")
+            self._texture = self.board.texture()
+
+    def true_pose(self) -> dict[str, float]:
+        return self.stage.true_positions()
+
+    def geometry(self, pose=None):
+        """Pixel geometry at the true pose (cached while the pose is unchanged)."""
+        return self._geometry(pose)[0]
+
+    def _geometry(self, pose=None):
+        pose = self.true_pose() if pose is None else pose
+        key = tuple(sorted(pose.items()))
+        if self._cache is None or self._cache[0] != key:
+            rotation = None
+            if hasattr(self.model, "sample_rotation"):
+                rotation = self.misalignment @ self.model.sample_rotation(pose)
+            elif not np.array_equal(self.misalignment, np.eye(3)):
+                rotation = self.misalignment
+            g = self.model.pixel_geometry(pose, self.camera_model, rotation=rotation, offset=self.offset,
+                                          light_offset=self.light_offset)
+            self._cache = (key, g, rotation)
+        return self._cache[1], self._cache[2]
+
+    def radiance(self, channels: np.ndarray, t: float, shot: int = 0) -> np.ndarray:
+        """Radiance per pixel for its CFA colour, at rig time t (no effects);
+        ``shot``: the capture's index, which held board pose is in view."""
+        g, rotation = self._geometry()
+        hit = g.hit
+        ch = channels[hit].astype(np.intp)
+        if self.board is not None and not self.board.poses:
+            # a Lambertian print: albedo / π, the same in every channel
+            local = (g.point[hit] - self.offset) @ rotation
+            fc = self.board.albedo(local[:, 0], local[:, 1], self._texture) / np.pi
+        else:
+            # Only pixels that see the sample are evaluated; each for its own colour.
+            f = self.scene.material.eval(g.wi[hit], g.wo[hit])  # (n, 3)
+            fc = f[np.arange(len(ch)), ch]
+        out = np.zeros(hit.shape)
+        intensity = self.scene.intensity[ch] * self.light.output(t)
+        cos_i = np.maximum(g.wi[hit][:, 2], 0.0)
+        out[hit] = fc * intensity * cos_i / g.light_distance[hit] ** 2
+        if self.board is not None and self.board.poses:
+            self._held_board(out, channels, t, shot)
+        return out
+
+    def _held_board(self, out: np.ndarray, channels: np.ndarray, t: float, shot: int) -> None:
+        """Overwrite the pixels that see the held board with its radiance: a
+        Lambertian print, albedo/π · I cos θi / r², seen in front of the rest."""
+        R, tb = self.board.held(shot)
+        d, _ = self.camera_model.rays()
+        C = np.asarray(self.camera_model.position, dtype=np.float64)
+        n = R[:, 2]
+        den = d @ n
+        ok = np.abs(den) > 1e-12
+        s = np.where(ok, ((tb - C) @ n) / np.where(ok, den, 1.0), -1.0)
+        p = C + s[..., None] * d
+        pb = (p - tb) @ R  # board coordinates
+        lx, ly = self.board.size_m
+        on = ok & (s > 0) & (pb[..., 0] >= 0) & (pb[..., 0] < lx) & (pb[..., 1] >= 0) & (pb[..., 1] < ly)
+        lp = self.model.light_position(self.true_pose(), self.light_offset)
+        to_l = lp - p[on]
+        r = np.sqrt(np.einsum("ij,ij->i", to_l, to_l))
+        cos_i = np.maximum(-(to_l @ n) / r, 0.0)  # lit on its front (board z points into the board)
+        # the board coordinates as simulator.board's sample-local ones: (X - Lx/2, Ly/2 - Y)
+        alb = self.board.albedo(pb[on][:, 0] - lx / 2, ly / 2 - pb[on][:, 1], self._texture)
+        ch = channels[on].astype(np.intp)
+        out[on] = alb / np.pi * self.scene.intensity[ch] * self.light.output(t) * cos_i / r**2
+
+
+@dataclass
+class SimDevices:
+    stage: SimStage
+    camera: SimCamera
+    light: SimLight
+    clock: VirtualClock
+    world: World
+
+
+def build(rig, scene: Scene, clock: VirtualClock | None = None) -> SimDevices:
+    """The simulated devices of a rig file and a scene (not connected yet)."""
+    clock = clock or VirtualClock()
+    b = _Build()
+    for eff in scene.effects:
+        eff.configure(b)
+    axes = {}
+    faults = scene.faults
+    for key in ("stall_axis", "readback_axis"):
+        if key in faults and faults[key] not in rig.model.axes:
+            raise InputError(scene.source, f"no axis {faults[key]!r} on rig {rig.name!r}; its axes: "
+                             f"{', '.join(rig.model.axes)}", field=f"[faults].{key}")
+    for i, (name, spec) in enumerate(rig.model.axes.items()):
+        axes[name] = SimAxis(
+            f"stage.{name}", AxisLimits(spec.min, spec.max), spec.max_speed, spec.acceleration, spec.settle_s,
+            clock=clock, home=spec.home, backlash=b.backlash, position_sigma=b.position_sigma,
+            seed=scene.seed * 1000 + i,
+            stall_at_move=faults.get("stall_at_move", 0) if faults.get("stall_axis") == name else 0,
+            readback_offset=faults.get("readback_offset_deg", 0.0) if faults.get("readback_axis") == name else 0.0,
+            readback_at_move=faults.get("readback_at_move", 0) if faults.get("readback_axis") == name else 0,
+            zero_offset=b.zero_offsets.get(name, 0.0),
+        )
+    stage = SimStage("stage", axes, clock=clock)
+    light = SimLight("light", clock=clock, warmup_s=scene.warmup_s)
+    cam_model = rig.camera
+    if b.intrinsics != (1.0, 1.0, 0.0, 0.0):
+        sx, sy, dx, dy = b.intrinsics
+        cam_model = replace(cam_model, fx=cam_model.fx * sx, fy=cam_model.fy * sy, cx=cam_model.cx + dx,
+                            cy=cam_model.cy + dy)
+    if b.distortion != (0.0, 0.0):
+        cam_model = replace(cam_model, k1=b.distortion[0], k2=b.distortion[1])
+    world = World(rig.model, cam_model, scene, stage, light, b)
+    camera = SimCamera(
+        world, name="camera", clock=clock, resolution=(rig.camera.width, rig.camera.height), cfa_pattern=rig.cfa,
+        black_level=rig.black_level, white_level=rig.white_level, exposure_range=rig.exposure_range,
+        gain_range=rig.gain_range, readout_s=rig.readout_s, error_at_capture=faults.get("camera_error_at_capture", 0),
+        lamp_fails_at_capture=faults.get("lamp_fails_at_capture", 0),
+    )
+    return SimDevices(stage, camera, light, clock, world)

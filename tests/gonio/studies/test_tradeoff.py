@@ -1,0 +1,67 @@
+"""The trade-off study: outputs, the Pareto front, the fitted slope."""
+
+import csv
+
+import numpy as np
+import pytest
+
+from gonio.studies import tradeoff as tr
+from gonio.base.errors import InputError
+from gonio.acquisition.planner import PlanOptions
+from gonio.rigs.rigfile import load_rig
+
+
+def test_pareto_front():
+    t = [10, 20, 30, 40, 25]
+    e = [5.0, 3.0, 3.5, 1.0, 2.0]
+    assert tr.pareto(t, e).tolist() == [True, True, False, True, True]
+
+
+def test_slope_of_a_power_law():
+    x = np.array([10.0, 20.0, 40.0, 80.0])
+    assert tr._slope(x, 3.0 * x**-0.5) == pytest.approx(-0.5)
+    assert np.isnan(tr._slope([5.0, 5.0], [1.0, 2.0]))
+
+
+def test_settings_cover_six_levels_per_scheme_and_the_exposure_sweeps():
+    for sphere in (True, False):
+        for quick in (True, False):
+            s = tr.settings_for(sphere, quick)
+            for scheme in ("merl-grid", "uniform", "specular-dense"):
+                levels = [o for label, o in s if o.scheme == scheme and o.repeats == 1 and o.snr == 20.0]
+                assert len(levels) >= 6
+            assert {o.repeats for _, o in s} == {1, 2, 3} and {o.snr for _, o in s} == {10.0, 20.0, 40.0}
+
+
+@pytest.mark.slow
+def test_a_small_sweep_writes_csv_markdown_and_plots(tmp_path, monkeypatch):
+    small = [("stride 1,30,1", PlanOptions("merl-grid", stride=(1, 30, 1))),
+             ("stride 1,15,1", PlanOptions("merl-grid", stride=(1, 15, 1))),
+             ("samples 4", PlanOptions("uniform", samples=4))]
+    monkeypatch.setattr(tr, "settings_for", lambda sphere, quick: small)
+    rows = tr.run_tradeoff(load_rig("sim:sphere"), "plastic-beckmann", tmp_path / "t", quick=True, progress=False)
+    assert len(rows) == 3
+    with open(tmp_path / "t" / "tradeoff.csv") as f:
+        got = list(csv.DictReader(f))
+    assert [r["settings"] for r in got] == ["stride 1,30,1", "stride 1,15,1", "samples 4"]
+    assert set(tr.COLUMNS) == set(got[0])
+    for r in rows:
+        parts = r["moving_s"] + r["settling_s"] + r["exposing_s"] + r["readout_s"]
+        assert parts == pytest.approx(r["rig_time_s"], rel=0.02)
+        assert 0 < r["coverage"] < 1 and r["filled_log_rms"] > 0 and r["simulation_s"] > 0 and r["reduction_s"] > 0
+    # denser: more rig time, more coverage, a better filled table
+    assert rows[1]["rig_time_s"] > rows[0]["rig_time_s"] and rows[1]["coverage"] > rows[0]["coverage"]
+    assert rows[1]["filled_log_rms"] < rows[0]["filled_log_rms"]
+    assert rows[0]["slope_log_error_vs_log_rig_time"] < 0
+    for name in ("tradeoff.md", "error_vs_rig_time.png", "coverage_vs_rig_time.png"):
+        assert (tmp_path / "t" / name).is_file()
+    assert not (tmp_path / "t" / "runs" / "00" / "frames").exists()  # frames deleted once reduced
+
+
+def test_bad_input(tmp_path):
+    (tmp_path / "x").mkdir()
+    (tmp_path / "x" / "keep").write_text("mine")
+    with pytest.raises(InputError, match="not empty"):
+        tr.run_tradeoff(load_rig("sim:sphere"), "plastic-beckmann", tmp_path / "x", quick=True, progress=False)
+    with pytest.raises(InputError, match="bundled materials"):
+        tr.run_tradeoff(load_rig("sim:sphere"), "unobtainium", tmp_path / "y", quick=True, progress=False)
