@@ -1,7 +1,52 @@
-"""Fixtures shared by the test suite."""
+"""Fixtures shared by the test suite, and the check that it tests the installed distribution."""
+
+import importlib
+import json
+from importlib.metadata import distributions
+from pathlib import Path
 
 import numpy as np
 import pytest
+
+PACKAGES = ("gonio", "drivers", "simulator")
+
+
+def _installed(root: Path) -> tuple[bool, bool]:
+    """(installed, editable): whether pip installed gonio (its metadata lies
+    outside the checkout: a build leaves gonio.egg-info in it), and whether as
+    a development install of this checkout (pip install -e), whose imports
+    resolve to the checkout by design."""
+    installed = editable = False
+    for dist in distributions(name="gonio"):
+        if Path(dist.locate_file("")).resolve() == root:
+            continue
+        installed = True
+        url = json.loads(dist.read_text("direct_url.json") or "{}")
+        if url.get("dir_info", {}).get("editable") and url.get("url") == root.as_uri():
+            editable = True
+    return installed, editable
+
+
+def pytest_sessionstart(session):
+    """The suite tests what pip installed, not the checkout beside it: a module
+    left out of the package list or a data file missing from the package data
+    must fail here, as it would on a user's machine (decision 0018). The
+    packages sit at the repository's root, so an import from the working
+    directory (``python -m pytest`` puts it first on sys.path) would shadow the
+    installed ones and hide exactly those mistakes."""
+    root = Path(session.config.rootpath).resolve()
+    installed, editable = _installed(root)
+    if not installed:
+        raise pytest.UsageError("gonio is not installed: pip install '.[test]' (the suite tests the installed "
+                                "package)")
+    if editable:
+        return
+    for name in PACKAGES:
+        path = Path(importlib.import_module(name).__file__).resolve()
+        if root in path.parents:
+            raise pytest.UsageError(f"the tests would import {name} from the checkout ({path}), not the installed "
+                                    "package: run `pytest` or `python -P -m pytest` (not `python -m pytest`, which "
+                                    "puts the working directory first on sys.path)")
 
 
 @pytest.fixture

@@ -1,10 +1,32 @@
 """Helpers for the test suite: seeded direction samples and quadratures
 written independently of gonio's own (so that a test of an integral does not
-reuse the integrator it checks)."""
+reuse the integrator it checks), and a counter of the rig files a command parses."""
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
+import pytest
+
+
+@contextlib.contextmanager
+def rig_file_reads():
+    """The rig files parsed inside the block, by the name load_rig gives them
+    (it reads each through its module's read_toml)."""
+    from gonio.rigs import rigfile
+
+    seen = []
+    real = rigfile.read_toml
+
+    def counting(path, kind, name=None):
+        if kind == "rig":
+            seen.append(str(path) if name is None else name)
+        return real(path, kind, name=name)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(rigfile, "read_toml", counting)
+        yield seen
 
 
 def unit(v):

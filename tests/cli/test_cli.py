@@ -7,8 +7,9 @@ import sys
 import numpy as np
 import pytest
 
-from gonio.physics.brdf.fresnel import fresnel_conductor, fresnel_dielectric
 from gonio.cli.main import main
+from gonio.physics.brdf.fresnel import fresnel_conductor, fresnel_dielectric
+from tests.helpers import rig_file_reads
 
 
 def run(capsys, *argv):
@@ -31,6 +32,21 @@ def test_help_describes_every_command_and_option(capsys):
         out = capsys.readouterr().out
         for w in words:
             assert w in out, (argv, w)
+
+
+@pytest.mark.slow
+def test_each_command_parses_its_rig_file_once(tmp_path, capsys):
+    plan, run_dir, cal = str(tmp_path / "p.json"), str(tmp_path / "run"), str(tmp_path / "cal.json")
+    for argv in (["plan", "--rig", "sim:sphere", "--stride", "8,4,16", "-o", plan],
+                 ["acquire", "--rig", "sim:sphere", "--plan", plan, "--out", run_dir, "--dry-run"],
+                 ["acquire", "--rig", "sim:sphere", "--plan", plan, "--out", run_dir, "--quiet"],
+                 ["calibrate", "white-reference", "--rig", "sim:sphere", "-o", cal],
+                 ["reduce", run_dir, "--calibration", cal, "-o", str(tmp_path / "t.npz"), "--quiet"],
+                 ["capture", "--rig", "sim:sphere", "--exposure", "0.002", "-o", str(tmp_path / "f.dng")],
+                 ["rig", "status", "--rig", "sim:sphere"]):
+        with rig_file_reads() as reads:
+            assert main(argv) == 0, argv
+        assert reads == ["sim:sphere"], argv
 
 
 def test_console_script_module_runs():

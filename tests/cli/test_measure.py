@@ -7,13 +7,24 @@ import pytest
 
 from gonio.cli.main import main
 from gonio.physics.table import read_table
+from tests.helpers import rig_file_reads
+
+RIG_READS = {}
 
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo") / "d"
-    assert main(["demo", "--out", str(out), "--quick", "--quiet"]) == 0
+    with rig_file_reads() as reads:
+        assert main(["demo", "--out", str(out), "--quick", "--quiet"]) == 0
+    RIG_READS["demo"] = list(reads)
     return out
+
+
+@pytest.mark.slow
+def test_demo_parses_its_rig_file_once(demo):
+    # plan, white reference, engine and reducer all take the rig loaded by the command
+    assert RIG_READS["demo"] == ["sim:sphere"]
 
 
 @pytest.mark.slow
