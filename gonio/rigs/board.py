@@ -1,6 +1,6 @@
 """A ChArUco calibration board: its layout, as OpenCV's aruco module builds it.
 
-Shared by the calibration (gonio.calibration.camera), which detects it, and the
+Shared by the calibration (gonio.calibration.boards), which detects it, and the
 simulator, which prints it on the sample holder (simulator.board).
 """
 
