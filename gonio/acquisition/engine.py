@@ -87,14 +87,14 @@ class AcquireOptions:
     calibration: tuple = ()  # calibration files to record in the manifest
 
 
-def _check_plan_and_rig(opt: AcquireOptions):
+def _check_plan(opt: AcquireOptions) -> tuple[dict, bytes]:
+    """The plan file, read and checked against the rig (its name, limits, exposures)."""
     plan, data = read_plan(opt.plan)
-    rigfile = opt.rig
-    if plan["rig"].get("name") != rigfile.name:
-        raise InputError(opt.plan, f"this plan is for rig {plan['rig'].get('name')!r}, not {rigfile.name!r}",
+    if plan["rig"].get("name") != opt.rig.name:
+        raise InputError(opt.plan, f"this plan is for rig {plan['rig'].get('name')!r}, not {opt.rig.name!r}",
                          field="rig")
-    check_plan_against_rig(plan, rigfile, opt.plan)
-    return plan, data, rigfile
+    check_plan_against_rig(plan, opt.rig, opt.plan)
+    return plan, data
 
 
 def _frame_bytes(rigfile) -> int:
@@ -104,7 +104,8 @@ def _frame_bytes(rigfile) -> int:
 def dry_run(opt: AcquireOptions) -> list[str]:
     """Check a plan against a rig (limits, separation, exposures, disk space)
     and return the summary lines; nothing moves."""
-    plan, _, rigfile = _check_plan_and_rig(opt)
+    plan, _ = _check_plan(opt)
+    rigfile = opt.rig
     frames = plan["estimate"]["frames"]
     need = frames * _frame_bytes(rigfile)
     out = Path(opt.out)
@@ -164,7 +165,8 @@ def _now(rig) -> dict:
 def acquire(opt: AcquireOptions) -> list[str]:
     """Run (or resume) a plan; returns summary lines. Raises RunStopped on a
     device failure or Ctrl+C (the run is then resumable), InputError on bad input."""
-    plan, plan_data, rigfile = _check_plan_and_rig(opt)
+    plan, plan_data = _check_plan(opt)
+    rigfile = opt.rig
     scene_path = Path(opt.scene) if opt.scene else (rigfile.scene if rigfile.backend == "sim" else None)
     out, manifest = _prepare_run(opt, plan_data, rigfile, scene_path)
     journal = Journal(out / "journal.jsonl")

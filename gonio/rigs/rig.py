@@ -1,12 +1,12 @@
 """A rig: a stage, a camera, a light and the kinematic model that relates them.
 
-The application loads a rig file once per command (:func:`gonio.rigs.rigfile.load_rig`:
-``sim:gonio4``, ``sim:sphere`` or a path), opens it here and never imports a
-back end: the rig file's ``backend`` names an entry
-point of the ``gonio.backends`` group (``sim`` is the simulator's), whose
-function builds the devices from the validated rig file and, for simulated
-back ends, a scene, and returns them as (stage, camera, light, clock, extra)
-for :class:`Rig` to compose.
+The application loads a rig file once per command
+(:func:`gonio.rigs.rigfile.load_rig`: ``sim:gonio4``, ``sim:sphere`` or a path),
+opens it here and never imports a back end: the rig file's ``backend`` names an
+entry point of the ``gonio.backends`` group (``sim`` is the simulator's), whose
+function builds the devices from the validated rig file and, for simulated back
+ends, a scene, and returns them as (stage, camera, light, clock, extra) for
+:class:`Rig` to compose.
 """
 
 from __future__ import annotations
