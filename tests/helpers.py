@@ -5,6 +5,7 @@ reuse the integrator it checks), and a counter of the rig files a command parses
 from __future__ import annotations
 
 import contextlib
+import sys
 
 import numpy as np
 import pytest
@@ -12,20 +13,29 @@ import pytest
 
 @contextlib.contextmanager
 def rig_file_reads():
-    """The rig files parsed inside the block, by the name load_rig gives them
-    (it reads each through its module's read_toml)."""
+    """The rig specs resolved to a file inside the block (load_rig resolves
+    each spec once; code that resolved or loaded it again from the string would
+    add an entry), counted in every gonio module that holds the function."""
+    import importlib
+    import pkgutil
+
+    import gonio
     from gonio.rigs import rigfile
 
+    for m in pkgutil.walk_packages(gonio.__path__, "gonio."):
+        if not m.name.endswith("__main__"):
+            importlib.import_module(m.name)
     seen = []
-    real = rigfile.read_toml
+    real = rigfile.resolve_rig
 
-    def counting(path, kind, name=None):
-        if kind == "rig":
-            seen.append(str(path) if name is None else name)
-        return real(path, kind, name=name)
+    def counting(spec):
+        seen.append(str(spec))
+        return real(spec)
 
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(rigfile, "read_toml", counting)
+        for name, module in list(sys.modules.items()):
+            if (name == "gonio" or name.startswith("gonio.")) and getattr(module, "resolve_rig", None) is real:
+                mp.setattr(module, "resolve_rig", counting)
         yield seen
 
 

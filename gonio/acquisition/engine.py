@@ -139,7 +139,7 @@ def _prepare_run(opt: AcquireOptions, plan_data: bytes, rigfile, scene_path) -> 
         "version": RUN_VERSION,
         "gonio_version": __version__,
         "plan_sha256": phash,
-        "rig": {"spec": rigfile.source, "name": rigfile.name, "sha256": rigfile.sha256},
+        "rig": {"spec": rigfile.spec, "name": rigfile.name, "sha256": rigfile.sha256},
         "scene": None if scene_path is None else {"path": str(scene_path), "sha256": sha256_file(scene_path)},
         "calibration": calibration,
         "sessions": [],
@@ -180,7 +180,7 @@ def acquire(opt: AcquireOptions) -> list[str]:
     poses_done = {e["pose"] for e in entries if e.get("type") == "pose_done"}
 
     rig = open_rig(rigfile, opt.scene)
-    resume_cmd = (f"gonio acquire --rig {rigfile.source} --plan {opt.plan} --out {opt.out}"
+    resume_cmd = (f"gonio acquire --rig {rigfile.spec} --plan {opt.plan} --out {opt.out}"
                   + (f" --scene {opt.scene}" if opt.scene else "") + " --resume")
     interrupted = {"flag": False}
 

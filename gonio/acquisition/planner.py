@@ -259,7 +259,7 @@ def make_plan(rig: RigFile, opt: PlanOptions) -> dict:
         "version": PLAN_VERSION,
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "gonio_version": __version__,
-        "rig": {"spec": rig.source, "name": rig.name, "sha256": rig.sha256},
+        "rig": {"spec": rig.spec, "name": rig.name, "sha256": rig.sha256},
         "scheme": {"name": opt.scheme, "stride": list(opt.stride), "samples": opt.samples, "seed": opt.seed},
         "exposure": {"snr": opt.snr, "headroom": opt.headroom, "dynamic_range": opt.dynamic_range, "gain": opt.gain,
                      "repeats": opt.repeats,

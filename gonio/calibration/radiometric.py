@@ -75,6 +75,10 @@ class RadiometricOptions:
     camera_file: str | None = None
     pose_file: str | None = None
 
+    def __post_init__(self):
+        if not 0 < self.albedo <= 1:  # checked before the rig is loaded: the first error a user sees
+            raise InputError("--albedo", f"{self.albedo:g} is not an albedo in (0, 1]")
+
 
 # ----------------------------------------------------------------- analysis (pure)
 def target_mask(rig: RigFile, pose: dict, erode: int = 2) -> np.ndarray:
@@ -185,8 +189,6 @@ def _reference_exposure(rig: RigFile, mask: np.ndarray, albedo: float) -> float:
 def radiometric(rig: RigFile, out, opts: RadiometricOptions = RadiometricOptions(), scene=None,
                 progress=print) -> dict:
     """Run the radiometric calibration and write ``out``; returns the document."""
-    if not 0 < opts.albedo <= 1:
-        raise InputError("--albedo", f"{opts.albedo:g} is not an albedo in (0, 1]")
     out = Path(out)
     if out.exists() and out.is_dir():
         raise InputError(str(out), "is a folder; give the calibration file to write")

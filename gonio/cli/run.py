@@ -87,6 +87,9 @@ def cmd_plan(args) -> int:
 
 
 def cmd_acquire(args) -> int:
+    # the plan is checked before the rig is loaded, as the engine orders its checks (one plan parse more, ~30 ms
+    # for a 7,614-pose plan): a user with both wrong hears about the plan first, as before
+    read_plan(args.plan)
     opt = AcquireOptions(load_rig(args.rig), args.plan, args.out, scene=args.scene, resume=args.resume,
                          repair_journal=args.repair_journal, quiet=args.quiet,
                          calibration=tuple(args.calibration or ()))

@@ -88,8 +88,6 @@ def open_rig(rf: RigFile, scene: str | Path | None = None) -> Rig:
 
     ``scene`` (simulated back ends) overrides the rig file's default scene.
     """
-    if not isinstance(rf, RigFile):  # a spec string would be parsed again here: load it once, pass it down
-        raise TypeError(f"open_rig takes a loaded RigFile (gonio.rigs.rigfile.load_rig), not {type(rf).__name__}")
     eps = backends()
     if rf.backend not in eps:
         raise InputError(rf.source, f"unknown back end {rf.backend!r}; installed: {', '.join(sorted(eps)) or 'none'}",

@@ -107,8 +107,9 @@ class RigFile:
     controller: dict = field(default_factory=dict)
     #: a camera with discrete shutter speeds (a DSLR): the exposures it can take; None: any in range
     shutter_speeds: tuple | None = None
-    #: the file read, and its sha256 (plans and run manifests record it)
-    path: Path | None = None
+    #: the rig as the user named it (``sim:NAME`` or the path as given), and the
+    #: sha256 of the file read: plans and run manifests record both
+    spec: str = ""
     sha256: str = ""
 
 
@@ -272,5 +273,5 @@ def load_rig(spec: str | Path) -> RigFile:
         gain_range=cam.pair("gain_range", (1.0, 16.0)), scene=(path.parent / scene) if scene else None,
         readout_s=cam.num("readout_s", default=0.05, lo=0.0), radiometry=radiometry,
         description=str(rig.t.get("description", "")), controller=dict(controller), shutter_speeds=speeds,
-        path=path, sha256=sha256_file(path),
+        spec=str(spec), sha256=sha256_file(path),
     )

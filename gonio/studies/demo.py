@@ -92,9 +92,9 @@ def run_demo(out: Path, rig: RigFile, quick: bool = False, quiet: bool = False) 
         raise InputError(str(out), "already exists and is not empty; choose a new --out")
     out.mkdir(parents=True, exist_ok=True)
     if rig.backend != "sim" or rig.scene is None:
-        raise InputError(rig.source, "gonio demo runs on a simulated rig with a scene (sim:sphere, sim:gonio4)")
+        raise InputError(rig.spec, "gonio demo runs on a simulated rig with a scene (sim:sphere, sim:gonio4)")
     truth, truth_name = scene_material(rig.scene)
-    lines = [f"gonio demo on {rig.source}: {truth_name} ({rig.scene.name})"]
+    lines = [f"gonio demo on {rig.spec}: {truth_name} ({rig.scene.name})"]
     times = {}
 
     t0 = time.perf_counter()
@@ -133,7 +133,7 @@ def run_demo(out: Path, rig: RigFile, quick: bool = False, quiet: bool = False) 
                                                  "reduce": {k: v for k, v in rep.items()},
                                                  "rig_time_s": rig_time, "compute_s": times,
                                                  "plan_estimate": plan["estimate"]}, indent=1) + "\n")
-    _slices_png(table, truth, out / "slices.png", f"{truth_name} on {rig.source}: measured vs truth")
+    _slices_png(table, truth, out / "slices.png", f"{truth_name} on {rig.spec}: measured vs truth")
     lines.append(f"rig time: {rig_time:.1f} s ({rig_time / 60:.1f} min) for {rep['poses']} poses, {rep['frames']} frames "
                  f"(plan estimate {plan['estimate']['total_s']:.1f} s before adaptive exposures)")
     lines.append("compute time: " + ", ".join(f"{k} {v:.2f} s" for k, v in times.items()))

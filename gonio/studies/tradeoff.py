@@ -102,7 +102,7 @@ def run_tradeoff(rig: RigFile, material: str, out: Path, quick: bool = False, ke
     if out.exists() and any(out.iterdir()):
         raise InputError(str(out), "already exists and is not empty; choose a new --out")
     if rig.backend != "sim" or rig.scene is None:
-        raise InputError(rig.source, "the trade-off study runs on a simulated rig (sim:sphere, sim:gonio4)")
+        raise InputError(rig.spec, "the trade-off study runs on a simulated rig (sim:sphere, sim:gonio4)")
     mpath = resolve_material(material)
     truth = load_material(read_material_file(mpath), name=str(mpath))
     out.mkdir(parents=True, exist_ok=True)
@@ -173,7 +173,7 @@ def run_tradeoff(rig: RigFile, material: str, out: Path, quick: bool = False, ke
     front = pareto([r["rig_time_s"] for r in rows], [r["filled_log_rms"] for r in rows])
     for r, f in zip(rows, front):
         r["pareto"] = bool(f)
-    _write_outputs(rows, out, rig.source, Path(mpath).stem)
+    _write_outputs(rows, out, rig.spec, Path(mpath).stem)
     return rows
 
 

@@ -1,12 +1,16 @@
 """The gonio command line: help, the table commands end to end, and bad input
 (one line on stderr, exit status 2, nothing written)."""
 
+import hashlib
+import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+import gonio
 from gonio.cli.main import main
 from gonio.physics.brdf.fresnel import fresnel_conductor, fresnel_dielectric
 from tests.helpers import rig_file_reads
@@ -35,18 +39,26 @@ def test_help_describes_every_command_and_option(capsys):
 
 
 @pytest.mark.slow
-def test_each_command_parses_its_rig_file_once(tmp_path, capsys):
-    plan, run_dir, cal = str(tmp_path / "p.json"), str(tmp_path / "run"), str(tmp_path / "cal.json")
-    for argv in (["plan", "--rig", "sim:sphere", "--stride", "8,4,16", "-o", plan],
-                 ["acquire", "--rig", "sim:sphere", "--plan", plan, "--out", run_dir, "--dry-run"],
-                 ["acquire", "--rig", "sim:sphere", "--plan", plan, "--out", run_dir, "--quiet"],
-                 ["calibrate", "white-reference", "--rig", "sim:sphere", "-o", cal],
-                 ["reduce", run_dir, "--calibration", cal, "-o", str(tmp_path / "t.npz"), "--quiet"],
-                 ["capture", "--rig", "sim:sphere", "--exposure", "0.002", "-o", str(tmp_path / "f.dng")],
-                 ["rig", "status", "--rig", "sim:sphere"]):
+def test_each_command_parses_its_rig_file_once(tmp_path, capsys, monkeypatch):
+    # the bundled sphere rig as a user's own file, named as a user types it
+    for name in ("sphere.toml", "sphere-scene.toml"):
+        (tmp_path / name).write_bytes((Path(gonio.__file__).parent / "data" / "rigs" / name).read_bytes())
+    monkeypatch.chdir(tmp_path)
+    rig = "./sphere.toml"
+    for argv in (["plan", "--rig", rig, "--stride", "8,4,16", "-o", "p.json"],
+                 ["acquire", "--rig", rig, "--plan", "p.json", "--out", "run", "--dry-run"],
+                 ["acquire", "--rig", rig, "--plan", "p.json", "--out", "run", "--quiet"],
+                 ["calibrate", "white-reference", "--rig", rig, "-o", "cal.json"],
+                 ["reduce", "run", "--calibration", "cal.json", "-o", "t.npz", "--quiet"],
+                 ["capture", "--rig", rig, "--exposure", "0.002", "-o", "f.dng"],
+                 ["rig", "status", "--rig", rig]):
         with rig_file_reads() as reads:
             assert main(argv) == 0, argv
-        assert reads == ["sim:sphere"], argv
+        assert reads == [rig], argv
+    # plans and manifests record the rig as it was named, and the file's own checksum
+    want = {"spec": rig, "name": "sphere", "sha256": hashlib.sha256((tmp_path / "sphere.toml").read_bytes()).hexdigest()}
+    assert json.loads((tmp_path / "p.json").read_text())["rig"] == want
+    assert json.loads((tmp_path / "run" / "manifest.json").read_text())["rig"] == want
 
 
 def test_console_script_module_runs():

@@ -212,7 +212,7 @@ class BRDFTable:
         self.metadata = dict(metadata or {})
         # Set by the MERL reader: the stored values the table was read from,
         # written back verbatim while the table still holds exactly their values
-        # (see gonio.physics.table.merl and docs/decisions/0004).
+        # (see gonio.physics.table.formats and docs/decisions/0004).
         self._merl_stored: np.ndarray | None = None
 
     # ------------------------------------------------------------------ state

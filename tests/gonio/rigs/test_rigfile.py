@@ -1,6 +1,8 @@
 """Rig files and scene files: the bundled ones load; every bad input names the
 file and the field."""
 
+import hashlib
+
 import pytest
 
 from gonio.base.errors import InputError
@@ -55,8 +57,9 @@ def test_bundled_rigs_and_backend_registry():
     for name in ("sim:gonio4", "sim:sphere"):
         rf = load_rig(name)
         assert rf.backend == "sim" and rf.scene is not None and rf.scene.is_file()
-        rig = open_rig(rf)
-        assert rig.model is rf.model or rig.model == rf.model
+        rig = open_rig(rf)  # the loaded file is passed down, not parsed again
+        assert rig.file is rf and rig.model is rf.model
+        assert rf.spec == name and rf.sha256 == hashlib.sha256(bundled_rigs()[name[4:]].read_bytes()).hexdigest()
 
 
 def test_a_good_file_loads(tmp_path):
