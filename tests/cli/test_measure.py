@@ -68,6 +68,14 @@ def test_reduce_bad_input(demo, tmp_path, capsys):
     assert main(["reduce", str(demo / "run"), "-o", str(tmp_path / "t.npz"), "--quiet",
                  "--calibration", str(tmp_path / "none.json")]) == 2
     assert "no such calibration file" in capsys.readouterr().err
+    # a damaged manifest, or one that is not a gonio run's: one line naming it (it was a traceback, or a reduce)
+    for text, why in (("{cut short", "not valid JSON"), ('{"format": "other"}', "not a gonio run manifest")):
+        bad = tmp_path / "bad"
+        bad.mkdir(exist_ok=True)
+        (bad / "manifest.json").write_text(text)
+        assert main(["reduce", str(bad), "-o", str(tmp_path / "t.npz"), "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert why in err and "manifest.json" in err and "Traceback" not in err
     assert not (tmp_path / "t.npz").exists()
 
 
