@@ -15,83 +15,113 @@ import re
 from dataclasses import dataclass, field
 
 __all__ = [
-    "ERRORS", "ALARMS", "Status", "parse_status", "parse_settings", "classify", "error_message", "alarm_message",
-    "move_line", "REALTIME",
+    "ERRORS", "ALARMS", "POSITION_LOST", "CRITICAL", "RESETS_ITSELF", "Status", "parse_status", "parse_settings",
+    "parse_build_info", "classify", "error_message", "alarm_message", "move_line", "REALTIME", "AXIS_LETTERS",
 ]
+
+#: GRBL's axis letters in the order of the status report's coordinates and of
+#: the per-axis settings ($100 X, $101 Y, …); stock GRBL has the first three
+AXIS_LETTERS = "XYZABC"
 
 #: real-time single-byte commands: acted on at once, never followed by a newline
 REALTIME = {"status": b"?", "hold": b"!", "resume": b"~", "reset": b"\x18", "jog_cancel": b"\x85"}
 
+#: error:N → (the short name GRBL 1.0 printed, the description) — GRBL 1.1's
+#: doc/csv/error_codes_en_US.csv, word for word (the tests hold it to that table)
 ERRORS = {
-    1: "G-code words consist of a letter and a value. Letter was not found.",
-    2: "Numeric value format is not valid or missing an expected value.",
-    3: "Grbl '$' system command was not recognized or supported.",
-    4: "Negative value received for an expected positive value.",
-    5: "Homing cycle is not enabled via settings.",
-    6: "Minimum step pulse time must be greater than 3usec.",
-    7: "EEPROM read failed. Reset and restored to default values.",
-    8: "Grbl '$' command cannot be used unless Grbl is IDLE.",
-    9: "G-code locked out during alarm or jog state.",
-    10: "Soft limits cannot be enabled without homing also enabled.",
-    11: "Max characters per line exceeded. Line was not processed and executed.",
-    12: "Grbl '$' setting value exceeds the maximum step rate supported.",
-    13: "Safety door detected as opened and door state initiated.",
-    14: "Build info or startup line exceeded EEPROM line length limit.",
-    15: "Jog target exceeds machine travel. Command ignored.",
-    16: "Jog command with no '=' or contains prohibited g-code.",
-    17: "Laser mode requires PWM output.",
-    20: "Unsupported or invalid g-code command found in block.",
-    21: "More than one g-code command from same modal group found in block.",
-    22: "Feed rate has not yet been set or is undefined.",
-    23: "G-code command in block requires an integer value.",
-    24: "Two G-code commands that both require the use of the XYZ axis words were detected in the block.",
-    25: "A G-code word was repeated in the block.",
-    26: "A G-code command implicitly or explicitly requires XYZ axis words in the block, but none were detected.",
-    27: "N line number value is not within the valid range of 1 - 9,999,999.",
-    28: "A G-code command was sent, but is missing some required P or L value words in the line.",
-    29: "Grbl supports six work coordinate systems G54-G59. G59.1, G59.2, and G59.3 are not supported.",
-    30: "The G53 G-code command requires either a G0 seek or G1 feed motion mode to be active.",
-    31: "There are unused axis words in the block and G80 motion mode cancel is active.",
-    32: "A G2 or G3 arc was commanded but there are no XYZ axis words in the selected plane to trace the arc.",
-    33: "The motion command has an invalid target.",
-    34: "A G2 or G3 arc, traced with the radius definition, had a mathematical error when computing the arc "
-        "geometry.",
-    35: "A G2 or G3 arc, traced with the offset definition, is missing the IJK offset word in the selected plane.",
-    36: "There are unused, leftover G-code words that aren't used by any command in the block.",
-    37: "The G43.1 dynamic tool length offset command cannot apply an offset to an axis other than its "
-        "configured axis.",
-    38: "Tool number greater than max supported value.",
+    1: ("Expected command letter", "G-code words consist of a letter and a value. Letter was not found."),
+    2: ("Bad number format", "Missing the expected G-code word value or numeric value format is not valid."),
+    3: ("Invalid statement", "Grbl '$' system command was not recognized or supported."),
+    4: ("Value < 0", "Negative value received for an expected positive value."),
+    5: ("Setting disabled", "Homing cycle failure. Homing is not enabled via settings."),
+    6: ("Value < 3 usec", "Minimum step pulse time must be greater than 3usec."),
+    7: ("EEPROM read fail. Using defaults", "An EEPROM read failed. Auto-restoring affected EEPROM to default values."),
+    8: ("Not idle", "Grbl '$' command cannot be used unless Grbl is IDLE. Ensures smooth operation during a job."),
+    9: ("G-code lock", "G-code commands are locked out during alarm or jog state."),
+    10: ("Homing not enabled", "Soft limits cannot be enabled without homing also enabled."),
+    11: ("Line overflow", "Max characters per line exceeded. Received command line was not executed."),
+    12: ("Step rate > 30kHz", "Grbl '$' setting value cause the step rate to exceed the maximum supported."),
+    13: ("Check Door", "Safety door detected as opened and door state initiated."),
+    14: ("Line length exceeded", "Build info or startup line exceeded EEPROM line length limit. Line not stored."),
+    15: ("Travel exceeded", "Jog target exceeds machine travel. Jog command has been ignored."),
+    16: ("Invalid jog command", "Jog command has no '=' or contains prohibited g-code."),
+    17: ("Setting disabled", "Laser mode requires PWM output."),
+    20: ("Unsupported command", "Unsupported or invalid g-code command found in block."),
+    21: ("Modal group violation", "More than one g-code command from same modal group found in block."),
+    22: ("Undefined feed rate", "Feed rate has not yet been set or is undefined."),
+    23: ("Invalid gcode ID:23", "G-code command in block requires an integer value."),
+    24: ("Invalid gcode ID:24", "More than one g-code command that requires axis words found in block."),
+    25: ("Invalid gcode ID:25", "Repeated g-code word found in block."),
+    26: ("Invalid gcode ID:26", "No axis words found in block for g-code command or current modal state which "
+                                "requires them."),
+    27: ("Invalid gcode ID:27", "Line number value is invalid."),
+    28: ("Invalid gcode ID:28", "G-code command is missing a required value word."),
+    29: ("Invalid gcode ID:29", "G59.x work coordinate systems are not supported."),
+    30: ("Invalid gcode ID:30", "G53 only allowed with G0 and G1 motion modes."),
+    31: ("Invalid gcode ID:31", "Axis words found in block when no command or current modal state uses them."),
+    32: ("Invalid gcode ID:32", "G2 and G3 arcs require at least one in-plane axis word."),
+    33: ("Invalid gcode ID:33", "Motion command target is invalid."),
+    34: ("Invalid gcode ID:34", "Arc radius value is invalid."),
+    35: ("Invalid gcode ID:35", "G2 and G3 arcs require at least one in-plane offset word."),
+    36: ("Invalid gcode ID:36", "Unused value words found in block."),
+    37: ("Invalid gcode ID:37", "G43.1 dynamic tool length offset is not assigned to configured tool length axis."),
+    38: ("Invalid gcode ID:38", "Tool number greater than max supported value."),
 }
 
+#: ALARM:N → (short name, description) — GRBL 1.1's doc/csv/alarm_codes_en_US.csv
+#: (1.1h: ALARM:10 came with dual-axis homing)
 ALARMS = {
-    1: "Hard limit triggered. Machine position is likely lost due to sudden and immediate halt. Re-homing is "
-       "highly recommended.",
-    2: "G-code motion target exceeds machine travel. Machine position safely retained. Alarm may be unlocked.",
-    3: "Reset while in motion. Grbl cannot guarantee position. Lost steps are likely. Re-homing is highly "
-       "recommended.",
-    4: "Probe fail. The probe is not in the expected initial state before starting probe cycle.",
-    5: "Probe fail. Probe did not contact the workpiece within the programmed travel.",
-    6: "Homing fail. Reset during active homing cycle.",
-    7: "Homing fail. Safety door was opened during active homing cycle.",
-    8: "Homing fail. Cycle failed to clear limit switch when pulling off. Try increasing pull-off setting or "
-       "check wiring.",
-    9: "Homing fail. Could not find limit switch within search distance (1.5 × max travel on search, "
-       "5 × pull-off on locate).",
+    1: ("Hard limit", "Hard limit has been triggered. Machine position is likely lost due to sudden halt. "
+                      "Re-homing is highly recommended."),
+    2: ("Soft limit", "Soft limit alarm. G-code motion target exceeds machine travel. Machine position retained. "
+                      "Alarm may be safely unlocked."),
+    3: ("Abort during cycle", "Reset while in motion. Machine position is likely lost due to sudden halt. "
+                              "Re-homing is highly recommended."),
+    4: ("Probe fail", "Probe fail. Probe is not in the expected initial state before starting probe cycle when "
+                      "G38.2 and G38.3 is not triggered and G38.4 and G38.5 is triggered."),
+    5: ("Probe fail", "Probe fail. Probe did not contact the workpiece within the programmed travel for G38.2 and "
+                      "G38.4."),
+    6: ("Homing fail", "Homing fail. The active homing cycle was reset."),
+    7: ("Homing fail", "Homing fail. Safety door was opened during homing cycle."),
+    8: ("Homing fail", "Homing fail. Pull off travel failed to clear limit switch. Try increasing pull-off setting "
+                       "or check wiring."),
+    9: ("Homing fail", "Homing fail. Could not find limit switch within search distances. Try increasing max "
+                       "travel, decreasing pull-off distance, or check wiring."),
+    10: ("Homing fail", "Homing fail. Second dual axis limit switch failed to trigger within configured search "
+                        "distance after first. Try increasing trigger fail distance or check wiring."),
 }
 
 #: alarms after which the machine position is lost and the rig must home again
-POSITION_LOST = {1, 3, 6, 7, 8, 9}
+#: (the table's "position is likely lost", and every failed homing: the cycle
+#: zeroes the position before it searches)
+POSITION_LOST = {1, 3, 6, 7, 8, 9, 10}
+
+#: the critical alarms: the board then prints [MSG:Reset to continue] and
+#: answers nothing, not even ``?``, until it gets a soft reset (protocol.c,
+#: protocol_exec_rt_system: hard and soft limits)
+CRITICAL = {1, 2}
+
+#: alarms raised by a reset or followed by one the board makes itself
+#: (mc_reset): the banner follows the alarm line
+RESETS_ITSELF = {3, 6, 7, 8, 9, 10}
 
 STATES = {"Idle", "Run", "Hold", "Jog", "Alarm", "Door", "Check", "Home", "Sleep"}
 
 
 def error_message(code: int) -> str:
-    return f"error:{code}: {ERRORS.get(code, 'unknown error code (not in GRBL 1.1)')}"
+    """``error:N (name): description``, in GRBL 1.1's own words."""
+    if code not in ERRORS:
+        return f"error:{code}: unknown error code (not in GRBL 1.1's table)"
+    name, text = ERRORS[code]
+    return f"error:{code} ({name}): {text}"
 
 
 def alarm_message(code: int) -> str:
-    lost = " The position is lost: home again before the next move." if code in POSITION_LOST else ""
-    return f"ALARM:{code}: {ALARMS.get(code, 'unknown alarm code (not in GRBL 1.1)')}{lost}"
+    """``ALARM:N (name): description``, in GRBL 1.1's own words."""
+    if code not in ALARMS:
+        return f"ALARM:{code}: unknown alarm code (not in GRBL 1.1's table)"
+    name, text = ALARMS[code]
+    return f"ALARM:{code} ({name}): {text}"
 
 
 @dataclass(frozen=True)
@@ -176,12 +206,25 @@ def parse_settings(lines) -> dict[int, float]:
     return out
 
 
+def parse_build_info(lines) -> str:
+    """The ``[VER:…]`` line of a ``$I`` reply (the version, its build date and
+    the user's build-info string, which ``$I=…`` sets): what names a board."""
+    for line in lines:
+        s = line.strip()
+        if s.startswith("[VER:") and s.endswith("]"):
+            return s[5:-1]
+    return ""
+
+
 def classify(line: str) -> tuple[str, object]:
     """What a received line is: ("ok", None), ("error", N), ("alarm", N),
     ("status", Status-less text), ("banner", version), ("msg", text),
-    ("feedback", text) for other bracketed messages, ("setting", text), or
-    ("unknown", text)."""
+    ("feedback", text) for other bracketed messages, ("setting", text),
+    ("blank", None) for an empty line (GRBL's banner starts with one:
+    report.c prints "\\r\\nGrbl …" after every reset), or ("unknown", text)."""
     s = line.strip()
+    if s == "":
+        return "blank", None
     if s == "ok":
         return "ok", None
     if s.startswith("error:"):

@@ -1,9 +1,25 @@
 """GRBL 1.1 protocol, byte-exact examples from its interface document."""
 
+import csv
+from pathlib import Path
+
 import pytest
 
-from drivers.grbl_protocol import (ALARMS, ERRORS, REALTIME, alarm_message, classify, error_message, move_line,
-                                   parse_settings, parse_status)
+from drivers.grbl_protocol import (
+    ALARMS,
+    CRITICAL,
+    ERRORS,
+    POSITION_LOST,
+    REALTIME,
+    RESETS_ITSELF,
+    alarm_message,
+    classify,
+    error_message,
+    move_line,
+    parse_build_info,
+    parse_settings,
+    parse_status,
+)
 
 
 def test_status_reports_with_machine_and_work_positions():
@@ -50,14 +66,40 @@ def test_every_line_kind_is_recognised():
     assert classify("[GC:G0 G54 G17 G21 G90 G94 M5 M9 T0 F0 S0]")[0] == "feedback"
     assert classify("<Idle|MPos:0.000,0.000,0.000|FS:0,0>")[0] == "status"
     assert classify("$100=250.000") == ("setting", "$100=250.000")
+    assert classify("") == ("blank", None) and classify("\r") == ("blank", None)  # before every banner
+    assert parse_build_info(["[VER:1.1h.20190825:lab-gonio-2]", "[OPT:V,15,128]", "ok"]) == "1.1h.20190825:lab-gonio-2"
     assert classify("error:x") == ("unknown", "error:x") and classify("garbled\x07") [0] == "unknown"
 
 
-def test_error_and_alarm_messages():
-    assert error_message(15) == "error:15: Jog target exceeds machine travel. Command ignored."
-    assert error_message(99).startswith("error:99: unknown")
-    assert "home again" in alarm_message(1) and "home again" not in alarm_message(2)
-    assert set(ERRORS) >= set(range(1, 18)) | set(range(20, 39)) and set(ALARMS) == set(range(1, 10))
+def _table(name):
+    with open(Path(__file__).with_name("data") / name, newline="", encoding="utf-8") as f:
+        rows = list(csv.reader(f))
+    return {int(r[0]): (r[1].strip(), r[2].strip()) for r in rows[1:] if r}
+
+
+def test_every_error_and_alarm_is_grbl_s_own_words():
+    """Row by row against GRBL 1.1's published tables (tests/drivers/data):
+    a paraphrase, a missing code or a swapped entry fails here."""
+    assert ERRORS == _table("grbl-1.1-error_codes_en_US.csv")
+    assert ALARMS == _table("grbl-1.1-alarm_codes_en_US.csv")
+    for code, (name, text) in ERRORS.items():
+        assert error_message(code) == f"error:{code} ({name}): {text}"
+    for code, (name, text) in ALARMS.items():
+        assert alarm_message(code) == f"ALARM:{code} ({name}): {text}"
+    assert error_message(99).startswith("error:99: unknown") and alarm_message(42).startswith("ALARM:42: unknown")
+
+
+def test_which_alarms_lose_the_position_and_which_wait_for_a_reset():
+    """From the table's words and GRBL's source: "position is likely lost" (1,
+    3) and every failed homing (6-10: the cycle zeroes the position before it
+    searches) lose it; soft limit and probe failures keep it. Hard and soft
+    limits are critical (protocol.c: nothing but a reset is heard)."""
+    table = _table("grbl-1.1-alarm_codes_en_US.csv")
+    assert {c for c, (_, text) in table.items() if "position is likely lost" in text} == {1, 3}
+    assert "position retained" in table[2][1]
+    assert POSITION_LOST == {1, 3} | {c for c, (name, _) in table.items() if name == "Homing fail"}
+    assert CRITICAL == {1, 2}
+    assert RESETS_ITSELF == {3, 6, 7, 8, 9, 10}
 
 
 def test_move_lines_and_real_time_bytes():
