@@ -1,37 +1,73 @@
-"""GRBL 1.1 motion controller over a serial link (issue 8, first driver).
+"""GRBL 1.1 motion controller over a serial link (issues 8 and 13).
 
 One controller drives several gonio axes, each mapped to a GRBL axis letter;
 degrees are GRBL "units" (steps per unit make them so). GRBL's machine space
 after homing is [-max travel, 0]; a gonio axis whose home switch sits at
 ``home_deg`` has machine coordinate ``deg - home_deg``.
 
-Connect resets the board (0x18: a known state and its banner, whatever the
-board did before), reads ``$$`` and compares the settings the rig expects
-(warnings, or a refusal with ``strict``). Every line is sent and its ``ok`` /
+Connect soft-resets the board (0x18: a known parser state and its banner,
+after the empty line GRBL prints before it; an idle board keeps its machine
+position through it), reads ``$$`` and ``$I``, polls one status report, and
+checks the board's axes (the report's coordinates and the ``$$`` axis
+settings) against the rig's letters. Every line is sent and its ``ok`` /
 ``error:N`` awaited before the next (send-response: the robust mode, and the
 only one for settings). Status is polled with ``?`` at ``poll_s`` (≥ 0.2 s:
 GRBL's 5 Hz) on the rig clock. Pushed lines (status reports, ``[MSG:…]``,
-``ALARM:N``) are handled wherever they arrive. Soft limits are checked in
-degrees before any line is sent. An alarm that loses the position (hard
-limit, reset while moving, a failed homing) leaves the axes not homed; a
-vanished port leaves them not homed and disconnected.
+``ALARM:N``, the banner) are handled wherever they arrive. Soft limits are
+checked in degrees before any line is sent.
+
+Alarms are decoded to what the board needs next and the driver does it: after
+a hard or soft limit (ALARM:1, 2) GRBL answers nothing until a soft reset, so
+the driver resets it, and unlocks it ($X) where the position is kept
+(ALARM:2); after the alarms that lose the position (1, 3, 6–10) the axes are
+not homed. A move has arrived when the board reports ``Idle`` with its
+machine position at the target within a step (an ``Idle`` seen between a
+line's ``ok`` and the start of its cycle is not arrival). Homing polls on the
+rig clock with a deadline from the board's own rates (``$25`` as the axes'
+``$11x`` cap it) and, past it, resets the board so that it answers again.
+
+Between commands a :class:`GrblStage` keeps what a soft reset does not lose
+and the board cannot say — that it was homed or zeroed, and the angles of its
+machine zero — in a state file (``state_file``) with the board's identity
+(version, ``$I`` build info, axes, steps per unit) and its machine position;
+on connect, an idle board at that position is taken as homed, a board in its
+alarm lock (power-up, or an alarm that lost the position) or elsewhere is not.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from collections.abc import Mapping
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
 
 from drivers.clock import Clock, WallClock
 from drivers.devices import Axis, AxisLimits, Light, Stage
 from drivers.errors import ConfigurationError, DeviceError, DeviceTimeout, Disconnected, NotHomed
-from drivers.grbl_protocol import (POSITION_LOST, REALTIME, Status, alarm_message, classify, error_message,
-                                   move_line, parse_settings, parse_status)
+from drivers.grbl_protocol import (
+    AXIS_LETTERS,
+    CRITICAL,
+    POSITION_LOST,
+    REALTIME,
+    RESETS_ITSELF,
+    Status,
+    alarm_message,
+    classify,
+    error_message,
+    move_line,
+    parse_build_info,
+    parse_settings,
+    parse_status,
+)
 from drivers.serialio import SerialLink
+from drivers.statefile import read_state, write_state
 
 __all__ = ["GrblAxisSpec", "GrblController", "GrblAxis", "GrblStage", "GrblLight", "ControllerError",
            "ControllerAlarm"]
+
+#: the state file's format (a newer driver may read an older file, never the reverse)
+STATE_FORMAT = 1
 
 
 class ControllerError(DeviceError):
@@ -39,11 +75,12 @@ class ControllerError(DeviceError):
 
 
 class ControllerAlarm(DeviceError):
-    """The controller raised an alarm (``ALARM:N``); ``code`` says which."""
+    """The controller raised an alarm (``ALARM:N``); ``code`` says which,
+    the message what the driver did about it and what the user must do."""
 
-    def __init__(self, device: str, code: int, state: str | None = None):
+    def __init__(self, device: str, code: int, state: str | None = None, detail: str = ""):
         self.code = int(code)
-        super().__init__(device, alarm_message(code), state)
+        super().__init__(device, alarm_message(code) + (f" {detail}" if detail else ""), state)
 
 
 @dataclass(frozen=True)
@@ -70,36 +107,45 @@ class GrblController:
         self.link = SerialLink(url, terminator=b"\n", timeout_s=timeout_s, name=name)
         self.clock = clock or WallClock()
         self.poll_s = max(0.2, float(poll_s))
-        self.homing_timeout_s = float(homing_timeout_s)
+        self.homing_timeout_s = float(homing_timeout_s)  # without settings to scale it
         self.name = name
         self.version = None
-        self.homed = False
+        self.build = ""  # the [VER:…] of $I
+        self.axes = ""  # the board's axis letters (X, Y, Z on stock GRBL)
+        self.homed = False  # the position is valid and its zero known
         self.settings: dict[int, float] = {}
         self.status: Status | None = None
         self.messages: list[str] = []
+        self.alarm: int | None = None  # the last alarm seen
         self._wco = None
-        self._reset_sent = False
+        self._resetting = False
 
     # ------------------------------------------------------------ lines
+    def _write(self, data: bytes) -> None:
+        try:
+            self.link.write(data)
+        except Disconnected:
+            self.homed = False
+            raise
+
     def _handle_pushed(self, kind, value, line) -> None:
         if kind == "status":
             self.status = parse_status(value, self._wco)
             self._wco = self.status.wco
         elif kind == "alarm":
-            if value in POSITION_LOST:
-                self.homed = False
-            raise ControllerAlarm(self.name, value, "alarm: unlock with $X or home" if value not in POSITION_LOST
-                                  else "alarm: position lost, not homed")
+            self._on_alarm(value)
         elif kind in ("msg", "feedback"):
             self.messages.append(value)
         elif kind == "banner":
             self.version = value
-            if not self._reset_sent:
-                self.homed = False  # a board that reset on its own has lost its position
-            self._reset_sent = False
+            if not self._resetting:
+                # a reset no one asked for: power, a DTR pulse, a brown-out — the
+                # machine position restarts at 0 wherever the axes stand
+                self.homed = False
         elif kind == "unknown":
             raise DeviceError(self.name, f"a reply that is not GRBL's: {line!r} (sent {self.link.last_sent!r})",
                               "unknown")
+        # "blank" (the line before every banner), and a stray ok or setting: nothing to do
 
     def _read(self, timeout: float | None = None):
         try:
@@ -109,9 +155,72 @@ class GrblController:
             raise
         return line, *classify(line)
 
+    def _until_banner(self, why: str) -> None:
+        """Read up to the banner that follows a reset; every other line is
+        kept (messages) or dropped (stale replies, the alarm that the reset
+        itself raises)."""
+        self._resetting = True
+        try:
+            for _ in range(100):
+                try:
+                    line, kind, value = self._read(self.link.timeout_s)
+                except DeviceTimeout:
+                    raise DeviceTimeout(self.name, f"no GRBL banner after {why} on {self.link.url} (is it a GRBL "
+                                        "board, at 115200 baud?)", "unknown") from None
+                if kind == "banner":
+                    self.version = value
+                    return
+                if kind in ("msg", "feedback"):
+                    self.messages.append(value)
+                elif kind == "alarm":
+                    self.alarm = value
+                    if value in POSITION_LOST:
+                        self.homed = False
+            raise DeviceError(self.name, f"100 lines after {why} and no GRBL banner (last {line!r})", "unknown")
+        finally:
+            self._resetting = False
+
+    def reset(self, why: str = "a soft reset") -> None:
+        """Soft reset (0x18) and wait for the banner. An idle board, or one in
+        a completed hold, keeps its position; one in motion loses it (ALARM:3)."""
+        self._write(REALTIME["reset"])
+        self._until_banner(why)
+
+    def _on_alarm(self, code: int) -> None:
+        """Do what the board needs after ``ALARM:code``, then raise it with
+        what was done and what is left to the user."""
+        self.alarm = code
+        lost = code in POSITION_LOST
+        if lost:
+            self.homed = False
+        done = ""
+        if code in CRITICAL:
+            # GRBL now prints [MSG:Reset to continue] and answers nothing, not even ?, until a reset
+            self.reset(f"ALARM:{code}")
+            done = "The driver reset the board (GRBL answers nothing after this alarm until it is reset)"
+            if not lost:
+                self.command("$X")
+                done += " and unlocked it ($X): the position is kept."
+            else:
+                done += "."
+        elif code in RESETS_ITSELF:
+            self._until_banner(f"ALARM:{code}")
+            done = "The board reset itself."
+        if code == 2:
+            nxt = (" The target lies outside the board's travel ($130…): the rig file's axis limits and the "
+                   "board's max travel disagree.")
+        elif lost:
+            nxt = (" Home the rig before the next move (gonio rig home), or on a rig without home switches "
+                   "declare its angles again (gonio rig zero).")
+        else:
+            nxt = ""
+        raise ControllerAlarm(self.name, code, "alarm: position lost, not homed" if lost else "alarm",
+                              (done + nxt).strip())
+
     def command(self, text: str, timeout: float | None = None) -> list[str]:
         """Send one line, return the lines before its ``ok``; ``error:N`` raises
-        ControllerError, ``ALARM:N`` ControllerAlarm."""
+        ControllerError, ``ALARM:N`` ControllerAlarm (after the driver did
+        what the alarm needs)."""
         try:
             self.link.write_line(text)
         except Disconnected:
@@ -133,11 +242,7 @@ class GrblController:
 
     def poll(self) -> Status:
         """One status report (``?``)."""
-        try:
-            self.link.write(REALTIME["status"])
-        except Disconnected:
-            self.homed = False
-            raise
+        self._write(REALTIME["status"])
         while True:
             line, kind, value = self._read()
             self._handle_pushed(kind, value, line)
@@ -146,26 +251,27 @@ class GrblController:
 
     # ------------------------------------------------------------ life
     def connect(self, expected: Mapping[int, float] | None = None, strict: bool = False) -> list[str]:
-        """Open, reset, read the settings; returns warnings about settings that
-        differ from ``expected`` (a refusal with ``strict``)."""
+        """Open, reset, read the settings, the build info and one status
+        report; returns warnings about settings that differ from ``expected``
+        (a refusal with ``strict``). Whether the position is still valid is
+        the stage's to decide (:attr:`homed` is False here)."""
         self.link.open()
-        self.link.write(REALTIME["reset"])
-        for _ in range(50):  # what a board sends before its banner: a few lines at most
-            try:
-                line, kind, value = self._read(self.link.timeout_s)
-            except DeviceTimeout:
-                self.link.close()
-                raise DeviceTimeout(self.name, f"no GRBL banner after a reset on {self.link.url} (is it a GRBL "
-                                    "board, at 115200 baud?)", "not connected") from None
-            if kind == "banner":
-                self.version = value
-                break
-        else:
+        try:
+            self.reset("a reset")
+        except DeviceError as e:
             self.link.close()
-            raise DeviceError(self.name, f"50 lines after a reset on {self.link.url} and no GRBL banner (last "
-                              f"{line!r})", "not connected")
+            raise DeviceTimeout(self.name, e.what, "not connected") from None
         self.homed = False
         self.settings = parse_settings(self.command("$$"))
+        try:
+            self.build = parse_build_info(self.command("$I"))
+        except ControllerError:
+            self.build = ""  # a firmware without $I: identified by version and settings alone
+        st = self.poll()
+        coords = st.mpos if st.mpos is not None else (st.wpos or ())
+        n_settings = sum(1 for i in range(len(AXIS_LETTERS)) if 100 + i in self.settings)
+        n = min(len(coords), n_settings) if n_settings else len(coords)
+        self.axes = AXIS_LETTERS[:n]
         warnings = []
         for k, v in (expected or {}).items():
             have = self.settings.get(k)
@@ -179,21 +285,80 @@ class GrblController:
     def close(self) -> None:
         self.link.close()
 
-    def homing_timeout(self) -> float:
-        """How long ``$H`` may take: the search at the seek rate ($25) over
-        1.5 × the longest travel ($13x) — GRBL's own search distance — and the
-        locate at the feed rate ($24) over 5 × the pull-off ($27), twice, plus
-        a margin; never less than ``homing_timeout_s``'s floor of 10 s."""
-        st = self.settings
-        travel = max((st.get(130 + i, 0.0) for i in range(6)), default=0.0)
-        seek = max(st.get(25, 500.0), 1e-6) / 60.0
-        feed = max(st.get(24, 25.0), 1e-6) / 60.0
-        pull = st.get(27, 1.0)
-        return max(10.0, 1.5 * travel / seek + 2 * 5 * pull / feed + 10.0)
+    def identity(self) -> dict:
+        """What names this board and the meaning of its positions: a state
+        recorded for another board, or for other steps per unit, is not this one's."""
+        return {"url": self.link.url, "version": self.version, "build": self.build, "axes": self.axes,
+                "steps_per_unit": {L: self.settings.get(100 + i) for i, L in enumerate(self.axes)},
+                "homing_dir_mask": self.settings.get(23)}
 
-    def home(self) -> None:
-        self.command("$H", timeout=self.homing_timeout() if self.settings else self.homing_timeout_s)
-        self.homed = True
+    def step(self, letter: str) -> float:
+        """One step of the axis in units ($10x steps per unit)."""
+        spu = self.settings.get(100 + AXIS_LETTERS.index(letter), 0.0)
+        return 1.0 / spu if spu > 0 else 0.001
+
+    def homing_timeout(self) -> float:
+        """How long ``$H`` may take, as an upper bound of GRBL's own cycle
+        (limits.c): per axis, the search at the seek rate over 1.5 × its travel
+        ($13x), two pull-offs at the seek rate and the locate at the feed rate
+        over 5 × the pull-off ($27), each rate capped by the axis's $11x (the
+        planner caps a homing move as any other), the debounce delay $26 after
+        each phase, and a ramp at $12x into each; summed over the axes as if
+        each homed in a cycle of its own (the board's grouping of cycles is a
+        build option a host cannot read); plus 10 s, and never under 10 s."""
+        st = self.settings
+        total = 0.0
+        for i in range(len(AXIS_LETTERS)):
+            if 130 + i not in st:
+                continue
+            cap = st.get(110 + i, math.inf)
+            seek = max(min(st.get(25, 500.0), cap), 1e-6) / 60.0
+            feed = max(min(st.get(24, 25.0), cap), 1e-6) / 60.0
+            pull = st.get(27, 1.0)
+            ramp = 4 * seek / max(st.get(120 + i, 10.0), 1e-6)
+            total += 1.5 * st[130 + i] / seek + 2 * pull / seek + 5 * pull / feed + 4 * st.get(26, 250.0) / 1000.0 \
+                + ramp
+        return max(10.0, total + 10.0) if total else self.homing_timeout_s
+
+    def home(self, timeout: float | None = None) -> None:
+        """``$H``, polled on the rig clock until its ``ok``. GRBL answers no
+        ``?`` while it homes (one deferred report comes at the end), so a poll
+        without a reply is waited for ``poll_s`` and not an error. Past the
+        deadline the board is reset (ALARM:6), so that it answers again, and
+        DeviceTimeout says so."""
+        limit = self.homing_timeout() if timeout is None else float(timeout)
+        self.homed = False
+        self._write(b"$H\n")
+        deadline = self.clock.now() + limit
+        while True:
+            if self.clock.now() >= deadline:
+                self._abort_homing(limit)
+            self._write(REALTIME["status"])
+            replied = False
+            while True:
+                try:
+                    line, kind, value = self._read(self.poll_s)
+                except DeviceTimeout:
+                    break  # silent while homing: the read waited poll_s
+                if kind == "ok":
+                    self.homed, self.alarm = True, None
+                    return
+                if kind == "error":
+                    raise ControllerError(self.name, f"{error_message(value)} (line '$H')", "not homed")
+                self._handle_pushed(kind, value, line)  # an alarm (ALARM:9: no switch found) raises
+                if kind == "status":
+                    replied = True
+                    break
+            if replied:
+                self.clock.sleep(self.poll_s)
+
+    def _abort_homing(self, limit: float) -> None:
+        self.homed = False
+        self.reset("the homing timeout")
+        raise DeviceTimeout(self.name, f"homing did not finish within {limit:.0f} s; the driver reset the board "
+                            "(GRBL reports ALARM:6, homing reset), so it answers again. Check the home switches and "
+                            "their wiring, and the homing rates ($25 seek, $24 feed, each capped by the axis's "
+                            "$11x) against the travel ($13x), then home again", "alarm, not homed")
 
     def unlock(self) -> None:
         self.command("$X")
@@ -202,23 +367,44 @@ class GrblController:
         letters = {k: k for k in machine}
         self.command(move_line(dict(machine), letters, feed))
 
-    def wait_idle(self, timeout: float) -> Status:
+    def _arrived(self, st: Status, target: Mapping[str, float] | None) -> bool:
+        if st.state != "Idle":
+            return False
+        if not target:
+            return True
+        if st.mpos is None:
+            raise DeviceError(self.name, "the board reports work positions without their offset yet", "unknown")
+        # within a step, and the 3 decimals the report prints
+        return all(abs(st.mpos[AXIS_LETTERS.index(L)] - v) <= self.step(L) + 5e-4 for L, v in target.items())
+
+    def wait_idle(self, timeout: float, target: Mapping[str, float] | None = None) -> Status:
+        """Poll until the move has arrived: ``Idle``, and with ``target``
+        (machine coordinates by letter) the position at it within a step.
+        A move's line is ``ok``-ed when it is queued and GRBL may still report
+        ``Idle`` before its cycle starts; without the target check that
+        ``Idle`` would pass for arrival."""
         deadline = self.clock.now() + timeout
         while True:
             st = self.poll()
-            if st.state == "Idle":
+            if self._arrived(st, target):
                 return st
             if st.state == "Alarm":
                 raise DeviceError(self.name, f"the board went into alarm during the move ({self.messages[-1:]})",
                                   "alarm: unlock with $X or home")
             if self.clock.now() >= deadline:
-                self.hold()
-                raise DeviceTimeout(self.name, f"the move did not end within {timeout:.1f} s (last status "
-                                    f"{st.state}); feed hold sent", "held")
+                if st.state in ("Run", "Jog"):
+                    self.hold()
+                    raise DeviceTimeout(self.name, f"the move did not end within {timeout:.1f} s (last status "
+                                        f"{st.state}); feed hold sent", "held")
+                where = ", ".join(f"{L}{st.mpos[AXIS_LETTERS.index(L)]:.3f}" for L in (target or {})) \
+                    if st.mpos is not None else "?"
+                raise DeviceTimeout(self.name, f"the board is {st.state} at {where} but the move to "
+                                    f"{', '.join(f'{L}{v:.3f}' for L, v in (target or {}).items())} has not "
+                                    f"arrived within {timeout:.1f} s", st.state)
             self.clock.sleep(self.poll_s)
 
     def hold(self) -> None:
-        self.link.write(REALTIME["hold"])
+        self._write(REALTIME["hold"])
 
     def stop(self) -> None:
         """Stop now, keeping the position: feed hold, wait until the hold is
@@ -230,22 +416,13 @@ class GrblController:
             if st.state not in ("Run", "Jog") and not (st.state == "Hold" and st.substate != 0):
                 break
             self.clock.sleep(self.poll_s)
-        self._reset_sent = True
-        self.link.write(REALTIME["reset"])
-        while True:
-            line, kind, value = self._read()
-            self._handle_pushed(kind, value, line)
-            if kind == "banner":
-                return
+        self.reset("a stop")
 
     def resume(self) -> None:
-        self.link.write(REALTIME["resume"])
-
-    def soft_reset(self) -> None:
-        self.link.write(REALTIME["reset"])
+        self._write(REALTIME["resume"])
 
     def jog_cancel(self) -> None:
-        self.link.write(REALTIME["jog_cancel"])
+        self._write(REALTIME["jog_cancel"])
 
 
 class GrblAxis(Axis):
@@ -258,30 +435,47 @@ class GrblAxis(Axis):
         self.ctl = controller
         self.spec = spec
         self.zero = spec.zero  # the angle at machine 0: the home switch, or a manual zero
+        self._pending = None  # the machine target of a move started on this axis alone
 
     def _machine(self, deg: float) -> float:
         return deg - self.zero
 
-    def _do_position(self) -> float:
-        st = self.ctl.poll()
+    def _mpos(self, st: Status) -> float:
         if st.mpos is None:
             raise DeviceError(self.name, "the board reports work positions without their offset yet", "unknown")
-        return st.mpos["XYZABC".index(self.spec.letter)] + self.zero
+        i = AXIS_LETTERS.index(self.spec.letter)
+        if i >= len(st.mpos):
+            raise DeviceError(self.name, f"the board reports {len(st.mpos)} axes, none for {self.spec.letter}",
+                              "unknown")
+        return st.mpos[i]
+
+    def _do_position(self) -> float:
+        return self._mpos(self.ctl.poll()) + self.zero
 
     def _do_start_move(self, target: float) -> None:
-        self.ctl.move({self.spec.letter: self._machine(target)}, self.max_speed * 60.0)
+        machine = self._machine(target)
+        self.ctl.move({self.spec.letter: machine}, self.max_speed * 60.0)
+        self._pending = machine  # arrival is this position, not the Idle before the cycle starts
 
     def _do_is_moving(self) -> bool:
-        return self.ctl.poll().state in ("Run", "Jog", "Home", "Hold")
+        st = self.ctl.poll()
+        if st.state in ("Run", "Jog", "Home", "Hold"):
+            return True
+        if self._pending is not None and self.ctl._arrived(st, {self.spec.letter: self._pending}):
+            self._pending = None
+        return self._pending is not None and st.state == "Idle"
 
     def _do_wait(self, timeout: float) -> bool:
+        target = None if self._pending is None else {self.spec.letter: self._pending}
         try:
-            self.ctl.wait_idle(timeout)
+            self.ctl.wait_idle(timeout, target=target)
         except DeviceTimeout:
             return False
+        self._pending = None
         return True
 
     def _do_stop(self) -> None:
+        self._pending = None  # stopped short of it: the stop's position is where it stays
         self.ctl.stop()
 
     def _do_home(self, timeout: float) -> None:
@@ -293,40 +487,141 @@ class GrblAxis(Axis):
 
 class GrblStage(Stage):
     """The axes of one GRBL board, moved together in one G1 line (GRBL runs
-    lines one after the other: separate lines would not be coordinated)."""
+    lines one after the other: separate lines would not be coordinated).
+
+    ``state_file``: where the stage keeps, between commands, that the board
+    was homed or zeroed and the angles of its machine zero (None: each
+    process starts not homed)."""
 
     def __init__(self, controller: GrblController, specs: list[GrblAxisSpec], expected_settings=None,
-                 strict: bool = False, after_close=None, homing: bool = True):
+                 strict: bool = False, after_close=None, homing: bool = True, state_file=None):
         self.ctl = controller
         self.homing = bool(homing)  # False: a rig without home switches, zeroed by hand (set_zero)
         self._after_close = after_close  # e.g. an emulator's shutdown
         self.expected_settings = dict(expected_settings or {})
         self.strict = strict
+        self.state_file = Path(state_file) if state_file is not None else None
         self.warnings: list[str] = []
+        self.restored = False  # the last connect found the board homed (or zeroed) from before
+        self._state_failed = False
         letters = [s.letter for s in specs]
-        if len(set(letters)) != len(letters) or not set(letters) <= set("XYZABC"):
+        if len(set(letters)) != len(letters) or not set(letters) <= set(AXIS_LETTERS):
             raise ConfigurationError(controller.name, f"axis letters must be distinct GRBL axes (X Y Z A B C), got "
                                      f"{letters}")
         super().__init__(controller.name, {s.name: GrblAxis(controller, s) for s in specs}, controller.clock)
 
+    # ------------------------------------------------------------ connect, close, state
     def _do_connect(self) -> None:
         self.warnings = self.ctl.connect(self.expected_settings, self.strict)
+        lacking = [(n, a.spec.letter) for n, a in self.axes.items() if a.spec.letter not in self.ctl.axes]
+        if lacking:
+            self.ctl.close()
+            have = self.ctl.axes or "none"
+            raise ConfigurationError(
+                self.name, f"the board has {len(self.ctl.axes)} axes ({' '.join(have)}: its status report and its "
+                f"$$ settings) and lacks {', '.join(L for _, L in lacking)}; the rig file maps "
+                f"{', '.join(f'{n} to {L}' for n, L in lacking)}. A fourth axis needs a firmware that has one "
+                "(grblHAL, or a 4-axis GRBL fork); on a stock board map at most three axes to X, Y and Z "
+                "([controller.axes.NAME] letter)")
         for a in self.axes.values():
             a.connect()
+        self.restored = self._restore()
 
     def _do_close(self) -> None:
-        self.ctl.close()
-        if self._after_close is not None:
-            self._after_close()
+        try:
+            if self.state_file is not None and self.ctl.link.is_open:
+                try:
+                    self._save(self.ctl.poll())
+                except DeviceError:
+                    self._save(None)  # the position cannot be read: whatever was kept is not trusted
+        finally:
+            self.ctl.close()
+            if self._after_close is not None:
+                self._after_close()
 
+    def _board_mpos(self, st: Status | None) -> dict | None:
+        if st is None or st.mpos is None:
+            return None
+        return {a.spec.letter: st.mpos[AXIS_LETTERS.index(a.spec.letter)] for a in self.axes.values()}
+
+    def _save(self, st: Status | None, target: Mapping[str, float] | None = None) -> None:
+        """Record the state: valid (homed or zeroed) with the zero angles and
+        the machine position (and a target being moved to), or not valid."""
+        if self.state_file is None:
+            return
+        mpos = self._board_mpos(st)
+        if target and mpos is not None:
+            target = {**mpos, **target}  # the axes not moved stay where they are
+        doc = {"format": STATE_FORMAT, "board": self.ctl.identity(),
+               "valid": bool(self.ctl.homed and mpos is not None),
+               "how": "homed" if self.homing else "zeroed",
+               "axes": {n: {"letter": a.spec.letter, "zero_deg": a.zero} for n, a in self.axes.items()},
+               "mpos": mpos, "target": dict(target) if target else None,
+               "written": datetime.now(UTC).isoformat(timespec="seconds")}
+        try:
+            write_state(self.state_file, doc)
+        except OSError as e:
+            if not self._state_failed:  # once: the rig works on, a later command homes (or zeroes) again
+                self._state_failed = True
+                self.warnings.append(f"cannot keep the rig's state in {self.state_file} ({e.strerror or e}); the "
+                                     "next command will home (or need a zero) again")
+
+    def _restore(self) -> bool:
+        """Is the board's position still the one gonio homed or zeroed? Only
+        when the board is idle after the reset (not in its alarm lock), the
+        state file is this board's (same identity, the same axes), and the
+        board stands where the file says it was left (or at the target of a
+        move the last command started) within a step."""
+        st = self.ctl.status
+        if self.state_file is None or st is None:
+            return False
+        doc, why = read_state(self.state_file)
+        if why:
+            self.warnings.append(f"the rig's state file is unreadable ({why}); homing (or a zero) is needed")
+            return False
+        if doc is None or not doc.get("valid") or doc.get("format") != STATE_FORMAT:
+            return False
+        if doc.get("board") != self.ctl.identity():
+            self.warnings.append(f"{self.state_file} was written for another board or other settings; homing (or a "
+                                 "zero) is needed")
+            return False
+        if st.state == "Alarm":
+            self.warnings.append("the board is in its alarm lock after the reset (it was powered up, or an alarm "
+                                 "lost its position): homing (or a zero) is needed")
+            return False
+        axes = doc.get("axes") or {}
+        if set(axes) != set(self.axes) or any(axes[n].get("letter") != a.spec.letter for n, a in self.axes.items()):
+            return False
+        here = self._board_mpos(st)
+        if here is None or st.state != "Idle":
+            return False
+
+        def at(where) -> bool:
+            return isinstance(where, dict) and all(
+                isinstance(where.get(L), int | float) and abs(here[L] - where[L]) <= self.ctl.step(L) + 5e-4
+                for L in here)
+
+        if not (at(doc.get("mpos")) or at(doc.get("target"))):
+            self.warnings.append("the board stands at " + ", ".join(f"{L}{v:.3f}" for L, v in here.items())
+                                 + ", not where gonio left it: it was reset, power-cycled or moved by another "
+                                 "program; homing (or a zero) is needed")
+            return False
+        try:
+            zeros = {n: float(axes[n]["zero_deg"]) for n in self.axes}
+        except (KeyError, TypeError, ValueError):
+            return False
+        for n, a in self.axes.items():
+            a.zero = zeros[n]
+        self.ctl.homed = True
+        return True
+
+    # ------------------------------------------------------------ the stage
     def positions(self) -> dict[str, float]:
         """Every axis from one status report (the base Stage would poll once per axis)."""
         with self._lock:
             self._require_connected()
             st = self.ctl.poll()
-            if st.mpos is None:
-                raise DeviceError(self.name, "the board reports work positions without their offset yet", "unknown")
-            return {n: st.mpos["XYZABC".index(a.spec.letter)] + a.zero for n, a in self.axes.items()}
+            return {n: a._mpos(st) + a.zero for n, a in self.axes.items()}
 
     def home(self) -> None:
         with self._lock:
@@ -335,9 +630,11 @@ class GrblStage(Stage):
                 raise NotHomed(self.name, "this rig has no home switches (homing = false): bring the axes to known "
                                "angles by hand and declare them with set_zero (gonio rig zero AXIS=DEG …)",
                                "not zeroed")
+            self._save(None)  # while homing, nothing kept from before holds
             self.ctl.home()
             for a in self.axes.values():
                 a.zero = a.spec.zero
+            self._save(self.ctl.poll())
 
     def set_zero(self, angles: Mapping[str, float]) -> None:
         """Declare that the axes stand at ``angles`` now (a rig without home
@@ -357,8 +654,9 @@ class GrblStage(Stage):
                 raise DeviceError(self.name, f"cannot zero while {st.state}", st.state)
             for n, deg in checked.items():
                 a = self.axes[n]
-                a.zero = deg - st.mpos["XYZABC".index(a.spec.letter)]
+                a.zero = deg - a._mpos(st)
             self.ctl.homed = True
+            self._save(st)
 
     def move(self, targets: Mapping[str, float], wait: bool = True, timeout: float | None = None) -> dict[str, float]:
         with self._lock:
@@ -366,7 +664,9 @@ class GrblStage(Stage):
             checked = self.check_targets(targets)  # names and soft limits, before any line is sent
             if not self.ctl.homed:
                 raise NotHomed(self.name, "needs homing before a move (the board's position is not known); "
-                               "call home()", "not homed")
+                               "call home()" if self.homing else "needs a zero before a move (this rig has no home "
+                               "switches): declare the angles with set_zero (gonio rig zero AXIS=DEG …)",
+                               "not homed" if self.homing else "not zeroed")
             if timeout is None:
                 timeout = max((self.axes[n]._default_timeout(t) for n, t in checked.items()), default=0.0)
             here = self.positions()
@@ -376,12 +676,21 @@ class GrblStage(Stage):
                 return here
             # the vector feed at which no axis exceeds its own speed
             feed = min(self.axes[n].max_speed * 60.0 * norm / d for n, d in dist.items() if d > 0)
-            self.ctl.move({self.axes[n].spec.letter: self.axes[n]._machine(t) for n, t in checked.items()}, feed)
+            machine = {self.axes[n].spec.letter: self.axes[n]._machine(t) for n, t in checked.items()}
+            self._save(self.ctl.status, target=machine)  # a crash mid-move: the board ends at the target
+            self.ctl.move(machine, feed)
             if wait:
-                self.ctl.wait_idle(timeout)
+                st = self.ctl.wait_idle(timeout, target=machine)
+                self._save(st)
                 # the mechanics ring after the steps stop: the slowest-settling axis moved
                 self.clock.sleep(max(self.axes[n].settle_s for n in checked))
             return self.positions()
+
+    def stop(self) -> None:
+        """One feed hold and reset for the board (the base Stage would stop
+        it once per axis); no lock: a stop must not wait for a move."""
+        if self._connected:
+            self.ctl.stop()
 
 
 class GrblLight(Light):

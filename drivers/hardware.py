@@ -6,6 +6,8 @@ file's ``[controller]`` table (issue 8)::
     port = "/dev/ttyUSB0"          # any pyserial URL: socket://…, hwgrep://VID:PID, spy://…
     strict = false                 # grbl: refuse a board whose $$ differs from [controller.settings]
     homing = true                  # grbl: false for a rig without home switches (gonio rig zero …)
+    state_file = "my-rig.state.json"  # grbl: homed/zeroed state between commands (default: the rig
+                                   # file's name with .state.json; false: none, every command homes)
     [controller.settings]          # grbl: the $$ values the rig assumes (checked on connect)
     "100" = 88.889
     [controller.axes.yaw]          # one per axis
@@ -24,6 +26,7 @@ The camera's resolution, CFA, levels and ranges are the rig file's
 from __future__ import annotations
 
 from collections.abc import Mapping
+from pathlib import Path
 
 from drivers.clock import WallClock
 from drivers.devices import Light
@@ -44,6 +47,23 @@ def _table(c, key, src):
     if not isinstance(t, Mapping):
         raise ConfigurationError(src, f"[controller.{key}] must be a table")
     return t
+
+
+def _state_file(rigfile, c) -> Path | None:
+    """Where a GRBL stage keeps its homed (or zeroed) state between commands:
+    ``[controller].state_file`` (relative to the rig file; false: nowhere),
+    by default the rig file's name with ``.state.json``."""
+    v = c.get("state_file", True)
+    if v is False:
+        return None
+    rig_path = Path(rigfile.source)
+    if v is True:
+        return rig_path.with_name(rig_path.stem + ".state.json")
+    if not isinstance(v, str) or not v:
+        raise ConfigurationError(rigfile.source, "[controller].state_file: a path (relative to the rig file), or "
+                                 "false to keep no state between commands")
+    p = Path(v).expanduser()
+    return p if p.is_absolute() else rig_path.parent / p
 
 
 def create(rigfile, scene=None):
@@ -72,7 +92,7 @@ def create(rigfile, scene=None):
             raise ConfigurationError(src, "[controller.settings]: keys are $ numbers, values numbers") from None
         ctl = GrblController(port, clock=clock)
         stage = GrblStage(ctl, specs, expected_settings=expected, strict=bool(c.get("strict", False)),
-                          homing=bool(c.get("homing", True)))
+                          homing=bool(c.get("homing", True)), state_file=_state_file(rigfile, c))
     elif kind == "smc100":
         from drivers.smc100 import Smc100AxisSpec, Smc100Bus, Smc100Stage
 

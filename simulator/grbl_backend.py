@@ -12,6 +12,7 @@ Rig file: the usual tables and backend = "sim-grbl", plus::
 
     [controller]
     poll_s = 0.2                   # status polls (GRBL: at most 5 Hz)
+    board_axes = "XYZ"             # optional: the emulated board's axes (default: X Y Z and any the rig maps)
     [controller.axes.yaw]          # one per axis: its GRBL letter and the angle at its switch
     letter = "X"
     home_deg = 180.0               # default: the axis's max
@@ -24,8 +25,8 @@ from collections.abc import Mapping
 from drivers.clock import VirtualClock
 from drivers.grbl import GrblAxisSpec, GrblController, GrblStage
 from gonio.base.errors import InputError
-from simulator.grbl_emulator import DEFAULT_SETTINGS, GrblEmulator
 from simulator.backend import scene_for, simulated_around
+from simulator.grbl_emulator import DEFAULT_SETTINGS, GrblEmulator
 
 __all__ = ["create", "axis_specs"]
 
@@ -60,8 +61,9 @@ class _Truth:
         self.connected = True
 
     def true_positions(self) -> dict[str, float]:
+        # where the axes physically stand (units from the switch at zero), not what the board believes
         with self.emulator._lock:
-            return {s.name: self.emulator.mpos[s.letter] + s.zero for s in self.specs}
+            return {s.name: self.emulator.physical(s.letter) + s.zero for s in self.specs}
 
     positions = true_positions
 
@@ -70,9 +72,19 @@ def create(rigfile, scene=None):
     sc = scene_for(rigfile, scene)
     specs = axis_specs(rigfile)
     letters = "".join(s.letter for s in specs)
-    axes = "".join(a for a in "XYZABC" if a in letters or a in "XYZ")
+    # the board's axes: [controller].board_axes (e.g. "XYZ", a stock board), or
+    # every letter the rig maps (a fork with A, B or C where it maps them)
+    axes = rigfile.controller.get("board_axes")
+    if axes is None:
+        axes = "".join(a for a in "XYZABC" if a in letters or a in "XYZ")
+    elif not (isinstance(axes, str) and axes and axes == "XYZABC"[:len(axes)]):
+        raise InputError(rigfile.source, f"the board's axes in GRBL's order, e.g. \"XYZ\" or \"XYZA\"; got {axes!r}",
+                         field="[controller].board_axes")
     settings = dict(DEFAULT_SETTINGS)
-    for k, s in enumerate(specs):
+    for i, a in enumerate(axes):
+        for base in (100, 110, 120, 130):
+            settings.setdefault(base + i, DEFAULT_SETTINGS[base])
+    for s in specs:
         i = "XYZABC".index(s.letter)
         settings[110 + i] = s.max_speed * 60.0
         settings[120 + i] = s.acceleration

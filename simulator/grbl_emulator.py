@@ -1,153 +1,320 @@
 """A GRBL 1.1 firmware emulator on a pseudo-terminal, for testing the real
-driver through a real serial device node (issue 8).
+driver through a real serial device node (issues 8 and 13).
 
-It speaks the protocol of shared/reference/grbl-protocol.md: the banner on
-start and after a soft reset (and, with homing enabled, the alarm lock and
-its message), ``ok`` / ``error:N`` for every line, ``$$`` and ``$N=value``,
-``$H`` and ``$X``, ``G90``/``G91``, ``G0``/``G1`` with a feed rate, ``G4``,
-``M3 S…``/``M5`` (the PWM output a light may hang on), status reports on ``?``
-and the real-time bytes ``!`` ``~`` 0x18 0x85 wherever they appear in the
-stream. Soft limits ($20) refuse a target outside [-$13x, 0] (GRBL's machine
-space after homing) with ALARM:2.
+It speaks the protocol of shared/reference/grbl-protocol.md, and does what
+GRBL 1.1h's source does where a host can see it (protocol.c, report.c,
+limits.c, motion_control.c of github.com/gnea/grbl):
 
-Time: motion advances by ``step_s`` of machine time at each status poll, at
-the commanded feed rate (units/min, capped by $11x), so a driver that polls
-moves the machine and a test never waits on the wall clock.
+- Every reset (power-up and 0x18) prints ``\\r\\nGrbl 1.1h ['$' for help]\\r\\n``:
+  an empty line, then the banner; in the alarm state the lock message
+  ``[MSG:'$H'|'$X' to unlock]`` follows. With homing enabled ($22=1) the
+  board powers up locked. A soft reset keeps the machine position unless it
+  came during motion (ALARM:3, position lost) or during homing (ALARM:6); a
+  reset in a completed feed hold (``Hold:0``) keeps it.
+- Power-up zeroes the machine position wherever the axes stand
+  (:meth:`power_cycle`); the emulator keeps the physical position apart
+  (:meth:`physical`), so a test can tell a board that lost its position from
+  one that kept it.
+- Hard and soft limits (ALARM:1, ALARM:2) are critical: the board prints
+  ``[MSG:Reset to continue]`` and answers nothing — no ``?``, no line — until
+  it gets a soft reset, after which it is in the alarm lock. A soft-limit
+  target (outside [-$13x, 0], GRBL's machine space after homing, with $20=1)
+  gets no ``ok``; the position is kept. A hard limit loses it.
+- ``$H`` runs GRBL's homing cycle: Z first, then X and Y together, then each
+  further axis; per cycle a search towards the switches at the seek rate $25,
+  a pull-off, a locate at the feed rate $24 and a final pull-off ($27), every
+  rate capped by the axes' $11x as GRBL's planner caps it. Afterwards the
+  machine position is ``-$27`` on each axis (the switch is machine 0, the
+  pull-off leaves the axis short of it), as GRBL sets it. Homing takes machine
+  time (:meth:`homing_duration`); :meth:`disconnect_switch` makes the search
+  fail with ALARM:9 after 1.5 × the travel.
+- A motion line is answered ``ok`` when it is queued; the cycle starts after
+  the next status poll, which still reports ``Idle`` at the old position (the
+  window between a line's ``ok`` and GRBL's auto cycle start).
+- ``$$``, ``$N=value``, ``$I`` (``[VER:1.1h.20190825:…]``, ``[OPT:V,15,128]``),
+  ``$X``, ``G90``/``G91``, ``G0``/``G1`` with a feed rate, ``G4``,
+  ``M3 S…``/``M5`` (the PWM output a light may hang on), and the real-time
+  bytes ``?`` ``!`` ``~`` 0x18 0x85 wherever they appear in the stream.
 
-Faults for tests: :meth:`trip_hard_limit` (ALARM:1 mid-move, position lost),
-:meth:`unplug` (the port vanishes), :meth:`push` (an unsolicited line in the
-middle of an exchange), :meth:`garble_next` (the next reply corrupted),
-:meth:`mute` (stop answering).
+Time: motion and homing advance by ``step_s`` of machine time at each status
+poll, so a driver that polls moves the machine and a test never waits on the
+wall clock. One deliberate difference from the firmware: GRBL answers no
+``?`` during a homing cycle (it sends one deferred report at its end); the
+emulator answers each with ``<Home|…>`` so that the polls that pace the rig's
+virtual clock get a reply — ``silent_homing=True`` restores the firmware's
+silence (and costs a test one read timeout per poll).
+
+Faults for tests: :meth:`trip_hard_limit` (ALARM:1 mid-move),
+``hard_limit_at_move`` (the N-th move runs into a switch), :meth:`power_cycle`,
+:meth:`disconnect_switch`, :meth:`unplug` (the port vanishes), :meth:`push` (an
+unsolicited line in the middle of an exchange), :meth:`garble_next` (the next
+reply corrupted), :meth:`mute` (stop answering).
 """
 
 from __future__ import annotations
 
 from simulator.pty_device import PtyDevice
 
-__all__ = ["GrblEmulator", "DEFAULT_SETTINGS"]
+__all__ = ["GrblEmulator", "DEFAULT_SETTINGS", "HOMING_CYCLES"]
 
 DEFAULT_SETTINGS = {
-    0: 10.0, 1: 25.0, 20: 1.0, 21: 1.0, 22: 1.0, 23: 0.0, 27: 1.0,
+    0: 10.0, 1: 25.0, 10: 1.0, 20: 1.0, 21: 1.0, 22: 1.0, 23: 0.0, 24: 25.0, 25: 500.0, 26: 250.0, 27: 1.0,
     100: 88.889, 101: 88.889, 102: 88.889, 110: 1800.0, 111: 1800.0, 112: 1800.0,
     120: 50.0, 121: 50.0, 122: 50.0, 130: 360.0, 131: 360.0, 132: 360.0,
 }
 
+#: GRBL 1.1's default homing cycles (config.h: HOMING_CYCLE_0 = Z, HOMING_CYCLE_1
+#: = X and Y); a fork's further axes home one after the other
+HOMING_CYCLES = ("Z", "XY", "A", "B", "C")
+
+_LETTERS = "XYZABC"
+_VERSION_BUILD = "20190825"  # GRBL 1.1h's build date
+
 
 class GrblEmulator(PtyDevice):
-    """``axes``: the GRBL axis letters (X, Y, Z; forks add A, B, C)."""
+    """``axes``: the board's axis letters (stock GRBL: X, Y, Z; forks add A,
+    B, C). ``start_at``: where the axes physically stand at power-up, in
+    units from their switches (≤ 0; the board reads 0 there)."""
 
     thread_name = "grbl-emulator"
 
     def __init__(self, settings: dict | None = None, axes: str = "XYZ", step_s: float = 0.2,
-                 version: str = "1.1h", hard_limit_at_move: int = 0):
+                 version: str = "1.1h", hard_limit_at_move: int = 0, start_at: dict | None = None,
+                 build_info: str = "", silent_homing: bool = False):
         super().__init__()
         self.settings = dict(DEFAULT_SETTINGS if settings is None else settings)
         self.axes = axes
         self.step_s = float(step_s)
         self.version = version
-        self.mpos = {a: 0.0 for a in axes}
+        self.build_info = build_info
+        self.silent_homing = bool(silent_homing)
+        # the physical position (units from the switch) and where the board's machine 0 is in it
+        self.phys = {a: float((start_at or {}).get(a, 0.0)) for a in axes}
+        self.origin = dict(self.phys)
         self.target = dict(self.mpos)
         self.feed = None  # the modal F word (units/min)
         self.rate = 0.0  # the current move's rate (units/min)
         self.absolute = True
-        self.state = "Idle"
-        self.homed = False
+        self.state = "Alarm" if self._s(22) == 1.0 else "Idle"  # HOMING_INIT_LOCK
+        self.homed = False  # the board's position agrees with the switches
         self.held = False
+        self.critical = False  # after ALARM:1/2: deaf to all but a reset
+        self.queued = False  # a motion line answered ok, its cycle not started yet
+        self.homing_left = None  # machine seconds left in a homing cycle
+        self.switch_missing = set()
         self.spindle = 0.0
         self.lines: list[str] = []  # every line received (for the tests' byte-exact checks)
+        self.resets = 0
         self._buf = b""
         self.moves = 0
         self.hard_limit_at_move = int(hard_limit_at_move)  # fault: the N-th move runs into a limit switch
 
+    def _s(self, k: int, default: float = 0.0) -> float:
+        return float(self.settings.get(k, DEFAULT_SETTINGS.get(k, default)))
+
+    @property
+    def mpos(self) -> dict:
+        """The machine position the board reports."""
+        return {a: self.phys[a] - self.origin[a] for a in self.axes}
+
+    def physical(self, letter: str) -> float:
+        """Where the axis really stands, in units from its switch (the truth
+        behind the board's report)."""
+        return self.phys[letter]
+
     def _on_start(self) -> None:
-        self._reset(banner=True)
+        self._banner()
 
     # ------------------------------------------------------------ faults
     def trip_hard_limit(self) -> None:
         with self._lock:
-            self.state, self.homed, self.target = "Alarm", False, dict(self.mpos)
-            self._send("ALARM:1")
+            self._critical_alarm(1)
 
     def push(self, line: str) -> None:
         """An unsolicited line, e.g. in the middle of an exchange."""
         with self._lock:
             self._send(line)
 
+    def power_cycle(self) -> None:
+        """The board loses power and boots: the axes stay where they are, the
+        machine position reads 0 there, the lock is on if homing is enabled."""
+        with self._lock:
+            self.origin = dict(self.phys)
+            self.target = dict(self.mpos)
+            self.homed = self.critical = self.held = self.queued = False
+            self.homing_left = None
+            self.feed, self.absolute, self.spindle = None, True, 0.0
+            self.state = "Alarm" if self._s(22) == 1.0 else "Idle"
+            self._banner()
+
+    def disconnect_switch(self, letter: str) -> None:
+        """The axis's home switch is unwired: homing searches and fails (ALARM:9)."""
+        with self._lock:
+            self.switch_missing.add(letter)
+
     # ------------------------------------------------------------ the machine
-    def _reset(self, banner: bool) -> None:
-        moving = self.state in ("Run", "Jog", "Home") and not self.held  # a reset after a feed hold keeps position
+    def _banner(self) -> None:
+        self._send("")  # report_init_message: "\r\nGrbl …\r\n"
+        self._send(f"Grbl {self.version} ['$' for help]")
+        if self.state == "Alarm":
+            self._send("[MSG:'$H'|'$X' to unlock]")
+
+    def _critical_alarm(self, code: int) -> None:
+        """ALARM:1 (position lost) or ALARM:2 (kept): the board stops, reports,
+        and waits for a reset."""
+        self.state, self.target, self.queued, self.held = "Alarm", dict(self.mpos), False, False
+        self.homing_left = None
+        if code == 1:
+            self.homed = False
+        self.critical = True
+        self.spindle = 0.0
+        self._send(f"ALARM:{code}")
+        self._send("[MSG:Reset to continue]")
+
+    def _reset(self) -> None:
+        self.resets += 1
+        if self.critical:
+            self.critical = False  # out of the critical loop: still in the alarm state
+        elif self.state == "Home":
+            self.state, self.homed, self.homing_left = "Alarm", False, None
+            self._send("ALARM:6")
+        elif self.state in ("Run", "Jog") and not self.held:
+            self.state, self.homed = "Alarm", False
+            self._send("ALARM:3")
+        elif self.state in ("Run", "Jog", "Hold"):
+            self.state = "Idle"  # a reset in a completed hold keeps the position
         self.target = dict(self.mpos)
-        self.held = False
+        self.held = self.queued = False
         self.feed = None
         self.absolute = True
         self.spindle = 0.0
-        if moving:
-            self.state, self.homed = "Alarm", False
-            self._send("ALARM:3")
-        elif self.state in ("Run", "Jog"):
-            self.state = "Idle"
-        elif self.settings.get(22, 0.0) == 1.0 and not self.homed:
-            self.state = "Alarm"
-        elif self.state != "Alarm":
-            self.state = "Idle"
-        if banner:
-            self._send(f"Grbl {self.version} ['$' for help]")
-            if self.state == "Alarm":
-                self._send("[MSG:'$H'|'$X' to unlock]")
+        self._banner()
+
+    def homing_duration(self) -> float:
+        """Machine seconds GRBL's homing cycle takes from where the axes stand
+        (limits.c, limits_go_home): per cycle, the search at the seek rate to
+        the farthest switch, a pull-off, the locate at the feed rate over the
+        pull-off, the final pull-off, and the debounce delay $26 after each;
+        each rate capped by the slowest axis of the cycle (the planner limits
+        the vector so that no axis exceeds its $11x)."""
+        total = 0.0
+        for cycle in HOMING_CYCLES:
+            axes = [a for a in cycle if a in self.axes]
+            if not axes:
+                continue
+            cap = min(self._s(110 + _LETTERS.index(a), 1e9) for a in axes)
+            seek, feed = min(self._s(25), cap) / 60.0, min(self._s(24), cap) / 60.0
+            pull = self._s(27)
+            search = max((1.5 * self._s(130 + _LETTERS.index(a)) if a in self.switch_missing
+                          else -self.phys[a]) for a in axes)
+            total += search / seek + pull / seek + pull / feed + pull / seek + 4 * self._s(26) / 1000.0
+        return total
+
+    def _home_done(self) -> None:
+        missing = [a for a in self.axes if a in self.switch_missing]
+        if missing:
+            for a in missing:  # searched 1.5 × the travel towards the switch and found nothing
+                self.phys[a] = min(0.0, self.phys[a] + 1.5 * self._s(130 + _LETTERS.index(a)))
+            self.state, self.homed, self.homing_left = "Alarm", False, None
+            self._send("ALARM:9")
+            self._reset_after_alarm()
+            return
+        pull = self._s(27)
+        for a in self.axes:
+            self.phys[a] = -pull
+            self.origin[a] = 0.0  # the switch is machine 0
+        self.target = dict(self.mpos)
+        self.homing_left = None
+        self.homed, self.state = True, "Idle"
+        self._send(self._report("Home"))  # the deferred status report, then the $H line's ok
+        self._send("ok")
+
+    def _reset_after_alarm(self) -> None:
+        """mc_reset after a failed homing: the board re-initialises and prints its banner."""
+        self.target = dict(self.mpos)
+        self.held = self.queued = False
+        self.feed, self.absolute, self.spindle = None, True, 0.0
+        self._banner()
 
     def _advance(self) -> None:
-        """One status poll's worth of motion."""
+        """One status poll's worth of motion or homing."""
+        if self.state == "Home":
+            self.homing_left -= self.step_s
+            if self.homing_left <= 0:
+                self._home_done()
+            return
+        if self.queued:
+            self.queued = False  # the cycle starts after this poll: this report still says Idle
+            self.state = "Run"
+            return
         if self.state != "Run" or self.held:
             return
         if self.hard_limit_at_move and self.moves == self.hard_limit_at_move:
             self.hard_limit_at_move = 0
-            self.state, self.homed, self.target = "Alarm", False, dict(self.mpos)
-            self._send("ALARM:1")
+            self._critical_alarm(1)
             return
         rate = self.rate / 60.0  # units/min → units/s
-        dist = {a: self.target[a] - self.mpos[a] for a in self.axes}
+        mpos = self.mpos
+        dist = {a: self.target[a] - mpos[a] for a in self.axes}
         far = sum(d * d for d in dist.values()) ** 0.5  # the rate is along the path (GRBL's vector feed)
-        if far == 0:
-            self.state = "Idle"
-            return
         step = rate * self.step_s
-        if step >= far:
-            self.mpos = dict(self.target)
+        if far == 0 or step >= far:
+            for a in self.axes:
+                self.phys[a] = self.target[a] + self.origin[a]
             self.state = "Idle"
         else:
             for a in self.axes:
-                self.mpos[a] += dist[a] * step / far
+                self.phys[a] += dist[a] * step / far
 
-    def _status(self) -> str:
-        self._advance()
-        state = "Hold:0" if self.held and self.state == "Run" else self.state
-        pos = ",".join(f"{self.mpos[a]:.3f}" for a in self.axes)
+    def _report(self, state: str) -> str:
+        pos = ",".join(f"{v:.3f}" for v in self.mpos.values())
         return f"<{state}|MPos:{pos}|FS:{0 if state != 'Run' else self.rate:.0f},{self.spindle:.0f}>"
 
-    def _line(self, line: str) -> str:
-        """The reply to one line (an ok, an error, or lines ending in ok)."""
+    def _status(self) -> str | None:
+        shown = "Idle" if self.queued else None
+        homing = self.state == "Home"
+        self._advance()
+        if homing and self.state != "Home":
+            return None  # the cycle ended at this poll: its deferred report and the ok are sent
+        if self.state == "Home":
+            return None if self.silent_homing else self._report("Home")
+        if shown is None:
+            shown = "Hold:0" if self.held and self.state == "Run" else self.state
+        return self._report(shown)
+
+    def _line(self, line: str) -> str | None:
+        """The reply to one line (an ok, an error, or lines ending in ok; None:
+        no reply now)."""
         self.lines.append(line)
         s = line.strip().upper().replace(" ", "")
         if len(line) > 80:
             return "error:11"
+        if self.state == "Home":
+            return None  # GRBL reads no line until its homing cycle ends (the host waits for the $H's ok)
         if s == "":
             return "ok"
         if s == "$$":
-            body = [f"${k}={v:.3f}" if v != int(v) or k >= 100 else f"${k}={int(v)}"
+            body = [f"${k}={v:.3f}" if v != int(v) or k >= 100 or k in (24, 25, 27) else f"${k}={int(v)}"
                     for k, v in sorted(self.settings.items())]
             return "\n".join(body + ["ok"])
+        if s == "$I":
+            return f"[VER:{self.version}.{_VERSION_BUILD}:{self.build_info}]\n[OPT:V,15,128]\nok"
         if s == "$X":
             if self.state == "Alarm":
                 self.state = "Idle"
                 return "[MSG:Caution: Unlocked]\nok"
             return "ok"
         if s == "$H":
-            if self.settings.get(22, 0.0) != 1.0:
+            if self._s(22) != 1.0:
                 return "error:5"
-            self.mpos = {a: 0.0 for a in self.axes}
-            self.target = dict(self.mpos)
-            self.homed, self.state = True, "Idle"
-            return "ok"
+            if self.state not in ("Idle", "Alarm"):
+                return "error:8"
+            for a in self.axes:  # sys_position is zeroed as each cycle starts: the old position is gone
+                self.origin[a] = self.phys[a]
+            self.homed = False
+            self.state = "Home"
+            self.homing_left = self.homing_duration()
+            return None  # ok when the cycle ends
         if s.startswith("$") and "=" in s:
             k, _, v = s[1:].partition("=")
             try:
@@ -161,7 +328,7 @@ class GrblEmulator(PtyDevice):
             return "error:9"
         return self._gcode(s)
 
-    def _gcode(self, s: str) -> str:
+    def _gcode(self, s: str) -> str | None:
         words, i = [], 0
         while i < len(s):
             letter = s[i]
@@ -201,20 +368,21 @@ class GrblEmulator(PtyDevice):
             new = dict(self.target)
             for a, v in target.items():
                 new[a] = v if self.absolute else self.target[a] + v
-            if self.settings.get(20, 0.0) == 1.0:
+            if self._s(20) == 1.0:
                 for k, a in enumerate(self.axes):
-                    if not -self.settings.get(130 + k, 1e9) <= new[a] <= 0.0:
-                        self.state, self.target = "Alarm", dict(self.mpos)
-                        return "ALARM:2"
+                    if not -self._s(130 + _LETTERS.index(a), 1e9) <= new[a] <= 0.0:
+                        self._critical_alarm(2)  # limits_soft_check: no ok for this line
+                        return None
             # $11x caps each axis's own rate: the vector rate is the fastest at
             # which no moving axis exceeds its cap (G0 moves at that rate)
             d = {a: abs(new[a] - self.target[a]) for a in self.axes}
             norm = sum(v * v for v in d.values()) ** 0.5
-            cap = min((self.settings.get(110 + k, 1e9) * norm / d[a] for k, a in enumerate(self.axes) if d[a] > 0),
+            cap = min((self._s(110 + _LETTERS.index(a), 1e9) * norm / d[a] for a in self.axes if d[a] > 0),
                       default=1e9)
             self.rate = min(self.feed, cap) if motion == 1.0 else cap
             self.target = new
-            self.state = "Run"
+            if self.state == "Idle":
+                self.queued = True
             self.moves += 1
         return "ok"
 
@@ -222,21 +390,29 @@ class GrblEmulator(PtyDevice):
     def _feed(self, chunk: bytes) -> None:
         for b in chunk:
             c = bytes([b])
-            if c == b"?":
-                self._send(self._status())
+            if c == b"\x18":
+                self._reset()
+                self._buf = b""  # serial_reset_read_buffer
+            elif self.critical:
+                continue  # the critical loop: nothing but a reset is heard
+            elif c == b"?":
+                out = self._status()
+                if out is not None:
+                    self._send(out)
             elif c == b"!":
-                self.held = True
+                if self.state == "Run" or self.queued:
+                    self.held = True
             elif c == b"~":
                 self.held = False
-            elif c == b"\x18":
-                self._reset(banner=True)
             elif c == b"\x85":
                 if self.state == "Jog":
                     self.state, self.target = "Idle", dict(self.mpos)
             elif c == b"\n":
                 line = self._buf.decode("ascii", "replace").rstrip("\r")
                 self._buf = b""
-                for out in self._line(line).split("\n"):
-                    self._send(out)
+                out = self._line(line)
+                if out is not None:
+                    for part in out.split("\n"):
+                        self._send(part)
             else:
                 self._buf += c

@@ -95,7 +95,8 @@ def cmd_capture(args) -> int:
         with rig:
             if args.at:
                 if not rig.stage.is_homed:
-                    print("homing first: the stage's position is not known")
+                    if getattr(rig.stage, "homing", True):  # a rig without switches says how to zero it instead
+                        print("homing first: the stage's position is not known")
                     rig.stage.home()
                 rig.move(args.at)
             rig.light.on()

@@ -49,12 +49,16 @@ def _targets(rig, items) -> dict[str, float]:
 
 def _report(rig) -> list[str]:
     pos = rig.stage.positions()
+    word = "homed" if getattr(rig.stage, "homing", True) else "zeroed"
     lines = [f"rig {rig.file.name} ({rig.file.source}), back end {rig.file.backend}; "
-             f"{'homed' if rig.stage.is_homed else 'not homed'}"]
+             f"{word if rig.stage.is_homed else 'not ' + word}"]
     ctl = getattr(rig.stage, "ctl", None)
     if ctl is not None:
-        lines.append(f"controller: GRBL {ctl.version} on {ctl.link.url}")
+        lines.append(f"controller: GRBL {ctl.version} ({ctl.build or 'no $I'}), axes {' '.join(ctl.axes)}, on "
+                     f"{ctl.link.url}")
         lines += [f"warning: {w}" for w in getattr(rig.stage, "warnings", [])]
+    if getattr(rig.stage, "restored", False):
+        lines.append("position kept from the last command (the board kept it; no homing needed)")
     lines += [f"  {n} = {v:.4f} deg" for n, v in pos.items()]
     return lines
 
@@ -72,7 +76,8 @@ def cmd_rig(args) -> int:
                 rig.stage.set_zero(targets)
             elif args.rig_command == "move":
                 if not rig.stage.is_homed:
-                    print("homing first: the stage's position is not known")
+                    if getattr(rig.stage, "homing", True):  # a rig without switches says how to zero it instead
+                        print("homing first: the stage's position is not known")
                     rig.stage.home()
                 rig.move(targets)
             for line in _report(rig):

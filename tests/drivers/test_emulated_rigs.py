@@ -7,13 +7,13 @@ import json
 import pytest
 
 from gonio.acquisition.engine import AcquireOptions, RunStopped, acquire
-from gonio.acquisition.rundir import Journal
 from gonio.acquisition.planfile import write_plan
 from gonio.acquisition.planner import PlanOptions, make_plan
+from gonio.acquisition.rundir import Journal
+from gonio.base.tomlfile import dumps_toml, read_toml
 from gonio.reduction.reducer import reduce_run
 from gonio.rigs.caldocs import Calibration
 from gonio.rigs.rigfile import load_rig, resolve_rig
-from gonio.base.tomlfile import dumps_toml, read_toml
 
 LETTERS = {"yaw": "X", "tilt": "Y", "spin": "Z", "light": "A"}
 
@@ -60,7 +60,8 @@ def test_a_hard_limit_alarm_stops_the_run_consistently_and_it_resumes(tmp_path):
     rig = load_rig(_rig(tmp_path, faults={"grbl_hard_limit_at_move": 4}))
     write_plan(make_plan(rig, PlanOptions("merl-grid", stride=(30, 30, 60))), tmp_path / "plan.json")
     opt = AcquireOptions(rig, str(tmp_path / "plan.json"), str(tmp_path / "run"), quiet=True)
-    with pytest.raises(RunStopped, match=r"ALARM:1: Hard limit triggered.*journal is consistent.*resume"):
+    with pytest.raises(RunStopped, match=r"ALARM:1 \(Hard limit\): Hard limit has been triggered.*driver reset the "
+                                         r"board.*journal is consistent.*resume"):
         acquire(opt)
     done = {e["pose"] for e in Journal(tmp_path / "run" / "journal.jsonl").read() if e["type"] == "pose_done"}
     assert 0 < len(done) < 21
@@ -102,9 +103,9 @@ def test_commissioning_commands_on_the_grbl_rig(tmp_path, capsys):
 
 
 def test_an_emulated_rig_without_axis_letters_or_addresses_is_refused(tmp_path, capsys):
-    from gonio.cli.main import main
-
     from pathlib import Path
+
+    from gonio.cli.main import main
 
     rig = Path(_rig(tmp_path))
     rig.write_text(rig.read_text().replace('[controller.axes.tilt]\nletter = "Y"\n', ""))

@@ -1,10 +1,14 @@
 """The GRBL emulator speaks GRBL 1.1 through a real pseudo-terminal: what a
-driver will meet, checked line by line (the emulator's own tests)."""
+driver will meet, checked line by line against what GRBL 1.1h's source
+prints (report.c, protocol.c, limits.c) — the emulator's own tests."""
 
 import pytest
 
 from drivers.serialio import SerialLink
 from simulator.grbl_emulator import GrblEmulator
+
+BANNER = "Grbl 1.1h ['$' for help]"
+LOCK = "[MSG:'$H'|'$X' to unlock]"
 
 
 @pytest.fixture
@@ -26,60 +30,188 @@ def _until_ok(link, timeout=2.0):
         out.append(line)
 
 
-def test_banner_alarm_lock_and_unlock(board):
+def _silent(link) -> bool:
+    """Nothing arrives within 50 ms (the one wall-clock wait these tests make, where silence is the point)."""
+    try:
+        link.read_line(0.05)
+    except Exception:  # noqa: BLE001 - DeviceTimeout: what silence looks like
+        return True
+    return False
+
+
+def _homed(link):
+    """Past the banner and lock, homed: the common start of the motion tests."""
+    assert [link.read_line(2.0) for _ in range(3)] == ["", BANNER, LOCK]
+    link.write_line("$H")
+    link.write(b"?")
+    while link.read_line(2.0) != "ok":
+        link.write(b"?")
+    assert link.read_line(2.0).startswith("<Idle|")  # the reply to the last poll, after the ok
+
+
+def test_every_reset_prints_an_empty_line_then_the_banner_then_the_lock(board):
     emu, link = board
-    assert link.read_line(2.0) == "Grbl 1.1h ['$' for help]"
-    assert link.read_line(2.0) == "[MSG:'$H'|'$X' to unlock]"  # homing enabled, not homed yet
+    # report_init_message: "\r\nGrbl 1.1h ['$' for help]\r\n"; homing enabled and not homed: locked
+    assert [link.read_line(2.0) for _ in range(3)] == ["", BANNER, LOCK]
+    assert link.last_received == b"\r\nGrbl 1.1h ['$' for help]\r\n[MSG:'$H'|'$X' to unlock]\r\n"
     assert link.exchange("G1 X-1 F100", 2.0) == "error:9"  # locked
     link.write_line("$X")
     assert _until_ok(link) == (["[MSG:Caution: Unlocked]"], "ok")
+    link.write(b"\x18")  # idle and unlocked: the reset keeps the position and prints no lock
+    assert [link.read_line(2.0) for _ in range(2)] == ["", BANNER]
+    link.write(b"?")
+    assert link.read_line(2.0).startswith("<Idle|MPos:0.000,0.000,0.000")
 
 
-def test_settings_homing_moves_and_status(board):
+def test_build_info_and_settings(board):
     emu, link = board
-    link.read_line(2.0), link.read_line(2.0)  # banner, lock message
+    [link.read_line(2.0) for _ in range(3)]
+    link.write_line("$I")
+    assert _until_ok(link) == (["[VER:1.1h.20190825:]", "[OPT:V,15,128]"], "ok")
     link.write_line("$$")
     lines, end = _until_ok(link)
-    assert end == "ok" and "$22=1" in lines and "$130=360.000" in lines
-    assert link.exchange("$H", 2.0) == "ok" and emu.homed
-    assert link.exchange("G90 G1 X-10.000 Y-5.000 F600.0", 2.0) == "ok"
+    assert end == "ok" and "$22=1" in lines and "$130=360.000" in lines and "$25=500.000" in lines
+
+
+def test_homing_takes_machine_time_and_leaves_the_axes_pulled_off(board):
+    """GRBL's cycle (Z, then X and Y) from where the axes stand, at the seek
+    rate capped by $11x; afterwards MPos is -$27 (the pull-off) on each axis."""
+    emu, link = board
+    [link.read_line(2.0) for _ in range(3)]
+    emu.settings.update({25: 3000.0, 24: 60.0, 26: 0.0, 27: 2.0, 110: 600.0, 111: 600.0, 112: 600.0})
+    emu.phys.update({"X": -100.0, "Y": -40.0, "Z": -10.0})
+    # Z: 10 at 600/min, pull 2 at 600, locate 2 at 60, pull 2 at 600; then X, Y: 100 at 600 (seek 3000 capped), …
+    per_cycle = 2 / 10 + 2 / 1 + 2 / 10
+    duration = emu.homing_duration()
+    assert duration == pytest.approx(10 / 10 + per_cycle + 100 / 10 + per_cycle)
+    link.write_line("$H")
+    polls, last = 0, ""
+    while True:
+        link.write(b"?")
+        polls += 1
+        line = link.read_line(2.0)
+        if line == "ok":
+            break
+        last = line
+        assert line.startswith("<Home|")
+    # one poll per step_s of the cycle, and the one answered by the ok that was already on its way
+    assert abs((polls - 1) - duration / emu.step_s) <= 1.01
+    assert last == "<Home|MPos:-2.000,-2.000,-2.000|FS:0,0>"  # the deferred report, then the ok
+    assert emu.homed and emu.physical("X") == -2.0
+
+
+def test_a_homing_cycle_that_finds_no_switch_fails_and_resets(board):
+    emu, link = board
+    [link.read_line(2.0) for _ in range(3)]
+    emu.disconnect_switch("X")
+    link.write_line("$H")
+    lines = []
+    while not lines or lines[-1] != LOCK:
+        link.write(b"?")
+        lines.append(link.read_line(2.0))
+    assert lines[-4:] == ["ALARM:9", "", BANNER, LOCK] and not emu.homed
+
+
+def test_a_reset_while_homing_is_alarm_6(board):
+    emu, link = board
+    [link.read_line(2.0) for _ in range(3)]
+    emu.phys["X"] = -300.0
+    link.write_line("$H")
     link.write(b"?")
-    first = link.read_line(2.0)
-    assert first.startswith("<Run|MPos:-1.789,-0.894,0.000")  # 600/min for 0.2 s: 2 units along the path
+    assert link.read_line(2.0).startswith("<Home|")
+    link.write(b"\x18")
+    assert [link.read_line(2.0) for _ in range(4)] == ["ALARM:6", "", BANNER, LOCK]
+
+
+def test_a_move_is_idle_until_its_cycle_starts_then_runs(board):
+    emu, link = board
+    _homed(link)
+    assert link.exchange("G90 G1 X-12.000 Y-5.000 F600.0", 2.0) == "ok"
+    link.write(b"?")  # answered before the planner starts the cycle: still idle, where it was
+    assert link.read_line(2.0).startswith("<Idle|MPos:-1.000,-1.000,-1.000")
+    link.write(b"?")
+    assert link.read_line(2.0).startswith("<Run|MPos:-2.880,-1.683,-1.000")  # 600/min for 0.2 s along the path
     for _ in range(10):
         link.write(b"?")
         last = link.read_line(2.0)
-    assert last.startswith("<Idle|MPos:-10.000,-5.000,0.000")
-    assert emu.lines[-1] == "G90 G1 X-10.000 Y-5.000 F600.0"
+    assert last.startswith("<Idle|MPos:-12.000,-5.000,-1.000")
+    assert emu.lines[-1] == "G90 G1 X-12.000 Y-5.000 F600.0"
 
 
-def test_soft_limit_alarm_feed_missing_and_hold(board):
+def test_a_soft_limit_is_critical_gets_no_ok_and_keeps_the_position(board):
     emu, link = board
-    link.read_line(2.0), link.read_line(2.0)
-    link.exchange("$H", 2.0)
+    _homed(link)
     assert link.exchange("G1 X-10", 2.0) == "error:22"  # no feed rate yet
-    assert link.exchange("G1 X5 F100", 2.0) == "ALARM:2"  # outside [-360, 0]
+    link.write_line("G1 X5 F100")  # outside [-360, 0]
+    assert [link.read_line(2.0) for _ in range(2)] == ["ALARM:2", "[MSG:Reset to continue]"]
     link.write(b"?")
-    assert link.read_line(2.0).startswith("<Alarm|")
     link.write_line("$X")
-    _until_ok(link)
+    assert _silent(link)  # the critical loop: no status report, no reply to a line
+    link.write(b"\x18")
+    assert [link.read_line(2.0) for _ in range(3)] == ["", BANNER, LOCK]
+    link.write_line("$X")
+    assert _until_ok(link) == (["[MSG:Caution: Unlocked]"], "ok")
+    assert emu.homed  # "Machine position retained"
+
+
+def test_a_hard_limit_is_critical_and_loses_the_position(board):
+    emu, link = board
+    _homed(link)
     link.exchange("G1 X-100 F600", 2.0)
+    link.write(b"??")
+    link.read_line(2.0), link.read_line(2.0)
+    emu.trip_hard_limit()
+    assert [link.read_line(2.0) for _ in range(2)] == ["ALARM:1", "[MSG:Reset to continue]"]
+    link.write(b"?")
+    assert _silent(link)
+    link.write(b"\x18")
+    assert [link.read_line(2.0) for _ in range(3)] == ["", BANNER, LOCK]
+    assert not emu.homed
+
+
+def test_hold_reset_and_reset_while_moving(board):
+    emu, link = board
+    _homed(link)
+    link.exchange("G1 X-100 F600", 2.0)
+    link.write(b"??")
+    link.read_line(2.0), link.read_line(2.0)
     link.write(b"!?")
     assert link.read_line(2.0).startswith("<Hold:0|")
-    link.write(b"~?")
-    assert link.read_line(2.0).startswith("<Run|")
-
-
-def test_reset_while_moving_and_faults(board):
-    emu, link = board
+    link.write(b"\x18")  # a reset in a completed hold keeps the position: no alarm
+    assert [link.read_line(2.0) for _ in range(2)] == ["", BANNER]
+    assert emu.homed
+    link.exchange("G1 X-200 F600", 2.0)
+    link.write(b"??")
     link.read_line(2.0), link.read_line(2.0)
-    link.exchange("$H", 2.0)
-    link.exchange("G1 X-100 F600", 2.0)
     link.write(b"\x18")
-    assert link.read_line(2.0) == "ALARM:3" and not emu.homed
-    assert link.read_line(2.0).startswith("Grbl 1.1h")
-    assert link.read_line(2.0) == "[MSG:'$H'|'$X' to unlock]"  # position lost: locked until homed
+    assert [link.read_line(2.0) for _ in range(4)] == ["ALARM:3", "", BANNER, LOCK] and not emu.homed
     emu.push("[MSG:unexpected]")
     assert link.read_line(2.0) == "[MSG:unexpected]"
-    emu.trip_hard_limit()
-    assert link.read_line(2.0) == "ALARM:1"
+
+
+def test_power_cycle_zeroes_the_reported_position_where_the_axes_stand(board):
+    emu, link = board
+    _homed(link)
+    link.exchange("G1 X-30 F6000", 2.0)
+    for _ in range(10):
+        link.write(b"?")
+        link.read_line(2.0)
+    assert emu.physical("X") == -30.0
+    emu.power_cycle()
+    assert [link.read_line(2.0) for _ in range(3)] == ["", BANNER, LOCK]
+    link.write(b"?")
+    assert link.read_line(2.0).startswith("<Alarm|MPos:0.000,0.000,0.000")
+    assert emu.physical("X") == -30.0 and not emu.homed
+
+
+def test_a_stock_board_has_three_axes_a_fork_more(board):
+    emu, link = board
+    [link.read_line(2.0) for _ in range(3)]
+    link.write(b"?")
+    assert link.read_line(2.0).count(",") == 2 + 1  # MPos x,y,z and FS a,b
+    with GrblEmulator(axes="XYZA", settings={100: 1, 101: 1, 102: 1, 103: 1}) as fork:
+        other = SerialLink(fork.port, name="grbl")
+        other.open()
+        other.write(b"?")
+        assert other.read_line(2.0).startswith("<Alarm|MPos:0.000,0.000,0.000,0.000|")
+        other.close()
