@@ -7,8 +7,13 @@ with the driver): a stage moves at its velocity from the time its move was
 asked, so every controller on the chain moves at once, and a test never
 waits on the wall clock. A controller starts NOT REFERENCED from reset (0A);
 a move there is refused (TE: H), as is a target outside its software limits
-(TE: G). Faults for tests: :meth:`mute` (no replies), :meth:`garble_next`,
-:meth:`unplug`, :meth:`end_of_run` (the stage hits its positive limit switch).
+(TE: G), or in DISABLE (TE: J). Faults for tests: :meth:`mute` (no replies),
+:meth:`garble_next`, :meth:`unplug`, :meth:`positioner_error` (any of TS's
+positioner error bits, four hex digits, with the state the controller goes
+to: a following error or an amplifier fault during a move disables the motor,
+DISABLE; a limit switch or an error while homing leaves it NOT REFERENCED),
+:meth:`end_of_run` (the stage hits its positive limit switch) and
+:meth:`answer_as` (another controller on the chain answers a query).
 """
 
 from __future__ import annotations
@@ -17,7 +22,42 @@ from dataclasses import dataclass
 
 from simulator.pty_device import PtyDevice
 
-__all__ = ["Smc100Emulator", "Controller"]
+__all__ = ["Controller", "Smc100Emulator", "fault_state"]
+
+# positioner error bits of TS (SMC100CC/PP user manual, the TS command): four hex digits
+NEGATIVE_END_OF_RUN, POSITIVE_END_OF_RUN, PEAK_CURRENT_LIMIT, RMS_CURRENT_LIMIT = 0x001, 0x002, 0x004, 0x008
+SHORT_CIRCUIT, FOLLOWING_ERROR, HOMING_TIME_OUT, WRONG_ESP_STAGE = 0x010, 0x020, 0x040, 0x080
+DC_VOLTAGE_TOO_LOW, OUTPUT_POWER_EXCEEDED = 0x100, 0x200
+END_OF_RUN = NEGATIVE_END_OF_RUN | POSITIVE_END_OF_RUN
+#: the faults that open the control loop (the motor is disabled)
+MOTOR_FAULTS = (FOLLOWING_ERROR | SHORT_CIRCUIT | RMS_CURRENT_LIMIT | PEAK_CURRENT_LIMIT | DC_VOLTAGE_TOO_LOW
+                | OUTPUT_POWER_EXCEEDED)
+
+
+def fault_state(state: str, bits: int) -> str:
+    """The controller state after positioner errors ``bits`` in ``state``.
+
+    After the state diagram of the SMC100CC/PP user manual ("State diagram"
+    and the state table of the TS command): a following error during a move
+    takes MOVING to DISABLE (3D, "DISABLE from MOVING"; from READY 3C, from
+    JOGGING 3E), and MM1 brings it back to READY with its reference kept; an
+    error while homing ends in NOT REFERENCED from HOMING (0B); an ESP stage
+    error in NOT REFERENCED, ESP stage error (10). This emulator's own
+    choices where the diagram names no transition: the amplifier's other
+    faults (short circuit, current limits, output power, DC voltage) disable
+    the motor as a following error does, and a limit switch (end of run)
+    leaves the stage NOT REFERENCED from where it was (0F from MOVING).
+    """
+    ready, jogging = state in ("32", "33", "34", "35"), state in ("46", "47")
+    if bits & WRONG_ESP_STAGE:
+        return "10"
+    if state in ("1E", "1F"):
+        return "0B"
+    if bits & END_OF_RUN:
+        return "0F" if state == "28" else "11" if jogging else "0E" if ready else state
+    if bits & MOTOR_FAULTS:
+        return "3D" if state == "28" else "3E" if jogging else "3C" if ready else state
+    return state
 
 
 @dataclass
@@ -30,7 +70,7 @@ class Controller:
     velocity: float = 20.0  # deg/s
     low: float = -170.0
     high: float = 170.0
-    bits: int = 0
+    bits: int = 0  # positioner errors (TS: four hex digits)
 
 
 class Smc100Emulator(PtyDevice):
@@ -46,14 +86,41 @@ class Smc100Emulator(PtyDevice):
         self.clock = clock or VirtualClock()
         self.lines: list[str] = []
         self._buf = b""
+        self._impostors: dict[int, list[int]] = {}  # asked address -> [answering address, replies left]
 
-    def end_of_run(self, address: int = 1) -> None:
+    # ------------------------------------------------------------ faults
+    def positioner_error(self, address: int = 1, bits: int = FOLLOWING_ERROR, state: str | None = None) -> None:
+        """Controller ``address`` detects the positioner errors ``bits`` (TS's
+        first four hex digits, e.g. 0x0020 following error, 0x0010 short
+        circuit): it stops where it is and goes to the state the controller
+        goes to (:func:`fault_state`), or to ``state`` if given. The motor
+        faults are cleared when the motor is enabled again (MM1), every bit by
+        homing (OR) or a reset (RS)."""
+        bits = int(bits)
+        if not 0 < bits <= 0x3FF:
+            raise ValueError(f"positioner error bits are 0x0001 to 0x03FF (ten bits, TS's four hex digits), "
+                             f"got 0x{bits:X}")
         with self._lock:
             c = self.controllers[address]
-            c.bits |= 0x002
-            c.state, c.target = "0F", c.position  # NOT REFERENCED from MOVING
+            self._advance(c)  # it stops where the fault finds it
+            c.bits |= bits
+            c.state = state or fault_state(c.state, bits)
+            c.target = c.position
 
-    # the controllers
+    def end_of_run(self, address: int = 1) -> None:
+        """The stage runs onto its positive limit switch (0x0002)."""
+        self.positioner_error(address, POSITIVE_END_OF_RUN)
+
+    def answer_as(self, address: int, other: int, n: int = 1) -> None:
+        """The next ``n`` replies to queries of controller ``address`` are
+        controller ``other``'s: its echo (``12TP…`` to ``1TP``) and its values,
+        or the asked controller's values if ``other`` is not on the chain (a
+        late answer of another controller, two controllers answering at once,
+        or a garbled address)."""
+        with self._lock:
+            self._impostors[int(address)] = [int(other), int(n)]
+
+    # ------------------------------------------------------------ the controllers
     def _advance(self, c: Controller) -> None:
         """Bring the controller's position up to the clock's time."""
         now = self.clock.now()
@@ -81,6 +148,13 @@ class Smc100Emulator(PtyDevice):
         c = self.controllers.get(addr)
         if c is None:
             return None  # nobody at that address answers
+        impostor = self._impostors.get(addr)
+        if impostor and cmd in ("TS", "TP", "TE"):  # another controller answers this query
+            impostor[1] -= 1
+            if impostor[1] <= 0:
+                del self._impostors[addr]
+            addr = impostor[0]
+            c = self.controllers.get(addr, c)
         self._advance(c)
         referenced = not (c.state.startswith("0") or c.state in ("10", "11"))
         if cmd == "TS":
@@ -124,7 +198,7 @@ class Smc100Emulator(PtyDevice):
             return None
         if cmd == "MM":
             if arg == "1" and c.state in ("3C", "3D", "3E"):
-                c.state = "34"
+                c.state, c.bits = "34", c.bits & ~MOTOR_FAULTS  # enabled again: the motor faults are cleared
             elif arg == "0" and c.state in ("32", "33", "34", "35"):
                 c.state = "3C"
             return None
