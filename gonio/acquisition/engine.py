@@ -31,12 +31,20 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 
-from drivers.errors import DeviceError
+from drivers.errors import ConfigurationError, DeviceError
 from drivers.raw import write_dng
 from gonio import __version__
 from gonio.acquisition.planfile import check_plan_against_rig, plan_hash, read_plan, summary
-from gonio.acquisition.rundir import (RUN_FORMAT, RUN_VERSION, Journal, frame_file, frame_problem, last_frames,
-                                      read_manifest, write_json)
+from gonio.acquisition.rundir import (
+    RUN_FORMAT,
+    RUN_VERSION,
+    Journal,
+    frame_file,
+    frame_problem,
+    last_frames,
+    read_manifest,
+    write_json,
+)
 from gonio.base.errors import GonioError, InputError
 from gonio.base.files import sha256_file
 from gonio.rigs.caldocs import load_calibrations
@@ -159,7 +167,7 @@ def _calibration_records(opt: AcquireOptions, rigfile) -> list[dict]:
 
 
 def _now(rig) -> dict:
-    return {"rig_time_s": rig.clock.now(), "wall_time": datetime.now(UTC).isoformat(timespec="milliseconds")}
+    return {"rig_time_s": rig.time(), "wall_time": datetime.now(UTC).isoformat(timespec="milliseconds")}
 
 
 def acquire(opt: AcquireOptions) -> list[str]:
@@ -191,7 +199,10 @@ def acquire(opt: AcquireOptions) -> list[str]:
     bar = None
     total_frames = plan["estimate"]["frames"]
     try:
-        rig.connect()
+        try:
+            rig.connect()
+        except ConfigurationError as e:  # the rig file and the controller disagree: nothing has moved
+            raise InputError(rigfile.source, e.what + "; nothing moved") from None
         if not rig.stage.is_homed:
             rig.stage.home()
         session = {"started": _now(rig), "resumed": bool(opt.resume), "verified_frames": len(verified),
@@ -249,7 +260,7 @@ def acquire(opt: AcquireOptions) -> list[str]:
         session["ended"] = ended
         write_json(out / "manifest.json", manifest)
         return [f"run complete: {len(plan['order'])} poses, {written} frames written this session "
-                f"({len(verified)} kept from before, {bad} recaptured); rig time {rig.clock.now():.1f} s",
+                f"({len(verified)} kept from before, {bad} recaptured); rig time {rig.time():.1f} s",
                 f"run directory: {out}"]
     except KeyboardInterrupt:
         _safe_stop(rig, journal, "interrupted")

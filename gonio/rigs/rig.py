@@ -41,8 +41,16 @@ class Rig:
         self.light = light
         self.clock = clock
         self.extra = extra
+        self._epoch = clock.now()
+
+    def time(self) -> float:
+        """Rig time: seconds on the rig's clock since the rig was connected
+        (a real rig's clock is monotonic time since the machine booted; a
+        run's rig time is counted from its own start, as on the simulated rigs)."""
+        return self.clock.now() - self._epoch
 
     def connect(self) -> None:
+        self._epoch = self.clock.now()
         self.stage.connect()
         self.camera.connect()
         self.light.connect()
@@ -63,18 +71,16 @@ class Rig:
         self.close()
 
     def capture(self, exposure_s: float, gain: float = 1.0, info: dict | None = None):
-        """One frame, stamped with what the rig knows and a real camera does
-        not: the stage's read-back positions (the reducer's geometry comes
-        from them) and the rig time the capture began."""
+        """One frame, stamped with what the rig knows: the stage's read-back
+        positions (the reducer's geometry comes from them) and the rig time
+        the capture began. Both replace whatever the camera put there — a raw
+        file may carry positions and times of its own (a gonio DNG copied into
+        a watch folder, a camera's clock), and those never describe this pose."""
         from dataclasses import replace
 
-        t0 = self.clock.now()
+        t0 = self.time()
         frame = self.camera.capture(exposure_s, gain, info=info)
-        if not frame.positions:
-            frame = replace(frame, positions=self.stage.positions())
-        if not frame.rig_time_s:
-            frame = replace(frame, rig_time_s=t0)
-        return frame
+        return replace(frame, positions=self.stage.positions(), rig_time_s=t0)
 
     def move(self, pose: dict[str, float]) -> dict[str, float]:
         """Validate a pose against the model (limits, light–camera separation),
