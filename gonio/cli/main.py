@@ -42,11 +42,41 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+#: the status of a command whose reader went away (``gonio table info T | head``):
+#: what a process killed by SIGPIPE reports to its shell, 128 + 13
+EXIT_PIPE = 141
+
+
+def _reader_gone() -> int:
+    """The reader of standard output closed its end early: stop quietly.
+    Standard output is pointed at /dev/null so that the interpreter's final
+    flush does not raise again at exit (the Python documentation's recipe
+    for SIGPIPE, signal module)."""
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):  # no real file descriptor behind stdout (an embedding): nothing to silence
+        pass
+    return EXIT_PIPE
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        args = parser.parse_args(argv)  # --help writes too
+        status = int(args.func(args) or 0)
+        sys.stdout.flush()  # a closed pipe shows here, inside the handler, not at the interpreter's exit
+        return status
+    except BrokenPipeError:
+        return _reader_gone()
+    except SystemExit:  # argparse after --help or a usage error: its output may meet a closed pipe too
+        try:
+            sys.stdout.flush()
+        except BrokenPipeError:
+            return _reader_gone()
+        raise
     except GonioError as e:
         print(f"gonio: error: {e}", file=sys.stderr)
         return getattr(e, "exit_status", EXIT_INPUT)
