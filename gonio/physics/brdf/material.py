@@ -135,7 +135,9 @@ def load_material(source: str | Path | Mapping, name: str | None = None):
 
     Parameters
     ----------
-    source : path to a ``.toml`` file, or a mapping ``{"material": {...}}``
+    source : path to a ``.toml`` file, the name of a bundled material
+        (:func:`bundled_materials`, e.g. ``"gold-ggx"``: what the command line
+        accepts), or a mapping ``{"material": {...}}``
     name : what error messages call a mapping's source (default "<mapping>")
 
     Returns
@@ -151,6 +153,8 @@ def load_material(source: str | Path | Mapping, name: str | None = None):
 
     Examples
     --------
+    >>> load_material("gold-ggx").eval([0, 0, 1.0], [0, 0, 1.0]).shape
+    (3,)
     >>> m = load_material({"material": {"model": "lambert", "diffuse": 0.5}})
     >>> round(float(m.eval([0, 0, 1.0], [0, 0, 1.0])[0]) * np.pi, 12)
     0.5
@@ -158,7 +162,7 @@ def load_material(source: str | Path | Mapping, name: str | None = None):
     if isinstance(source, Mapping):
         doc, name = source, name or "<mapping>"
     else:
-        doc, name = read_material_file(source), str(source)
+        doc, name = read_material_file(resolve_material(source)), str(source)
     extra = set(doc) - {"material"}
     if extra:
         raise InputError(name, f"unknown table(s) {sorted(extra)}; a material file holds only [material]")
