@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers.filemode import new_file_mode
 from drivers.frame import CFA_PATTERNS, Frame
 
 __all__ = ["write_dng", "read_raw", "MAGIC"]
@@ -80,6 +81,7 @@ def write_dng(frame: Frame, path: str | os.PathLike) -> Path:
     # The recipe of gonio.base.files.atomic_write, which drivers may not import.
     folder = path.parent if str(path.parent) else Path(".")
     fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{path.stem}.", suffix=".dng")
+    os.fchmod(fd, new_file_mode())  # mkstemp makes it 0600: give it the mode open() would
     os.close(fd)
     try:
         conv = RAW2DNG()

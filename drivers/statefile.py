@@ -14,6 +14,8 @@ import os
 import tempfile
 from pathlib import Path
 
+from drivers.filemode import new_file_mode
+
 __all__ = ["read_state", "write_state"]
 
 
@@ -40,6 +42,7 @@ def write_state(path: Path, doc: dict) -> None:
     file is then untouched)."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.fchmod(fd, new_file_mode())  # mkstemp makes it 0600: give it the mode open() would
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             json.dump(doc, f, indent=1, sort_keys=True)

@@ -11,7 +11,28 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ["atomic_write", "fsync_dir", "sha256_file"]
+__all__ = ["atomic_write", "fsync_dir", "sha256_file", "new_file_mode"]
+
+
+def _umask() -> int:
+    try:  # Linux ≥ 4.7 says it without changing it
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass  # not Linux, or an older kernel: ask the only other way there is
+    old = os.umask(0o022)
+    os.umask(old)
+    return old
+
+
+def new_file_mode() -> int:
+    """The mode ``open()`` gives a new file, 0666 less the umask: what a file
+    written atomically gets too (``tempfile.mkstemp`` would leave it 0600,
+    unreadable to the colleagues the umask means to let read it). The drivers
+    have the same few lines (drivers.filemode): they import nothing of gonio."""
+    return 0o666 & ~_umask()
 
 
 def fsync_dir(path: Path) -> None:
@@ -29,6 +50,7 @@ def atomic_write(path, data: bytes | Callable) -> None:
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")
     fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.", suffix=".tmp")
+    os.fchmod(fd, new_file_mode())  # mkstemp makes it 0600: give it the mode open() would
     try:
         with os.fdopen(fd, "wb") as f:
             if callable(data):
