@@ -117,6 +117,7 @@ class GrblController:
         self.status: Status | None = None
         self.messages: list[str] = []
         self.alarm: int | None = None  # the last alarm seen
+        self.booted = False  # the last connect found the board rebooted by the port's opening
         self._wco = None
         self._resetting = False
 
@@ -130,18 +131,26 @@ class GrblController:
 
     def _handle_pushed(self, kind, value, line) -> None:
         if kind == "status":
-            self.status = parse_status(value, self._wco)
+            try:
+                self.status = parse_status(value, self._wco)
+            except ValueError as e:
+                raise DeviceError(self.name, f"a status report that does not parse: {e} (noise on the line?)",
+                                  "unknown") from None
             self._wco = self.status.wco
         elif kind == "alarm":
             self._on_alarm(value)
-        elif kind in ("msg", "feedback"):
+        elif kind in ("msg", "feedback", "startup"):
             self.messages.append(value)
         elif kind == "banner":
             self.version = value
             if not self._resetting:
-                # a reset no one asked for: power, a DTR pulse, a brown-out — the
-                # machine position restarts at 0 wherever the axes stand
+                # a reset no one asked for: power, a USB drop, a DTR pulse, a brown-out — the
+                # machine position restarts at 0 wherever the axes stand, and a move in flight is gone
                 self.homed = False
+                raise DeviceError(self.name, "the board reset itself (it printed its banner unasked: power, a "
+                                  "USB drop or a DTR pulse); its position restarted at 0 where the axes stand: "
+                                  "home the rig (gonio rig home), or declare its angles again (gonio rig zero)",
+                                  "reset, position lost")
         elif kind == "unknown":
             raise DeviceError(self.name, f"a reply that is not GRBL's: {line!r} (sent {self.link.last_sent!r})",
                               "unknown")
@@ -257,6 +266,7 @@ class GrblController:
         the stage's to decide (:attr:`homed` is False here)."""
         self.link.open()
         try:
+            self.booted = self._probe()
             self.reset("a reset")
         except DeviceError as e:
             self.link.close()
@@ -282,6 +292,37 @@ class GrblController:
             raise ConfigurationError(self.name, "; ".join(warnings) + " (fix the board's settings or the rig file)")
         return warnings
 
+    def _probe(self) -> bool:
+        """Before the connect's reset: did opening the port reboot the board
+        (an Arduino's DTR auto-reset: its banner comes instead of the status
+        report), and is it still running a move a previous command started
+        (a reset now would lose the position: ALARM:3)? Waits for such a move
+        to end. True when the board booted. A board that answers nothing (in
+        a critical alarm's loop, or booting slowly) is left to the reset."""
+        self._write(REALTIME["status"])
+        for _ in range(20):
+            try:
+                line, kind, value = self._read(self.link.timeout_s)
+            except DeviceTimeout:
+                return False
+            if kind == "banner":
+                self.version = value
+                return True
+            if kind != "status":
+                continue  # the empty line before a banner, messages, an old reply
+            try:
+                st = parse_status(value)
+            except ValueError:
+                return False
+            deadline = self.clock.now() + max(60.0, self.homing_timeout_s)
+            while st.state in ("Run", "Jog", "Home") and self.clock.now() < deadline:
+                self.clock.sleep(self.poll_s)
+                st = self.poll()
+            if st.state in ("Run", "Jog"):
+                self.stop()  # hold first: a reset in a completed hold keeps the position
+            return False
+        return False
+
     def close(self) -> None:
         self.link.close()
 
@@ -299,26 +340,28 @@ class GrblController:
 
     def homing_timeout(self) -> float:
         """How long ``$H`` may take, as an upper bound of GRBL's own cycle
-        (limits.c): per axis, the search at the seek rate over 1.5 × its travel
-        ($13x), two pull-offs at the seek rate and the locate at the feed rate
-        over 5 × the pull-off ($27), each rate capped by the axis's $11x (the
-        planner caps a homing move as any other), the debounce delay $26 after
-        each phase, and a ramp at $12x into each; summed over the axes as if
-        each homed in a cycle of its own (the board's grouping of cycles is a
-        build option a host cannot read); plus 10 s, and never under 10 s."""
+        (limits.c): per axis, the search over 1.5 × the longest travel of
+        its cycle ($13x), two pull-offs and the locate over 5 × the pull-off
+        ($27), the debounce delay $26 after each phase and a ramp into each.
+        The board groups axes into cycles (Z, then X and Y, by default) that
+        move together at the slowest axis's $11x, and a host cannot read the
+        grouping (a build option): so every axis is taken at the seek rate $25
+        and feed rate $24 capped by the slowest $11x of all, searching the
+        longest travel of all, the axes one after another; plus 10 s, and
+        never under 10 s."""
         st = self.settings
-        total = 0.0
-        for i in range(len(AXIS_LETTERS)):
-            if 130 + i not in st:
-                continue
-            cap = st.get(110 + i, math.inf)
-            seek = max(min(st.get(25, 500.0), cap), 1e-6) / 60.0
-            feed = max(min(st.get(24, 25.0), cap), 1e-6) / 60.0
-            pull = st.get(27, 1.0)
-            ramp = 4 * seek / max(st.get(120 + i, 10.0), 1e-6)
-            total += 1.5 * st[130 + i] / seek + 2 * pull / seek + 5 * pull / feed + 4 * st.get(26, 250.0) / 1000.0 \
-                + ramp
-        return max(10.0, total + 10.0) if total else self.homing_timeout_s
+        axes = [i for i in range(len(AXIS_LETTERS)) if 130 + i in st]
+        if not axes:
+            return self.homing_timeout_s
+        cap = min(st.get(110 + i, math.inf) for i in axes)
+        seek = max(min(st.get(25, 500.0), cap), 1e-6) / 60.0
+        feed = max(min(st.get(24, 25.0), cap), 1e-6) / 60.0
+        pull = st.get(27, 1.0)
+        travel = max(st[130 + i] for i in axes)
+        accel = max(min(st.get(120 + i, 10.0) for i in axes), 1e-6)
+        per_axis = (1.5 * travel / seek + 2 * pull / seek + 5 * pull / feed + 4 * st.get(26, 250.0) / 1000.0
+                    + 4 * seek / accel)
+        return max(10.0, len(axes) * per_axis + 10.0)
 
     def home(self, timeout: float | None = None) -> None:
         """``$H``, polled on the rig clock until its ``ok``. GRBL answers no
@@ -336,10 +379,14 @@ class GrblController:
             self._write(REALTIME["status"])
             replied = False
             while True:
+                t0 = self.clock.now()
                 try:
                     line, kind, value = self._read(self.poll_s)
                 except DeviceTimeout:
-                    break  # silent while homing: the read waited poll_s
+                    # silent while homing: the read waited poll_s of wall time; a virtual
+                    # rig clock did not see it pass, so let it (or a mute board never times out)
+                    self.clock.sleep(max(0.0, self.poll_s - (self.clock.now() - t0)))
+                    break
                 if kind == "ok":
                     self.homed, self.alarm = True, None
                     return
@@ -513,6 +560,10 @@ class GrblStage(Stage):
     # ------------------------------------------------------------ connect, close, state
     def _do_connect(self) -> None:
         self.warnings = self.ctl.connect(self.expected_settings, self.strict)
+        if self.homing and self.ctl.settings.get(23, 0.0):
+            self.warnings.append(f"$23 = {self.ctl.settings[23]:g}: some axes home towards their negative end, "
+                                 "where GRBL's machine space is [0, travel] and the switch is not machine 0; the "
+                                 "rig file's home_deg is the angle at machine 0 for those axes")
         lacking = [(n, a.spec.letter) for n, a in self.axes.items() if a.spec.letter not in self.ctl.axes]
         if lacking:
             self.ctl.close()
@@ -576,10 +627,19 @@ class GrblStage(Stage):
         if self.state_file is None or st is None:
             return False
         doc, why = read_state(self.state_file)
+        if why is None and doc is not None and not (isinstance(doc.get("axes"), dict)
+                                                    and all(isinstance(v, dict) for v in doc["axes"].values())
+                                                    and isinstance(doc.get("board"), dict)):
+            why = f"{self.state_file} does not hold a rig state (edited by hand?)"
         if why:
             self.warnings.append(f"the rig's state file is unreadable ({why}); homing (or a zero) is needed")
             return False
         if doc is None or not doc.get("valid") or doc.get("format") != STATE_FORMAT:
+            return False
+        if self.ctl.booted:
+            self.warnings.append("the board rebooted when its port was opened (an Arduino's DTR auto-reset): its "
+                                 "position restarted at 0; homing (or a zero) is needed — disable the auto-reset to "
+                                 "keep the position between commands")
             return False
         if doc.get("board") != self.ctl.identity():
             self.warnings.append(f"{self.state_file} was written for another board or other settings; homing (or a "
@@ -611,7 +671,9 @@ class GrblStage(Stage):
         except (KeyError, TypeError, ValueError):
             return False
         for n, a in self.axes.items():
-            a.zero = zeros[n]
+            # homed: machine 0 is the switch, whose angle is the rig file's (home_deg may have been
+            # corrected since); zeroed by hand: the angles declared then
+            a.zero = a.spec.zero if self.homing else zeros[n]
         self.ctl.homed = True
         return True
 

@@ -191,9 +191,13 @@ def parse_status(line: str, wco: tuple | None = None) -> Status:
 _SETTING = re.compile(r"^\$(\d+)=(-?\d+(?:\.\d*)?)\s*(?:\(.*\))?$")
 
 
+_TEXT_SETTING = re.compile(r"^\$(\d+)=.*$")
+
+
 def parse_settings(lines) -> dict[int, float]:
-    """The ``$N=value`` lines of a ``$$`` reply (other lines, such as ``ok``,
-    are skipped); ValueError names a malformed setting line."""
+    """The numeric ``$N=value`` lines of a ``$$`` reply (other lines, such as
+    ``ok``, are skipped; so are settings whose value is text, which grblHAL
+    has, e.g. a board name); ValueError names a malformed setting line."""
     out = {}
     for line in lines:
         s = line.strip()
@@ -201,6 +205,8 @@ def parse_settings(lines) -> dict[int, float]:
             continue
         m = _SETTING.match(s)
         if not m:
+            if _TEXT_SETTING.match(s):
+                continue
             raise ValueError(f"malformed setting line {line!r}")
         out[int(m.group(1))] = float(m.group(2))
     return out
@@ -220,6 +226,7 @@ def classify(line: str) -> tuple[str, object]:
     """What a received line is: ("ok", None), ("error", N), ("alarm", N),
     ("status", Status-less text), ("banner", version), ("msg", text),
     ("feedback", text) for other bracketed messages, ("setting", text),
+    ("startup", text) for the echo of a ``$N`` startup block (``>G21:ok``),
     ("blank", None) for an empty line (GRBL's banner starts with one:
     report.c prints "\\r\\nGrbl …" after every reset), or ("unknown", text)."""
     s = line.strip()
@@ -235,8 +242,10 @@ def classify(line: str) -> tuple[str, object]:
         return ("alarm", int(code)) if code.isdigit() else ("unknown", s)
     if s.startswith("<") and s.endswith(">"):
         return "status", s
-    if s.startswith("Grbl "):
+    if s.startswith(("Grbl ", "GrblHAL ")):  # grblHAL's own banner unless built for GRBL compatibility
         return "banner", s.split()[1]
+    if s.startswith(">") and ":" in s:
+        return "startup", s[1:]  # a $N startup block run after a reset or homing, and its result
     if s.startswith("[MSG:") and s.endswith("]"):
         return "msg", s[5:-1]
     if s.startswith("[") and s.endswith("]"):
@@ -247,8 +256,11 @@ def classify(line: str) -> tuple[str, object]:
 
 
 def move_line(targets: dict[str, float], letters: dict[str, str], feed: float) -> str:
-    """A G1 feed move in absolute coordinates, e.g. ``G90 G1 X12.500 Y-3.000
-    F600.0`` (axis → GRBL letter by ``letters``; units are whatever the
+    """A G1 feed move in absolute machine coordinates, e.g. ``G90 G53 G1
+    X12.500 Y-3.000 F600.0``: G53 (non-modal, allowed with G0/G1) makes the
+    targets machine positions whatever work offset a board carries from its
+    last use (a G54 set with G10, kept in EEPROM, or a G92), so that they are
+    what the status report's MPos will show (axis → GRBL letter by ``letters``; units are whatever the
     board's steps per unit make them, degrees for a gonio axis; three
     decimals: a thousandth of a degree, below any stepper's resolution)."""
     if not targets:
@@ -262,4 +274,4 @@ def move_line(targets: dict[str, float], letters: dict[str, str], feed: float) -
         if not math.isfinite(value):
             raise ValueError(f"axis {name!r}: target {value!r} is not finite")
         words.append(f"{letters[name]}{value:.3f}")
-    return f"G90 G1 {' '.join(words)} F{feed:.1f}"
+    return f"G90 G53 G1 {' '.join(words)} F{feed:.1f}"

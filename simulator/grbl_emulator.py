@@ -19,7 +19,9 @@ limits.c, motion_control.c of github.com/gnea/grbl):
   ``[MSG:Reset to continue]`` and answers nothing — no ``?``, no line — until
   it gets a soft reset, after which it is in the alarm lock. A soft-limit
   target (outside [-$13x, 0], GRBL's machine space after homing, with $20=1)
-  gets no ``ok``; the position is kept. A hard limit loses it.
+  gets its ``ok`` only after that reset, before the banner; the position is
+  kept. A hard limit loses it. A failed or reset homing cycle likewise
+  answers its ``$H`` with ``ok`` after the alarm (ALARM:9, ALARM:6).
 - ``$H`` runs GRBL's homing cycle: Z first, then X and Y together, then each
   further axis; per cycle a search towards the switches at the seek rate $25,
   a pull-off, a locate at the feed rate $24 and a final pull-off ($27), every
@@ -34,7 +36,9 @@ limits.c, motion_control.c of github.com/gnea/grbl):
 - ``$$``, ``$N=value``, ``$I`` (``[VER:1.1h.20190825:…]``, ``[OPT:V,15,128]``),
   ``$X``, ``G90``/``G91``, ``G0``/``G1`` with a feed rate, ``G4``,
   ``M3 S…``/``M5`` (the PWM output a light may hang on), and the real-time
-  bytes ``?`` ``!`` ``~`` 0x18 0x85 wherever they appear in the stream.
+  bytes ``?`` ``!`` ``~`` 0x18 0x85 wherever they appear in the stream;
+  ``G53`` for machine coordinates, and a work offset (:attr:`work_offset`,
+  what a G54 or G92 left by another program does) on targets without it.
 
 Time: motion and homing advance by ``step_s`` of machine time at each status
 poll, so a driver that polls moves the machine and a test never waits on the
@@ -46,6 +50,7 @@ silence (and costs a test one read timeout per poll).
 
 Faults for tests: :meth:`trip_hard_limit` (ALARM:1 mid-move),
 ``hard_limit_at_move`` (the N-th move runs into a switch), :meth:`power_cycle`,
+:meth:`reboot_on_next_byte` (an Arduino's DTR auto-reset when a port opens),
 :meth:`disconnect_switch`, :meth:`unplug` (the port vanishes), :meth:`push` (an
 unsolicited line in the middle of an exchange), :meth:`garble_next` (the next
 reply corrupted), :meth:`mute` (stop answering).
@@ -68,7 +73,7 @@ DEFAULT_SETTINGS = {
 HOMING_CYCLES = ("Z", "XY", "A", "B", "C")
 
 _LETTERS = "XYZABC"
-_VERSION_BUILD = "20190825"  # GRBL 1.1h's build date
+_VERSION_BUILD = "20190830"  # GRBL 1.1h's build date (grbl.h, GRBL_VERSION_BUILD)
 
 
 class GrblEmulator(PtyDevice):
@@ -102,6 +107,9 @@ class GrblEmulator(PtyDevice):
         self.queued = False  # a motion line answered ok, its cycle not started yet
         self.homing_left = None  # machine seconds left in a homing cycle
         self.switch_missing = set()
+        self.work_offset = {a: 0.0 for a in axes}  # G54 (+G92) left from another program: work = machine − offset
+        self._line_pending = False  # a line whose ok comes after the reset that ends a critical alarm
+        self._reboot_armed = False
         self.spindle = 0.0
         self.lines: list[str] = []  # every line received (for the tests' byte-exact checks)
         self.resets = 0
@@ -139,13 +147,24 @@ class GrblEmulator(PtyDevice):
         """The board loses power and boots: the axes stay where they are, the
         machine position reads 0 there, the lock is on if homing is enabled."""
         with self._lock:
-            self.origin = dict(self.phys)
-            self.target = dict(self.mpos)
-            self.homed = self.critical = self.held = self.queued = False
-            self.homing_left = None
-            self.feed, self.absolute, self.spindle = None, True, 0.0
-            self.state = "Alarm" if self._s(22) == 1.0 else "Idle"
-            self._banner()
+            self._boot()
+
+    def _boot(self) -> None:
+        """Power-up (the caller holds the lock)."""
+        self.origin = dict(self.phys)
+        self.target = dict(self.mpos)
+        self.homed = self.critical = self.held = self.queued = self._line_pending = False
+        self.homing_left = None
+        self.feed, self.absolute, self.spindle = None, True, 0.0
+        self.state = "Alarm" if self._s(22) == 1.0 else "Idle"
+        self._banner()
+
+    def reboot_on_next_byte(self) -> None:
+        """What an Arduino's DTR auto-reset does when a host opens the port:
+        the board reboots, and the first bytes sent lose themselves in its
+        boot (here: the next byte received is dropped and the board boots)."""
+        with self._lock:
+            self._reboot_armed = True
 
     def disconnect_switch(self, letter: str) -> None:
         """The axis's home switch is unwired: homing searches and fails (ALARM:9)."""
@@ -175,16 +194,19 @@ class GrblEmulator(PtyDevice):
         self.resets += 1
         if self.critical:
             self.critical = False  # out of the critical loop: still in the alarm state
+            if self._line_pending:
+                self._send("ok")
         elif self.state == "Home":
             self.state, self.homed, self.homing_left = "Alarm", False, None
             self._send("ALARM:6")
+            self._send("ok")  # system_execute_line returns STATUS_OK for the aborted $H
         elif self.state in ("Run", "Jog") and not self.held:
             self.state, self.homed = "Alarm", False
             self._send("ALARM:3")
         elif self.state in ("Run", "Jog", "Hold"):
             self.state = "Idle"  # a reset in a completed hold keeps the position
         self.target = dict(self.mpos)
-        self.held = self.queued = False
+        self.held = self.queued = self._line_pending = False
         self.feed = None
         self.absolute = True
         self.spindle = 0.0
@@ -217,6 +239,7 @@ class GrblEmulator(PtyDevice):
                 self.phys[a] = min(0.0, self.phys[a] + 1.5 * self._s(130 + _LETTERS.index(a)))
             self.state, self.homed, self.homing_left = "Alarm", False, None
             self._send("ALARM:9")
+            self._send("ok")  # the $H line's status (STATUS_OK after the abort), then the reset's banner
             self._reset_after_alarm()
             return
         pull = self._s(27)
@@ -342,10 +365,12 @@ class GrblEmulator(PtyDevice):
             except ValueError:
                 return "error:2"
             i = j
-        motion, target = None, {}
+        motion, target, machine = None, {}, False
         for letter, v in words:
             if letter == "G" and v in (90.0, 91.0):
                 self.absolute = v == 90.0
+            elif letter == "G" and v == 53.0:
+                machine = True  # this block's targets are machine coordinates
             elif letter == "G" and v in (0.0, 1.0):
                 motion = v
             elif (letter == "G" and v == 4.0) or letter == "P" or (letter == "M" and v in (3.0, 4.0)):
@@ -367,11 +392,17 @@ class GrblEmulator(PtyDevice):
                 return "error:22"
             new = dict(self.target)
             for a, v in target.items():
-                new[a] = v if self.absolute else self.target[a] + v
+                if not self.absolute:
+                    new[a] = self.target[a] + v
+                else:
+                    new[a] = v if machine else v + self.work_offset[a]
             if self._s(20) == 1.0:
                 for k, a in enumerate(self.axes):
                     if not -self._s(130 + _LETTERS.index(a), 1e9) <= new[a] <= 0.0:
-                        self._critical_alarm(2)  # limits_soft_check: no ok for this line
+                        # limits_soft_check: the line's ok comes only after the reset (gc_execute_line
+                        # returns STATUS_OK once mc_line is aborted), before the banner
+                        self._critical_alarm(2)
+                        self._line_pending = True
                         return None
             # $11x caps each axis's own rate: the vector rate is the fastest at
             # which no moving axis exceeds its cap (G0 moves at that rate)
@@ -390,6 +421,10 @@ class GrblEmulator(PtyDevice):
     def _feed(self, chunk: bytes) -> None:
         for b in chunk:
             c = bytes([b])
+            if self._reboot_armed:
+                self._reboot_armed = False
+                self._boot()
+                continue
             if c == b"\x18":
                 self._reset()
                 self._buf = b""  # serial_reset_read_buffer

@@ -36,7 +36,7 @@ def rig():
 def test_connect_reads_the_banner_settings_build_and_axes(rig):
     emu, ctl, stage, _ = rig
     assert ctl.version == "1.1h" and ctl.settings[130] == 360.0 and stage.warnings == []
-    assert ctl.build == "1.1h.20190825:" and ctl.axes == "XYZ"
+    assert ctl.build == "1.1h.20190830:" and ctl.axes == "XYZ"
     assert not stage.is_homed and ctl.status.state == "Alarm"  # powered up locked: the position is not known
 
 
@@ -80,7 +80,7 @@ def test_home_then_a_coordinated_move_in_one_line(rig):
     pos = stage.move({"yaw": 20.0, "light": 110.0})
     assert pos == pytest.approx({"yaw": 20.0, "light": 110.0}, abs=0.012)
     # one line, both axes, at the vector feed that keeps each under its own speed
-    assert emu.lines[-1].startswith("G90 G1 X-160.000 Y-60.000 F")
+    assert emu.lines[-1].startswith("G90 G53 G1 X-160.000 Y-60.000 F")
     feed = float(emu.lines[-1].split("F")[1])
     assert feed == pytest.approx(30.0 * 60 * (159**2 + 59**2) ** 0.5 / 159, rel=1e-3)
     assert clock.now() - t0 == pytest.approx(159 / 30.0, abs=0.65)  # polled at 5 Hz on the rig clock
@@ -267,7 +267,7 @@ def test_a_rig_without_home_switches_is_zeroed_by_hand():
         stage.set_zero({"yaw": 10.0, "light": 45.0})
         assert stage.positions() == {"yaw": 10.0, "light": 45.0}
         assert stage.move({"yaw": 25.0})["yaw"] == pytest.approx(25.0, abs=0.012)
-        assert emu.lines[-1].startswith("G90 G1 X15.000")  # machine = angle − the declared zero
+        assert emu.lines[-1].startswith("G90 G53 G1 X15.000")  # machine = angle − the declared zero
         stage.close()
 
 
@@ -306,6 +306,7 @@ def test_a_power_cycled_or_moved_board_is_not_taken_as_homed(tmp_path):
         second.home()
         second.move({"yaw": 100.0})
         second.close()
+        valid = state.read_text()
         emu.state = "Idle"  # another program unlocked it and moved X
         emu.phys["X"] -= 10.0
         third = _stage(emu, state_file=state)
@@ -313,11 +314,26 @@ def test_a_power_cycled_or_moved_board_is_not_taken_as_homed(tmp_path):
         assert not third.is_homed and any("not where gonio left it" in w for w in third.warnings)
         third.close()
         with GrblEmulator(settings={**SETTINGS, 100: 100.0}) as other:  # other steps per unit: another meaning
-            other.state = "Idle"
+            state.write_text(valid)
+            recorded = json.loads(valid)["mpos"]
+            other.state = "Idle"  # unlocked, and standing exactly where the file says: only the identity differs
+            other.phys.update(recorded)
+            other.origin = {a: 0.0 for a in other.axes}
+            other.phys["Z"] = 0.0
             fourth = _stage(other, state_file=state)
             fourth.connect()
-            assert not fourth.is_homed
+            assert not fourth.is_homed and any("another board or other settings" in w for w in fourth.warnings)
             fourth.close()
+
+
+def test_the_board_s_axes_are_the_fewer_of_its_report_and_its_settings():
+    """A status report with four coordinates but $$ settings for three axes
+    (a fork that reports a phantom axis) must not pass a rig's A."""
+    specs = SPECS + [GrblAxisSpec("arm", "A", -170.0, 170.0, 20.0, 30.0)]
+    with GrblEmulator(settings=SETTINGS, axes="XYZA") as emu:  # no $103, $113, $123, $133
+        stage = _stage(emu, specs=specs)
+        with pytest.raises(ConfigurationError, match="lacks A"):
+            stage.connect()
 
 
 def test_a_crash_mid_move_leaves_a_state_the_next_process_trusts(tmp_path):
@@ -330,11 +346,10 @@ def test_a_crash_mid_move_leaves_a_state_the_next_process_trusts(tmp_path):
         first.home()
         first.move({"yaw": 100.0}, wait=False)
         first.ctl.link.close()  # killed: no close, no last state
-        for _ in range(40):  # the board runs the move to its end
-            emu._advance()
         second = _stage(emu, state_file=state)
-        second.connect()
+        second.connect()  # finds the move still running, waits for its end before the reset (no ALARM:3)
         assert second.is_homed and second.positions()["yaw"] == pytest.approx(100.0, abs=0.012)
+        assert emu.homed
         second.close()
 
 
@@ -365,3 +380,109 @@ def test_a_state_file_that_cannot_be_written_is_a_warning_not_a_failure(tmp_path
         stage.home()
         assert stage.is_homed and any("cannot keep the rig's state" in w for w in stage.warnings)
         stage.close()
+
+
+def test_the_homing_timeout_covers_axes_that_share_a_cycle():
+    """GRBL homes X and Y together at the slower axis's $11x: a fast X with a
+    long travel beside a slow Y must not get X's own short deadline."""
+    settings = {**SETTINGS, 25: 1800.0, 110: 1800.0, 111: 60.0, 130: 360.0, 131: 10.0}
+    with GrblEmulator(settings=settings, start_at={"X": -359.0, "Y": -9.0}) as emu:
+        stage = _stage(emu)
+        stage.connect()
+        takes = emu.homing_duration()
+        assert takes > 300 and stage.ctl.homing_timeout() >= takes
+        stage.home()
+        assert stage.is_homed
+        stage.close()
+
+
+def test_a_board_with_a_work_offset_left_by_another_program_moves_in_machine_coordinates(rig):
+    """A G54 or G92 left on the board shifts G90 targets; the driver's targets
+    are machine positions (G53), what the status report's MPos shows."""
+    emu, ctl, stage, _ = rig
+    emu.work_offset["X"] = 5.0
+    stage.home()
+    assert stage.move({"yaw": 100.0})["yaw"] == pytest.approx(100.0, abs=0.012)
+    assert emu.physical("X") == pytest.approx(-80.0)
+
+
+def test_a_reset_nobody_asked_for_mid_move_is_reported_at_once(rig):
+    emu, ctl, stage, clock = rig
+    stage.home()
+    stage.move({"yaw": 0.0}, wait=False)
+    t0 = clock.now()
+    emu.power_cycle()
+    with pytest.raises(DeviceError, match="reset itself.*position restarted at 0"):
+        ctl.wait_idle(60.0, target={"X": -180.0})
+    assert clock.now() - t0 < 1.0 and not stage.is_homed
+
+
+def test_lines_the_board_may_send_that_are_not_errors_or_garbage(rig):
+    """A startup block's echo (>G21:ok) after a reset or homing, and
+    grblHAL's own banner, are GRBL's lines."""
+    from drivers.grbl_protocol import classify
+
+    emu, ctl, stage, _ = rig
+    assert classify(">G21:ok") == ("startup", "G21:ok")
+    assert classify("GrblHAL 1.1f ['$' or '$HELP' for help]") == ("banner", "1.1f")
+    emu.push(">G21:ok")
+    ctl.command("$$")  # the echo in the middle of an exchange is taken, not refused
+    assert "G21:ok" in ctl.messages
+    emu.push("<Idle|MPos:0.0#0,0,0|FS:0,0>")  # a status report that does not parse: DeviceError, not ValueError
+    with pytest.raises(DeviceError):
+        ctl.poll()
+
+
+def test_a_mute_board_while_homing_times_out_on_the_rig_clock(rig):
+    emu, ctl, stage, clock = rig
+    emu.mute()
+    with pytest.raises(DeviceTimeout):
+        ctl.home(timeout=1.0)
+
+
+def test_after_a_reboot_on_opening_the_port_a_zero_is_not_trusted(tmp_path):
+    """An Arduino resets when its port opens (DTR): with no homing ($22=0) it
+    boots idle at MPos 0 — which matches a zero declared where the board had
+    just powered up. The banner instead of a status report gives it away."""
+    state = tmp_path / "rig.state.json"
+    no_homing = {0: 10, 20: 0, 22: 0, 100: 88.889, 101: 88.889, 102: 88.889, 110: 1800.0, 111: 1200.0}
+    with GrblEmulator(settings=no_homing) as emu:
+        first = _stage(emu, state_file=state, homing=False)
+        first.connect()
+        first.set_zero({"yaw": 0.0, "light": 40.0})  # at MPos 0, 0
+        first.close()
+        emu.reboot_on_next_byte()
+        second = _stage(emu, state_file=state, homing=False)
+        second.connect()
+        assert not second.is_homed and any("DTR" in w for w in second.warnings)
+        second.close()
+
+
+def test_a_corrected_home_deg_holds_after_a_restore(tmp_path):
+    state = tmp_path / "rig.state.json"
+    with GrblEmulator(settings=SETTINGS) as emu:
+        first = _stage(emu, state_file=state)
+        first.connect()
+        first.home()
+        first.close()
+        moved = [GrblAxisSpec("yaw", "X", -180.0, 180.0, 30.0, 60.0, 0.0, home_deg=170.0), SPECS[1]]
+        second = _stage(emu, state_file=state, specs=moved)
+        second.connect()
+        assert second.is_homed and second.positions()["yaw"] == pytest.approx(169.0)  # the switch at 170, pulled off 1
+        second.close()
+
+
+def test_a_state_file_edited_into_another_shape_is_a_warning(tmp_path):
+    state = tmp_path / "rig.state.json"
+    with GrblEmulator(settings=SETTINGS) as emu:
+        first = _stage(emu, state_file=state)
+        first.connect()
+        first.home()
+        first.close()
+        doc = json.loads(state.read_text())
+        doc["axes"] = ["yaw", "light"]
+        state.write_text(json.dumps(doc))
+        second = _stage(emu, state_file=state)
+        second.connect()
+        assert not second.is_homed and any("does not hold a rig state" in w for w in second.warnings)
+        second.close()

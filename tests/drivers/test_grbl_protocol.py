@@ -53,8 +53,9 @@ def test_settings_from_a_dollar_dollar_reply():
     reply = ["$0=10", "$20=1", "$22=1", "$100=88.889", "$110=1800.000", "$130=360.000 (x max travel, mm)", "ok"]
     s = parse_settings(reply)
     assert s == {0: 10.0, 20: 1.0, 22: 1.0, 100: 88.889, 110: 1800.0, 130: 360.0}
+    assert parse_settings(["$100=88.889", "$450=lab-gonio"]) == {100: 88.889}  # grblHAL's text settings
     with pytest.raises(ValueError, match="malformed setting"):
-        parse_settings(["$100=fast"])
+        parse_settings(["$x100=1"])
 
 
 def test_every_line_kind_is_recognised():
@@ -103,7 +104,8 @@ def test_which_alarms_lose_the_position_and_which_wait_for_a_reset():
 
 
 def test_move_lines_and_real_time_bytes():
-    assert move_line({"yaw": 12.5, "light": -3.0}, {"yaw": "X", "light": "Y"}, 600.0) == "G90 G1 X12.500 Y-3.000 F600.0"
+    assert move_line({"yaw": 12.5, "light": -3.0}, {"yaw": "X", "light": "Y"}, 600.0) == \
+        "G90 G53 G1 X12.500 Y-3.000 F600.0"
     with pytest.raises(ValueError, match="not mapped"):
         move_line({"spin": 1.0}, {"yaw": "X"}, 100.0)
     with pytest.raises(ValueError, match="not finite"):

@@ -69,7 +69,7 @@ def _gonio(*args, cwd=None):
 def test_commission_a_grbl_rig_with_a_watch_folder_camera(tmp_path, board, capsys):
     rig = _rig(tmp_path, board.port)
     assert main(["rig", "status", "--rig", rig]) == 0
-    assert "controller: GRBL 1.1h (1.1h.20190825:), axes X Y Z A" in capsys.readouterr().out
+    assert "controller: GRBL 1.1h (1.1h.20190830:), axes X Y Z A" in capsys.readouterr().out
     # near the switches, so the wall-clock polling of real hardware stays short
     assert main(["capture", "--rig", rig, "--at", "yaw=178,light=168", "--exposure", "0.01",
                  "-o", str(tmp_path / "f.dng")]) == 0
@@ -77,7 +77,7 @@ def test_commission_a_grbl_rig_with_a_watch_folder_camera(tmp_path, board, capsy
 
     f = read_raw(tmp_path / "f.dng")  # the rig stamps the stage's read-back on a real camera's frame
     assert f.positions["yaw"] == pytest.approx(178.0, abs=1e-3) and f.positions["light"] == pytest.approx(168.0, abs=1e-3)
-    assert "$H" in board.lines and any(ln.startswith("G90 G1 X-2.000") for ln in board.lines)
+    assert "$H" in board.lines and any(ln.startswith("G90 G53 G1 X-2.000") for ln in board.lines)
     assert any(ln.startswith("M3 S") for ln in board.lines)  # the light on the PWM output
     # the rig clock counts from the command's start, not the machine's boot (time.monotonic)
     out = capsys.readouterr().out

@@ -67,7 +67,7 @@ def test_build_info_and_settings(board):
     emu, link = board
     [link.read_line(2.0) for _ in range(3)]
     link.write_line("$I")
-    assert _until_ok(link) == (["[VER:1.1h.20190825:]", "[OPT:V,15,128]"], "ok")
+    assert _until_ok(link) == (["[VER:1.1h.20190830:]", "[OPT:V,15,128]"], "ok")
     link.write_line("$$")
     lines, end = _until_ok(link)
     assert end == "ok" and "$22=1" in lines and "$130=360.000" in lines and "$25=500.000" in lines
@@ -109,7 +109,7 @@ def test_a_homing_cycle_that_finds_no_switch_fails_and_resets(board):
     while not lines or lines[-1] != LOCK:
         link.write(b"?")
         lines.append(link.read_line(2.0))
-    assert lines[-4:] == ["ALARM:9", "", BANNER, LOCK] and not emu.homed
+    assert lines[-5:] == ["ALARM:9", "ok", "", BANNER, LOCK] and not emu.homed  # $H's ok after the abort
 
 
 def test_a_reset_while_homing_is_alarm_6(board):
@@ -120,7 +120,7 @@ def test_a_reset_while_homing_is_alarm_6(board):
     link.write(b"?")
     assert link.read_line(2.0).startswith("<Home|")
     link.write(b"\x18")
-    assert [link.read_line(2.0) for _ in range(4)] == ["ALARM:6", "", BANNER, LOCK]
+    assert [link.read_line(2.0) for _ in range(5)] == ["ALARM:6", "ok", "", BANNER, LOCK]
 
 
 def test_a_move_is_idle_until_its_cycle_starts_then_runs(board):
@@ -138,7 +138,7 @@ def test_a_move_is_idle_until_its_cycle_starts_then_runs(board):
     assert emu.lines[-1] == "G90 G1 X-12.000 Y-5.000 F600.0"
 
 
-def test_a_soft_limit_is_critical_gets_no_ok_and_keeps_the_position(board):
+def test_a_soft_limit_is_critical_gets_its_ok_after_the_reset_and_keeps_the_position(board):
     emu, link = board
     _homed(link)
     assert link.exchange("G1 X-10", 2.0) == "error:22"  # no feed rate yet
@@ -147,8 +147,8 @@ def test_a_soft_limit_is_critical_gets_no_ok_and_keeps_the_position(board):
     link.write(b"?")
     link.write_line("$X")
     assert _silent(link)  # the critical loop: no status report, no reply to a line
-    link.write(b"\x18")
-    assert [link.read_line(2.0) for _ in range(3)] == ["", BANNER, LOCK]
+    link.write(b"\x18")  # the refused line's ok comes now, after the reset, before the banner
+    assert [link.read_line(2.0) for _ in range(4)] == ["ok", "", BANNER, LOCK]
     link.write_line("$X")
     assert _until_ok(link) == (["[MSG:Caution: Unlocked]"], "ok")
     assert emu.homed  # "Machine position retained"
