@@ -162,7 +162,10 @@ def load_material(source: str | Path | Mapping, name: str | None = None):
     if isinstance(source, Mapping):
         doc, name = source, name or "<mapping>"
     else:
-        doc, name = read_material_file(resolve_material(source)), str(source)
+        p = Path(source)
+        if not p.exists() and p.suffix != ".toml" and len(p.parts) == 1:
+            p = resolve_material(source)  # a name: a bundled material, or the list of them
+        doc, name = read_material_file(p), str(source)
     extra = set(doc) - {"material"}
     if extra:
         raise InputError(name, f"unknown table(s) {sorted(extra)}; a material file holds only [material]")
