@@ -121,11 +121,13 @@ def detect(frame: Frame, board: BoardSpec, sensitivity) -> tuple[np.ndarray | No
     return obj.astype(np.float64), corners.reshape(-1, 2).astype(np.float64), ""
 
 
-def _capture(rig: RigFile, folder: Path, board: BoardSpec, scene) -> list[tuple[Frame, str, dict]]:
-    """Capture the board at :func:`board_poses` (a simulated rig renders it)."""
+def _capture(rig: RigFile, folder: Path, scene_out: Path, board: BoardSpec, scene):
+    """Capture the board at :func:`board_poses` (a simulated rig renders it,
+    from a copy of its scene written to ``scene_out``) into ``folder``:
+    ([(frame, path, pose)], the scene rendered or None)."""
     scene_path = None
     if rig.backend == "sim":
-        scene_path = scene_variant(Path(scene) if scene else rig.scene, folder / "board-scene.toml",
+        scene_path = scene_variant(Path(scene) if scene else rig.scene, scene_out,
                                    {"name": "holder", "model": "lambert", "diffuse": 0.9})
         doc = read_toml(scene_path, "scene")
         doc.pop("material", None)
@@ -155,7 +157,7 @@ def _capture(rig: RigFile, folder: Path, board: BoardSpec, scene) -> list[tuple[
             path = write_dng(f, folder / f"board-{k:02d}.dng")
             out.append((f, str(path), pose))
         r.light.off()
-    return out
+    return out, scene_path
 
 
 def _read_folder(folder: Path) -> list[tuple[Frame, str, dict]]:
@@ -180,25 +182,25 @@ def distance_m(rig: RigFile) -> float:
     return float(np.linalg.norm(rig.model.camera_position()))
 
 
-def board_views(rig: RigFile, out: Path, board: BoardSpec, images, scene):
-    """The board images (captured beside ``out``, or read from ``images``),
-    each detected: (all shots, [(frame, path, pose, object points, image
-    points)], [{file, reason}] of those without a usable board)."""
-    out.parent.mkdir(parents=True, exist_ok=True)
+def board_views(rig: RigFile, side, board: BoardSpec, images, scene):
+    """The board images (captured into the calibration's side files ``side``,
+    a :class:`gonio.calibration.sidefiles.SideFiles`, or read from
+    ``images``), each detected: (all shots, [(frame, path, pose, object points,
+    image points)], [{file, reason}] of those without a usable board (the file
+    as the document records it), the scene rendered or None)."""
+    scene_path = None
     if images is not None:
         shots = _read_folder(Path(images))
     else:
-        folder = out.with_name(out.stem + ".frames")
-        folder.mkdir(parents=True, exist_ok=True)
-        shots = _capture(rig, folder, board, scene)
+        shots, scene_path = _capture(rig, side.frames, side.scene, board, scene)
     used, rejected = [], []
     for f, path, pose in shots:
         obj, img, why = detect(f, board, rig.radiometry.sensitivity)
         if obj is None:
-            rejected.append({"file": path, "reason": why})
+            rejected.append({"file": side.rel(path), "reason": why})
         else:
             used.append((f, path, pose, obj, img))
-    return shots, used, rejected
+    return shots, used, rejected, scene_path
 
 
 def too_few(where, n_used: int, n_shots: int, rejected: list, what: str):

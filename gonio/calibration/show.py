@@ -5,6 +5,8 @@ from __future__ import annotations
 from gonio.base.errors import InputError
 from gonio.calibration.camera import camera_lines
 from gonio.calibration.pose import pose_lines
+from gonio.calibration.radiometric import dark_current_text
+from gonio.calibration.sidefiles import resolve
 from gonio.rigs.caldocs import read_calibration, read_calibration_doc
 
 __all__ = ["show_lines"]
@@ -17,7 +19,7 @@ def show_lines(path) -> list[str]:
             f"{doc.get('date', '?')}, gonio {doc.get('gonio_version', '?')}"]
     if doc["kind"] in ("camera", "pose"):
         try:
-            return head + (camera_lines if doc["kind"] == "camera" else pose_lines)(doc)
+            return head + (camera_lines(doc, path) if doc["kind"] == "camera" else pose_lines(doc))
         except (KeyError, TypeError, ValueError) as e:
             raise InputError(str(path), f"a {doc['kind']} calibration without a valid {e} entry") from None
     cal = read_calibration(path, doc)  # validates K
@@ -29,8 +31,9 @@ def show_lines(path) -> list[str]:
                      + (f", exposure {doc['reference_exposure_s']:.4g} s" if "reference_exposure_s" in doc else ""))
     d = doc.get("dark")
     if d:
-        lines.append(f"dark: read noise {d['read_noise_dn']:.3g} DN, dark current {d['dark_current_dn_per_s']:.3g} "
-                     f"DN/s, black per site ({d['pattern']}) at {d['exposures_s'][0]:.4g} s: "
+        noise = f"{d['read_noise_dn']:.3g} DN" if d.get("read_noise_dn") is not None else "not measured"
+        lines.append(f"dark: read noise {noise}, dark current {dark_current_text(d)}, "
+                     f"black per site ({d['pattern']}) at {d['exposures_s'][0]:.4g} s: "
                      + " ".join(f"{b:.2f}" for b in d["black_per_site"][0]))
     w = doc.get("warmup")
     if w:
@@ -39,11 +42,32 @@ def show_lines(path) -> list[str]:
     lin = doc.get("linearity")
     if lin:
         lines.append("linearity: deviation " + ", ".join(
-            f"{c} {100 * v:.3f} %" for c, v in zip("RGB", lin["max_deviation"])))
+            f"{c} {100 * v:.3f} %" for c, v in zip("RGB", lin["max_deviation"]))
+            + (f" (tolerance {100 * lin['tolerance']:g} %)" if lin.get("tolerance") is not None else ""))
     for s in doc.get("saturation", []):
         lines.append(f"saturation at gain {s['gain']:g}: {s['level_dn']:.0f} DN"
                      + (" — clips below the white level!" if s["clips_below_white_level"] else " (the white level)"))
-    if doc.get("inputs"):
-        lines.append(f"inputs: {len(doc['inputs'])} frames with checksums" + (
-            f", e.g. {doc['inputs'][0]['file']}" if doc["inputs"] else ""))
+    lines += _input_lines(path, doc)
+    return lines
+
+
+def _input_lines(path, doc: dict) -> list[str]:
+    """What a radiometric calibration was measured from: its frames (paths
+    recorded relative to the document, shown from here) and its scene. Files
+    from before frames were kept record only the scene and the exposures."""
+    inputs = [e for e in doc.get("inputs") or [] if isinstance(e, dict)]
+    frames = [e for e in inputs if "file" in e]
+    lines = []
+    if frames:
+        lines.append(f"inputs: {len(frames)} frames with checksums, e.g. {resolve(path, frames[0]['file'])}")
+    exposures = [t for e in inputs for t in (e.get("exposures_s") or [])]
+    if exposures and not frames:
+        lines.append(f"inputs: a bracket of {len(exposures)} exposures, "
+                     + ", ".join(f"{t:.4g}" for t in exposures) + " s (frames not kept)")
+    if doc.get("scene"):
+        lines.append(f"scene (simulated rig): {resolve(path, doc['scene'])}")
+    else:  # an older white reference recorded it in its inputs, relative to where it was run
+        old = next((e["scene"] for e in inputs if e.get("scene")), None)
+        if old:
+            lines.append(f"scene (simulated rig): {old} (as recorded)")
     return lines

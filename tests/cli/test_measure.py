@@ -124,3 +124,144 @@ def test_calibrate_white_reference_cli(tmp_path, capsys):
     assert main(["calibrate", "white-reference", "--rig", "sim:sphere", "--albedo", "1.5", "-o",
                  str(tmp_path / "bad.json")]) == 2
     assert not (tmp_path / "bad.json").exists()
+
+
+# ------------------------------------------------------------------ issue 14: calibrations
+def _tree(folder):
+    """Every file under ``folder`` with its checksum (folders as None): what a
+    refused calibration must leave as it was."""
+    import hashlib
+
+    return {str(p.relative_to(folder)): (hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else None)
+            for p in sorted(folder.rglob("*"))}
+
+
+def test_calibrate_help_names_both_simulated_rigs(capsys):
+    for kind in ("camera", "pose", "light", "radiometric", "white-reference"):
+        with pytest.raises(SystemExit) as e:
+            main(["calibrate", kind, "--help"])
+        assert e.value.code == 0
+        out = " ".join(capsys.readouterr().out.split())
+        assert "sim:gonio4 / sim:sphere" in out, kind
+
+
+@pytest.mark.slow
+def test_sphere_calibrations_keep_an_ideal_rig_nominal(tmp_path, capsys):
+    """The README's order on sim:sphere's default scene (ideal geometry): no
+    estimate is significant, so the rig stays exactly as drawn. The light's
+    fit once reported the lamp −71.6 ± 33 mm out (its radial place, which a
+    mirror sphere does not see, traded for the pose's −0.63 mm depth) and made
+    a reduced table 17 % low."""
+    cal = tmp_path / "cal"
+    assert main(["calibrate", "camera", "--rig", "sim:sphere", "-o", str(cal / "camera.json")]) == 0
+    assert main(["calibrate", "pose", "--rig", "sim:sphere", "--camera", str(cal / "camera.json"),
+                 "-o", str(cal / "stage.json")]) == 0
+    capsys.readouterr()
+    assert main(["calibrate", "light", "--rig", "sim:sphere", "--camera", str(cal / "camera.json"),
+                 "--pose", str(cal / "stage.json"), "-o", str(cal / "pose.json")]) == 0
+    out = capsys.readouterr().out
+    cam = json.loads((cal / "camera.json").read_text())
+    pose = json.loads((cal / "pose.json").read_text())
+    assert cam["camera"]["fx"] == 4000.0 and cam["kept_nominal"] == ["fx", "fy"]
+    assert pose["offset_m"] == [0.0, 0.0, 0.0] and pose["light_offset_m"] == [0.0, 0.0, 0.0]
+    assert pose["zero_deg"] == {"light": 0.0}
+    assert set(pose["kept_nominal"]) == {"offset_x_m", "offset_y_m", "offset_z_m", "zero_light_deg", "light_up_m"}
+    assert pose["not_observable"] == ["light_radial_m"]
+    # each estimate is still reported, with its σ and what became of it
+    assert "lamp up: " in out and "consistent with nominal (|d| < 2σ): nominal kept" in out
+    assert "lamp out: not observable on this rig, nominal kept" in out
+    for k, v in pose["estimate"].items():
+        assert abs(v) < 2 * pose["std"][k], k
+    # the recorded paths are relative to the file that records them
+    assert pose["light"]["from_pose_file"] == "stage.json" and pose["camera"]["file"] == "camera.json"
+    assert pose["light"]["scene"] == "pose-scene.toml" and (cal / "pose-scene.toml").is_file()
+    for e in pose["images"] + pose["light"]["inputs"]:
+        assert (cal / e["file"]).is_file(), e["file"]
+
+
+def test_white_reference_side_files_beside_it_and_relative_to_it(tmp_path, monkeypatch, capsys):
+    """One naming rule: <stem>-scene.toml and <stem>.frames/ beside the file,
+    recorded relative to it (the white reference wrote a fixed-name
+    reference-scene.toml, recorded relative to the working directory, and
+    kept no frames)."""
+    from gonio.base.files import sha256_file
+
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    assert main(["calibrate", "white-reference", "--rig", "sim:sphere", "-o", "../cal/ref.json"]) == 0
+    cal = tmp_path / "cal"
+    doc = json.loads((cal / "ref.json").read_text())
+    assert sorted(p.name for p in cal.iterdir()) == ["ref-scene.toml", "ref.frames", "ref.json"]
+    assert list(work.iterdir()) == []
+    assert doc["scene"] == "ref-scene.toml"
+    assert len(doc["inputs"]) >= 2
+    for e in doc["inputs"]:
+        assert e["file"].startswith("ref.frames/") and sha256_file(cal / e["file"]) == e["sha256"]
+    capsys.readouterr()
+    # show resolves them relative to the file, from wherever it is run; a moved folder still reads
+    (tmp_path / "cal").rename(tmp_path / "moved")
+    monkeypatch.chdir(tmp_path)
+    assert main(["calibrate", "show", "moved/ref.json"]) == 0
+    out = capsys.readouterr().out
+    assert "frames with checksums, e.g. moved/ref.frames/reference-00.dng" in out
+    assert "scene (simulated rig): moved/ref-scene.toml" in out
+
+
+def test_show_a_white_reference_as_the_demo_wrote_it(tmp_path, capsys):
+    """`gonio calibrate show` on a white reference whose inputs record a scene
+    and a bracket, not frames (what `gonio demo` wrote as calibration.json):
+    it died with KeyError: 'file'."""
+    doc = {"format": "gonio-calibration", "version": 1, "kind": "radiometric", "rig": "sphere",
+           "date": "2026-01-01T00:00:00+00:00", "gonio_version": "0.1.0", "k_rgb": [3e5, 3.5e5, 2.5e5],
+           "k_stderr": [50.0, 40.0, 45.0], "reference_albedo": 0.98,
+           "inputs": [{"scene": "gonio-demo/reference-scene.toml", "exposures_s": [0.002, 0.008, 0.032]}]}
+    (tmp_path / "calibration.json").write_text(json.dumps(doc))
+    assert main(["calibrate", "show", str(tmp_path / "calibration.json")]) == 0
+    out = capsys.readouterr().out
+    assert "K (DN/s" in out and "a bracket of 3 exposures" in out and "reference-scene.toml (as recorded)" in out
+
+
+def test_a_refused_calibration_leaves_the_output_folder_as_it_was(tmp_path, capsys):
+    """A refusal writes nothing, and removes what it had staged: an earlier
+    calibration to the same file, its frames and its scene stay untouched
+    (they had been replaced by the refused one's frames and scene)."""
+    from gonio.base.tomlfile import dumps_toml, read_toml
+    from gonio.rigs.rigfile import load_rig
+
+    cal = tmp_path / "cal"
+    assert main(["calibrate", "radiometric", "--rig", "sim:sphere", "-o", str(cal / "rad.json")]) == 0
+    before = _tree(tmp_path)
+    assert "cal/rad.frames" in before and "cal/rad-scene.toml" in before
+    capsys.readouterr()
+    # linearity beyond the stated tolerance: one line, exit 2, nothing changed
+    assert main(["calibrate", "radiometric", "--rig", "sim:sphere", "--linearity-tolerance", "1e-6",
+                 "-o", str(cal / "rad.json")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "not linear within the tolerance" in err and "--linearity-tolerance" in err
+    assert _tree(tmp_path) == before
+    # a saturated reference, into a folder that did not exist: the folder is not made
+    assert main(["calibrate", "radiometric", "--rig", "sim:sphere", "--exposure", "1", "-o",
+                 str(tmp_path / "new" / "deeper" / "rad.json")]) == 2
+    assert "saturated" in capsys.readouterr().err
+    assert _tree(tmp_path) == before
+    # a light whose lamp is dead: no spot, refused, nothing left
+    doc = read_toml(load_rig("sim:sphere").scene, "scene")
+    doc["scene"]["rig"] = "sim:sphere"
+    doc["faults"] = {"lamp_fails_at_capture": 1}
+    (tmp_path / "dead.toml").write_text(dumps_toml(doc))
+    before = _tree(tmp_path)
+    assert main(["calibrate", "light", "--rig", "sim:sphere", "--scene", str(tmp_path / "dead.toml"),
+                 "-o", str(cal / "pose.json")]) == 2
+    assert "only 0 usable spots" in capsys.readouterr().err
+    assert _tree(tmp_path) == before
+    # a board on the holder that is not the configured one
+    doc = read_toml(load_rig("sim:gonio4").scene, "scene")
+    doc["scene"]["rig"] = "sim:gonio4"
+    doc["board"] = {}  # DICT_4X4_50
+    (tmp_path / "board.toml").write_text(dumps_toml(doc))
+    before = _tree(tmp_path)
+    assert main(["calibrate", "camera", "--rig", "sim:gonio4", "--scene", str(tmp_path / "board.toml"),
+                 "--board-dictionary", "DICT_5X5_50", "-o", str(cal / "camera.json")]) == 2
+    assert "no ArUco markers" in capsys.readouterr().err
+    assert _tree(tmp_path) == before

@@ -4,6 +4,7 @@ warming lamp, and refuses bad data without writing a calibration file."""
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -43,7 +44,7 @@ def test_recovers_the_hidden_light_and_sensor(tmp_path):
     assert np.allclose(doc["dark"]["black_per_site"], rig.black_level, atol=0.2)
     assert abs(doc["dark"]["dark_current_dn_per_s"]) < 1.0
     # the simulated sensor is linear: what is left is noise
-    assert max(doc["linearity"]["max_deviation"]) < 2e-3
+    assert max(doc["linearity"]["max_deviation"]) < 1e-3 and doc["linearity"]["tolerance"] == 0.01
     assert [s["gain"] for s in doc["saturation"]] == [1.0, 4.0]
     assert all(s["level_dn"] == rig.white_level and not s["clips_below_white_level"] for s in doc["saturation"])
     assert doc["warmup"]["waited_s"] <= 40 and abs(doc["warmup"]["drift"]) < 2e-3
@@ -122,6 +123,32 @@ def test_dark_statistics_from_known_frames():
     d = dark_statistics({t: [frame(t, 100), frame(t, 100)] for t in (0.1, 1.0, 10.0)})
     assert d["read_noise_dn"] == pytest.approx(math.hypot(2.0, 1 / math.sqrt(12)), rel=0.05)
     assert d["dark_current_dn_per_s"] == pytest.approx(10.0, rel=0.01)
+    # its standard error from the scatter about the line (the mean of 2 × 4096
+    # pixels of σ ≈ 2 DN is good to ~0.02 DN; over 0.1–10 s that is ~0.003 DN/s)
+    se = d["dark_current_stderr_dn_per_s"]
+    assert 0 < se < 0.02 and abs(d["dark_current_dn_per_s"] - 10.0) < 4 * se + 0.01
+    one = dark_statistics({0.1: [frame(0.1, 100), frame(0.1, 100)], 1.0: [frame(1.0, 100), frame(1.0, 100)]})
+    assert one["dark_current_stderr_dn_per_s"] is None  # two exposures: a line, no scatter to measure
+
+
+def test_linearity_uses_the_same_unclipped_pixels():
+    """A target lit unevenly (a sphere: cos θi from 1 to 0) clips its
+    brightest pixels while its mean is still far below full scale; a mean with
+    clipped pixels in it reads as a non-linear sensor (sim:sphere reported
+    34 % on an ideal sensor). Frames are used only while none of the pixels
+    averaged is above 90 % of full scale."""
+    full = 3839.0
+    t = 0.01 * np.sqrt(2.0) ** np.arange(-3, 6)
+    bright = np.linspace(0.02, 1.0, 500)  # the pixels' relative irradiance
+    rate = 0.5 * full / 0.01  # the brightest at half of full scale at 0.01 s
+    sig = np.minimum(t[:, None] * rate * bright[None, :], full)  # clipped at full scale
+    means = np.repeat(sig.mean(axis=1)[:, None], 3, axis=1)
+    peaks = np.repeat(sig.max(axis=1)[:, None], 3, axis=1)
+    lin = linearity(t, means, full, peaks=peaks)
+    assert max(lin["max_deviation"]) < 1e-12 and lin["frames_used"] == [5, 5, 5]
+    assert lin["rate_dn_per_s"][0] == pytest.approx(rate * bright.mean(), rel=1e-12)
+    # the mean alone lets the clipped frames in
+    assert max(linearity(t, means, full)["max_deviation"]) > 0.1
 
 
 def test_cli_radiometric_and_show(tmp_path, capsys):
@@ -129,6 +156,11 @@ def test_cli_radiometric_and_show(tmp_path, capsys):
     assert main(["calibrate", "radiometric", "--rig", "sim:sphere", "-o", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "K (DN/s" in printed and f"wrote {out}" in printed
+    assert re.search(r"dark current -?[0-9.e-]+ ± [0-9.e-]+ DN/s", printed), printed
+    doc = json.loads(out.read_text())
+    # an ideal linear sensor on a sphere: linear to the noise (it read R 34 %, G 21 %, B 22 %)
+    assert max(doc["linearity"]["max_deviation"]) < 1e-3, doc["linearity"]
+    assert min(doc["linearity"]["frames_used"]) >= 3
     assert main(["calibrate", "show", str(out)]) == 0
     assert "warm-up: waited" in capsys.readouterr().out
     doc = json.loads(out.read_text())
@@ -139,6 +171,11 @@ def test_cli_radiometric_and_show(tmp_path, capsys):
     assert "not a gonio calibration file" in capsys.readouterr().err
     assert main(["calibrate", "radiometric", "--rig", "sim:sphere", "--albedo", "1.5", "-o", str(tmp_path / "x.json")]) == 2
     assert not (tmp_path / "x.json").exists()
+    capsys.readouterr()
+    assert main(["calibrate", "radiometric", "--rig", "sim:sphere", "--linearity-tolerance", "0", "-o",
+                 str(tmp_path / "x.json")]) == 2
+    assert "--linearity-tolerance: 0 is not a relative tolerance" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.json", "c-scene.toml", "c.frames", "c.json"]
 
 
 def test_a_lamp_failing_during_the_sweep_is_a_non_monotone_error(tmp_path):

@@ -164,6 +164,11 @@ def test_spot_centroid_finds_a_spot_and_refuses_flat_or_saturated_frames():
     sat = np.minimum(np.round(spot * 3), 4095)
     c, why = spot_centroid(frame(sat), sens)
     assert c is None and "saturated" in why
+    # a noise-free frame (an ideal scene): its background is all one value
+    # (the scatter of "the pixels below the median" was nan, and refused it)
+    clean = 256 + np.round(2000 * np.exp(-((u - 41.3) ** 2 + (v - 22.7) ** 2) / (2 * 2.0**2)))
+    c, why = spot_centroid(frame(clean), sens)
+    assert why == "" and np.allclose(c, (41.3, 22.7), atol=0.02)
 
 
 def test_light_on_a_sphere_rig_from_a_mirror_sphere(tmp_path):
@@ -177,6 +182,9 @@ def test_light_on_a_sphere_rig_from_a_mirror_sphere(tmp_path):
     sd = doc["std"]
     assert abs(doc["zero_deg"]["light"] - 0.3) < 3 * sd["zero_light_deg"] and sd["zero_light_deg"] < 0.06
     assert abs(doc["light_offset_m"][2] - 0.002) < 3 * sd["light_up_m"] and sd["light_up_m"] < 1e-3
+    # the radial place is not seen by a mirror sphere: not fitted, nominal, and said so
+    assert doc["not_observable"] == ["light_radial_m"] and doc["light_offset_m"][0] == 0.0
+    assert doc["kept_nominal"] == []
     with pytest.raises(InputError, match="needs its pose calibration first"):
         calibrate_light(load_rig("sim:gonio4"), tmp_path / "x.json", None, progress=lambda s: None)
 

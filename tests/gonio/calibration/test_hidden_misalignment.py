@@ -84,9 +84,15 @@ def test_calibrations_recover_the_hidden_values(rig_run):
     up, radial = pose["light_offset_m"][2], pose["light_offset_m"][0]
     assert abs(up - LAMP[2]) < 3 * sd["light_up_m"] and sd["light_up_m"] < 1e-3
     assert abs(radial - LAMP[0]) < 3 * sd["light_radial_m"]
+    # K is what the white reference sees: the intensity at the lamp's distance
+    # as calibrated. The radial place is known only to its σ (2 mm here; kept
+    # nominal when within 2σ), so K is K_true (L + dr_cal)² / (L + dr_true)²,
+    # which the reduction, with the same geometry, undoes
     cs = load_calibrations([d / "rad.json"], rig)
     k_true = np.asarray(rig.radiometry.sensitivity) * np.asarray(INTENSITY)
-    assert np.all(np.abs(np.asarray(cs.radiometric.k_rgb) / k_true - 1) < 3e-3)
+    L = rig.model.light_distance
+    seen = k_true * ((L + pose["light_offset_m"][0]) / (L + LAMP[0])) ** 2
+    assert np.all(np.abs(np.asarray(cs.radiometric.k_rgb) / seen - 1) < 3e-3)
 
 
 def _pixel_errors(d, rig, cal, camera, stage):
@@ -135,6 +141,10 @@ def test_calibrated_reduction_matches_truth_and_nominal_is_biased(rig_run):
     assert abs(np.mean(zn)) > 1.0 or np.std(zn) > 1.8, (np.mean(zn), np.std(zn))
     assert np.mean(angn) > 0.3 and np.mean(angn) > 5 * np.mean(ang)
     assert abs(np.median(rn) - 1) > 3 * abs(np.median(r) - 1)
+    # ...by the geometry, not by a white reference gone wrong: its K averaged
+    # with weights from each pixel's measured variance favoured the pixels the
+    # nominal mask wrongly counts as the sample (dark ones): the median ratio was 7.2
+    assert abs(np.median(rn) - 1) < 0.03, np.median(rn)
 
 
 def test_the_run_records_its_calibrations_and_reduce_uses_them(rig_run, tmp_path, capsys):
@@ -149,8 +159,19 @@ def test_the_run_records_its_calibrations_and_reduce_uses_them(rig_run, tmp_path
     assert main(["reduce", str(d / "run"), "-o", str(tmp_path / "t.npz"), "--quiet"]) == 0
     t = read_table(tmp_path / "t.npz")
     assert [c["kind"] for c in t.metadata["calibrations"]] == ["radiometric", "camera", "pose"]
-    # a calibration changed after the run recorded it is refused
-    (d / "pose.json").write_text((d / "pose.json").read_text().replace('"rms_px"', '"rms_px_"'))
-    assert main(["reduce", str(d / "run"), "-o", str(tmp_path / "u.npz"), "--quiet"]) == 2
-    assert "changed since the run recorded it" in capsys.readouterr().err
-    assert not (tmp_path / "u.npz").exists()
+    # the original changed after the run recorded it: the run reduces with its own copy, and says so
+    original = (d / "pose.json").read_text()
+    (d / "pose.json").write_text(original.replace('"rms_px"', '"rms_px_"'))
+    assert main(["reduce", str(d / "run"), "-o", str(tmp_path / "v.npz"), "--quiet"]) == 0
+    assert "changed since the run recorded it; reducing with the run's copy" in capsys.readouterr().out
+    (d / "pose.json").write_text(original)
+    # the run's own copy changed: refused
+    copy = d / "run" / "calibrations" / "pose.json"
+    kept = copy.read_text()
+    copy.write_text(kept.replace('"rms_px"', '"rms_px_"'))
+    try:
+        assert main(["reduce", str(d / "run"), "-o", str(tmp_path / "u.npz"), "--quiet"]) == 2
+        assert "changed since the run recorded it" in capsys.readouterr().err
+        assert not (tmp_path / "u.npz").exists()
+    finally:
+        copy.write_text(kept)  # the run is shared by the module's tests
