@@ -26,7 +26,6 @@ import hashlib
 import os
 import shutil
 import signal
-import sys
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -39,6 +38,7 @@ from gonio.acquisition.rundir import (
     RUN_FORMAT,
     RUN_VERSION,
     Journal,
+    calibration_copy,
     frame_file,
     frame_problem,
     last_frames,
@@ -46,7 +46,8 @@ from gonio.acquisition.rundir import (
     write_json,
 )
 from gonio.base.errors import GonioError, InputError
-from gonio.base.files import sha256_file
+from gonio.base.files import atomic_write, sha256_file
+from gonio.base.progress import Phase
 from gonio.rigs.caldocs import load_calibrations
 from gonio.rigs.rig import open_rig
 from gonio.rigs.rigfile import RigFile
@@ -139,9 +140,12 @@ def _prepare_run(opt: AcquireOptions, plan_data: bytes, rigfile, scene_path) -> 
         return out, manifest
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise InputError(opt.out, "already exists and is not empty; resume it with --resume or choose a new --out")
-    calibration = _calibration_records(opt, rigfile)  # a bad calibration file stops here, before anything is written
+    calibration, copies = _calibration_records(opt, rigfile)  # a bad calibration stops here, before anything is written
     (out / "frames").mkdir(parents=True, exist_ok=True)
     (out / "plan.json").write_bytes(plan_data)
+    for rel, data in copies.items():
+        (out / rel).parent.mkdir(exist_ok=True)
+        atomic_write(out / rel, data)
     manifest = {
         "format": RUN_FORMAT,
         "version": RUN_VERSION,
@@ -157,13 +161,25 @@ def _prepare_run(opt: AcquireOptions, plan_data: bytes, rigfile, scene_path) -> 
     return out, manifest
 
 
-def _calibration_records(opt: AcquireOptions, rigfile) -> list[dict]:
-    """The calibrations given, validated against the rig and recorded with their
-    checksums (absolute paths, so that gonio reduce finds them from anywhere)."""
+def _calibration_records(opt: AcquireOptions, rigfile) -> tuple[list[dict], dict[str, bytes]]:
+    """The calibrations given, validated against the rig, and their copies for
+    the run directory (relative path → bytes): a run carries its calibrations
+    as it carries its plan, so it can be moved (decision 0022). Each record
+    keeps the file given (``file``, absolute: where it came from, and what
+    readers before the copies read) and names the run's copy (``path``,
+    relative to the run directory), both with the one checksum."""
     if not opt.calibration:
-        return []
-    cs = load_calibrations([Path(p).resolve() for p in opt.calibration], rigfile)
-    return cs.records
+        return [], {}
+    paths = [Path(p).resolve() for p in opt.calibration]
+    cs = load_calibrations(paths, rigfile)
+    copies = {}
+    for rec, path in zip(cs.records, paths):
+        data = path.read_bytes()
+        if hashlib.sha256(data).hexdigest() != rec["sha256"]:  # rewritten while we read it
+            raise InputError(str(path), "changed while it was being read; give it again")
+        rec["path"] = calibration_copy(rec["kind"])
+        copies[rec["path"]] = data
+    return cs.records, copies
 
 
 def _now(rig) -> dict:
@@ -197,7 +213,7 @@ def acquire(opt: AcquireOptions) -> list[str]:
 
     old_handler = signal.signal(signal.SIGINT, on_sigint) if _main_thread() else None
     bar = None
-    total_frames = plan["estimate"]["frames"]
+    n_poses = len(plan["order"])
     try:
         try:
             rig.connect()
@@ -213,20 +229,18 @@ def acquire(opt: AcquireOptions) -> list[str]:
         write_json(out / "manifest.json", manifest)
         journal.append({"type": "session", **session})
         rig.light.on()
-        if opt.progress and not opt.quiet:
-            from tqdm import tqdm
-
-            # disable=None: no bar when stderr is not a terminal (logs, CI)
-            bar = tqdm(total=total_frames, unit="frame", desc="acquire", file=sys.stderr, dynamic_ncols=True,
-                       disable=None)
-            bar.update(min(len(verified), total_frames))
-        written = 0
+        # Progress counts poses: their number is fixed by the plan, so the bar's fraction only grows; frames
+        # are not (the adaptive exposures add some as the run goes: 1,078 planned, 1,972 taken on gonio4 with
+        # the generic prior), so they are counted beside it, with the adaptive ones apart.
+        bar = Phase("acquire", total=n_poses, unit="pose", enabled=opt.progress and not opt.quiet)
+        written = extra = 0
         est_total = plan["estimate"]["total_s"]
         for step, idx in enumerate(plan["order"]):
             pose = plan["poses"][idx]
             planned = list(pose["bracket"])
             have = {k: e for (p, k), e in verified.items() if p == idx}
             if idx in poses_done and all(k in have for k in range(len(planned))):
+                bar.update(1)
                 continue
             _move_verified(rig, pose["axes"], opt)
             exposures = list(planned)
@@ -238,22 +252,18 @@ def acquire(opt: AcquireOptions) -> list[str]:
                 if k not in got:
                     got[k] = _capture_and_write(rig, out, idx, k, exposures[k], journal, crash, plan)
                     written += 1
-                    if bar is not None:
-                        bar.update(1)
+                    extra += k >= len(planned)
                 k += 1
                 if k == len(exposures) and len(exposures) - len(planned) < opt.max_extra_exposures:
                     nxt = _adapt(exposures, got, rigfile, opt)
                     if nxt is not None:
                         exposures.append(nxt)
-                        if bar is not None:
-                            bar.total += 1
-                            bar.refresh()
             journal.append({"type": "pose_done", "pose": idx, "exposures": exposures, **_now(rig)})
             crash("pose-done")
-            if bar is not None:
-                done_share = (step + 1) / max(1, len(plan["order"]))
-                bar.set_postfix_str(f"poses {step + 1}/{len(plan['order'])}, rig ETA "
-                                    f"{max(0.0, est_total * (1 - done_share)):.0f} s")
+            bar.postfix(f"frames {written} ({extra} adaptive), rig ETA "
+                        f"{max(0.0, est_total * (1 - (step + 1) / max(1, n_poses))):.0f} s")
+            bar.update(1)
+        bar.done(f"{n_poses:,} poses, {written:,} frames written ({extra:,} adaptive), {rig.time():.1f} s of rig time")
         ended = _now(rig)
         journal.append({"type": "end", **ended})
         manifest["ended"] = ended

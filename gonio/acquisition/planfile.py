@@ -19,11 +19,23 @@ from gonio.base.files import atomic_write
 from gonio.rigs.kinematics import Unreachable
 from gonio.rigs.rigfile import RigFile
 
-__all__ = ["PLAN_FORMAT", "PLAN_VERSION", "plan_hash", "write_plan", "read_plan", "check_plan_against_rig",
-           "summary"]
+__all__ = ["PLAN_FORMAT", "PLAN_VERSION", "GENERIC_PRIOR", "is_generic_prior", "plan_hash", "write_plan", "read_plan",
+           "check_plan_against_rig", "summary"]
 
 PLAN_FORMAT = "gonio-plan"
 PLAN_VERSION = 1
+
+#: The default prior: a grey plastic — a GGX coat (α = 0.15, η = 1.5) over a
+#: diffuse base of albedo 0.5 — bright enough at the peak and in the tails
+#: that brackets planned for it cover most real samples after the engine's
+#: adaptive exposures.
+GENERIC_PRIOR = {"material": {"name": "generic-prior", "model": "microfacet", "ndf": "ggx", "alpha": 0.15,
+                              "fresnel": "dielectric", "eta": 1.5, "diffuse": [0.5, 0.5, 0.5]}}
+
+
+def is_generic_prior(plan: dict) -> bool:
+    """Whether a plan's brackets were planned for :data:`GENERIC_PRIOR` (no prior material given)."""
+    return plan.get("exposure", {}).get("prior") == GENERIC_PRIOR
 
 
 def plan_hash(plan_bytes: bytes) -> str:
@@ -115,6 +127,9 @@ def summary(plan: dict) -> list[str]:
                      f"exposure fraction at most {100 * e['exposure_fraction_bound']:.1f} %")
     for k, g in sorted(plan["unreachable"].items(), key=lambda kv: -kv[1]["count"]):
         lines.append(f"  unreachable ({k}): {g['count']:,}, e.g. {g['example']}")
+    if is_generic_prior(plan):
+        lines.append("  note: the exposures and rig time are estimated for a generic material (a grey plastic); give "
+                     "the sample's material with --prior M (a material file or bundled name) for a better estimate")
     if plan["exposure"].get("pixels_out_of_range"):
         lines.append(f"  note: {plan['exposure']['pixels_out_of_range']} predicted pixels need exposures outside "
                      "the camera's range")

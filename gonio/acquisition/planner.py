@@ -36,7 +36,7 @@ from scipy.stats import qmc
 
 from gonio import __version__
 from gonio.acquisition.ordering import estimate, move_time_bound, order_poses
-from gonio.acquisition.planfile import PLAN_FORMAT, PLAN_VERSION
+from gonio.acquisition.planfile import GENERIC_PRIOR, PLAN_FORMAT, PLAN_VERSION
 from gonio.base.errors import InputError
 from gonio.base.tomlfile import read_toml
 from gonio.physics.brdf import load_material, resolve_material
@@ -59,14 +59,6 @@ __all__ = [
 SCHEMES = ("merl-grid", "uniform", "specular-dense")
 HALF_PI = 0.5 * math.pi
 
-#: The default prior: a grey plastic — a GGX coat (α = 0.15, η = 1.5) over a
-#: diffuse base of albedo 0.5 — bright enough at the peak and in the tails
-#: that brackets planned for it cover most real samples after the engine's
-#: adaptive exposures.
-GENERIC_PRIOR = {"material": {"name": "generic-prior", "model": "microfacet", "ndf": "ggx", "alpha": 0.15,
-                              "fresnel": "dielectric", "eta": 1.5, "diffuse": [0.5, 0.5, 0.5]}}
-
-
 @dataclass(frozen=True)
 class PlanOptions:
     """A scheme and its settings."""
@@ -79,7 +71,9 @@ class PlanOptions:
     headroom: float = 0.2  # fraction of full scale kept free for misprediction
     dynamic_range: float = 1e-3  # pixels dimmer than this × the brightest are not planned for
     gain: float = 1.0
-    prior: str | None = None  # a material file or bundled name; None: GENERIC_PRIOR
+    #: a material file or bundled name, or a material document ({"material": {...}}, as a material file holds:
+    #: the demo gives its scene's own material); None: GENERIC_PRIOR
+    prior: str | dict | None = None
     optimise: bool = True
     repeats: int = 1  # frames per planned exposure (averaged by the HDR merge: √repeats more SNR)
 
@@ -225,13 +219,18 @@ def bracket_for(rig: RigFile, radiance: np.ndarray, opt: PlanOptions) -> tuple[l
 def _prior(opt: PlanOptions):
     if opt.prior is None:
         return load_material(GENERIC_PRIOR, name="generic prior"), GENERIC_PRIOR
+    if isinstance(opt.prior, dict):
+        return load_material(opt.prior, name="the prior material"), opt.prior
     path = resolve_material(opt.prior)
     doc = read_toml(path, "material")
     return load_material(doc, name=str(path)), doc
 
 
-def make_plan(rig: RigFile, opt: PlanOptions) -> dict:
-    """The plan (a JSON-serialisable dict) for a loaded rig file and a scheme."""
+def make_plan(rig: RigFile, opt: PlanOptions, progress=None) -> dict:
+    """The plan (a JSON-serialisable dict) for a loaded rig file and a scheme.
+    ``progress``, if given, is called once with the number of poses and returns
+    the function called after each pose's bracket is planned (the slow part:
+    a progress bar's update, as :func:`gonio.reduction.reducer.reduce_run` takes)."""
     targets = targets_for(opt)
     prior, prior_doc = _prior(opt)
     if isinstance(rig.model, Gonio4):
@@ -240,11 +239,14 @@ def make_plan(rig: RigFile, opt: PlanOptions) -> dict:
         poses, unreachable = _poses_sphere(rig.model, targets, opt)
     home = rig.model.home_pose()
     unserved = 0
+    step = progress(len(poses)) if progress is not None else None
     for p in poses:
         full_pose = {**home, **p["axes"]}
         bracket, u = bracket_for(rig, predicted_radiance(rig, prior, full_pose), opt)
         p["bracket"] = [t for t in bracket for _ in range(max(1, opt.repeats))]
         unserved += u
+        if step is not None:
+            step(1)
     given = list(range(len(poses)))
     order = order_poses(rig.model, [{**home, **p["axes"]} for p in poses], home) if opt.optimise else given
     est = estimate(rig.model, poses, order, home, rig.readout_s)

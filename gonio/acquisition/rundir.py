@@ -4,6 +4,7 @@
 
     RUN/manifest.json    what ran: rig, scene, plan hash, calibrations, versions, sessions, times
     RUN/plan.json        the plan, copied (a run is self-contained)
+    RUN/calibrations/KIND.json   the calibrations given to the engine, copied (decision 0022)
     RUN/journal.jsonl    one JSON object per line, append-only, fsynced
     RUN/frames/pPPPPP_eEE.dng
 
@@ -13,6 +14,12 @@ file's sha256 (and the sha256 of the raw pixel data, the run's digest), a
 say when and why the engine started and stopped. A frame counts only when its
 file is there and matches its checksum (:func:`frame_problem`), for the engine
 resuming a run and for the reducer alike.
+
+The manifest's ``calibration`` list records each calibration by ``kind``,
+``sha256``, ``date``, the file given (``file``, absolute) and the run's copy
+(``path``, relative to the run directory); :func:`recorded_calibrations` is
+how a reader finds them — the copy wherever the run has been moved, or the
+absolute ``file`` of a manifest written before runs carried copies.
 """
 
 from __future__ import annotations
@@ -25,8 +32,8 @@ from pathlib import Path
 from gonio.base.errors import InputError
 from gonio.base.files import atomic_write, sha256_file
 
-__all__ = ["RUN_FORMAT", "RUN_VERSION", "Journal", "frame_file", "frame_problem", "last_frames", "read_manifest",
-           "run_digest", "run_frames", "write_json"]
+__all__ = ["RUN_FORMAT", "RUN_VERSION", "Journal", "calibration_copy", "frame_file", "frame_problem", "last_frames",
+           "read_manifest", "recorded_calibrations", "run_digest", "run_frames", "write_json"]
 
 RUN_FORMAT = "gonio-run"
 RUN_VERSION = 1
@@ -35,6 +42,39 @@ RUN_VERSION = 1
 def frame_file(pose: int, exposure: int) -> str:
     """A frame's path relative to the run directory."""
     return f"frames/p{pose:05d}_e{exposure:02d}.dng"
+
+
+def calibration_copy(kind: str) -> str:
+    """Where a run keeps its copy of a calibration of ``kind``, relative to the
+    run directory (a run records one calibration of each kind at most)."""
+    return f"calibrations/{kind}.json"
+
+
+def recorded_calibrations(run, manifest: dict) -> tuple[list[Path], list[str]]:
+    """The calibration files a run's manifest records, as paths to read, and
+    notes for the user. Each is the run's own copy (the record's ``path``,
+    relative to the run directory: it moves with the run), or in a manifest
+    written before runs carried copies, the absolute ``file`` recorded. A file
+    that no longer matches its recorded checksum is refused (InputError); a
+    missing one is left for the calibration reader to name. The original of a
+    copy that has changed since (a rig calibrated again) is only noted: the run
+    is reduced with what it recorded."""
+    run = Path(run)
+    paths, notes = [], []
+    for c in manifest.get("calibration") or []:
+        if not (isinstance(c, dict) and isinstance(c.get("path") or c.get("file"), str)
+                and isinstance(c.get("sha256"), str)):
+            raise InputError(str(run / "manifest.json"), f"a calibration record that is not one: {c!r} (the manifest "
+                             "was edited or damaged); give --calibration FILE")
+        path = run / c["path"] if c.get("path") else Path(c["file"])
+        if path.is_file() and sha256_file(path) != c.get("sha256"):
+            raise InputError(str(path), "this calibration changed since the run recorded it (checksum); give "
+                             "--calibration explicitly to use it as it is")
+        if c.get("path") and c.get("file") and Path(c["file"]).is_file() and sha256_file(c["file"]) != c.get("sha256"):
+            notes.append(f"{c['file']} changed since the run recorded it; reducing with the run's copy "
+                         f"{path} (give --calibration {c['file']} to use the new one)")
+        paths.append(path)
+    return paths, notes
 
 
 def write_json(path: Path, obj) -> None:

@@ -9,6 +9,7 @@ from gonio.acquisition.engine import AcquireOptions, acquire, dry_run
 from gonio.acquisition.planfile import read_plan, summary, write_plan
 from gonio.acquisition.planner import SCHEMES, PlanOptions, make_plan
 from gonio.base.errors import InputError
+from gonio.base.progress import Phase
 from gonio.rigs.rigfile import load_rig
 
 
@@ -36,8 +37,9 @@ def register(sub) -> None:
     p.add_argument("--samples", type=int, default=512, metavar="N", help="uniform / specular-dense: targets (default 512)")
     p.add_argument("--seed", type=int, default=0, help="seed of the low-discrepancy sequence (default 0)")
     p.add_argument("--snr", type=float, default=20.0, help="signal-to-noise every predicted pixel reaches (default 20)")
-    p.add_argument("--prior", metavar="M", help="prior material for the brackets (file or bundled name; "
-                   "default: a generic grey plastic)")
+    p.add_argument("--prior", metavar="M", help="prior material for the brackets and the estimate (file or bundled "
+                   "name; default: a generic grey plastic, and the summary says so); on a simulated rig, the scene's "
+                   "own material predicts its run (sim:gonio4's scene: gold-ggx, sim:sphere's: plastic-beckmann)")
     p.add_argument("--no-optimise", action="store_true", help="keep the scheme's order (to measure what ordering saves)")
     p.add_argument("-o", "--output", metavar="PLAN.json", help="where to write the plan")
     p.add_argument("--show", metavar="PLAN.json", help="print the summary of an existing plan and exit")
@@ -70,8 +72,9 @@ def cmd_plan(args) -> int:
         plan, _ = read_plan(args.show)
         print("\n".join(summary(plan)))
         return 0
-    if not args.rig or not args.output:
-        raise InputError("gonio plan", "needs --rig and -o PLAN.json (or --show PLAN.json)")
+    missing = [what for what, given in (("--rig RIG", args.rig), ("-o PLAN.json", args.output)) if not given]
+    if missing:  # name only what is missing (it said "needs --rig and -o" with --rig given)
+        raise InputError("gonio plan", f"needs {' and '.join(missing)} (or --show PLAN.json to print a plan)")
     if args.samples < 1 or not args.snr > 0:
         raise InputError("gonio plan", "--samples must be >= 1 and --snr > 0")
     out = Path(args.output)
@@ -79,7 +82,10 @@ def cmd_plan(args) -> int:
         raise InputError(args.output, f"the folder {str(out.parent)!r} does not exist")
     opt = PlanOptions(args.scheme, tuple(args.stride), args.samples, args.seed, args.snr, prior=args.prior,
                       optimise=not args.no_optimise)
-    plan = make_plan(load_rig(args.rig), opt)
+    rig = load_rig(args.rig)
+    # a bar on a terminal only (no closing line: the summary printed below is this command's record in a log)
+    with Phase("plan", unit="pose") as ph:
+        plan = make_plan(rig, opt, progress=ph.start)
     write_plan(plan, out)
     print("\n".join(summary(plan)))
     print(f"wrote {out}")

@@ -1,0 +1,75 @@
+"""gonio demo (issue 14, items 6, 8, 12): each phase says what it did when
+stderr is not a terminal, the plan's prior is the scene's own material, and
+the run records (and carries) the white reference it is reduced with."""
+
+import contextlib
+import io
+import json
+
+import pytest
+
+from gonio.acquisition.planfile import summary
+from gonio.rigs.rigfile import load_rig
+from gonio.studies.demo import run_demo
+
+PHASES = ("white reference", "plan", "acquire", "reduce", "ground truth", "report")
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo") / "d"
+    err = io.StringIO()  # not a terminal: no bars, one line per phase
+    with contextlib.redirect_stderr(err):
+        lines = run_demo(out, load_rig("sim:sphere"), quick=True)
+    return out, lines, err.getvalue()
+
+
+@pytest.mark.slow
+def test_each_phase_prints_one_line_off_a_terminal(demo):
+    out, _, err = demo
+    got = err.splitlines()
+    assert [g.split(":")[0] for g in got] == list(PHASES), got
+    assert all(g.endswith(" s") and " in " in g for g in got)
+    plan = json.loads((out / "plan.json").read_text())
+    assert got[1].startswith(f"plan: {len(plan['poses'])} poses")
+    assert "\r" not in err  # no bar drawn into a log
+
+
+@pytest.mark.slow
+def test_the_plan_assumes_the_scenes_material(demo):
+    out, lines, _ = demo
+    plan = json.loads((out / "plan.json").read_text())
+    prior = plan["exposure"]["prior"]
+    assert prior["material"]["name"] == "plastic-beckmann"  # the scene's, not "generic-prior"
+    from gonio.studies.demo import scene_prior
+
+    assert prior == scene_prior(load_rig("sim:sphere").scene)
+    assert not any("generic material" in x for x in summary(plan))
+    assert any(f"for {plan['estimate']['frames']} frames" in x for x in lines)
+
+
+@pytest.mark.slow
+def test_the_demo_run_carries_its_white_reference(demo):
+    out, _, _ = demo
+    (rec,) = json.loads((out / "run" / "manifest.json").read_text())["calibration"]
+    assert rec["kind"] == "radiometric"
+    assert (out / "run" / rec["path"]).read_bytes() == (out / "calibration.json").read_bytes()
+
+
+def test_quiet_prints_no_progress(tmp_path, capsys, monkeypatch):
+    # the phases without the work: what quiet means for each of them
+    import gonio.studies.demo as demo_mod
+
+    class Stop(Exception):
+        pass
+
+    def no_acquire(opt):
+        raise Stop
+
+    monkeypatch.setattr(demo_mod, "acquire", no_acquire)
+    with pytest.raises(Stop):
+        run_demo(tmp_path / "q", load_rig("sim:sphere"), quick=True, quiet=True)
+    assert capsys.readouterr().err == ""
+    with pytest.raises(Stop):
+        run_demo(tmp_path / "v", load_rig("sim:sphere"), quick=True)
+    assert [x.split(":")[0] for x in capsys.readouterr().err.splitlines()] == ["white reference", "plan"]
