@@ -6,14 +6,12 @@ import json
 import time
 from pathlib import Path
 
-import numpy as np
-
 from gonio.base.errors import InputError
 from gonio.physics.brdf import load_material, resolve_material
-from gonio.physics.table import fill_nearest, read_table, write_table
-from gonio.physics.table.formats import format_of, write_npz
+from gonio.physics.table import FilledLayer, fill_nearest, filled_side_file, read_table, write_table
+from gonio.physics.table.formats import format_of
 from gonio.rigs.rigfile import load_rig
-from gonio.studies.compare import compare, material_table, report_lines
+from gonio.studies.compare import compare, coverage_line, material_table, negative_mean_lines, report_lines
 
 
 def register(sub) -> None:
@@ -52,20 +50,29 @@ def register(sub) -> None:
     )
     c.add_argument("table", metavar="TABLE", help="the measured table")
     g = c.add_mutually_exclusive_group(required=True)
-    g.add_argument("--material", metavar="M", help="a material file or bundled name (evaluated at the bin centres)")
-    g.add_argument("--reference", metavar="OTHER", help="another table")
+    g.add_argument("--material", metavar="M", help="a material file or bundled name: each bin compared with what "
+                   "`gonio table analytic` puts there (the material at the bin's centre, or its average over the bin "
+                   "with --samples)")
+    g.add_argument("--reference", metavar="OTHER", help="another table (its measured bins only, never a filled layer)")
+    c.add_argument("--samples", type=int, default=1, metavar="N",
+                   help="with --material: average N³ Gauss-Legendre points per bin (default 1: the bin's centre)")
     c.add_argument("--json", metavar="FILE", help="also write the metrics as JSON")
     c.set_defaults(func=cmd_compare)
 
     cal = sub.add_parser("calibrate", help="calibration measurements",
-                         description="Calibration measurements. radiometric: dark frames, linearity, saturation, the "
-                         "light's warm-up and the white reference; white-reference: the white reference alone; "
-                         "show: print a calibration file.")
+                         description="Calibration measurements, in this order: camera (intrinsics), pose (the "
+                         "stage's zeros and the sample's place), light (the arm's zero and the lamp's place), "
+                         "radiometric (dark frames, linearity, saturation, the light's warm-up and the white "
+                         "reference); white-reference: the white reference alone; show: print a calibration file. "
+                         "A geometric estimate within 2σ of nominal keeps the nominal value. Each writes its file, "
+                         "its frames in <stem>.frames/ and, on a simulated rig, its scene in <stem>-scene.toml "
+                         "beside it; a refused calibration writes nothing.")
     csub = cal.add_subparsers(dest="calibrate_command", metavar="KIND", required=True)
     w = csub.add_parser("white-reference", help="radiometric calibration from a white reference target",
                         description="Capture a bracket of a Lambertian target of known albedo at the rig's current "
                         "pose (a simulated rig renders one in place of its sample) and write the calibration "
-                        "K = sensitivity × intensity per channel, with its standard error.")
+                        "K = sensitivity × intensity per channel, with its standard error. The frames are kept in "
+                        "CAL.frames/ with their checksums (a simulated rig's scene in CAL-scene.toml).")
     w.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4 / sim:sphere")
     w.add_argument("--albedo", type=float, default=0.98, help="the target's albedo (default 0.98)")
     w.add_argument("--scene", metavar="SCENE", help="simulated rigs: the scene whose sensor and light to use "
@@ -79,7 +86,9 @@ def register(sub) -> None:
         "dark frames at each exposure of a sweep (black level per CFA site, read noise, dark current); wait until "
         "the light is stable (reports the drift); an exposure sweep (linearity deviation per channel); the "
         "saturation level per gain; the light's intensity per channel K from the unsaturated frames. Every frame "
-        "is kept in CAL.frames/ with its checksum; nothing is written from bad data.")
+        "is kept in CAL.frames/ with its checksum (a simulated rig's scene in CAL-scene.toml); a linearity "
+        "deviation beyond --linearity-tolerance, a saturated reference or a light that does not settle writes "
+        "nothing.")
     rd.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4 / sim:sphere")
     rd.add_argument("--albedo", type=float, default=0.98, help="the target's albedo (default 0.98)")
     rd.add_argument("--exposure", type=float, metavar="S",
@@ -90,6 +99,9 @@ def register(sub) -> None:
                     help="rig seconds to wait for the light to settle (default 1800)")
     rd.add_argument("--warmup-tolerance", type=float, default=1e-3, metavar="F",
                     help="relative change over 30 s below which the light counts as stable (default 1e-3)")
+    rd.add_argument("--linearity-tolerance", type=float, default=0.01, metavar="F",
+                    help="the largest linearity deviation accepted, relative (default 0.01: 1 %%); a sensor beyond "
+                    "it is refused and nothing is written")
     rd.add_argument("--camera", metavar="CAM.json", help="camera calibration for the reference's geometry")
     rd.add_argument("--pose", metavar="POSE.json", help="pose calibration for the reference's geometry")
     rd.add_argument("--scene", metavar="SCENE", help="simulated rigs: the scene whose sensor and light to use "
@@ -105,7 +117,7 @@ def register(sub) -> None:
         "corners (OpenCV aruco) and fit the camera: focal length, principal point and k1, k2 for a wide field; for "
         "the narrow field of a goniometer's long lens only the focal length, its scale fixed by the rig's "
         "camera-to-sample distance. Images without a usable board are listed with the reason.")
-    cc.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4")
+    cc.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4 / sim:sphere")
     cc.add_argument("--images", metavar="FOLDER", help="calibrate from these raw images instead of capturing")
     _board_arguments(cc)
     cc.add_argument("--distance-tolerance-mm", type=float, default=1.0, metavar="MM",
@@ -122,7 +134,7 @@ def register(sub) -> None:
         "corners, the zero offset of the yaw, tilt and spin axes, the sample's tilt and its offset from the "
         "rotation centre, each with its uncertainty. Give the camera calibration (--camera) first: the fit holds "
         "the camera at it. A sphere rig (no stage): the sphere's centre from its silhouette under four lights.")
-    cp.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4")
+    cp.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4 / sim:sphere")
     cp.add_argument("--camera", metavar="CAM.json", help="camera calibration (default: the nominal camera)")
     cp.add_argument("--images", metavar="FOLDER", help="board images captured by gonio at known stage poses")
     _board_arguments(cp)
@@ -138,7 +150,7 @@ def register(sub) -> None:
         "height and its radial displacement, each with its uncertainty. Writes the pose calibration --pose with "
         "the light added (the classic goniometer alignment on the specular peak). On a sphere rig the sample is a "
         "mirror sphere and the lamp's image on it is fitted at a spread of arm angles.")
-    cl.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4")
+    cl.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4 / sim:sphere")
     cl.add_argument("--pose", metavar="POSE.json", help="the stage's pose calibration (needed where there is a "
                     "sample stage; a sphere rig has none)")
     cl.add_argument("--camera", metavar="CAM.json", help="camera calibration (default: the nominal camera)")
@@ -154,8 +166,7 @@ def register(sub) -> None:
 
 
 def cmd_reduce(args) -> int:
-    from gonio.acquisition.rundir import read_manifest
-    from gonio.base.files import sha256_file
+    from gonio.acquisition.rundir import read_manifest, recorded_calibrations
     from gonio.reduction.reducer import reduce_run
     from gonio.rigs.caldocs import load_calibrations
 
@@ -166,12 +177,18 @@ def cmd_reduce(args) -> int:
     rig = load_rig(args.rig or manifest["rig"]["spec"])
     paths = list(args.calibration or [])
     if not paths:
-        recorded = [c["file"] for c in manifest.get("calibration", [])]
-        for c in manifest.get("calibration", []):
-            if Path(c["file"]).is_file() and sha256_file(c["file"]) != c["sha256"]:
-                raise InputError(c["file"], "this calibration changed since the run recorded it (checksum); give "
-                                 "--calibration explicitly to use it as it is")
+        recorded, notes = recorded_calibrations(run, manifest)  # the run's own copies (it may have moved)
+        for n in notes:
+            print(f"note: {n}")
         paths = recorded if recorded else [run / "calibration.json"]
+        if not recorded and not paths[0].is_file():
+            import shlex
+
+            spec = shlex.quote(args.rig or manifest["rig"]["spec"])
+            where = shlex.quote(str(paths[0]))
+            raise InputError(str(paths[0]), f"no such calibration file (the run's manifest records none); make one "
+                             f"with `gonio calibrate white-reference --rig {spec} -o {where}` (or `gonio calibrate "
+                             "radiometric`), or give --calibration FILE")
     cs = load_calibrations(paths, rig)
     if cs.radiometric is None:
         raise InputError(str(paths[0]), "no radiometric calibration among the calibration files; give --calibration "
@@ -202,8 +219,10 @@ def cmd_reduce(args) -> int:
     for p in rep["problems"]:
         print(f"warning: {p}")
     print(f"reduced {rep['frames']:,} frames of {rep['poses']:,} poses: {rep['samples']:,} samples into "
-          f"{rep['bins_filled']:,} bins; coverage {100 * rep['coverage']:.2f} % of the bins above the horizon "
-          f"(all channels); median relative standard error {100 * rep['median_relative_stderr']:.2f} %")
+          f"{rep['bins_filled']:,} bins; median relative standard error {100 * rep['median_relative_stderr']:.2f} %")
+    print(coverage_line(rep["coverage_counts"]))
+    for line in negative_mean_lines(rep["negative_means"]):
+        print(line)
     print(f"compute time {dt:.2f} s ({rep['pixels'] / 1e6 / max(dt, 1e-9):.1f} MP/s, "
           f"{rep['frames'] / max(dt, 1e-9):.1f} frames/s); wrote {args.output}")
     return 0
@@ -218,35 +237,43 @@ def cmd_export(args) -> int:
     if not args.fill:
         n = write_table(table, args.output)
         print(f"wrote {args.output}" + (f" ({n} negative means written as 0)" if n else ""))
+        if table.filled is not None:
+            kept = {"npz": "kept, flagged", "merl": f"kept, flagged in {filled_side_file(args.output)}",
+                    "csv": "not written (a CSV cannot flag it)"}[fmt]
+            print(f"note: {args.table} holds a filled layer: {kept}")
         return 0
     if fmt == "csv":
         raise InputError(args.output, "--fill is not written to CSV (it has no place for a flag); use .npz or .binary")
     vals, mask = fill_nearest(table)
-    if fmt == "npz":
-        write_npz(table, args.output, extra={"filled_mean": vals, "filled_mask": mask})
-    else:
-        filled = table.copy()
-        filled.mean[mask] = vals[mask]
-        filled.count[mask] = 1
-        write_table(filled, args.output)
-        side = Path(str(args.output) + ".filled.npz")
-        np.savez_compressed(side, filled_mask=mask)
-        print(f"note: {int(mask.any(axis=-1).sum()):,} bins were filled, not measured; their mask is in {side}")
+    table.filled = FilledLayer(vals, mask, "nearest")
+    write_table(table, args.output)  # the layer kept apart: .npz arrays, or a .binary's side file
+    if fmt == "merl":
+        print(f"note: {int(mask.any(axis=-1).sum()):,} bins were filled, not measured; their mask is in "
+              f"{filled_side_file(args.output)} (keep it beside the .binary: gonio reads the filled bins as filled "
+              "only with it)")
     print(f"wrote {args.output} with a filled layer ({int(mask.any(axis=-1).sum()):,} bins, flagged)")
     return 0
 
 
 def cmd_compare(args) -> int:
+    if not 1 <= args.samples <= 16:
+        raise InputError("--samples", f"expected 1 to 16 points per bin and axis, got {args.samples}")
+    if args.samples != 1 and not args.material:
+        raise InputError("--samples", "applies to --material only (a --reference table holds its own bin values)")
     table = read_table(args.table)
     if args.material:
         path = resolve_material(args.material)
-        ref, ref_meas = material_table(load_material(path), table.shape), None
+        ref, ref_meas = material_table(load_material(path), table.shape, samples=args.samples), None
+        what = (f"the material's average over each bin ({args.samples}³ points)" if args.samples > 1
+                else "the material at each bin's centre")
     else:
         other = read_table(args.reference)
         if other.shape != table.shape:
             raise InputError(args.reference, f"resolution {other.shape} differs from the table's {table.shape}")
         ref, ref_meas = other.mean, other.measured
+        what = f"{args.reference}, its measured bins" + (" (not its filled layer)" if other.filled is not None else "")
     m = compare(table, ref, ref_meas)
+    m["reference"] = what
     print("\n".join(report_lines(m)))
     if args.json:
         Path(args.json).write_text(json.dumps(m, indent=1) + "\n")
@@ -270,7 +297,8 @@ def cmd_radiometric(args) -> int:
 
     opts = RadiometricOptions(albedo=args.albedo, exposure_s=args.exposure, gains=tuple(args.gain or (1.0,)),
                               warmup_timeout_s=args.warmup_timeout, warmup_tolerance=args.warmup_tolerance,
-                              camera_file=args.camera, pose_file=args.pose)
+                              linearity_tolerance=args.linearity_tolerance, camera_file=args.camera,
+                              pose_file=args.pose)
     radiometric(load_rig(args.rig), Path(args.output), opts, scene=args.scene)
     for line in show_lines(args.output):
         print(line)

@@ -9,10 +9,19 @@ from pathlib import Path
 import numpy as np
 
 from gonio import __version__
-from gonio.physics.brdf.material import bundled_materials, load_material, read_material_file, resolve_material
 from gonio.base.errors import InputError
-from gonio.physics.table import MERL_SHAPE, BRDFTable, above_horizon, read_table, write_table
+from gonio.physics.brdf.material import bundled_materials, load_material, read_material_file, resolve_material
+from gonio.physics.table import (
+    MERL_SHAPE,
+    BRDFTable,
+    coverage_counts,
+    filled_side_file,
+    negative_means,
+    read_table,
+    write_table,
+)
 from gonio.physics.table.formats import format_of
+from gonio.studies.compare import coverage_line, negative_mean_lines
 
 _FORMAT_NAMES = {"merl": "MERL .binary", "npz": "gonio .npz", "csv": "gonio .csv"}
 
@@ -29,6 +38,16 @@ def _resolution(text: str) -> tuple[int, int, int]:
     return parts
 
 
+def _samples(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if not 1 <= n <= 16:
+        raise argparse.ArgumentTypeError(f"expected a whole number of points per bin and axis, 1 to 16, got {text!r}")
+    return n
+
+
 def register(sub) -> None:
     p = sub.add_parser(
         "table",
@@ -43,8 +62,10 @@ def register(sub) -> None:
     a = tsub.add_parser(
         "analytic",
         help="fill a table from an analytic material",
-        description="Evaluate an analytic material (a material .toml file) at every bin's angles "
-        "and write the table. Prints the compute time.",
+        description="Fill every bin a pair above the surface reaches with what a measurement would give there, "
+        "the material's average over the bin: by default its value at the bin's centre (the midpoint rule, one "
+        "evaluation per bin), with --samples N the average of N³ Gauss-Legendre points per bin. Writes the table "
+        "and prints the compute time.",
     )
     a.add_argument(
         "--material", "-m", required=True, metavar="M",
@@ -54,6 +75,11 @@ def register(sub) -> None:
     a.add_argument(
         "--resolution", type=_resolution, default=MERL_SHAPE, metavar="NH,ND,NP",
         help="bins in theta_h, theta_d, phi_d (default 90,90,180; .binary needs the default)",
+    )
+    a.add_argument(
+        "--samples", type=_samples, default=1, metavar="N",
+        help="quadrature points per bin and axis: 1 (default) takes the bin's centre; N > 1 averages N³ points "
+        "per bin (N³ times the time)",
     )
     a.set_defaults(func=cmd_analytic)
 
@@ -81,6 +107,15 @@ def _write(table: BRDFTable, out: str) -> None:
             f"note: {clipped} measured means were below 0 (noise about a zero BRDF) and were written as 0, "
             "since the MERL format reserves negative values for unmeasured bins"
         )
+    if table.filled is not None:
+        n = coverage_counts(table)["filled"]
+        fmt = format_of(out)
+        if fmt == "csv":
+            print(f"note: the filled layer ({n:,} bins) is not written: a CSV has no place to flag it as filled; "
+                  f"{out} holds the measured bins only")
+        elif fmt == "merl" and n:
+            print(f"note: {n:,} filled bins (not measured) are flagged in {filled_side_file(out)}; keep it beside "
+                  f"{Path(out).name}")
 
 
 def cmd_analytic(args) -> int:
@@ -96,6 +131,7 @@ def cmd_analytic(args) -> int:
         material,
         args.resolution,
         metadata={"material": spec, "material_file": str(path), "gonio_version": __version__},
+        samples=args.samples,
     )
     t_eval = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -104,30 +140,48 @@ def cmd_analytic(args) -> int:
     n = table.n_bins
     print(
         f"wrote {args.output} ({_FORMAT_NAMES[format_of(args.output)]}): {spec.get('name', path.stem)}, "
-        f"{' × '.join(map(str, table.shape))} = {n:,} bins"
+        f"{' × '.join(map(str, table.shape))} = {n:,} bins; each bin holds {_bin_value_words(table.metadata)}"
     )
-    print(f"compute time: evaluation {t_eval:.2f} s ({n / max(t_eval, 1e-9) / 1e6:.1f} M bins/s), writing {t_write:.2f} s")
+    print(f"compute time: evaluation {t_eval:.2f} s ({n / max(t_eval, 1e-9) / 1e6:.2f} M bins/s), writing {t_write:.2f} s")
     return 0
 
 
-def _summary(table: BRDFTable) -> list[str]:
+def _bin_value_words(md: dict) -> str:
+    n = int(md.get("samples_per_axis", 1) or 1)
+    if n > 1:
+        return f"the material's average over the bin ({n}³ = {n ** 3} Gauss-Legendre points)"
+    return "the material at the bin's centre (the midpoint rule for its average over the bin)"
+
+
+def _summary(table: BRDFTable, path=None) -> list[str]:
     meas = table.measured
     lines = []
     nh, nd, nphi = table.shape
     lines.append(f"resolution: {nh} theta_h (square-root mapping) × {nd} theta_d × {nphi} phi_d = {table.n_bins:,} bins")
     md = table.metadata
     src = md.get("source", "unknown")
+    analytic = src == "analytic"
+    merl = src.startswith("merl:")
     if isinstance(md.get("material"), dict) and md["material"].get("name"):
         src += f" ({md['material']['name']})"
-    lines.append(f"source: {src}; standard errors: {md.get('uncertainty', 'unknown')}")
-    per = meas.reshape(-1, 3).mean(axis=0) * 100
-    up = above_horizon(table.shape)
-    lines.append(
-        f"coverage: {table.coverage() * 100:.2f} % of bins measured in all channels "
-        f"(R {per[0]:.2f} %, G {per[1]:.2f} %, B {per[2]:.2f} %); "
-        f"{table.coverage(up) * 100:.2f} % of the {int(up.sum()):,} bins whose pair is above the horizon"
-    )
-    se = table.std_error()
+    if analytic:
+        lines.append(f"source: {src}: computed, not measured; each bin holds {_bin_value_words(md)}; "
+                     "no standard errors")
+    else:
+        lines.append(f"source: {src}; standard errors: {md.get('uncertainty', 'unknown')}")
+    cov = coverage_counts(table)
+    line = coverage_line(cov)
+    lines.append(line.replace("measured in all channels", "hold a value in all channels") if analytic else line)
+    if table.filled is not None:
+        where = (f"flagged in {filled_side_file(path)}" if merl and path is not None
+                 else "kept apart as the arrays filled_mean and filled_mask")
+        lines.append(f"filled layer: {cov['filled']:,} bins filled by {table.filled.method} (each takes its nearest "
+                     f"measured bin's value), {where}: estimates, not measurements — not counted in the coverage, "
+                     "not compared")
+    elif merl:
+        lines.append(f"filled bins: none flagged (a .binary has no mask of its own: gonio flags filled bins in "
+                     f"{filled_side_file(path).name if path is not None else 'FILE.filled.npz'} beside it, and "
+                     "without that side file filled bins read as measured)")
     for c, name in enumerate("RGB"):
         m = meas[..., c]
         if not m.any():
@@ -135,20 +189,26 @@ def _summary(table: BRDFTable) -> list[str]:
             continue
         v = table.mean[..., c][m]
         text = f"{name}: BRDF {v.min():.6g} … {v.max():.6g} 1/sr, median {np.median(v):.6g}"
-        cnt = table.count[..., c][m]
-        text += f"; samples per bin {cnt.min()} … {cnt.max()}"
-        pos = m & (table.mean[..., c] > 0) & (se[..., c] > 0)
-        if pos.any():
-            rel = se[..., c][pos] / table.mean[..., c][pos]
-            text += f"; median relative standard error {np.median(rel):.3g}"
+        if not analytic and not merl:
+            cnt = table.count[..., c][m]
+            text += f"; samples per bin {cnt.min()} … {cnt.max()}"
+            where = np.zeros(meas.shape, dtype=bool)
+            where[..., c] = m
+            se = table.std_error(where=where)  # the measured bins of this channel, in the order of v
+            pos = (v > 0) & (se > 0)
+            if pos.any():
+                text += f"; median relative standard error {np.median(se[pos] / v[pos]):.3g}"
+        elif merl:
+            text += "; samples per bin and standard errors: not recorded in a .binary"
         lines.append(text)
+    lines += negative_mean_lines(negative_means(table))
     return lines
 
 
 def cmd_info(args) -> int:
     table = read_table(args.file)
     print(f"file: {args.file} ({_FORMAT_NAMES[format_of(args.file)]})")
-    for line in _summary(table):
+    for line in _summary(table, args.file):
         print(line)
     return 0
 

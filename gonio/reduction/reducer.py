@@ -10,6 +10,11 @@ Binning: (θh, θd, φd) of each pixel's (wi, wo) into the table with equal
 weights (the bin mean is then the plain mean of its pixels' values) and each
 sample's propagated variance, so the standard error is the measurement's.
 Tables of parts merge exactly (gonio.physics.table), so a run can be reduced in chunks.
+
+The report says the coverage against the one denominator of every coverage
+(the bins a table can hold, :func:`gonio.physics.table.coverage_counts`) and
+where the negative means are, in standard errors of their bins
+(:func:`gonio.physics.table.negative_means`: a MERL export writes them as 0).
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ from drivers.raw import read_raw
 from gonio import __version__
 from gonio.acquisition.rundir import run_frames
 from gonio.physics.geometry import to_half_diff
-from gonio.physics.table import MERL_SHAPE, BRDFTable, above_horizon, bin_index
+from gonio.physics.table import MERL_SHAPE, BRDFTable, bin_index, coverage_counts, negative_means
 from gonio.reduction.hdr import NoiseModel, merge_bracket
 from gonio.rigs.caldocs import Calibration
 from gonio.rigs.rigfile import RigFile
@@ -115,14 +120,15 @@ def reduce_run(run, rig: RigFile, cal: Calibration, noise: NoiseModel | None = N
             n_pixels += sum(f.raw.size for f in frames)
         if step is not None:
             step(1)
-    up = above_horizon(table.shape)
     green = np.zeros(table.count.shape, dtype=bool)
     green[..., 1] = True
     ok = np.flatnonzero(green & (table.count > 0) & (table.mean > 0))  # measured green bins, mean > 0
     se, mean = table.std_error(where=np.unravel_index(ok, green.shape)), table.mean.reshape(-1)[ok]
     ok = ok.size > 0
+    cov = coverage_counts(table)
     report = {"frames": n_frames, "poses": len(by_pose), "samples": n_samples, "pixels": n_pixels,
-              "bins_filled": int(np.any(table.measured, axis=-1).sum()), "coverage": table.coverage(up),
+              "bins_filled": int(np.any(table.measured, axis=-1).sum()), "coverage": cov["fraction"],
+              "coverage_counts": cov, "negative_means": negative_means(table),
               "median_relative_stderr": float(np.median(se / mean)) if ok else math.nan,
               "problems": problems}
     return table, report

@@ -11,11 +11,20 @@ Metrics over the bins measured in both (shared/reference/raw-and-hdr.md):
 The RMS sums are weighted by each bin's share of the (wi, wo) measure: in
 Rusinkiewicz's coordinates dωi dωo = 4 sin θh sin θd cos θd dθh dθd dφd dφh
 (isotropic: φh integrates out), times the bin's widths — the binned analogue
-of the sin θi sin θo weights of a sum over (θi, θo) grids. The reference values
-of a material are taken at the bin centres, where the bin's mean is closest to
-a point value; at the specular peak the bins are wide enough in BRDF value
-for that to show in the error (the tests compare with the average over the
-pixels themselves).
+of the sin θi sin θo weights of a sum over (θi, θo) grids.
+
+The reference values of a material are what a bin holds by gonio's one bin
+convention (docs/decisions/0021-one-bin-convention.md): the BRDF's average
+over the bin, by default its midpoint-rule value at the bin's centre — the
+very values of ``gonio table analytic``, computed by the same function
+(:meth:`BRDFTable.from_material`), so that comparing with a material and with
+an analytic table of it gives the same numbers. ``samples`` > 1 averages
+samples³ Gauss–Legendre points per bin.
+
+Only measured bins are compared: a filled layer (estimates for the holes) is
+neither compared nor counted in the coverage, whose one denominator is the bins
+a table can hold, those with a pair of directions above the horizon
+(:func:`gonio.physics.table.above_horizon`).
 """
 
 from __future__ import annotations
@@ -25,19 +34,21 @@ import math
 
 import numpy as np
 
-from gonio.physics.geometry import from_half_diff
-from gonio.physics.table import BRDFTable, above_horizon
+from gonio.physics.table import BRDFTable, above_horizon, bin_angles, bin_values, coverage_counts
 
-__all__ = ["bin_centres", "bin_weights", "material_table", "compare"]
+__all__ = ["COVERAGE_DENOMINATOR", "bin_centres", "bin_weights", "compare", "coverage_line", "material_table",
+           "negative_mean_lines", "report_lines"]
 
 HALF_PI = 0.5 * math.pi
+#: the words of the one coverage denominator, printed next to every coverage
+COVERAGE_DENOMINATOR = "bins with a direction pair above the horizon (the bins a table can hold)"
 
 
 def bin_centres(shape):
-    """Centre angles (θh, θd, φd) of every bin, each of shape ``shape``."""
-    nh, nd, nphi = shape
-    i, j, k = np.meshgrid(np.arange(nh), np.arange(nd), np.arange(nphi), indexing="ij", sparse=True)
-    return ((i + 0.5) / nh) ** 2 * HALF_PI, (j + 0.5) * HALF_PI / nd, (k + 0.5) * math.pi / nphi
+    """Centre angles (θh, θd, φd) of every bin — the angles the bins stand
+    for, :func:`gonio.physics.table.bin_angles` — broadcastable to ``shape``."""
+    th, td, pd = bin_angles(shape)
+    return th[:, None, None], td[None, :, None], pd[None, None, :]
 
 
 @functools.lru_cache(maxsize=8)
@@ -51,21 +62,31 @@ def bin_weights(shape) -> np.ndarray:
     return np.broadcast_to(w, shape)  # a read-only view
 
 
+class _CosThetaI:
+    """cos θi in the place of a BRDF (the same in three channels), so that a
+    bin's cos θi is taken exactly where its value is (:func:`bin_values`)."""
+
+    @staticmethod
+    def eval(wi, wo):
+        return np.repeat(np.clip(wi[..., 2:3], 0.0, 1.0), 3, axis=-1)
+
+
 @functools.lru_cache(maxsize=8)
 def _cos_i(shape) -> np.ndarray:
-    """cos θi at every bin centre, clipped to [0, 1], shape shape + (1,) (read-only, cached)."""
-    th, td, pd = np.broadcast_arrays(*bin_centres(shape))
-    wi, _ = from_half_diff(th, td, pd)
-    c = np.clip(wi[..., 2], 0.0, 1.0)[..., None]
+    """cos θi of every bin where its value is taken — the centre, or for a bin
+    cut by the horizon with its centre below it, over its part above —
+    shape shape + (1,), in [0, 1] (read-only, cached)."""
+    c = np.ascontiguousarray(bin_values(_CosThetaI(), tuple(shape))[..., :1])
     c.setflags(write=False)
     return c
 
 
-def material_table(material, shape) -> np.ndarray:
-    """The material's values at the bin centres, shape shape + (3,)."""
-    th, td, pd = np.broadcast_arrays(*bin_centres(shape))
-    wi, wo = from_half_diff(th, td, pd)
-    return material.eval(wi, wo)
+def material_table(material, shape, samples: int = 1) -> np.ndarray:
+    """What each bin of a table of ``shape`` holds for the material, shape
+    shape + (3,): :func:`gonio.physics.table.bin_values`, the very values of
+    ``gonio table analytic`` (see the module docstring); 0 in the bins whose
+    centre is below the horizon (never compared)."""
+    return bin_values(material, tuple(shape), samples=samples)
 
 
 def compare(table: BRDFTable, reference: np.ndarray, reference_measured: np.ndarray | None = None) -> dict:
@@ -78,9 +99,11 @@ def compare(table: BRDFTable, reference: np.ndarray, reference_measured: np.ndar
         both &= reference_measured
     w = np.broadcast_to(bin_weights(shape)[..., None], both.shape)
     fa, fb = table.mean, reference
-    out = {"coverage": table.coverage(up),
-           "coverage_per_channel": [float(x) for x in (table.measured & up[..., None]).reshape(-1, 3).sum(0)
-                                    / max(1, int(up.sum()))],
+    cov = coverage_counts(table)
+    n_up = max(1, cov["bins"])
+    out = {"coverage": cov["fraction"],
+           "coverage_per_channel": [c / n_up for c in cov["per_channel"]],
+           "coverage_counts": cov,
            "bins_compared": int(np.any(both, axis=-1).sum())}
     if not both.any():
         return out | {"cosine_rms": math.nan, "log_rms": math.nan, "relative_error_percentiles": {}, "z": {}}
@@ -92,18 +115,76 @@ def compare(table: BRDFTable, reference: np.ndarray, reference_measured: np.ndar
     pos = both & (fb > 1e-12)
     rel = np.abs(fa - fb)[pos] / fb[pos]
     out["relative_error_percentiles"] = {f"p{q}": float(np.percentile(rel, q)) for q in (50, 90, 99)} if rel.size else {}
-    se = table.std_error()
-    zmask = both & (se > 0)
-    z = ((fa - fb) / np.where(zmask, se, 1.0))[zmask]
+    se = table.std_error(where=both)  # the compared bins only, 1-D in the order of [both]
+    d = (fa - fb)[both]
+    z = d[se > 0] / se[se > 0]
     out["z"] = ({"mean": float(np.mean(z)), "std": float(np.std(z)), "fraction_over_3": float(np.mean(np.abs(z) > 3)),
                  "n": int(z.size)} if z.size else {})
     return out
 
 
+def coverage_line(cov: dict) -> str:
+    """The one coverage sentence of ``table info``, ``reduce`` and ``compare``,
+    from :func:`gonio.physics.table.coverage_counts`."""
+    n = max(1, cov["bins"])
+    per = ", ".join(f"{c} {100 * x / n:.2f} %" for c, x in zip("RGB", cov["per_channel"]))
+    text = (f"coverage: {100 * cov['fraction']:.2f} % of the {cov['bins']:,} {COVERAGE_DENOMINATOR} measured in all "
+            f"channels ({per})")
+    extra = []
+    if cov.get("outside"):
+        extra.append(f"{cov['outside']:,} more measured bins lie wholly below the horizon (not counted)")
+    if cov.get("filled"):
+        extra.append(f"{cov['filled']:,} filled bins are estimates, not measurements (not counted)")
+    return text + ("; " + "; ".join(extra) if extra else "")
+
+
+def _deg_range(r, digits=1) -> str:
+    return f"{r[0]:.{digits}f}–{r[1]:.{digits}f}°"
+
+
+def negative_mean_lines(neg: list[dict], channels="RGB") -> list[str]:
+    """Where the negative measured means are and what explains them, from
+    :func:`gonio.physics.table.negative_means`; no lines when there are none.
+
+    For a BRDF ≥ 0 noise alone puts a bin's mean more than 2 standard errors
+    below 0 with a chance of at most 2.3 %, more than 3 with at most 0.13 %
+    (normal errors): negative means within 2 are noise about a dark bin, a few
+    at 2–3 are expected among many dark bins, and those beyond 3 are not noise
+    alone."""
+    lines = []
+    for c, d in zip(channels, neg):
+        if not d.get("n"):
+            continue
+        lo = d["lowest"]
+        s0, s1 = d["samples"]
+        text = (f"negative means, {c}: {d['n']:,} of {d['measured']:,} measured bins, at θh "
+                f"{_deg_range(d['theta_h_deg'])}, θd {_deg_range(d['theta_d_deg'])}, φd "
+                f"{_deg_range(d['phi_d_deg'], 0)}, "
+                + (f"{s0} sample{'s' if s0 != 1 else ''} per bin" if s0 == s1 else f"{s0}–{s1} samples per bin"))
+        why = []
+        if d["within"]:
+            why.append(f"{d['within']:,} within 2 standard errors of 0 (noise about a BRDF near 0: low signal)")
+        if d["between"]:
+            why.append(f"{d['between']:,} between 2 and 3 standard errors below 0 (noise puts at most 2.3 % of dark "
+                       "bins there)")
+        if d["beyond"]:
+            why.append(f"{d['beyond']:,} more than 3 standard errors below 0 (z down to {d['min_z']:.2f}: more than "
+                       "noise explains; check the dark frames and black level of the poses that fill them)")
+        if d["no_error"]:
+            why.append(f"{d['no_error']:,} without a standard error to judge by")
+        th, td, pd = lo["angles_deg"]
+        text += ("; " + ", ".join(why) + f"; lowest {lo['mean']:.4g} ± {lo['std_error']:.2g} 1/sr at θh {th:.1f}°, "
+                 f"θd {td:.1f}°, φd {pd:.1f}° (bin {', '.join(map(str, lo['bin']))})")
+        lines.append(text)
+    if lines:
+        lines.append("a MERL .binary holds negative means as 0 (it reserves negative values for unmeasured bins)")
+    return lines
+
+
 def report_lines(m: dict) -> list[str]:
-    lines = [f"coverage: {100 * m['coverage']:.2f} % of the bins above the horizon measured in all channels "
-             f"(R {100 * m['coverage_per_channel'][0]:.2f} %, G {100 * m['coverage_per_channel'][1]:.2f} %, "
-             f"B {100 * m['coverage_per_channel'][2]:.2f} %); {m['bins_compared']:,} bins compared"]
+    lines = [coverage_line(m["coverage_counts"]) + f"; {m['bins_compared']:,} bins compared"]
+    if m.get("reference"):
+        lines.append(f"reference: {m['reference']}")
     if m.get("bins_compared"):
         lines.append(f"cosine-weighted RMS (Ngan 2005): {m['cosine_rms']:.4g} 1/sr; log error (Löw 2012): {m['log_rms']:.4g}")
         if m["relative_error_percentiles"]:

@@ -67,15 +67,16 @@ def test_console_script_module_runs():
 
 
 # ---------------------------------------------------------------------------
-# An independent evaluation of the model at the MERL bin angles, written from
-# the formulas in angle form (no direction vectors, none of gonio's BRDF code):
+# An independent evaluation of the model at the MERL bin centres (the angles a
+# bin stands for, decision 0021), written from the formulas in angle form (no
+# direction vectors, none of gonio's BRDF code):
 # wi·n = cos θh cos θd − sin θh sin θd cos φd, wo·n = cos θh cos θd + sin θh sin θd cos φd,
 # wi·h = cos θd; D and Λ of Walter 2007 / Heitz 2014.
 def independent_merl(ndf, alpha, fresnel):
     i, j, k = np.meshgrid(np.arange(90), np.arange(90), np.arange(180), indexing="ij")
-    th = (i / 90.0) ** 2 * (np.pi / 2)
-    td = j * (np.pi / 2) / 90.0
-    pd = k * np.pi / 180.0
+    th = ((i + 0.5) / 90.0) ** 2 * (np.pi / 2)
+    td = (j + 0.5) * (np.pi / 2) / 90.0
+    pd = (k + 0.5) * np.pi / 180.0
     ci = np.cos(th) * np.cos(td) - np.sin(th) * np.sin(td) * np.cos(pd)
     co = np.cos(th) * np.cos(td) + np.sin(th) * np.sin(td) * np.cos(pd)
     up = (ci > 0) & (co > 0)
@@ -129,11 +130,18 @@ def test_analytic_table_matches_an_independent_evaluation(capsys, tmp_path, ndf,
     stored = np.frombuffer(data, "<f8", offset=12).reshape(3, 90, 90, 180).transpose(1, 2, 3, 0)
     brdf = stored * np.array([1 / 1500, 1.15 / 1500, 1.66 / 1500])
     ref, up, cmin = independent_merl(ndf, alpha, fres)
-    # bins whose pair is below the horizon are unmeasured: negative in every channel
-    assert np.all(stored[~up] < 0)
-    # a bin exactly on the horizon (θh + θd = 90°, φd = 0) is decided by rounding; skip those
+    # a bin no pair above the surface reaches is unmeasured: negative in every
+    # channel. The highest pair of a bin: its lowest θh and θd, its φd nearest 90°.
+    e = np.arange(91)
+    eh, ed, ep = (e / 90.0) ** 2 * (np.pi / 2), e * (np.pi / 2) / 90.0, np.arange(181) * np.pi / 180.0
+    cphi = np.where((ep[:-1] <= np.pi / 2) & (ep[1:] >= np.pi / 2), 0.0,
+                    np.minimum(np.abs(np.cos(ep[:-1])), np.abs(np.cos(ep[1:]))))
+    top = (np.cos(eh[:-1])[:, None, None] * np.cos(ed[:-1])[None, :, None]
+           - np.sin(eh[:-1])[:, None, None] * np.sin(ed[:-1])[None, :, None] * cphi[None, None, :])
+    assert np.all(stored[top < -1e-12] < 0) and np.all(stored[top > 1e-12] >= 0)
+    # where the centre's pair is above the surface the bin holds the model there
+    # (a centre exactly on the horizon is decided by rounding; skip those)
     sure = up & (cmin > 1e-9)
-    assert np.all(stored[sure] >= 0)
     np.testing.assert_allclose(brdf[sure], ref[sure], rtol=1e-9, atol=0)
 
 
@@ -144,7 +152,7 @@ def test_analytic_info_convert(capsys, tmp_path):
     code, stdout, _ = run(capsys, "table", "info", str(out))
     assert code == 0
     assert "30 theta_h" in stdout and "analytic (gold-ggx)" in stdout and "coverage:" in stdout
-    assert "R: BRDF" in stdout and "standard errors: exact" in stdout
+    assert "R: BRDF" in stdout and "computed, not measured" in stdout and "samples per bin" not in stdout
     assert "100.00 % of the" in stdout and "above the horizon" in stdout
     csv = tmp_path / "g.csv"
     code, stdout, _ = run(capsys, "table", "convert", str(out), str(csv))

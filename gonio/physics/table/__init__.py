@@ -1,9 +1,22 @@
 """Binned isotropic BRDF tables (MERL-compatible) and their file formats."""
 
-from gonio.physics.table.core import BIN_EPS, MERL_SHAPE, BRDFTable, above_horizon, bin_angles, bin_index, fill_nearest
+from gonio.physics.table.core import (
+    MERL_SHAPE,
+    BRDFTable,
+    FilledLayer,
+    above_horizon,
+    bin_angles,
+    bin_edges,
+    bin_index,
+    bin_values,
+    coverage_counts,
+    fill_nearest,
+    negative_means,
+)
 from gonio.physics.table.formats import (
     FORMATS,
     MERL_SCALE,
+    filled_side_file,
     read_csv,
     read_merl,
     read_npz,
@@ -15,15 +28,20 @@ from gonio.physics.table.formats import (
 )
 
 __all__ = [
-    "BIN_EPS",
-    "BRDFTable",
     "FORMATS",
     "MERL_SCALE",
     "MERL_SHAPE",
+    "BRDFTable",
+    "FilledLayer",
     "above_horizon",
     "bin_angles",
+    "bin_edges",
     "bin_index",
+    "bin_values",
+    "coverage_counts",
     "fill_nearest",
+    "filled_side_file",
+    "negative_means",
     "read_csv",
     "read_merl",
     "read_npz",

@@ -9,14 +9,27 @@ resolution (n_θh, n_θd, n_φd), MERL's being (90, 90, 180):
 * φd ∈ [0, π), linear, after the reciprocity fold (φd < 0 → φd + π):
   bin k starts at k π/n_φd.
 
-The angle a bin stands for is its start (the convention of the public tools
-that fill MERL tables from analytic models), and the index of an angle is
-floor(position in bins + :data:`BIN_EPS`): the small offset makes
-index → angle → index the identity for every bin even after the rounding of a
-round trip through direction vectors, which would otherwise drop a bin's own
-start angle into its neighbour about a third of the time. It moves every bin
-edge by 1e-9 of a bin width, far below any angular resolution. φd wraps (its
-domain is periodic: φd = π is φd = 0), θh and θd are clamped.
+What a bin holds (docs/decisions/0021-one-bin-convention.md): the average
+of the BRDF over the bin, which is what a measurement gives (the mean of the
+pixels that fell in it). The angle a bin stands for — in the CSV's angle
+columns, in plots, as the node of trilinear lookup, where an analytic table is
+evaluated by default — is its centre in index space: θh = ((i + ½)/n_θh)² π/2,
+θd = (j + ½)(π/2)/n_θd, φd = (k + ½)π/n_φd; the value there is the bin average
+to second order in the bin's width (the midpoint rule), and a small
+Gauss–Legendre rule per bin (:meth:`BRDFTable.from_material`, ``samples``)
+gives the average itself.
+
+The bin of an angle is MERL's reader's (BRDFRead.cpp, Matusik et al. 2003),
+with its operations in its order, so that a direction on a bin's edge falls
+where every MERL tool puts it: θh index = floor(sqrt(θh/(π/2)·n·n)),
+θd index = floor(θd/(π/2)·n), φd: φd < 0 → φd + π, then floor(φd/π·n); each
+clamped to its range (φd = π therefore lands in the last bin, as MERL's
+reader has it; any finite φd is first brought into [-π, π] mod 2π).
+A centre is half a bin from both edges, so index → centre → index is the
+identity for every bin, through direction vectors too, with no offset.
+
+The bins a table can hold are those with some pair of directions above the
+surface (:func:`above_horizon`): the one denominator of every coverage.
 
 Statistics. Per bin and channel a table keeps the sample count, the sum of
 weights W, the sum of squared weights W2, the weighted mean, the weighted sum
@@ -48,10 +61,21 @@ import numpy as np
 from gonio.physics._jit import jit
 from gonio.physics.geometry import from_half_diff, to_half_diff
 
-__all__ = ["MERL_SHAPE", "BIN_EPS", "BRDFTable", "bin_index", "bin_angles", "above_horizon", "fill_nearest"]
+__all__ = [
+    "MERL_SHAPE",
+    "BRDFTable",
+    "FilledLayer",
+    "above_horizon",
+    "bin_angles",
+    "bin_edges",
+    "bin_index",
+    "bin_values",
+    "coverage_counts",
+    "fill_nearest",
+    "negative_means",
+]
 
 MERL_SHAPE = (90, 90, 180)
-BIN_EPS = 1e-9
 _HALF_PI = 0.5 * math.pi
 _FIELDS = ("count", "sum_w", "sum_w2", "mean", "m2", "var_num")
 
@@ -64,7 +88,9 @@ def _check_shape(shape) -> tuple[int, int, int]:
 
 
 def bin_index(theta_h, theta_d, phi_d, shape=MERL_SHAPE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Bin indices (i, j, k) of half/difference angles (radians), see the module docstring.
+    """Bin indices (i, j, k) of half/difference angles (radians): those MERL's
+    reader gives (BRDFRead.cpp: theta_half_index, theta_diff_index,
+    phi_diff_index), edges included; see the module docstring.
 
     >>> [int(x) for x in bin_index(0.0, np.pi / 4, -0.1)]
     [0, 45, 174]
@@ -72,47 +98,244 @@ def bin_index(theta_h, theta_d, phi_d, shape=MERL_SHAPE) -> tuple[np.ndarray, np
     nh, nd, nphi = _check_shape(shape)
     # Clamped and folded before scaling, so that any finite angle gives a
     # valid index (an unclamped 1e308 would overflow the integer cast).
+    # Clipping leaves an angle already in range bit for bit as it is.
     th = np.clip(np.asarray(theta_h, dtype=np.float64), 0.0, _HALF_PI)
     td = np.clip(np.asarray(theta_d, dtype=np.float64), 0.0, _HALF_PI)
-    # The reciprocity fold: φd < 0 → φd + π for φd in (-π, π], as MERL's
-    # definition says; mod π is the same there and covers any other φd.
-    pd = np.mod(np.asarray(phi_d, dtype=np.float64), math.pi)
-    i = np.floor(np.sqrt(th / _HALF_PI) * nh + BIN_EPS).astype(np.intp)
-    j = np.floor(td / _HALF_PI * nd + BIN_EPS).astype(np.intp)
-    k = np.floor(pd / math.pi * nphi + BIN_EPS).astype(np.intp)
-    return np.clip(i, 0, nh - 1), np.clip(j, 0, nd - 1), np.mod(k, nphi)
+    pd = np.asarray(phi_d, dtype=np.float64)
+    # MERL's fold is for φd in [-π, π] (what atan2 returns); any other finite
+    # φd is first brought there (mod 2π), which leaves in-range values exact.
+    pd = np.where(np.abs(pd) <= math.pi, pd, np.mod(pd + math.pi, 2.0 * math.pi) - math.pi)
+    pd = np.where(pd < 0.0, pd + math.pi, pd)  # reciprocity: φd → φd + π
+    # MERL's operations in MERL's order: θh/(π/2)·n·n, then the square root.
+    # sqrt(θh/(π/2))·n is the same number in exact arithmetic but rounds
+    # differently, and on an edge that decides the bin.
+    i = np.floor(np.sqrt(th / _HALF_PI * nh * nh)).astype(np.intp)
+    j = np.floor(td / _HALF_PI * nd).astype(np.intp)
+    k = np.floor(pd / math.pi * nphi).astype(np.intp)
+    return np.clip(i, 0, nh - 1), np.clip(j, 0, nd - 1), np.clip(k, 0, nphi - 1)
+
+
+def bin_edges(shape=MERL_SHAPE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The bins' edges (θh, θd, φd), radians, as three 1-D arrays of n + 1
+    values: bin i of θh spans [edges[i], edges[i + 1])."""
+    nh, nd, nphi = _check_shape(shape)
+    return (
+        (np.arange(nh + 1) / nh) ** 2 * _HALF_PI,
+        np.arange(nd + 1) * (_HALF_PI / nd),
+        np.arange(nphi + 1) * (math.pi / nphi),
+    )
 
 
 def bin_angles(shape=MERL_SHAPE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The angles the bins stand for, as three 1-D arrays (θh, θd, φd)."""
+    """The angles the bins stand for — their centres in index space — as three
+    1-D arrays (θh, θd, φd), radians: ((i + ½)/n)² π/2, (j + ½)(π/2)/n,
+    (k + ½)π/n. See the module docstring."""
     nh, nd, nphi = _check_shape(shape)
     return (
-        (np.arange(nh) / nh) ** 2 * _HALF_PI,
-        np.arange(nd) * (_HALF_PI / nd),
-        np.arange(nphi) * (math.pi / nphi),
+        ((np.arange(nh) + 0.5) / nh) ** 2 * _HALF_PI,
+        (np.arange(nd) + 0.5) * (_HALF_PI / nd),
+        (np.arange(nphi) + 0.5) * (math.pi / nphi),
     )
 
 
 def above_horizon(shape=MERL_SHAPE) -> np.ndarray:
     """Boolean mask of shape ``shape`` (read-only, computed once per shape):
-    bins whose angles stand for a pair with both directions above the surface
-    (the only bins a measurement can fill); see :func:`_above_horizon`."""
+    the bins a table can hold — those holding some pair of directions both
+    above the surface. A measurement's pixels can reach each of them, an
+    analytic table fills each of them, and they are the one denominator of
+    every coverage gonio prints. See :func:`_above_horizon`."""
     return _above_horizon(tuple(int(n) for n in shape))
 
 
 @functools.lru_cache(maxsize=8)
 def _above_horizon(shape) -> np.ndarray:
-    """The mask of :func:`above_horizon`. With φh = 0,
+    """The mask of :func:`above_horizon`. With φh = 0 (isotropy),
     cos θi = cos θh cos θd - sin θh sin θd cos φd and
     cos θo = cos θh cos θd + sin θh sin θd cos φd (the z components of
-    :func:`gonio.physics.geometry.from_half_diff`, computed the same way).
+    :func:`gonio.physics.geometry.from_half_diff`), so the lower of the two is
+    cos θh cos θd - sin θh sin θd |cos φd|. On [0, π/2] it falls as θh or θd
+    grows, so its largest value in a bin is at the bin's lowest θh and θd and
+    at the φd of the bin nearest 90°: the bin holds a pair above the surface
+    exactly when that value is > 0.
     """
-    th, td, pd = bin_angles(shape)
-    TH, TD, PD = np.meshgrid(th, td, pd, indexing="ij", sparse=True)
-    wi, wo = from_half_diff(TH, TD, PD)
-    mask = (wi[..., 2] > 0) & (wo[..., 2] > 0)
+    eh, ed, ep = bin_edges(shape)
+    lo, hi = ep[:-1], ep[1:]
+    c = np.where((lo <= _HALF_PI) & (hi >= _HALF_PI), 0.0, np.minimum(np.abs(np.cos(lo)), np.abs(np.cos(hi))))
+    th, td = eh[:-1][:, None, None], ed[:-1][None, :, None]
+    mask = np.cos(th) * np.cos(td) - np.sin(th) * np.sin(td) * c[None, None, :] > 0
     mask.setflags(write=False)  # shared by every caller: nobody may change it
     return mask
+
+
+def _highest_pair(shape, i, j, k) -> tuple[np.ndarray, np.ndarray]:
+    """The pair (wi, wo) of bins (i, j, k) that is highest above the surface
+    (see :func:`_above_horizon`): at the bin's lowest θh and θd and its φd
+    nearest 90°. A point of the bin's closure, used where no quadrature point
+    of a bin cut by the horizon lies above it."""
+    eh, ed, ep = bin_edges(shape)
+    return from_half_diff(eh[i], ed[j], np.clip(_HALF_PI, ep[k], ep[k + 1]))
+
+
+def _bin_quadrature(material, shape, i, j, k, n) -> tuple[np.ndarray, np.ndarray]:
+    """The n³-point average of ``material`` over bins (i, j, k) (broadcasting
+    index arrays) by the pair measure, over the points with both directions
+    above the surface: (values (..., 3), whether any point was above)."""
+    nh, nd, nphi = shape
+    x, w = np.polynomial.legendre.leggauss(n)
+    nodes, weights = 0.5 * (x + 1.0), 0.5 * w  # on [0, 1]
+    i, j, k = (np.asarray(a) for a in (i, j, k))
+    lead = np.broadcast_shapes(i.shape, j.shape, k.shape)
+    acc = np.zeros(lead + (3,))
+    wsum = np.zeros(lead)
+    for ta, wa in zip(nodes, weights):
+        u = i + ta
+        th = (u / nh) ** 2 * _HALF_PI
+        jac_h = wa * np.sin(th) * u  # ∝ sin θh dθh/du
+        for tb, wb in zip(nodes, weights):
+            td = (j + tb) * (_HALF_PI / nd)
+            jac = jac_h * (wb * np.sin(td) * np.cos(td))
+            for tc, wc in zip(nodes, weights):
+                wi, wo = from_half_diff(th, td, (k + tc) * (math.pi / nphi))
+                ok = (wi[..., 2] > 0) & (wo[..., 2] > 0)
+                wgt = np.where(ok, jac * wc, 0.0)
+                acc += wgt[..., None] * np.where(ok[..., None], material.eval(wi, wo), 0.0)
+                wsum += wgt
+    has = wsum > 0
+    return acc / np.where(has, wsum, 1.0)[..., None], has
+
+
+#: quadrature points per axis in the bins cut by the horizon whose centre is
+#: below it, where ``samples`` = 1 has no centre value to take (2: 8 points)
+_CUT_SAMPLES = 2
+
+
+def bin_values(material, shape=MERL_SHAPE, samples: int = 1, chunk: int = 1 << 18) -> np.ndarray:
+    """What each bin holds for an analytic material (φh = 0; isotropic),
+    shape shape + (3,), 1/sr; 0 in the bins no pair above the surface reaches
+    (not :func:`above_horizon`).
+
+    A bin's value is the BRDF's average over the bin (what a measurement
+    gives; docs/decisions/0021). ``samples`` = 1 (the default) takes the value
+    at the bin's centre, the midpoint rule: the average to second order in the
+    bin's width, one evaluation per bin. ``samples`` = n > 1 averages n³
+    points per bin, the n-point Gauss–Legendre rule in each of the three index
+    coordinates (u = sqrt(θh/(π/2))·n_θh, θd, φd), weighted by the pair measure
+    dωi dωo = 4 sin θh sin θd cos θd dθh dθd dφd dφh (Rusinkiewicz 1998;
+    dθh = (π/2)·2u/n_θh² du): exact for a BRDF that is a polynomial of degree
+    2n - 1 in them across the bin. Points with a direction on or below the
+    surface are left out of the average, as a measurement has no pixels there.
+    A bin cut by the horizon whose centre lies below it (about 1.6 % of
+    MERL's) is averaged over its part above with max(n, 2)³ points, and where
+    none of them is above, takes the value of its pair highest above the
+    surface.
+    """
+    nh, nd, nphi = _check_shape(shape)
+    shape = (nh, nd, nphi)
+    samples = int(samples)
+    if samples < 1:
+        raise ValueError(f"samples is the number of quadrature points per bin and axis, >= 1; got {samples}")
+    up = above_horizon(shape)
+    out = np.zeros(shape + (3,))
+    redo = np.zeros(shape, dtype=bool)  # bins of `up` without a value yet
+    rows = max(1, chunk // (nd * nphi))
+    J = np.arange(nd)[None, :, None]
+    K = np.arange(nphi)[None, None, :]
+    for a in range(0, nh, rows):
+        I = np.arange(a, min(nh, a + rows))[:, None, None]
+        if samples == 1:
+            wi, wo = from_half_diff(((I + 0.5) / nh) ** 2 * _HALF_PI, (J + 0.5) * (_HALF_PI / nd),
+                                    (K + 0.5) * (math.pi / nphi))
+            out[a : a + I.shape[0]] = material.eval(wi, wo)
+            has = (wi[..., 2] > 0) & (wo[..., 2] > 0)
+        else:
+            out[a : a + I.shape[0]], has = _bin_quadrature(material, shape, I, J, K, samples)
+        redo[a : a + I.shape[0]] = ~has
+    redo &= up
+    if redo.any():
+        ii, jj, kk = np.nonzero(redo)
+        if samples == 1:
+            vals, has = _bin_quadrature(material, shape, ii, jj, kk, _CUT_SAMPLES)
+            out[ii, jj, kk] = vals
+            ii, jj, kk = ii[~has], jj[~has], kk[~has]
+        if ii.size:
+            out[ii, jj, kk] = material.eval(*_highest_pair(shape, ii, jj, kk))
+    return np.where(up[..., None], out, 0.0)
+
+
+def coverage_counts(table) -> dict:
+    """What a table holds of the bins it is expected to hold (:func:`above_horizon`):
+    ``bins`` (their number), ``all_channels`` (of them, measured in every
+    channel), ``per_channel`` (three counts), ``outside`` (measured bins that
+    no pair above the surface reaches — a table filled by hand or by rounding
+    at the horizon; not counted), ``filled`` (bins of a filled layer, not
+    measured: not counted) and ``fraction`` (all_channels / bins, 0 for an
+    empty mask)."""
+    up = above_horizon(table.shape)
+    meas = table.measured
+    full = np.all(meas, axis=-1)
+    n = int(np.count_nonzero(up))
+    all_ch = int(np.count_nonzero(full & up))
+    filled = 0
+    if table.filled is not None:
+        filled = int(np.count_nonzero(np.any(table.filled.mask & ~meas, axis=-1)))
+    return {
+        "bins": n,
+        "all_channels": all_ch,
+        "per_channel": [int(np.count_nonzero(meas[..., c] & up)) for c in range(meas.shape[-1])],
+        "outside": int(np.count_nonzero(np.any(meas, axis=-1) & ~up)),
+        "filled": filled,
+        "fraction": all_ch / n if n else 0.0,
+    }
+
+
+def negative_means(table) -> list[dict]:
+    """Where a table's measured means are below 0, per channel (a list of three
+    dicts), and how far below 0 in standard errors.
+
+    A BRDF is never negative, but the mean of noisy samples of a BRDF near 0
+    can be. Each dict: ``n`` (bins with a negative mean), ``measured``
+    (measured bins of the channel); where n > 0 also: of the negative ones,
+    ``within`` (z = mean / standard error ≥ -2: noise about a dark bin),
+    ``between`` (-3 ≤ z < -2), ``beyond`` (z < -3: not noise alone),
+    ``no_error`` (no standard error to judge by), ``min_z``, ``samples``
+    ([min, max] per bin), the index ranges ``i``, ``j``, ``k`` ([min, max]),
+    the angle ranges ``theta_h_deg``, ``theta_d_deg``, ``phi_d_deg`` ([low edge
+    of the first bin, high edge of the last], degrees), and ``lowest`` (the
+    most negative bin: ``bin``, ``angles_deg`` of its centre, ``mean``,
+    ``std_error``).
+    """
+    eh, ed, ep = (np.degrees(e) for e in bin_edges(table.shape))
+    ch, cd, cp = (np.degrees(a) for a in bin_angles(table.shape))
+    out = []
+    for c in range(table.channels):
+        m = table.measured[..., c]
+        neg = m & (table.mean[..., c] < 0)
+        d = {"n": int(np.count_nonzero(neg)), "measured": int(np.count_nonzero(m))}
+        if d["n"]:
+            i, j, kk = np.nonzero(neg)
+            v = table.mean[..., c][neg]
+            se = table.std_error(where=(i, j, kk, np.full(i.shape, c)))
+            has = se > 0
+            z = np.where(has, v / np.where(has, se, 1.0), 0.0)
+            a = int(np.argmin(v))
+            cnt = table.count[..., c][neg]
+            d.update(
+                within=int(np.count_nonzero(has & (z >= -2.0))),
+                between=int(np.count_nonzero(has & (z < -2.0) & (z >= -3.0))),
+                beyond=int(np.count_nonzero(has & (z < -3.0))),
+                no_error=int(np.count_nonzero(~has)),
+                min_z=float(np.min(z[has])) if has.any() else None,
+                samples=[int(cnt.min()), int(cnt.max())],
+                i=[int(i.min()), int(i.max())], j=[int(j.min()), int(j.max())], k=[int(kk.min()), int(kk.max())],
+                theta_h_deg=[float(eh[i.min()]), float(eh[i.max() + 1])],
+                theta_d_deg=[float(ed[j.min()]), float(ed[j.max() + 1])],
+                phi_d_deg=[float(ep[kk.min()]), float(ep[kk.max() + 1])],
+                lowest={"bin": [int(i[a]), int(j[a]), int(kk[a])],
+                        "angles_deg": [float(ch[i[a]]), float(cd[j[a]]), float(cp[kk[a]])],
+                        "mean": float(v[a]), "std_error": float(se[a])},
+            )
+        out.append(d)
+    return out
 
 
 def fill_nearest(table) -> tuple[np.ndarray, np.ndarray]:
@@ -134,6 +357,18 @@ def fill_nearest(table) -> tuple[np.ndarray, np.ndarray]:
         vals[..., c] = np.where(hole, table.mean[..., c][tuple(idx)], 0.0)
         mask[..., c] = hole
     return vals, mask
+
+
+@dataclass(frozen=True)
+class FilledLayer:
+    """Estimates for unmeasured bins (e.g. :func:`fill_nearest`), kept apart
+    from the statistics: a filled bin is never measured, never counted in a
+    coverage and never compared. ``values`` and ``mask`` have the table's
+    shape + (3,); ``method`` names how the values were made."""
+
+    values: np.ndarray
+    mask: np.ndarray
+    method: str = "nearest"
 
 
 @dataclass(frozen=True)
@@ -214,6 +449,8 @@ class BRDFTable:
         # written back verbatim while the table still holds exactly their values
         # (see gonio.physics.table.formats and docs/decisions/0004).
         self._merl_stored: np.ndarray | None = None
+        #: a flagged layer of estimates for unmeasured bins (FilledLayer), or None
+        self.filled: FilledLayer | None = None
 
     # ------------------------------------------------------------------ state
     @property
@@ -290,6 +527,7 @@ class BRDFTable:
         for f in _FIELDS:
             getattr(t, f)[...] = getattr(self, f)
         t._merl_stored = self._merl_stored  # never written to; the writer checks it still applies
+        t.filled = self.filled  # frozen, its arrays never written to
         return t
 
     # --------------------------------------------------------- accumulation
@@ -365,30 +603,28 @@ class BRDFTable:
 
     # ------------------------------------------------------- analytic fill
     @classmethod
-    def from_material(cls, material, shape=MERL_SHAPE, metadata: dict | None = None, chunk: int = 1 << 18):
-        """A table filled with ``material.eval`` at every bin's angles (φh = 0).
+    def from_material(cls, material, shape=MERL_SHAPE, metadata: dict | None = None, chunk: int = 1 << 18,
+                      samples: int = 1):
+        """A table of ``material.eval`` over every bin (φh = 0; isotropic): the
+        values of :func:`bin_values` (see there: the bin centre by default,
+        the bin average with ``samples`` > 1).
 
-        Each bin whose direction pair is above the surface gets one exact
-        sample (standard error 0). A bin whose pair lies on or below the
-        horizon stands for no physical configuration: it stays unmeasured
+        The bins filled are those of :func:`above_horizon` (some pair above
+        the surface), each with one exact sample (standard error 0). The
+        others stand for no physical configuration: they stay unmeasured
         (negative in a MERL file), so that lookups and interpolation never
-        mistake it for a measured 0.
+        mistake them for a measured 0.
         """
-        t = cls(shape, {"source": "analytic", "uncertainty": "exact", **(metadata or {})})
-        th, td, pd = bin_angles(t.shape)
-        nd, nphi = t.shape[1], t.shape[2]
-        flat_mean = t.mean.reshape(-1, cls.channels)
-        per_h = nd * nphi
-        rows = max(1, chunk // per_h)
-        for a in range(0, t.shape[0], rows):
-            TH, TD, PD = np.meshgrid(th[a : a + rows], td, pd, indexing="ij")
-            wi, wo = from_half_diff(TH, TD, PD)
-            flat_mean[a * per_h : (a + TH.shape[0]) * per_h] = material.eval(wi, wo).reshape(-1, cls.channels)
-        up = above_horizon(t.shape)[..., None]
-        t.count[...] = up
-        t.sum_w[...] = up
-        t.sum_w2[...] = up
-        t.mean[...] = np.where(up, t.mean, 0.0)
+        t = cls(shape, metadata)
+        values = bin_values(material, t.shape, samples=samples, chunk=chunk)
+        value = "bin centre" if samples == 1 else f"bin average, {int(samples)}³ Gauss-Legendre points"
+        t.metadata = {"source": "analytic", "uncertainty": "none", "bin_value": value,
+                      "samples_per_axis": int(samples), **(metadata or {})}
+        upc = above_horizon(t.shape)[..., None]
+        t.mean[...] = values
+        t.count[...] = upc
+        t.sum_w[...] = upc
+        t.sum_w2[...] = upc
         return t
 
     # --------------------------------------------------------------- lookup
@@ -398,9 +634,9 @@ class BRDFTable:
         Parameters
         ----------
         wi, wo : (..., 3) unit vectors, local frame
-        method : "nearest" (the bin the pair falls in) or "trilinear"
-            (between the angles the bins stand for; φd periodic; only measured
-            neighbours count, their weights renormalised)
+        method : "nearest" (the bin the pair falls in, as MERL's reader picks
+            it) or "trilinear" (between the bins' centres; φd periodic; only
+            measured neighbours count, their weights renormalised)
 
         Returns
         -------
@@ -421,9 +657,12 @@ class BRDFTable:
             valid = measured[i, j, k]
         elif method == "trilinear":
             nh, nd, nphi = self.shape
-            u = np.clip(np.sqrt(np.clip(th, 0, _HALF_PI) / _HALF_PI) * nh, 0, nh - 1)
-            v = np.clip(td / _HALF_PI * nd, 0, nd - 1)
-            x = np.mod(np.mod(pd, math.pi) / math.pi * nphi, nphi)
+            # Positions in index space where bin n's centre is at n (hence the
+            # - ½): the nodes are the angles the bins stand for. θh and θd hold
+            # the end bins' values beyond the outer centres; φd is periodic.
+            u = np.clip(np.sqrt(np.clip(th, 0, _HALF_PI) / _HALF_PI) * nh - 0.5, 0, nh - 1)
+            v = np.clip(np.clip(td, 0, _HALF_PI) / _HALF_PI * nd - 0.5, 0, nd - 1)
+            x = np.mod(np.mod(pd, math.pi) / math.pi * nphi - 0.5, nphi)
             i0 = np.minimum(np.floor(u).astype(np.intp), max(nh - 2, 0))
             j0 = np.minimum(np.floor(v).astype(np.intp), max(nd - 2, 0))
             k0 = np.floor(x).astype(np.intp) % nphi

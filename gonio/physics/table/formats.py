@@ -9,17 +9,32 @@ exactly invertible in float64: a table read from a ``.binary`` keeps the stored
 values it came from and writes them back unchanged while it still holds
 exactly the values read (docs/decisions/0004-merl-round-trip.md).
 
+A filled layer (estimates for unmeasured bins, :class:`FilledLayer`) is kept
+apart from the measurement in every format that can say so
+(docs/decisions/0021-one-bin-convention.md): in ``.npz`` as the arrays
+``filled_mean``, ``filled_mask`` and ``filled_method``; in a ``.binary``, which
+has no place for a mask, the values go into the holes and the mask into the
+side file ``OUT.binary.filled.npz`` with the SHA-256 of the ``.binary`` it
+belongs to. The MERL reader takes a side file it finds beside the ``.binary``
+(and refuses one that belongs to another file), so the filled bins read back
+as filled, not measured; a ``.binary`` without its side file cannot tell.
+A ``.csv`` holds the measured bins only.
+
 ``.npz``: every statistic (count, sum_w, sum_w2, mean, m2, var_num) and a JSON
 metadata record; no object arrays, read with ``allow_pickle=False``.
 
 ``.csv``: one row per bin measured in at least one channel: indices, the
-angles the bin stands for (radians), per-channel mean, standard error and
-count; an unmeasured channel's fields are empty. Read back, a CSV table keeps
-the means, standard errors and counts (not the weights or the scatter apart).
+angles of the bin's centre in degrees (``theta_h_deg``, ``theta_d_deg``,
+``phi_d_deg``: the angles a bin stands for), per-channel mean, standard error
+and count; an unmeasured channel's fields are empty. Read back, a CSV table
+keeps the means, standard errors and counts (not the weights or the scatter
+apart). Files of the first version (angle columns ``theta_h, theta_d, phi_d``
+in radians, the bins' start angles) are read too: the reader takes the indices.
 """
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 from pathlib import Path
@@ -28,19 +43,20 @@ import numpy as np
 
 from gonio.base.errors import InputError
 from gonio.base.files import atomic_write
-from gonio.physics.table.core import MERL_SHAPE, BRDFTable, bin_angles
+from gonio.physics.table.core import MERL_SHAPE, BRDFTable, FilledLayer, bin_angles
 
 __all__ = [
-    "MERL_SCALE",
     "FORMATS",
-    "read_table",
-    "write_table",
-    "read_merl",
-    "write_merl",
-    "read_npz",
-    "write_npz",
+    "MERL_SCALE",
+    "filled_side_file",
     "read_csv",
+    "read_merl",
+    "read_npz",
+    "read_table",
     "write_csv",
+    "write_merl",
+    "write_npz",
+    "write_table",
 ]
 
 MERL_SCALE = np.array([1.0 / 1500.0, 1.15 / 1500.0, 1.66 / 1500.0])
@@ -51,9 +67,15 @@ NPZ_VERSION = 1
 _STAT_FIELDS = ("count", "sum_w", "sum_w2", "mean", "m2", "var_num")
 FORMATS = {".binary": "merl", ".npz": "npz", ".csv": "csv"}
 CSV_HEADER = (
+    "i_theta_h,i_theta_d,i_phi_d,theta_h_deg,theta_d_deg,phi_d_deg,"
+    "mean_r,mean_g,mean_b,stderr_r,stderr_g,stderr_b,count_r,count_g,count_b"
+)
+# The first version's header (angles in radians, the bins' start angles): still read.
+CSV_HEADER_V1 = (
     "i_theta_h,i_theta_d,i_phi_d,theta_h,theta_d,phi_d,"
     "mean_r,mean_g,mean_b,stderr_r,stderr_g,stderr_b,count_r,count_g,count_b"
 )
+SIDE_FORMAT = "gonio-filled-mask"
 
 
 def format_of(path) -> str:
@@ -76,8 +98,44 @@ def _read_bytes(path) -> bytes:
 
 
 # ----------------------------------------------------------------------- MERL
+def filled_side_file(path) -> Path:
+    """The side file that flags the filled bins of a MERL ``.binary``: ``PATH.filled.npz``."""
+    return Path(str(path) + ".filled.npz")
+
+
+def _read_side(path, stored: np.ndarray, data: bytes) -> np.ndarray | None:
+    """The filled mask (MERL_SHAPE + (3,)) of the side file beside a .binary, or None without one."""
+    side = filled_side_file(path)
+    if not side.is_file():
+        return None
+    name = str(side)
+    try:
+        with np.load(io.BytesIO(_read_bytes(side)), allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except InputError:
+        raise
+    except Exception as e:  # zipfile and numpy raise many kinds for a corrupt archive
+        raise InputError(name, f"not a readable side file of {Path(path).name} ({type(e).__name__}: {e})") from None
+    mask = arrays.get("filled_mask")
+    if mask is None or mask.dtype != bool or mask.shape != MERL_SHAPE + (3,):
+        raise InputError(name, f"not a filled-bin mask of a MERL table (needs a boolean filled_mask of shape "
+                         f"{MERL_SHAPE + (3,)})")
+    digest = arrays.get("binary_sha256")
+    if digest is not None and str(digest[()]) != hashlib.sha256(data).hexdigest():
+        raise InputError(name, f"belongs to another version of {Path(path).name} (its checksum differs): the .binary "
+                         "was rewritten after it; delete the side file or export the table again")
+    # A side file of the first version has no checksum: it must at least mark
+    # only bins that hold values (a filled bin is never negative).
+    marked = mask.reshape(-1, 3).T
+    if (marked & (stored < 0)).any():
+        raise InputError(name, f"marks bins as filled that {Path(path).name} holds as unmeasured: it belongs to "
+                         "another file; delete it or export the table again")
+    return mask
+
+
 def read_merl(path) -> BRDFTable:
-    """Read a MERL ``.binary`` table; negative values are unmeasured bins."""
+    """Read a MERL ``.binary`` table; negative values are unmeasured bins, and
+    the bins its side file (:func:`filled_side_file`) flags are a filled layer."""
     data = _read_bytes(path)
     if len(data) < 12:
         raise InputError(str(path), f"truncated: {len(data)} bytes, too short for the 12-byte MERL header")
@@ -93,11 +151,15 @@ def read_merl(path) -> BRDFTable:
     bad = ~np.isfinite(stored)
     if bad.any():
         raise InputError(str(path), f"{int(bad.sum())} stored values are NaN or infinite; a MERL table holds finite numbers")
+    filled = _read_side(path, stored, data)
     t = BRDFTable(MERL_SHAPE, {"source": f"merl:{Path(path).name}", "uncertainty": "unknown"})
     ok = stored >= 0
-    values = np.where(ok, stored * MERL_SCALE[:, None], 0.0)
-    t.mean[...] = values.T.reshape(MERL_SHAPE + (3,))
+    values = np.where(ok, stored * MERL_SCALE[:, None], 0.0).T.reshape(MERL_SHAPE + (3,))
     meas = ok.T.reshape(MERL_SHAPE + (3,))
+    if filled is not None:
+        meas = meas & ~filled
+        t.filled = FilledLayer(np.where(filled, values, 0.0), filled, "nearest")
+    t.mean[...] = np.where(meas, values, 0.0)
     t.count[...] = meas
     t.sum_w[...] = meas
     t.sum_w2[...] = meas
@@ -105,33 +167,67 @@ def read_merl(path) -> BRDFTable:
     return t
 
 
+def _merl_layers(table: BRDFTable) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(values, holds a value, measured, filled), each (3, N): the measured
+    means and, in the holes, the filled layer's values."""
+    mean = table.mean.reshape(-1, 3).T
+    meas = table.measured.reshape(-1, 3).T
+    fill = np.zeros_like(meas)
+    vals = mean
+    if table.filled is not None:
+        fill = table.filled.mask.reshape(-1, 3).T & ~meas
+        vals = np.where(fill, table.filled.values.reshape(-1, 3).T, mean)
+    return vals, meas | fill, meas, fill
+
+
 def _merl_body(table: BRDFTable) -> tuple[np.ndarray, int]:
-    """Stored values (3, N) for a table, and the number of negative means written as 0."""
+    """Stored values (3, N) for a table, and the number of negative measured means written as 0."""
     if table.shape != MERL_SHAPE:
         raise InputError(
             "<table>", f"a MERL .binary holds a {MERL_SHAPE} table, this one is {table.shape}; write .npz or .csv instead"
         )
-    mean = table.mean.reshape(-1, 3).T
-    meas = table.measured.reshape(-1, 3).T
+    vals, has, meas, _ = _merl_layers(table)
     src = table._merl_stored
     if src is not None:
         # Written back verbatim while the table holds exactly what was read.
-        same = np.array_equal(meas, src >= 0) and np.array_equal(np.where(meas, mean, 0.0), np.where(meas, src * MERL_SCALE[:, None], 0.0))
+        same = np.array_equal(has, src >= 0) and np.array_equal(np.where(has, vals, 0.0),
+                                                                np.where(has, src * MERL_SCALE[:, None], 0.0))
         if same:
             return src, 0
-    negative = meas & (mean < 0)
+    negative = meas & (vals < 0)
     # MERL reserves negative values for missing bins: a measured mean below 0
     # (noise around a zero BRDF) is written as 0 and counted, never as "missing".
-    body = np.where(meas, np.maximum(mean, 0.0) / MERL_SCALE[:, None], -1.0)
+    body = np.where(has, np.maximum(vals, 0.0) / MERL_SCALE[:, None], -1.0)
     return body, int(negative.sum())
 
 
 def write_merl(table: BRDFTable, path) -> int:
-    """Write a MERL ``.binary`` atomically; returns the number of negative means clipped to 0."""
+    """Write a MERL ``.binary`` atomically; returns the number of negative means clipped to 0.
+
+    A table with a filled layer: the filled values go into the holes and the
+    mask into :func:`filled_side_file` with the ``.binary``'s SHA-256. A table
+    without one removes a side file left from an earlier write of that path,
+    which would otherwise flag bins of a file it no longer describes."""
     body, clipped = _merl_body(table)
     header = np.array(MERL_SHAPE, dtype="<i4").tobytes()
     payload = np.ascontiguousarray(body, dtype="<f8").tobytes()
     atomic_write(path, lambda f: (f.write(header), f.write(payload)))
+    side = filled_side_file(path)
+    _, _, _, fill = _merl_layers(table)
+    if fill.any():
+        buf = io.BytesIO()
+        np.savez_compressed(
+            buf,
+            format=np.array(SIDE_FORMAT),
+            version=np.array(1),
+            binary=np.array(Path(path).name),
+            binary_sha256=np.array(hashlib.sha256(header + payload).hexdigest()),
+            method=np.array(table.filled.method),
+            filled_mask=np.ascontiguousarray(fill.T.reshape(MERL_SHAPE + (3,))),
+        )
+        atomic_write(side, lambda f: f.write(buf.getvalue()))
+    elif side.is_file():
+        side.unlink()
     return clipped
 
 
@@ -140,6 +236,10 @@ def write_npz(table: BRDFTable, path, extra: dict | None = None) -> int:
     """Write every statistic and the metadata; ``extra`` arrays (e.g. a flagged
     filled layer) are stored beside them under their own names."""
     arrays = {f: getattr(table, f) for f in _STAT_FIELDS}
+    if table.filled is not None:
+        fill = table.filled.mask & ~table.measured
+        arrays.update(filled_mean=np.where(fill, table.filled.values, 0.0), filled_mask=fill,
+                      filled_method=np.array(table.filled.method))
     for k in extra or {}:
         if k in arrays or k in ("format", "version", "shape", "metadata"):
             raise ValueError(f"extra array {k!r} would overwrite a table field")
@@ -176,6 +276,7 @@ def read_npz(path) -> BRDFTable:
         shape = tuple(int(x) for x in z["shape"])
         meta = json.loads(str(z["metadata"][()]))
         arrays = {f: z[f] for f in _STAT_FIELDS}
+        layer = {k: z[k] for k in ("filled_mean", "filled_mask", "filled_method") if k in files}
     except (ValueError, TypeError, json.JSONDecodeError) as e:
         raise InputError(name, f"malformed gonio table ({e})") from None
     if fmt != NPZ_FORMAT:
@@ -193,6 +294,20 @@ def read_npz(path) -> BRDFTable:
         getattr(t, f)[...] = a
     if (t.count < 0).any() or (t.sum_w < 0).any() or (t.m2 < 0).any() or (t.var_num < 0).any():
         raise InputError(name, "negative counts, weights or variances", field="count")
+    if layer:
+        mask, vals = layer.get("filled_mask"), layer.get("filled_mean")
+        if mask is None or vals is None:
+            raise InputError(name, "a filled layer needs both filled_mean and filled_mask", field="filled_mask")
+        if mask.dtype != bool or mask.shape != shape + (3,) or vals.shape != shape + (3,):
+            raise InputError(name, f"the filled layer must be a boolean mask and values of shape {shape + (3,)}",
+                             field="filled_mask")
+        if not np.all(np.isfinite(vals)):
+            raise InputError(name, "holds NaN or infinite values", field="filled_mean")
+        if (mask & t.measured).any():
+            raise InputError(name, "marks measured bins as filled: a filled bin is one nothing was measured in",
+                             field="filled_mask")
+        method = str(layer["filled_method"][()]) if "filled_method" in layer else "nearest"
+        t.filled = FilledLayer(vals, mask, method)
     return t
 
 
@@ -200,7 +315,7 @@ def read_npz(path) -> BRDFTable:
 def write_csv(table: BRDFTable, path) -> int:
     meas = table.measured
     rows = np.nonzero(np.any(meas, axis=-1))
-    th, td, pd = bin_angles(table.shape)
+    th, td, pd = (np.degrees(a) for a in bin_angles(table.shape))  # the bins' centres, degrees
     i, j, k = rows
     m = meas[rows]
     # repr of a float is the shortest string that reads back to the same float.
@@ -225,7 +340,7 @@ def read_csv(path, shape=None) -> BRDFTable:
     name = str(path)
     text = _read_bytes(path).decode("ascii", errors="replace")
     head, _, body = text.partition("\n")
-    if head.strip() != CSV_HEADER:
+    if head.strip() not in (CSV_HEADER, CSV_HEADER_V1):
         raise InputError(name, "not a gonio table CSV: the first line must be the header " + CSV_HEADER)
     t = BRDFTable(shape or MERL_SHAPE, {"source": f"csv:{Path(path).name}", "uncertainty": "propagated"})
     if not body.strip():

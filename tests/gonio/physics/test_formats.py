@@ -143,14 +143,25 @@ def test_csv_round_trip_keeps_means_errors_and_counts(tmp_path):
     t = _measured_table()
     write_table(t, tmp_path / "t.csv")
     lines = (tmp_path / "t.csv").read_text().splitlines()
-    assert lines[0].startswith("i_theta_h,i_theta_d,i_phi_d,theta_h,theta_d,phi_d,mean_r")
+    # the angle columns say their unit, and hold the bin's centre in it
+    assert lines[0].startswith("i_theta_h,i_theta_d,i_phi_d,theta_h_deg,theta_d_deg,phi_d_deg,mean_r")
     assert len(lines) - 1 == int(np.any(t.measured, axis=-1).sum())
     first = lines[1].split(",")
     assert first[:3] == ["0", "0", "0"] and first[7] == "" and first[10] == "" and first[13] == "0"
+    nh, nd, nphi = t.shape
+    for line in lines[1::37]:
+        f = line.split(",")
+        i, j, k = (int(x) for x in f[:3])
+        want = (((i + 0.5) / nh) ** 2 * 90.0, (j + 0.5) * 90.0 / nd, (k + 0.5) * 180.0 / nphi)
+        np.testing.assert_allclose([float(x) for x in f[3:6]], want, rtol=1e-13)
     back = read_csv(tmp_path / "t.csv", shape=t.shape)
     assert np.array_equal(back.count, t.count)
     assert np.array_equal(back.mean, t.mean)  # 17 significant digits: exact
     np.testing.assert_allclose(back.std_error(), t.std_error(), rtol=1e-14)
+    # a CSV of the first version (angles in radians, unnamed unit) still reads: the indices place the bins
+    old = "i_theta_h,i_theta_d,i_phi_d,theta_h,theta_d,phi_d," + lines[0].split(",", 6)[6]
+    (tmp_path / "v1.csv").write_text("\n".join([old] + lines[1:]) + "\n")
+    assert np.array_equal(read_csv(tmp_path / "v1.csv", shape=t.shape).mean, t.mean)
 
 
 @pytest.mark.parametrize(
