@@ -43,7 +43,9 @@ def pytest_sessionstart(session):
         return
     for name in PACKAGES:
         path = Path(importlib.import_module(name).__file__).resolve()
-        if root in path.parents:
+        # the checkout's own copy is ROOT/NAME/…; a virtual environment inside the checkout
+        # (the README's `.venv`) installs to ROOT/.venv/…/site-packages/NAME, which is the installed one
+        if (root / name) in path.parents:
             raise pytest.UsageError(f"the tests would import {name} from the checkout ({path}), not the installed "
                                     "package: run `pytest` or `python -P -m pytest` (not `python -m pytest`, which "
                                     "puts the working directory first on sys.path)")
