@@ -15,8 +15,10 @@ The run directory's format (manifest, journal, frame files, checksums) is
 Crash-test hook: ``GONIO_CRASH_AT=POINT:N`` (POINT ``frame-written`` — after
 the DNG's rename, before its journal line —, ``journal-appended`` or
 ``pose-done``) makes the process kill itself with SIGKILL at the N-th such
-point (``POINT:N:INT`` sends SIGINT instead, as Ctrl+C would); the tests use
-it to stop a run at exact places without timing races.
+point (``POINT:N:INT`` sends SIGINT instead, as Ctrl+C would; ``POINT:N:STOP``
+SIGSTOP, which freezes the process there, holding the run's lock, until it is
+killed or continued); the tests use it to stop a run at exact places without
+timing races.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
+import secrets
 import shutil
 import signal
 from dataclasses import dataclass, field
@@ -38,15 +41,19 @@ from gonio.acquisition.rundir import (
     RUN_FORMAT,
     RUN_VERSION,
     Journal,
+    RunLock,
     calibration_copy,
     frame_file,
     frame_problem,
     last_frames,
+    lock_holder,
+    lock_run,
     read_manifest,
+    remove_stale_temporaries,
     write_json,
 )
 from gonio.base.errors import GonioError, InputError
-from gonio.base.files import atomic_write, sha256_file
+from gonio.base.files import atomic_write, fsync_dir, sha256_file
 from gonio.base.progress import Phase
 from gonio.rigs.caldocs import load_calibrations
 from gonio.rigs.rig import open_rig
@@ -68,7 +75,8 @@ class _Crash:
         parts = os.environ.get("GONIO_CRASH_AT", "").split(":")
         self.point = parts[0]
         self.n = int(parts[1]) if len(parts) > 1 and parts[1].isdigit() else 0
-        self.signal = signal.SIGINT if len(parts) > 2 and parts[2] == "INT" else signal.SIGKILL
+        how = parts[2] if len(parts) > 2 else ""
+        self.signal = {"INT": signal.SIGINT, "STOP": signal.SIGSTOP}.get(how, signal.SIGKILL)
         self.count = 0
 
     def __call__(self, point: str) -> None:
@@ -112,40 +120,65 @@ def _frame_bytes(rigfile) -> int:
 
 def dry_run(opt: AcquireOptions) -> list[str]:
     """Check a plan against a rig (limits, separation, exposures, disk space)
-    and return the summary lines; nothing moves."""
+    and return the summary lines; nothing moves, nothing is written. The scene and
+    the calibrations are checked as a run would check them."""
     plan, _ = _check_plan(opt)
     rigfile = opt.rig
+    open_rig(rigfile, _scene_path(opt))  # builds the devices (a simulated rig's scene, read and checked)
+    _calibration_records(opt, rigfile)
     frames = plan["estimate"]["frames"]
-    need = frames * _frame_bytes(rigfile)
+    # the adaptive exposures may add up to max_extra_exposures a pose (the engine stops there)
+    most = frames + len(plan["poses"]) * opt.max_extra_exposures
+    need, need_most = frames * _frame_bytes(rigfile), most * _frame_bytes(rigfile)
     out = Path(opt.out)
-    probe = out if out.exists() else out.parent if str(out.parent) else Path(".")
+    probe = out if out.exists() else next((p for p in out.absolute().parents if p.exists()), Path("."))
+    if out.exists() and not out.is_dir():
+        raise InputError(opt.out, "exists and is not a directory")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise InputError(opt.out, f"cannot be written: {probe} is not writable")
     free = shutil.disk_usage(probe).free
     if need > free:
         raise InputError(opt.out, f"the run needs about {need / 1e9:.2f} GB for {frames:,} frames; {free / 1e9:.2f} GB free")
-    return summary(plan) + [f"disk: about {need / 1e6:.1f} MB for {frames:,} frames ({free / 1e9:.1f} GB free)",
-                            "dry run: every pose is within the rig's limits; nothing moved"]
+    lines = [(f"disk: about {need / 1e6:.1f} MB for {frames:,} frames, up to {need_most / 1e6:.1f} MB for {most:,} if "
+              f"every pose takes {opt.max_extra_exposures} adaptive exposures ({free / 1e9:.1f} GB free)")]
+    if need_most > free:
+        lines.append(f"  note: {free / 1e9:.2f} GB free may not hold every adaptive exposure; a full disk stops the "
+                     "run cleanly (resume it after freeing space)")
+    return summary(plan) + lines + ["dry run: every pose is within the rig's limits; nothing moved"]
 
 
-def _prepare_run(opt: AcquireOptions, plan_data: bytes, rigfile, scene_path) -> tuple[Path, dict]:
+def _scene_path(opt: AcquireOptions) -> Path | None:
+    """The scene (simulated rigs: given, or the rig's own), checked to exist; None for a real rig."""
+    path = Path(opt.scene) if opt.scene else (opt.rig.scene if opt.rig.backend == "sim" else None)
+    if path is not None and not path.is_file():
+        raise InputError(str(path), "no such scene file" if not path.exists() else "not a file", field=None)
+    return path
+
+
+def _prepare_run(opt: AcquireOptions, plan_data: bytes, rigfile, scene_path) -> tuple[Path, Path | None, dict,
+                                                                                      RunLock]:
+    """(run directory, staging directory or None, manifest, lock held). A resumed run is locked in place. A new
+    one is built complete (plan, calibration copies, manifest) under a temporary sibling name, locked, and
+    renamed into place by :func:`_publish` once the rig has connected: a failure before leaves nothing."""
     out = Path(opt.out)
     manifest_path = out / "manifest.json"
     phash = plan_hash(plan_data)
     if opt.resume:
         if not manifest_path.is_file():
             raise InputError(opt.out, "is not a run directory (no manifest.json); start a run without --resume")
-        manifest = read_manifest(manifest_path)
-        if manifest.get("plan_sha256") != phash:
-            raise InputError(opt.out, "this run belongs to another plan (the plan's checksum differs); "
-                             "give the plan it was started with, or a new --out")
-        return out, manifest
+        _check_run(opt, manifest_path, phash)  # before the lock: a run refused gets no lock file
+        lock = lock_run(out)
+        try:  # and again under it: the process that held it may have changed the manifest
+            return out, None, _check_run(opt, manifest_path, phash), lock
+        except BaseException:
+            lock.release()
+            raise
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        who = lock_holder(out) if out.is_dir() else None
+        if who:
+            raise InputError(opt.out, f"is in use by another gonio process ({who}); choose a new --out")
         raise InputError(opt.out, "already exists and is not empty; resume it with --resume or choose a new --out")
     calibration, copies = _calibration_records(opt, rigfile)  # a bad calibration stops here, before anything is written
-    (out / "frames").mkdir(parents=True, exist_ok=True)
-    (out / "plan.json").write_bytes(plan_data)
-    for rel, data in copies.items():
-        (out / rel).parent.mkdir(exist_ok=True)
-        atomic_write(out / rel, data)
     manifest = {
         "format": RUN_FORMAT,
         "version": RUN_VERSION,
@@ -157,8 +190,55 @@ def _prepare_run(opt: AcquireOptions, plan_data: bytes, rigfile, scene_path) -> 
         "sessions": [],
         "ended": None,
     }
-    write_json(manifest_path, manifest)
-    return out, manifest
+    here = out.absolute()  # "--out ." has no name of its own to build a sibling from
+    parent = here.parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        while True:  # os.mkdir, not tempfile.mkdtemp: the folder gets the umask's mode, not 0700
+            staging = parent / f".{here.name}.{secrets.token_hex(4)}.new"
+            try:
+                os.mkdir(staging)
+                break
+            except FileExistsError:
+                continue
+    except OSError as e:  # a read-only or full file system: nothing was made
+        raise InputError(opt.out, f"cannot create the run directory ({e.strerror or e})") from None
+    try:
+        lock = lock_run(staging)  # the flock is on the file, so it moves with the rename
+        (staging / "frames").mkdir()
+        atomic_write(staging / "plan.json", plan_data)
+        for rel, data in copies.items():
+            (staging / rel).parent.mkdir(exist_ok=True)
+            atomic_write(staging / rel, data)
+        write_json(staging / "manifest.json", manifest)
+    except OSError as e:  # a full disk: the half-made run goes, so nothing is left
+        shutil.rmtree(staging, ignore_errors=True)
+        raise InputError(opt.out, f"cannot create the run directory ({e.strerror or e}); nothing was written") from None
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return here, staging, manifest, lock  # absolute: the rename may replace an empty --out that is the cwd
+
+
+def _check_run(opt: AcquireOptions, manifest_path: Path, phash: str) -> dict:
+    manifest = read_manifest(manifest_path)
+    if manifest.get("plan_sha256") != phash:
+        raise InputError(opt.out, "this run belongs to another plan (the plan's checksum differs); "
+                         "give the plan it was started with, or a new --out")
+    return manifest
+
+
+def _publish(staging: Path, out: Path) -> None:
+    """Rename a new run's staging directory into place (onto nothing, or an empty directory: a rename cannot
+    replace a directory that is not empty, so of two fresh starts on one --out only one gets it)."""
+    try:
+        os.rename(staging, out.absolute())
+    except OSError:
+        who = lock_holder(out) if out.is_dir() else None
+        raise InputError(str(out), f"is in use by another gonio process ({who}); choose a new --out" if who else
+                         "appeared while this run was being prepared (another run?); choose a new --out") from None
+    with contextlib.suppress(OSError):
+        fsync_dir(out.parent if str(out.parent) else Path("."))
 
 
 def _calibration_records(opt: AcquireOptions, rigfile) -> tuple[list[dict], dict[str, bytes]]:
@@ -191,19 +271,39 @@ def acquire(opt: AcquireOptions) -> list[str]:
     device failure or Ctrl+C (the run is then resumable), InputError on bad input."""
     plan, plan_data = _check_plan(opt)
     rigfile = opt.rig
-    scene_path = Path(opt.scene) if opt.scene else (rigfile.scene if rigfile.backend == "sim" else None)
-    out, manifest = _prepare_run(opt, plan_data, rigfile, scene_path)
+    scene_path = _scene_path(opt)
+    # every input checked before anything is created: the plan (above), the scene (building the devices reads
+    # and checks it; nothing connects yet), the run directory and the calibrations (in _prepare_run)
+    rig = open_rig(rigfile, opt.scene)
+    out, staging, manifest, lock = _prepare_run(opt, plan_data, rigfile, scene_path)
     journal = Journal(out / "journal.jsonl")
-    entries = journal.read(repair=opt.repair_journal)
+    try:
+        if staging is None:  # a resume: the journal read (and repaired) under the lock, then what a kill left
+            entries = journal.read(repair=opt.repair_journal)
+            remove_stale_temporaries(out)
+        else:  # a new run: published only once the rig answers, so a rig that does not leaves no directory
+            entries = []
+            try:
+                _connect(rig, rigfile)
+            except DeviceError as e:
+                raise RunStopped(f"stopped: {e}. Nothing moved and no run directory was made; after fixing the "
+                                 "rig, run the same command again") from None
+            _publish(staging, out)
+            staging = None
+        # What the journal says is done, checked against the files.
+        frames = last_frames(entries)
+        verified = {key: e for key, e in frames.items() if frame_problem(out, e) is None}
+        bad = len(frames) - len(verified)
+        poses_done = {e["pose"] for e in entries if e.get("type") == "pose_done"}
+    except BaseException:
+        if staging is not None:
+            shutil.rmtree(staging, ignore_errors=True)
+        lock.release()
+        with contextlib.suppress(DeviceError):
+            rig.close()
+        raise
     crash = _Crash()
 
-    # What the journal says is done, checked against the files.
-    frames = last_frames(entries)
-    verified = {key: e for key, e in frames.items() if frame_problem(out, e) is None}
-    bad = len(frames) - len(verified)
-    poses_done = {e["pose"] for e in entries if e.get("type") == "pose_done"}
-
-    rig = open_rig(rigfile, opt.scene)
     resume_cmd = (f"gonio acquire --rig {rigfile.spec} --plan {opt.plan} --out {opt.out}"
                   + (f" --scene {opt.scene}" if opt.scene else "") + " --resume")
     interrupted = {"flag": False}
@@ -215,10 +315,8 @@ def acquire(opt: AcquireOptions) -> list[str]:
     bar = None
     n_poses = len(plan["order"])
     try:
-        try:
-            rig.connect()
-        except ConfigurationError as e:  # the rig file and the controller disagree: nothing has moved
-            raise InputError(rigfile.source, e.what + "; nothing moved") from None
+        if opt.resume:
+            _connect(rig, rigfile)
         if not rig.stage.is_homed:
             rig.stage.home()
         session = {"started": _now(rig), "resumed": bool(opt.resume), "verified_frames": len(verified),
@@ -239,11 +337,18 @@ def acquire(opt: AcquireOptions) -> list[str]:
             pose = plan["poses"][idx]
             planned = list(pose["bracket"])
             have = {k: e for (p, k), e in verified.items() if p == idx}
-            if idx in poses_done and all(k in have for k in range(len(planned))):
+            journalled = {k: e for (p, k), e in frames.items() if p == idx}
+            # done when closed and every frame the journal has for it still verifies, the adaptive extras
+            # beyond the planned bracket included (a pose was skipped once its planned frames verified)
+            if idx in poses_done and all(k in have for k in range(len(planned))) and have.keys() >= journalled.keys():
                 bar.update(1)
                 continue
             _move_verified(rig, pose["axes"], opt)
             exposures = list(planned)
+            # the extras the journal has, at the exposures they were taken at: one that fails verification is
+            # captured again as it was (its index and exposure), not adapted anew
+            while len(exposures) in journalled:
+                exposures.append(journalled[len(exposures)]["exposure_s"])
             got = dict(have)
             k = 0
             while k < len(exposures):
@@ -279,6 +384,12 @@ def acquire(opt: AcquireOptions) -> list[str]:
         _safe_stop(rig, journal, str(e))
         raise RunStopped(f"stopped: {e}. The journal is consistent; after fixing the rig, resume with: "
                          f"{resume_cmd}") from None
+    except OSError as e:  # a full disk (ENOSPC from the DNG writer), a run folder made read-only: the frame in
+        # flight was never journalled (its temporary is removed), every line before it is whole
+        what = f"cannot write {e.filename} ({e.strerror})" if e.filename else f"cannot write the run ({e})"
+        _safe_stop(rig, journal, what)
+        raise RunStopped(f"stopped: {what}. The journal is consistent; after freeing space (or making the run "
+                         f"writable), resume with: {resume_cmd}") from None
     finally:
         if bar is not None:
             bar.close()
@@ -286,6 +397,14 @@ def acquire(opt: AcquireOptions) -> list[str]:
             signal.signal(signal.SIGINT, old_handler)
         with contextlib.suppress(DeviceError):  # closing a failed rig must not hide why it failed
             rig.close()
+        lock.release()
+
+
+def _connect(rig, rigfile) -> None:
+    try:
+        rig.connect()
+    except ConfigurationError as e:  # the rig file and the controller disagree: nothing has moved
+        raise InputError(rigfile.source, e.what + "; nothing moved") from None
 
 
 def _main_thread() -> bool:

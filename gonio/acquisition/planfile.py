@@ -73,24 +73,75 @@ def read_plan(path) -> tuple[dict, bytes]:
         if not isinstance(plan.get(key), kind):
             raise InputError(name, f"missing or not a {kind.__name__}", field=key)
     n = len(plan["poses"])
-    if sorted(plan["order"]) != list(range(n)):
-        raise InputError(name, f"must list every pose index 0..{n - 1} once", field="order")
+    order = plan["order"]
+    # ints, not floats or bools that compare equal to them (0.0 passed, then indexed the poses mid-run)
+    if not (all(isinstance(i, int) and not isinstance(i, bool) for i in order) and sorted(order) == list(range(n))):
+        raise InputError(name, f"must list every pose index 0..{n - 1} once, as integers", field="order")
     for i, p in enumerate(plan["poses"]):
         ok = (isinstance(p, dict) and isinstance(p.get("axes"), dict) and isinstance(p.get("bracket"), list)
-              and p["bracket"] and all(isinstance(t, int | float) and not isinstance(t, bool) and t > 0
-                                       for t in p["bracket"])
-              and all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-                      for v in p["axes"].values()))
+              and p["bracket"] and all(_finite(t) and t > 0 for t in p["bracket"])
+              and all(_finite(v) for v in p["axes"].values()))
         if not ok:
             raise InputError(name, "each pose needs axes (name → degrees) and a bracket of exposures > 0",
                              field=f"poses[{i}]")
+    for key in ("spec", "name"):
+        if not isinstance(plan["rig"].get(key), str):
+            raise InputError(name, f"expected a string, got {plan['rig'].get(key)!r}", field=f"rig.{key}")
+    if not isinstance(plan["scheme"].get("name"), str):
+        raise InputError(name, f"expected a string, got {plan['scheme'].get('name')!r}", field="scheme.name")
+    if isinstance(plan["n_targets"], bool) or plan["n_targets"] < 0:
+        raise InputError(name, f"expected an integer >= 0, got {plan['n_targets']!r}", field="n_targets")
+    for k, g in plan["unreachable"].items():
+        if not (isinstance(g, dict) and _count(g.get("count")) and isinstance(g.get("example"), str)):
+            raise InputError(name, "expected {count, example, ...}", field=f"unreachable[{k!r}]")
+    _check_estimate(name, plan["estimate"], "estimate")
+    if "estimate_unordered" in plan:
+        _check_estimate(name, plan["estimate_unordered"], "estimate_unordered")
+    ex = plan.get("exposure")
+    if not isinstance(ex, dict):
+        raise InputError(name, f"missing or not a dict (got {ex!r})", field="exposure")
+    gain = ex.get("gain", 1.0)
+    if not (_finite(gain) and gain > 0):
+        raise InputError(name, f"expected a finite gain > 0, got {gain!r}", field="exposure.gain")
+    if "pixels_out_of_range" in ex and not _count(ex["pixels_out_of_range"]):
+        raise InputError(name, f"expected an integer >= 0, got {ex['pixels_out_of_range']!r}",
+                         field="exposure.pixels_out_of_range")
     return plan, data
 
 
+def _finite(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _count(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= 0
+
+
+#: the estimate's fields (what the summary and the engine read), each a finite number >= 0
+_ESTIMATE_KEYS = ("poses", "frames", "total_s", "moving_s", "settling_s", "exposing_s", "readout_s",
+                  "exposure_fraction")
+
+
+def _check_estimate(name: str, e: dict, where: str) -> None:
+    if not isinstance(e, dict):
+        raise InputError(name, f"missing or not a dict (got {e!r})", field=where)
+    for key in _ESTIMATE_KEYS + tuple(k for k in ("exposure_fraction_bound", "moving_settling_bound_s") if k in e):
+        v = e.get(key)
+        ok = _count(v) if key in ("poses", "frames") else _finite(v) and v >= 0
+        if not ok:
+            what = "an integer" if key in ("poses", "frames") else "a finite number"
+            raise InputError(name, f"expected {what} >= 0, got {v!r}", field=f"{where}.{key}")
+
+
 def check_plan_against_rig(plan: dict, rig: RigFile, source: str) -> None:
-    """Every pose within the rig's limits and separation; exposures in range."""
+    """Every pose within the rig's limits and separation; exposures and gain in
+    the camera's ranges."""
     home = rig.model.home_pose()
     lo, hi = rig.exposure_range
+    glo, ghi = rig.gain_range
+    gain = plan.get("exposure", {}).get("gain", 1.0)
+    if not glo <= gain <= ghi:
+        raise InputError(source, f"gain {gain:g} outside the camera's [{glo:g}, {ghi:g}]", field="exposure.gain")
     for i, p in enumerate(plan["poses"]):
         try:
             rig.model.check_pose({**home, **p["axes"]})

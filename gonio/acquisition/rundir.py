@@ -24,19 +24,113 @@ absolute ``file`` of a manifest written before runs carried copies.
 
 from __future__ import annotations
 
+import fcntl
 import json
+import math
 import os
-import shutil
+import re
+import socket
+from datetime import UTC, datetime
 from pathlib import Path
 
 from gonio.base.errors import InputError
-from gonio.base.files import atomic_write, sha256_file
+from gonio.base.files import atomic_write, new_file_mode, sha256_file
 
-__all__ = ["RUN_FORMAT", "RUN_VERSION", "Journal", "calibration_copy", "frame_file", "frame_problem", "last_frames",
-           "read_manifest", "recorded_calibrations", "run_digest", "run_frames", "write_json"]
+__all__ = ["LOCK_FILE", "RUN_FORMAT", "RUN_VERSION", "Journal", "RunLock", "calibration_copy", "frame_file",
+           "frame_problem", "last_frames", "lock_holder", "lock_run", "read_manifest", "recorded_calibrations",
+           "remove_stale_temporaries", "run_digest", "run_frames", "write_json"]
 
 RUN_FORMAT = "gonio-run"
 RUN_VERSION = 1
+
+#: the run's lock file (decision 0024): an exclusive flock held by the process that writes the run, for as long
+#: as it writes; the file says who (pid, host, since) and is left in place when the lock is released
+LOCK_FILE = ".lock"
+
+
+class RunLock:
+    """An exclusive lock on a run directory, held until :meth:`release` (or the process ends: the kernel releases
+    a flock when its holder dies, so a killed run never leaves a lock behind)."""
+
+    def __init__(self, fd: int, path: Path):
+        self.fd, self.path = fd, path
+
+    def release(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)  # closing the only descriptor releases the flock
+            self.fd = None
+
+
+def _holder_text(fd: int) -> str:
+    try:
+        info = json.loads(os.pread(fd, 4096, 0))
+        return f"pid {int(info['pid'])} on {info['host']}, since {info['since']}"
+    except (ValueError, KeyError, TypeError, OSError):  # the holder has not written who it is yet
+        return "a process that has not yet said who it is"
+
+
+def lock_run(run) -> RunLock:
+    """Take the run's lock, or raise InputError saying who holds it."""
+    run = Path(run)
+    path = run / LOCK_FILE
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, new_file_mode())
+    except OSError as e:  # a read-only run (or file system): nothing can be resumed there
+        raise InputError(str(run), f"cannot be written ({e.strerror}); a run is resumed where it can write") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        who = _holder_text(fd)
+        os.close(fd)
+        raise InputError(str(run), f"is in use by another gonio process ({who}); let it finish or stop it, "
+                         "then resume") from None
+    except BaseException:
+        os.close(fd)
+        raise
+    info = {"pid": os.getpid(), "host": socket.gethostname(),
+            "since": datetime.now(UTC).isoformat(timespec="seconds")}
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, (json.dumps(info) + "\n").encode(), 0)
+    return RunLock(fd, path)
+
+
+def lock_holder(run) -> str | None:
+    """Who holds the run's lock ("pid N on HOST, since T"), or None when nobody does. Writes nothing."""
+    path = Path(run) / LOCK_FILE
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:  # no lock file: never locked (a run written before runs had locks), or not a run
+        return None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return _holder_text(fd)
+        return None
+    finally:
+        os.close(fd)  # also releases the shared lock taken to look
+
+
+#: the temporaries of an interrupted atomic write: the DNG writer's ``.{stem}.XXXX.dng`` in frames/
+#: (drivers.raw.write_dng) and atomic_write's ``.{name}.XXXX.tmp`` (manifest, plan, journal repair, copies)
+_FRAME_TMP = re.compile(r"\.p\d{5}_e\d{2}\..+\.dng")
+_FILE_TMP = re.compile(r"\.(manifest\.json|plan\.json|journal\.jsonl|journal\.jsonl\.bak|[a-z_]+\.json)\..+\.tmp")
+
+
+def remove_stale_temporaries(run) -> list[str]:
+    """Remove what a kill mid-write left behind (the temporary files of atomic writes: only the process that
+    made one could have renamed it, and it is gone); returns their paths relative to the run. Call it only
+    holding the run's lock."""
+    run = Path(run)
+    gone = []
+    for folder, pattern in ((run / "frames", _FRAME_TMP), (run, _FILE_TMP), (run / "calibrations", _FILE_TMP)):
+        if not folder.is_dir():
+            continue
+        for p in sorted(folder.iterdir()):
+            if pattern.fullmatch(p.name) and p.is_file() and not p.is_symlink():
+                p.unlink()
+                gone.append(str(p.relative_to(run)))
+    return gone
 
 
 def frame_file(pose: int, exposure: int) -> str:
@@ -83,14 +177,69 @@ def write_json(path: Path, obj) -> None:
 
 
 def read_manifest(path: Path) -> dict:
-    """A run's manifest, its format checked."""
+    """A run's manifest, its format and the fields its readers use checked
+    (InputError naming the file and the field otherwise)."""
+    name = str(path)
     try:
-        manifest = json.loads(Path(path).read_text())
-    except ValueError as e:
-        raise InputError(str(path), f"not valid JSON ({e})") from None
+        manifest = json.loads(Path(path).read_bytes())
+    except OSError as e:
+        raise InputError(name, f"cannot be read ({e.strerror})") from None
+    except ValueError as e:  # JSONDecodeError, and UnicodeDecodeError for a binary file
+        raise InputError(name, f"not valid JSON ({e}); the manifest is damaged") from None
     if not isinstance(manifest, dict) or manifest.get("format") != RUN_FORMAT:
-        raise InputError(str(path), "not a gonio run manifest")
+        raise InputError(name, f"not a gonio run manifest (format should be {RUN_FORMAT!r})", field="format")
+    rig = manifest.get("rig")
+    if not (isinstance(rig, dict) and all(isinstance(rig.get(k), str) and rig.get(k) for k in ("spec", "name"))):
+        raise InputError(name, f"expected the run's rig ({{spec, name, sha256}}), got {rig!r} (the manifest was "
+                         "edited or damaged)", field="rig")
+    if not isinstance(manifest.get("plan_sha256"), str):
+        raise InputError(name, f"expected the plan's sha256, got {manifest.get('plan_sha256')!r}",
+                         field="plan_sha256")
+    for key, kind in (("sessions", list), ("calibration", list)):
+        if manifest.get(key) is not None and not isinstance(manifest[key], kind):
+            raise InputError(name, f"expected a {kind.__name__}, got {manifest[key]!r}", field=key)
+    manifest.setdefault("sessions", [])
+    if not all(isinstance(s, dict) for s in manifest["sessions"] or []):
+        raise InputError(name, "every session must be an object", field="sessions")
     return manifest
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= 0
+
+
+def _is_num(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _entry_problem(e) -> str | None:
+    """What is wrong with a journal entry as its readers use it, or None."""
+    if not isinstance(e, dict):
+        return f"expected a JSON object, got {type(e).__name__}"
+    kind = e.get("type")
+    if not isinstance(kind, str):
+        return f"no entry type (got {kind!r})"
+    if kind == "frame":
+        for key in ("pose", "exposure"):
+            if not _is_int(e.get(key)):
+                return f"frame {key} must be an integer >= 0, got {e.get(key)!r}"
+        f = e.get("file")
+        if not (isinstance(f, str) and f == frame_file(e["pose"], e["exposure"])):
+            return (f"frame file must be {frame_file(e['pose'], e['exposure'])!r} (its pose and exposure), "
+                    f"got {f!r}")
+        for key in ("sha256", "data_sha256"):
+            if not (isinstance(e.get(key), str) and len(e[key]) == 64):
+                return f"frame {key} must be a sha256 (64 hex digits), got {e.get(key)!r}"
+        for key in ("exposure_s", "saturated_fraction", "max_signal_dn"):
+            if not _is_num(e.get(key)):
+                return f"frame {key} must be a finite number, got {e.get(key)!r}"
+    elif kind == "pose_done":
+        if not _is_int(e.get("pose")):
+            return f"pose_done pose must be an integer >= 0, got {e.get('pose')!r}"
+        ex = e.get("exposures")
+        if not (isinstance(ex, list) and all(_is_num(t) and t > 0 for t in ex)):
+            return f"pose_done exposures must be a list of exposures > 0, got {ex!r}"
+    return None
 
 
 class Journal:
@@ -112,7 +261,7 @@ class Journal:
             if not line.strip():
                 continue
             try:
-                entries.append(json.loads(line))
+                entry = json.loads(line)
             except ValueError:
                 last = n == len(lines) or (n == len(lines) - 1 and not lines[-1])
                 if not last:
@@ -123,13 +272,14 @@ class Journal:
                         f"the last line ({n}) is cut short (the run lost power mid-write?); "
                         "resume with --repair-journal to drop it (the journal is backed up first)",
                     ) from None
-                shutil.copy2(self.path, self.path.with_suffix(".jsonl.bak"))
-                keep = b"\n".join(lines[: n - 1]) + b"\n"
-                with open(self.path, "wb") as f:
-                    f.write(keep)
-                    f.flush()
-                    os.fsync(f.fileno())
+                # both written atomically: a crash while repairing leaves the journal as it was, or repaired
+                atomic_write(self.path.with_suffix(".jsonl.bak"), data)
+                atomic_write(self.path, b"\n".join(lines[: n - 1]) + b"\n")
                 break
+            why = _entry_problem(entry)
+            if why is not None:
+                raise InputError(str(self.path), f"line {n}: {why}; the journal is damaged (or was edited)")
+            entries.append(entry)
         return entries
 
     def append(self, entry: dict) -> None:
