@@ -26,6 +26,9 @@ def read_toml(path: str | Path, kind: str, name: str | None = None) -> dict:
         raise InputError(name, f"is a directory; give the path of a {kind} .toml file") from None
     except tomllib.TOMLDecodeError as e:
         raise InputError(name, f"not valid TOML ({e})") from None
+    except UnicodeDecodeError as e:  # TOML is UTF-8 by definition (tomllib decodes the bytes itself)
+        raise InputError(name, f"not a text file in UTF-8 (byte {e.start} is 0x{e.object[e.start]:02x}); save the "
+                         f"{kind} file as UTF-8 TOML") from None
     except OSError as e:
         raise InputError(name, f"cannot be read ({e.strerror})") from None
 

@@ -2,16 +2,25 @@
 
 from __future__ import annotations
 
-import json
+import math
+import os
 import time
 from pathlib import Path
 
-from gonio.base.errors import InputError
+from gonio.base.errors import GonioError, InputError
+from gonio.base.files import atomic_write
 from gonio.physics.brdf import load_material, resolve_material
 from gonio.physics.table import FilledLayer, fill_nearest, filled_side_file, read_table, write_table
 from gonio.physics.table.formats import format_of
 from gonio.rigs.rigfile import load_rig
-from gonio.studies.compare import compare, coverage_line, material_table, negative_mean_lines, report_lines
+from gonio.studies.compare import (
+    compare,
+    coverage_line,
+    material_table,
+    metrics_json,
+    negative_mean_lines,
+    report_lines,
+)
 
 
 def register(sub) -> None:
@@ -19,7 +28,9 @@ def register(sub) -> None:
         "reduce", help="reduce a run's raw brackets to a BRDF table",
         description="Decode every frame of a run (rawpy), merge each bracket (inverse-variance HDR), turn radiance "
         "into BRDF with the radiometric calibration and the rig's kinematics, and bin the samples into a table with "
-        "a standard error per bin. Frames whose checksum fails are reported and skipped.",
+        "a standard error per bin. Frames whose checksum fails are reported and skipped. A run that is not complete "
+        "(killed or stopped before its end, being written, frames missing or damaged) is reduced and its table marked "
+        "so (metadata 'complete': false, 'incomplete': why); the exit status is then 1 unless --allow-incomplete.",
     )
     r.add_argument("run", metavar="RUN", help="a run directory (gonio acquire --out)")
     r.add_argument("-o", "--output", required=True, metavar="TABLE", help="the table to write (.npz keeps every statistic)")
@@ -27,6 +38,9 @@ def register(sub) -> None:
                    help="a calibration file (repeatable, one of each kind: radiometric, camera, pose); default: the "
                    "run manifest's calibrations, else RUN/calibration.json")
     r.add_argument("--rig", metavar="RIG", help="the rig file (default: the one the run's manifest names)")
+    r.add_argument("--allow-incomplete", action="store_true",
+                   help="exit 0 for a run that is not complete (killed or stopped before its end, frames missing or "
+                   "damaged); its table says so either way, and without this the exit status is 1")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_reduce)
 
@@ -218,14 +232,34 @@ def cmd_reduce(args) -> int:
     write_table(table, args.output)
     for p in rep["problems"]:
         print(f"warning: {p}")
+    se = rep["median_relative_stderr"]
     print(f"reduced {rep['frames']:,} frames of {rep['poses']:,} poses: {rep['samples']:,} samples into "
-          f"{rep['bins_filled']:,} bins; median relative standard error {100 * rep['median_relative_stderr']:.2f} %")
+          f"{rep['bins_filled']:,} bins; "
+          + (f"median relative standard error {100 * se:.2f} %" if math.isfinite(se) else
+             "no measured bin with a positive mean, so no relative standard error"))
+    kept = format_of(args.output) == "npz"  # the one format with metadata: a .binary or .csv cannot say it
+    if not rep["complete"]:
+        print(f"incomplete run: {'; '.join(rep['incomplete'])}; "
+              + ("the table says so (metadata 'incomplete')" if kept else
+                 f"a {Path(args.output).suffix} table cannot say so (write .npz to keep the mark)"))
     print(coverage_line(rep["coverage_counts"]))
     for line in negative_mean_lines(rep["negative_means"]):
         print(line)
     print(f"compute time {dt:.2f} s ({rep['pixels'] / 1e6 / max(dt, 1e-9):.1f} MP/s, "
           f"{rep['frames'] / max(dt, 1e-9):.1f} frames/s); wrote {args.output}")
+    if not rep["complete"] and not args.allow_incomplete:
+        raise IncompleteRun(f"{args.run}: the run is incomplete: {'; '.join(rep['incomplete'])}. {args.output} was "
+                            f"written{', marked incomplete' if kept else ''}; give --allow-incomplete to accept a "
+                            "partial table")
     return 0
+
+
+class IncompleteRun(GonioError):
+    """``gonio reduce`` of a run that is not complete: the table is written,
+    marked so, and the exit status is 1 (a result, but not the whole one;
+    2 is kept for bad input) unless --allow-incomplete."""
+
+    exit_status = 1
 
 
 def cmd_export(args) -> int:
@@ -260,6 +294,8 @@ def cmd_compare(args) -> int:
         raise InputError("--samples", f"expected 1 to 16 points per bin and axis, got {args.samples}")
     if args.samples != 1 and not args.material:
         raise InputError("--samples", "applies to --material only (a --reference table holds its own bin values)")
+    if args.json:
+        _output_folder(args.json)  # before the work, not after it
     table = read_table(args.table)
     if args.material:
         path = resolve_material(args.material)
@@ -276,7 +312,7 @@ def cmd_compare(args) -> int:
     m["reference"] = what
     print("\n".join(report_lines(m)))
     if args.json:
-        Path(args.json).write_text(json.dumps(m, indent=1) + "\n")
+        atomic_write(args.json, metrics_json(m).encode())  # strict JSON: a metric without a value is null
     return 0
 
 
@@ -285,6 +321,7 @@ def cmd_white_reference(args) -> int:
 
     if not 0 < args.albedo <= 1:
         raise InputError("--albedo", f"expected an albedo in (0, 1], got {args.albedo}")
+    _output_folder(args.output, makes_folders=True)
     cal = measure_white_reference(load_rig(args.rig), args.albedo, Path(args.output), scene=args.scene)
     print(f"K (sensitivity × intensity) = R {cal.k_rgb[0]:.6g} ± {cal.k_stderr[0]:.2g}, G {cal.k_rgb[1]:.6g} ± "
           f"{cal.k_stderr[1]:.2g}, B {cal.k_rgb[2]:.6g} ± {cal.k_stderr[2]:.2g}; wrote {args.output}")
@@ -295,6 +332,7 @@ def cmd_radiometric(args) -> int:
     from gonio.calibration.radiometric import RadiometricOptions, radiometric
     from gonio.calibration.show import show_lines
 
+    _output_folder(args.output, makes_folders=True)
     opts = RadiometricOptions(albedo=args.albedo, exposure_s=args.exposure, gains=tuple(args.gain or (1.0,)),
                               warmup_timeout_s=args.warmup_timeout, warmup_tolerance=args.warmup_tolerance,
                               linearity_tolerance=args.linearity_tolerance, camera_file=args.camera,
@@ -312,6 +350,28 @@ def cmd_show(args) -> int:
     for line in show_lines(args.file):
         print(line)
     return 0
+
+
+def _output_folder(out: str, makes_folders: bool = False) -> None:
+    """Refuse an output path that cannot be written, before any work: a
+    folder in the file's place, a file in a folder's, a folder that does not
+    exist (``makes_folders``: the calibrations make the folders of their
+    output, and remove them again after a refusal — gonio.calibration.sidefiles
+    — so only an existing ancestor that is not a writable folder is refused)."""
+    p = Path(out)
+    if p.is_dir():
+        raise InputError(out, "is a folder; give the path of the file to write in it")
+    folder = p.parent if str(p.parent) else Path(".")
+    if not makes_folders and not folder.is_dir():
+        if folder.exists():
+            raise InputError(out, f"{str(folder)!r} is a file, not a folder; choose another output path")
+        raise InputError(out, f"the folder {str(folder)!r} does not exist")
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    if not folder.is_dir():
+        raise InputError(out, f"{str(folder)!r} is a file, not a folder; choose another output path")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(out, f"the folder {str(folder)!r} is not writable; choose another output path")
 
 
 def _board_arguments(p) -> None:
@@ -340,6 +400,7 @@ def cmd_light(args) -> int:
     from gonio.calibration.light import calibrate_light
     from gonio.calibration.show import show_lines
 
+    _output_folder(args.output, makes_folders=True)
     calibrate_light(load_rig(args.rig), Path(args.output), args.pose, camera_file=args.camera, scene=args.scene)
     for line in show_lines(args.output):
         print(line)
@@ -352,6 +413,7 @@ def cmd_pose(args) -> int:
     from gonio.calibration.show import show_lines
 
     board = _board(args)
+    _output_folder(args.output, makes_folders=True)
     calibrate_pose(load_rig(args.rig), Path(args.output), board, camera_file=args.camera, images=args.images,
                    scene=args.scene)
     for line in show_lines(args.output):
@@ -367,6 +429,7 @@ def cmd_camera(args) -> int:
     if not args.distance_tolerance_mm > 0:
         raise InputError("--distance-tolerance-mm", f"expected a number > 0, got {args.distance_tolerance_mm}")
     board = _board(args)
+    _output_folder(args.output, makes_folders=True)
     calibrate_camera(load_rig(args.rig), Path(args.output), board, images=args.images, scene=args.scene,
                      distance_tolerance_m=args.distance_tolerance_mm / 1e3)
     for line in show_lines(args.output):

@@ -28,14 +28,19 @@ from scipy import ndimage
 from drivers.frame import Frame
 from drivers.raw import read_raw
 from gonio import __version__
-from gonio.acquisition.rundir import run_frames
+from gonio.acquisition.rundir import Journal, run_frames
+
+try:  # the run's lock (who is writing it now), where the run directory format has one
+    from gonio.acquisition.rundir import lock_holder
+except ImportError:  # pragma: no cover
+    lock_holder = None
 from gonio.physics.geometry import to_half_diff
 from gonio.physics.table import MERL_SHAPE, BRDFTable, bin_index, coverage_counts, negative_means
 from gonio.reduction.hdr import NoiseModel, merge_bracket
 from gonio.rigs.caldocs import Calibration
 from gonio.rigs.rigfile import RigFile
 
-__all__ = ["add_samples", "pose_samples", "reduce_run"]
+__all__ = ["add_samples", "pose_samples", "reduce_run", "run_incomplete"]
 
 
 # ------------------------------------------------------------------ per pose
@@ -100,6 +105,8 @@ def reduce_run(run, rig: RigFile, cal: Calibration, noise: NoiseModel | None = N
     run = Path(run)
     noise = noise or NoiseModel(rig.radiometry.electrons_per_dn, rig.radiometry.read_noise_e)
     by_pose, problems = run_frames(run)
+    incomplete = run_incomplete(run)
+    n_missing = len(problems)
     if poses is not None:
         by_pose = {p: v for p, v in by_pose.items() if p in set(poses)}
     step = progress(len(by_pose)) if progress is not None else None
@@ -120,6 +127,15 @@ def reduce_run(run, rig: RigFile, cal: Calibration, noise: NoiseModel | None = N
             n_pixels += sum(f.raw.size for f in frames)
         if step is not None:
             step(1)
+    if n_missing:
+        incomplete.append(f"{n_missing} journalled frame{'s' * (n_missing != 1)} missing or damaged (gonio acquire "
+                          "--resume captures them again)")
+    if len(problems) > n_missing:
+        k = len(problems) - n_missing
+        incomplete.append(f"{k} frame{'s' * (k != 1)} that could not be decoded")
+    table.metadata["complete"] = not incomplete
+    if incomplete:
+        table.metadata["incomplete"] = "; ".join(incomplete)
     green = np.zeros(table.count.shape, dtype=bool)
     green[..., 1] = True
     ok = np.flatnonzero(green & (table.count > 0) & (table.mean > 0))  # measured green bins, mean > 0
@@ -130,5 +146,32 @@ def reduce_run(run, rig: RigFile, cal: Calibration, noise: NoiseModel | None = N
               "bins_filled": int(np.any(table.measured, axis=-1).sum()), "coverage": cov["fraction"],
               "coverage_counts": cov, "negative_means": negative_means(table),
               "median_relative_stderr": float(np.median(se / mean)) if ok else math.nan,
-              "problems": problems}
+              "problems": problems, "complete": not incomplete, "incomplete": incomplete}
     return table, report
+
+
+def run_incomplete(run) -> list[str]:
+    """Why a run's journal says it is not finished (empty if it is): a run is
+    complete when its journal's last ``session``/``stopped``/``end`` entry is
+    an ``end`` — the engine writes it after the last pose, so a run killed,
+    interrupted or stopped by a device, or still being written, has none. The
+    frames themselves are checked by the reducer (missing or damaged ones make
+    a finished run incomplete too)."""
+    run = Path(run)
+    entries = [e for e in Journal(run / "journal.jsonl").read() if isinstance(e, dict)]
+    why = []
+    holder = lock_holder(run) if lock_holder is not None else None
+    if holder is not None:
+        why.append(f"it is being written now ({holder})")
+    if not entries:
+        return why + ["its journal is empty: nothing was captured"]
+    life = [e for e in entries if e.get("type") in ("session", "stopped", "end")]
+    last = life[-1] if life else {}
+    if last.get("type") == "stopped":
+        why.append(f"it stopped before its end ({last.get('reason', 'no reason recorded')}); resume it with gonio "
+                   "acquire --resume")
+    elif last.get("type") != "end" and holder is None:
+        poses = len({e.get("pose") for e in entries if e.get("type") == "pose_done"})
+        why.append(f"its journal has no end entry, so it was killed mid-run ({poses} pose{'s' * (poses != 1)} "
+                   "finished); resume it with gonio acquire --resume")
+    return why

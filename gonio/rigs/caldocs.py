@@ -16,6 +16,7 @@ Every problem raises :class:`gonio.base.errors.InputError` naming the file and f
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
@@ -26,9 +27,9 @@ from gonio import __version__
 from gonio.base.errors import InputError
 from gonio.base.files import sha256_file
 
-__all__ = ["CAL_FORMAT", "CAL_VERSION", "CAL_KINDS", "Calibration", "CalibrationSet", "StageGeometry",
+__all__ = ["CAL_FORMAT", "CAL_KINDS", "CAL_VERSION", "Calibration", "CalibrationSet", "StageGeometry",
            "camera_from", "document_head", "load_calibrations", "read_calibration", "read_calibration_doc",
-           "read_pose"]
+           "read_pose", "validate_calibration_doc"]
 
 CAL_FORMAT = "gonio-calibration"
 CAL_VERSION = 1
@@ -63,7 +64,217 @@ def read_calibration_doc(path, kind: str | None = None) -> dict:
     if kind is not None and doc["kind"] != kind:
         raise InputError(name, f"a {doc['kind']} calibration where a {kind} one is needed (gonio calibrate {kind} "
                          "writes one)", field="kind")
+    validate_calibration_doc(name, doc)
     return doc
+
+
+# ------------------------------------------------------------------ validation
+# Every field a reader or ``gonio calibrate show`` uses is checked here, once,
+# as rig and material files are: a wrong type, a missing field, a number that
+# is not finite where a value is applied (json.loads reads NaN and Infinity),
+# or one out of its physical range is one InputError naming the file and the
+# field, never a KeyError or a table silently made of zeros. A standard error
+# may be inf (a geometric estimate that is not observable, written so) but
+# not negative; the values that reduce a run must be finite.
+
+_MISSING = object()
+
+
+def _short(v) -> str:
+    r = repr(v)
+    return r if len(r) <= 60 else r[:57] + "..."
+
+
+class _Check:
+    """Field checks for one document (``name``: its file)."""
+
+    def __init__(self, name: str, kind: str):
+        self.name, self.kind = name, kind
+
+    def fail(self, where: str, what: str):
+        fix = "radiometric (or white-reference)" if self.kind == "radiometric" else self.kind
+        raise InputError(self.name, f"{what} (the file was edited or damaged: make it again with gonio calibrate "
+                         f"{fix})", field=where)
+
+    def get(self, d: dict, key: str, where: str, required: bool):
+        v = d.get(key, _MISSING) if isinstance(d, dict) else _MISSING
+        if v is _MISSING and required:
+            self.fail(where, "missing")
+        return v
+
+    def number(self, v, where: str, *, low=None, low_open=False, high=None, finite=True, integer=False):
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            self.fail(where, f"expected a number, got {_short(v)}")
+        if integer and not isinstance(v, int):
+            self.fail(where, f"expected a whole number, got {_short(v)}")
+        if math.isnan(v) or (finite and math.isinf(v)):
+            self.fail(where, f"expected a finite number, got {_short(v)}")
+        if low is not None and (v <= low if low_open else v < low):
+            self.fail(where, f"expected a number {'>' if low_open else '≥'} {low:g}, got {_short(v)}")
+        if high is not None and v > high:
+            self.fail(where, f"expected a number ≤ {high:g}, got {_short(v)}")
+        return v
+
+    def field(self, d: dict, key: str, where: str, required: bool = True, none: bool = False, **kw):
+        """A number field (``none``: null allowed); returns it, or None when absent."""
+        v = self.get(d, key, where, required)
+        if v is _MISSING or (none and v is None):
+            return None
+        return self.number(v, where, **kw)
+
+    def vector(self, d: dict, key: str, where: str, n: int | None, required: bool = True, **kw):
+        v = self.get(d, key, where, required)
+        if v is _MISSING:
+            return None
+        if not isinstance(v, list) or (n is not None and len(v) != n) or (n is None and not v):
+            self.fail(where, f"expected a list of {n if n is not None else 'one or more'} numbers, got {_short(v)}")
+        for i, x in enumerate(v):
+            self.number(x, f"{where}[{i}]", **kw)
+        return v
+
+    def table(self, d: dict, key: str, where: str, required: bool = True, none: bool = False):
+        v = self.get(d, key, where, required)
+        if v is _MISSING or (none and v is None):
+            return None
+        if not isinstance(v, dict):
+            self.fail(where, f"expected a table of fields, got {_short(v)}")
+        return v
+
+    def numbers(self, d: dict, key: str, where: str, required: bool = True, **kw):
+        """A table of names to numbers."""
+        v = self.table(d, key, where, required)
+        for k, x in (v or {}).items():
+            self.number(x, f"{where}.{k}", **kw)
+        return v
+
+    def text(self, d: dict, key: str, where: str, required: bool = False, none: bool = True):
+        v = self.get(d, key, where, required)
+        if v is _MISSING or (none and v is None):
+            return None
+        if not isinstance(v, str):
+            self.fail(where, f"expected text, got {_short(v)}")
+        return v
+
+    def items(self, d: dict, key: str, where: str, required: bool = False, kind=dict, none: bool = True):
+        """A list of ``kind`` (dict: tables; str: names)."""
+        v = self.get(d, key, where, required)
+        if v is _MISSING or (none and v is None):
+            return []
+        if not isinstance(v, list) or not all(isinstance(x, kind) for x in v):
+            self.fail(where, f"expected a list of {'tables' if kind is dict else 'names'}, got {_short(v)}")
+        return v
+
+
+def validate_calibration_doc(name: str, doc: dict) -> None:
+    """Check a calibration document's fields for its kind (see the comment above); InputError naming the field."""
+    c = _Check(name, doc["kind"])
+    for key in ("rig", "rig_source", "date", "gonio_version", "scene"):
+        c.text(doc, key, key)
+    {"radiometric": _check_radiometric, "camera": _check_camera, "pose": _check_pose}[doc["kind"]](c, doc)
+
+
+def _check_radiometric(c: _Check, doc: dict) -> None:
+    c.vector(doc, "k_rgb", "k_rgb", 3, low=0, low_open=True)
+    c.vector(doc, "k_stderr", "k_stderr", 3, required=False, low=0)
+    c.field(doc, "reference_albedo", "reference_albedo", required=False, none=True, low=0, low_open=True, high=1)
+    c.field(doc, "reference_exposure_s", "reference_exposure_s", required=False, none=True, low=0, low_open=True)
+    d = c.table(doc, "dark", "dark", required=False, none=True)
+    if d is not None:
+        exposures = c.vector(d, "exposures_s", "dark.exposures_s", None, low=0, low_open=True)
+        pattern = c.text(d, "pattern", "dark.pattern", required=True, none=False)
+        if len(pattern) != 4 or set(pattern) - set("RGB"):
+            c.fail("dark.pattern", f"expected a CFA pattern of four of R, G, B (e.g. 'RGGB'), got {_short(pattern)}")
+        black = c.get(d, "black_per_site", "dark.black_per_site", True)
+        if not isinstance(black, list) or len(black) != len(exposures):
+            c.fail("dark.black_per_site", f"expected one list per exposure ({len(exposures)}), got {_short(black)}")
+        for i, row in enumerate(black):
+            if not isinstance(row, list) or len(row) != 4:
+                c.fail(f"dark.black_per_site[{i}]", f"expected four numbers (one per CFA site), got {_short(row)}")
+            for j, x in enumerate(row):
+                c.number(x, f"dark.black_per_site[{i}][{j}]", low=0)
+        c.field(d, "read_noise_dn", "dark.read_noise_dn", none=True, low=0)
+        c.field(d, "dark_current_dn_per_s", "dark.dark_current_dn_per_s")
+        c.field(d, "dark_current_stderr_dn_per_s", "dark.dark_current_stderr_dn_per_s", required=False, none=True,
+                low=0)
+    w = c.table(doc, "warmup", "warmup", required=False, none=True)
+    if w is not None:
+        c.field(w, "waited_s", "warmup.waited_s", low=0)
+        c.field(w, "frames", "warmup.frames", low=0, integer=True)
+        c.field(w, "drift", "warmup.drift")
+        c.field(w, "residual_per_minute", "warmup.residual_per_minute")
+    lin = c.table(doc, "linearity", "linearity", required=False, none=True)
+    if lin is not None:
+        c.vector(lin, "max_deviation", "linearity.max_deviation", 3, low=0)
+        c.field(lin, "tolerance", "linearity.tolerance", required=False, none=True, low=0, low_open=True)
+    for i, s in enumerate(c.items(doc, "saturation", "saturation")):
+        c.field(s, "gain", f"saturation[{i}].gain", low=0, low_open=True)
+        c.field(s, "level_dn", f"saturation[{i}].level_dn", low=0)
+        if not isinstance(c.get(s, "clips_below_white_level", f"saturation[{i}].clips_below_white_level", True),
+                          bool):
+            c.fail(f"saturation[{i}].clips_below_white_level", "expected true or false")
+    for i, e in enumerate(c.items(doc, "inputs", "inputs", kind=object)):
+        if isinstance(e, dict):
+            c.text(e, "file", f"inputs[{i}].file", none=False)
+            c.text(e, "scene", f"inputs[{i}].scene")
+            for j, t in enumerate(c.items(e, "exposures_s", f"inputs[{i}].exposures_s", kind=object)):
+                c.number(t, f"inputs[{i}].exposures_s[{j}]", low=0, low_open=True)
+
+
+_CAMERA = ("fx", "fy", "cx", "cy", "k1", "k2")
+
+
+def _check_camera(c: _Check, doc: dict) -> None:
+    cam = c.table(doc, "camera", "camera")
+    for k in ("width", "height"):
+        c.field(cam, k, f"camera.{k}", low=1, integer=True)
+    for k in _CAMERA:
+        c.field(cam, k, f"camera.{k}", **({"low": 0, "low_open": True} if k in ("fx", "fy") else {}))
+    std = c.table(doc, "std", "std")
+    for k in _CAMERA:  # inf: not observable (held); the focal length's is applied, so finite
+        c.field(std, k, f"std.{k}", low=0, finite=k == "fx")
+    c.numbers(doc, "nominal", "nominal", required=False)
+    c.numbers(doc, "estimate", "estimate", required=False)
+    c.field(doc, "rms_px", "rms_px", low=0)
+    c.field(doc, "significance_sigma", "significance_sigma", required=False, low=0, low_open=True)
+    c.items(doc, "images", "images", required=True, kind=object, none=False)
+    for i, r in enumerate(c.items(doc, "rejected", "rejected", required=True, none=False)):
+        c.text(r, "file", f"rejected[{i}].file", required=True, none=False)
+        c.text(r, "reason", f"rejected[{i}].reason", required=True, none=False)
+    c.items(doc, "held_nominal", "held_nominal", kind=str)
+    c.items(doc, "kept_nominal", "kept_nominal", kind=str)
+    model = c.text(doc, "model", "model")
+    if model not in (None, "full", "narrow"):
+        c.fail("model", f"expected 'full' or 'narrow', got {_short(model)}")
+    if model == "narrow":
+        c.field(doc, "distance_m", "distance_m", low=0, low_open=True)
+        c.field(doc, "distance_tolerance_m", "distance_tolerance_m", low=0)
+
+
+def _check_pose(c: _Check, doc: dict) -> None:
+    c.numbers(doc, "zero_deg", "zero_deg")
+    c.vector(doc, "tilt_xy_deg", "tilt_xy_deg", 2)
+    c.vector(doc, "offset_m", "offset_m", 3)
+    c.vector(doc, "light_offset_m", "light_offset_m", 3, required=False)
+    std = c.table(doc, "std", "std")
+    for k, x in std.items():  # inf: not observable; nan: a singular fit's (unknown, treated so when it was made)
+        if isinstance(x, bool) or not isinstance(x, int | float) or x < 0:
+            c.fail(f"std.{k}", f"expected a standard error ≥ 0, got {_short(x)}")
+    est = c.table(doc, "estimate", "estimate", required=False) or {}
+    for k, x in est.items():
+        if isinstance(x, bool) or not isinstance(x, int | float):
+            c.fail(f"estimate.{k}", f"expected a number, got {_short(x)}")
+    c.field(doc, "rms_px", "rms_px", required=False, low=0)
+    c.field(doc, "significance_sigma", "significance_sigma", required=False, low=0, low_open=True)
+    c.field(doc, "silhouette_points", "silhouette_points", required=False, low=0, integer=True)
+    c.field(doc, "silhouette_outliers", "silhouette_outliers", required=False, low=0, integer=True)
+    c.items(doc, "images", "images", kind=object)
+    c.items(doc, "kept_nominal", "kept_nominal", kind=str)
+    c.items(doc, "not_observable", "not_observable", kind=str)
+    c.text(doc, "notes", "notes")
+    light = c.table(doc, "light", "light", required=False, none=True)
+    if light is not None:
+        c.field(light, "spots", "light.spots", low=0, integer=True)
+        c.field(light, "rms_px", "light.rms_px", low=0)
 
 
 # ----------------------------------------------------------------- radiometric

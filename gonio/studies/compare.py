@@ -30,6 +30,7 @@ a table can hold, those with a pair of directions above the horizon
 from __future__ import annotations
 
 import functools
+import json
 import math
 
 import numpy as np
@@ -37,7 +38,7 @@ import numpy as np
 from gonio.physics.table import BRDFTable, above_horizon, bin_angles, bin_values, coverage_counts
 
 __all__ = ["COVERAGE_DENOMINATOR", "bin_centres", "bin_weights", "compare", "coverage_line", "material_table",
-           "negative_mean_lines", "report_lines"]
+           "metrics_json", "negative_mean_lines", "report_lines"]
 
 HALF_PI = 0.5 * math.pi
 #: the words of the one coverage denominator, printed next to every coverage
@@ -179,6 +180,23 @@ def negative_mean_lines(neg: list[dict], channels="RGB") -> list[str]:
     if lines:
         lines.append("a MERL .binary holds negative means as 0 (it reserves negative values for unmeasured bins)")
     return lines
+
+
+def _finite_or_none(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _finite_or_none(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_finite_or_none(x) for x in v]
+    return v
+
+
+def metrics_json(m: dict) -> str:
+    """The metrics as strict JSON (RFC 8259 has no NaN or Infinity; Python's
+    json writes them unless told not to): a metric that is not a finite number
+    — none to compute, e.g. no bin compared — is written as null."""
+    return json.dumps(_finite_or_none(m), indent=1, allow_nan=False) + "\n"
 
 
 def report_lines(m: dict) -> list[str]:

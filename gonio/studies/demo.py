@@ -5,7 +5,6 @@ rig time and the compute time each step cost, and each phase's progress."""
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -17,6 +16,7 @@ from gonio.acquisition.planfile import write_plan
 from gonio.acquisition.planner import PlanOptions, make_plan, plan_targets
 from gonio.acquisition.rundir import read_manifest, run_frames
 from gonio.base.errors import InputError
+from gonio.base.files import atomic_write
 from gonio.base.progress import Phase
 from gonio.base.tomlfile import read_toml
 from gonio.calibration.white import measure_white_reference
@@ -27,7 +27,7 @@ from gonio.reduction.reducer import pose_samples, reduce_run
 from gonio.rigs.kinematics import Sphere
 from gonio.rigs.rigfile import RigFile
 from gonio.rigs.scenes import scene_material
-from gonio.studies.compare import bin_centres, compare, material_table, report_lines
+from gonio.studies.compare import bin_centres, compare, material_table, metrics_json, report_lines
 
 __all__ = ["plan_theta_d_bins", "run_demo", "scene_prior", "slice_curves", "slices_figure", "truth_as_measured"]
 
@@ -247,10 +247,11 @@ def run_demo(out: Path, rig: RigFile, quick: bool = False, quiet: bool = False) 
         ph.update()
         ph.done("table.npz, table.binary, the comparisons, slices.png")
     times["report"] = ph.elapsed
-    (out / "report.json").write_text(json.dumps({"metrics": m, "metrics_vs_pixel_truth": m_gt,
-                                                 "reduce": {k: v for k, v in rep.items()},
-                                                 "rig_time_s": rig_time, "compute_s": times,
-                                                 "plan_estimate": plan["estimate"]}, indent=1) + "\n")
+    # strict JSON: a metric with nothing to compute is null, never NaN (which is not JSON)
+    atomic_write(out / "report.json", metrics_json({"metrics": m, "metrics_vs_pixel_truth": m_gt,
+                                                    "reduce": {k: v for k, v in rep.items()},
+                                                    "rig_time_s": rig_time, "compute_s": times,
+                                                    "plan_estimate": plan["estimate"]}).encode())
     lines.append(f"rig time: {rig_time:.1f} s ({rig_time / 60:.1f} min) for {rep['poses']} poses, {rep['frames']} frames "
                  f"(plan estimate {plan['estimate']['total_s']:.1f} s for {plan['estimate']['frames']} frames, "
                  f"before adaptive exposures)")

@@ -57,7 +57,7 @@ def test_reduce_cli_and_damaged_frames(demo, tmp_path, capsys):
     assert "coverage" in out and "median relative standard error" in out and "MP/s" in out
     first = sorted((run / "frames").iterdir())[0]
     first.write_bytes(first.read_bytes()[:1000])
-    assert main(["reduce", str(run), "-o", str(tmp_path / "t2.npz"), "--quiet"]) == 0
+    assert main(["reduce", str(run), "-o", str(tmp_path / "t2.npz"), "--quiet"]) == 1  # incomplete (issue 15)
     out = capsys.readouterr().out
     assert f"warning: frames/{first.name}: checksum does not match" in out
 
