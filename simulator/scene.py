@@ -33,6 +33,8 @@
     grbl_hard_limit_at_move = 4       # sim-grbl: the N-th move runs into a limit switch (ALARM:1)
 
 A relative ``material`` path is resolved against the scene file's folder.
+Values have upper bounds far beyond any rig (``MAX_INTENSITY`` and the rest,
+each with its reason) so that no product in the rendering overflows.
 Every problem raises :class:`gonio.base.errors.InputError` naming the file and field.
 """
 
@@ -45,9 +47,9 @@ from pathlib import Path
 
 import numpy as np
 
-from gonio.physics.brdf.material import load_material, read_material_file, resolve_material
 from gonio.base.errors import InputError
 from gonio.base.tomlfile import read_toml
+from gonio.physics.brdf.material import load_material, read_material_file, resolve_material
 from simulator.board import board_from_table
 from simulator.effects import ORDER, make_effect
 
@@ -90,18 +92,38 @@ class Scene:
         return None
 
 
-def _num(source, section, key, v, lo=0.0, lo_open=False):
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < lo or (lo_open and v == lo):
+# Upper bounds of the scene's values, each far beyond any physical rig and far
+# below where the rendering's products (intensity × sensitivity × exposure ×
+# BRDF, all < 1e4 here) would overflow float64 to inf:
+#: radiant intensity, W/sr: a 1 kW lamp is about 80 W/sr; 1e6 is ten thousand of them
+MAX_INTENSITY = 1e6
+#: DN per (W sr⁻¹ m⁻²) per second: the default is 3e5; 1e12 saturates a 16-bit
+#: sensor in a nanosecond under a milliwatt per steradian
+MAX_SENSITIVITY = 1e12
+#: electrons per DN: real sensors have 0.1 to 100
+MAX_ELECTRONS_PER_DN = 1e4
+#: the lamp's warm-up time constant, s: a day (real lamps: minutes)
+MAX_WARMUP_S = 86400.0
+#: the run's seed: numpy's seed sequence takes any integer >= 0; 2**63 - 1
+#: keeps it an int64 in every file that records it
+MAX_SEED = 2**63 - 1
+
+
+def _num(source, section, key, v, lo=0.0, lo_open=False, hi=math.inf):
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < lo or (lo_open and v == lo) \
+            or v > hi:
         bound = f"> {lo:g}" if lo_open else f">= {lo:g}"
+        if hi < math.inf:
+            bound += f" and <= {hi:g}"
         raise InputError(source, f"expected a finite number {bound}, got {v!r}", field=f"[{section}].{key}")
     return float(v)
 
 
-def _rgb(source, section, key, v, lo_open=True):
+def _rgb(source, section, key, v, lo_open=True, hi=math.inf):
     vals = v if isinstance(v, list) else [v]
     if len(vals) not in (1, 3):
         raise InputError(source, f"expected a number or a list of three (R, G, B), got {v!r}", field=f"[{section}].{key}")
-    return np.broadcast_to(np.array([_num(source, section, key, x, 0.0, lo_open) for x in vals]), (3,)).copy()
+    return np.broadcast_to(np.array([_num(source, section, key, x, 0.0, lo_open, hi) for x in vals]), (3,)).copy()
 
 
 def load_scene(source: str | Path | Mapping, name: str | None = None) -> Scene:
@@ -126,8 +148,8 @@ def load_scene(source: str | Path | Mapping, name: str | None = None) -> Scene:
                     raise InputError(name, f"unknown key; allowed: {', '.join(sorted(keys))}", field=f"[{sec}].{k}")
     sc, light, sensor = doc.get("scene", {}), doc.get("light", {}), doc.get("sensor", {})
     seed = sc.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise InputError(name, f"expected an integer >= 0, got {seed!r}", field="[scene].seed")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
+        raise InputError(name, f"expected an integer >= 0 (and <= 2**63 - 1), got {seed!r}", field="[scene].seed")
     rig = sc.get("rig")
     if rig is not None and not isinstance(rig, str):
         raise InputError(name, f"expected a rig name or path, got {rig!r}", field="[scene].rig")
@@ -185,10 +207,11 @@ def load_scene(source: str | Path | Mapping, name: str | None = None) -> Scene:
         seed=seed,
         material_doc=mdoc,
         material_name=mat_name,
-        intensity=_rgb(name, "light", "intensity", light.get("intensity", 1.0)),
-        warmup_s=_num(name, "light", "warmup_s", light.get("warmup_s", 0.0)),
-        sensitivity=_rgb(name, "sensor", "sensitivity", sensor.get("sensitivity", 3e5)),
-        electrons_per_dn=_num(name, "sensor", "electrons_per_dn", sensor.get("electrons_per_dn", 2.0), 0.0, True),
+        intensity=_rgb(name, "light", "intensity", light.get("intensity", 1.0), hi=MAX_INTENSITY),
+        warmup_s=_num(name, "light", "warmup_s", light.get("warmup_s", 0.0), hi=MAX_WARMUP_S),
+        sensitivity=_rgb(name, "sensor", "sensitivity", sensor.get("sensitivity", 3e5), hi=MAX_SENSITIVITY),
+        electrons_per_dn=_num(name, "sensor", "electrons_per_dn", sensor.get("electrons_per_dn", 2.0), 0.0, True,
+                              hi=MAX_ELECTRONS_PER_DN),
         effects=tuple(effects),
         rig=rig,
         material=material,

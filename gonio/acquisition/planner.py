@@ -54,10 +54,29 @@ __all__ = [
     "predicted_radiance",
     "group_unreachable",
     "plan_targets",
+    "max_snr",
 ]
 
 SCHEMES = ("merl-grid", "uniform", "specular-dense")
 HALF_PI = 0.5 * math.pi
+MERL_N_BINS = int(np.prod(MERL_SHAPE))
+
+# Bounds of the plan settings (PlanOptions refuses what lies outside them):
+#: targets of a sampled scheme: ten per MERL bin (14.6 M). A table finer than
+#: MERL's has nothing to put more in, and the targets, their poses and brackets
+#: are held in memory (about 1 kB per pose in the plan).
+MAX_SAMPLES = 10 * MERL_N_BINS
+#: the sequence's seed: numpy's seed sequence takes integers >= 0; 2**63 - 1
+#: keeps it an int64 in the plan file and every reader of it
+MAX_SEED = 2**63 - 1
+#: a per-frame SNR: 1e4 needs 1e8 electrons in one pixel of one frame, 100×
+#: the deepest full well made; a rig's own ceiling (its full scale) is lower
+#: and :func:`make_plan` refuses an SNR beyond it
+MAX_SNR = 1e4
+#: the camera gain (ISO over base): real cameras reach a few thousand
+MAX_GAIN = 1e5
+#: frames per planned exposure: 1,000 frames is √1000 ≈ 32× the SNR of one
+MAX_REPEATS = 1000
 
 @dataclass(frozen=True)
 class PlanOptions:
@@ -76,6 +95,36 @@ class PlanOptions:
     prior: str | dict | None = None
     optimise: bool = True
     repeats: int = 1  # frames per planned exposure (averaged by the HDR merge: √repeats more SNR)
+
+    def __post_init__(self):
+        """Refuse settings no plan can be made of (one InputError naming the option and its bound);
+        the bounds are documented at :data:`MAX_SAMPLES` and the others below."""
+        def integer(v):
+            return isinstance(v, int | np.integer) and not isinstance(v, bool)
+
+        def real(v):
+            return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool) and math.isfinite(v)
+
+        if self.scheme not in SCHEMES:
+            raise InputError("--scheme", f"unknown scheme {self.scheme!r}; expected one of: {', '.join(SCHEMES)}")
+        st = tuple(self.stride)
+        if len(st) != 3 or not all(integer(x) and 1 <= x <= n for x, n in zip(st, MERL_SHAPE)):
+            raise InputError("--stride", f"expected three integers from 1 to MERL's bin counts {MERL_SHAPE}, got {self.stride!r}")
+        if not (integer(self.samples) and 1 <= self.samples <= MAX_SAMPLES):
+            raise InputError("--samples", f"expected an integer from 1 to {MAX_SAMPLES:,}, got {self.samples!r} "
+                             f"(more targets than {MAX_SAMPLES // MERL_N_BINS} per MERL bin buy no resolution)")
+        if not (integer(self.seed) and 0 <= self.seed <= MAX_SEED):
+            raise InputError("--seed", f"expected an integer from 0 to 2**63 - 1, got {self.seed!r}")
+        if not (real(self.snr) and 0 < self.snr <= MAX_SNR):
+            raise InputError("--snr", f"expected a number > 0 and <= {MAX_SNR:g}, got {self.snr!r}")
+        if not (real(self.headroom) and 0 <= self.headroom < 1):
+            raise InputError("headroom", f"expected a fraction of full scale in [0, 1), got {self.headroom!r}")
+        if not (real(self.dynamic_range) and 0 < self.dynamic_range <= 1):
+            raise InputError("dynamic_range", f"expected a fraction of the brightest pixel in (0, 1], got {self.dynamic_range!r}")
+        if not (real(self.gain) and 0 < self.gain <= MAX_GAIN):
+            raise InputError("gain", f"expected a number > 0 and <= {MAX_GAIN:g}, got {self.gain!r}")
+        if not (integer(self.repeats) and 1 <= self.repeats <= MAX_REPEATS):
+            raise InputError("repeats", f"expected an integer from 1 to {MAX_REPEATS}, got {self.repeats!r}")
 
 
 # --------------------------------------------------------------------- targets
@@ -169,6 +218,13 @@ def _dn_for_snr(snr: float, k: float, read_e: float) -> float:
     return e / k
 
 
+def max_snr(rig: RigFile, gain: float = 1.0, headroom: float = 0.2) -> float:
+    """The highest SNR one frame of ``rig`` gives a pixel: e/√(e + σr²) at full
+    scale less the headroom (e = DN · electrons per DN at ``gain``)."""
+    e = (rig.white_level - rig.black_level) * (1.0 - headroom) * rig.radiometry.electrons_per_dn / gain
+    return e / math.sqrt(e + rig.radiometry.read_noise_e ** 2)
+
+
 def bracket_for(rig: RigFile, radiance: np.ndarray, opt: PlanOptions) -> tuple[list[float], int]:
     """The fewest exposures (seconds, longest first) that give every predicted
     pixel one unsaturated frame at the SNR; and the number of pixels no
@@ -231,6 +287,12 @@ def make_plan(rig: RigFile, opt: PlanOptions, progress=None) -> dict:
     ``progress``, if given, is called once with the number of poses and returns
     the function called after each pose's bracket is planned (the slow part:
     a progress bar's update, as :func:`gonio.reduction.reducer.reduce_run` takes)."""
+    ceiling = max_snr(rig, opt.gain, opt.headroom)
+    if opt.snr > ceiling:
+        raise InputError("--snr", f"{opt.snr:g} is beyond what one frame of {rig.name} reaches: at most {ceiling:.4g} at "
+                         f"full scale less the headroom ({rig.white_level - rig.black_level:g} DN × "
+                         f"{rig.radiometry.electrons_per_dn / opt.gain:g} e-/DN, read noise {rig.radiometry.read_noise_e:g} e-); "
+                         "ask for at most that")
     targets = targets_for(opt)
     prior, prior_doc = _prior(opt)
     if isinstance(rig.model, Gonio4):

@@ -113,6 +113,15 @@ class RigFile:
     sha256: str = ""
 
 
+# A camera's size: the largest sensors made (medium format, 150 MP, 14,204 ×
+# 10,652; pixel-shift composites ~400 MP) fit well inside, with a side four
+# times the longest; a frame beyond it (the simulator renders it and the
+# reduction holds a few float64 copies of it) would not fit in memory: a rig
+# file asking for more is a typo, refused before anything is allocated.
+MAX_SENSOR_SIDE = 65_535
+MAX_SENSOR_PIXELS = 500_000_000
+
+
 def bundled_rigs() -> dict[str, Path]:
     """The rigs shipped with gonio, by name (address them as sim:NAME)."""
     root = resources.files("gonio") / "data" / "rigs"
@@ -147,7 +156,7 @@ class _T:
     def field(self, key):
         return f"[{self.section}].{key}"
 
-    def num(self, key, default=None, lo=None, lo_open=False, integer=False):
+    def num(self, key, default=None, lo=None, lo_open=False, integer=False, hi=None):
         if key not in self.t:
             if default is None:
                 raise InputError(self.source, "missing", field=self.field(key))
@@ -156,9 +165,13 @@ class _T:
         ok = not isinstance(v, bool) and isinstance(v, int if integer else int | float) and math.isfinite(v)
         if ok and lo is not None:
             ok = v > lo if lo_open else v >= lo
+        if ok and hi is not None:
+            ok = v <= hi
         if not ok:
             kind = "an integer" if integer else "a finite number"
             bound = "" if lo is None else (f" > {lo:g}" if lo_open else f" >= {lo:g}")
+            if hi is not None:
+                bound += f"{' and' if bound else ''} <= {hi:,}"
             raise InputError(self.source, f"expected {kind}{bound}, got {v!r}", field=self.field(key))
         return int(v) if integer else float(v)
 
@@ -219,7 +232,11 @@ def load_rig(spec: str | Path) -> RigFile:
     dl = geo.num("light_distance_m", lo=0.0, lo_open=True)
     sep = geo.num("min_separation_deg", default=0.0, lo=0.0)
     cam = _T(doc.get("camera", {}), src, "camera", _CAM_KEYS)
-    w, h = cam.num("width", lo=2, integer=True), cam.num("height", lo=2, integer=True)
+    w = cam.num("width", lo=2, integer=True, hi=MAX_SENSOR_SIDE)
+    h = cam.num("height", lo=2, integer=True, hi=MAX_SENSOR_SIDE)
+    if w * h > MAX_SENSOR_PIXELS:
+        raise InputError(src, f"width × height = {w * h:,} pixels, more than {MAX_SENSOR_PIXELS:,} (no camera has as "
+                         "many; a frame of them would not fit in memory)", field="[camera].width")
     fx = cam.num("fx", lo=0.0, lo_open=True)
     camera = CameraModel.looking_at_origin(
         w, h, fx, cam.num("fy", default=fx, lo=0.0, lo_open=True),

@@ -8,7 +8,9 @@
 
 ``eval(wi, wo)`` takes unit vectors of shape (..., 3) in the local frame and
 returns (..., 3); the value is 0 unless both directions are strictly above the
-surface (cos θ > 0).
+surface (cos θ > 0). A pair with a NaN or infinite component gives NaN in
+every channel, on the compiled and the numpy path alike, without a warning
+(the non-finite rule, :mod:`gonio.physics._numerics`).
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from typing import Literal
 
 import numpy as np
 
-from gonio.physics._numerics import as_float, float_dtype, huge
+from gonio.physics._numerics import as_float, finite_directions, float_dtype, huge, nan_where
 from gonio.physics.brdf import fresnel as fr
 from gonio.physics.brdf import kernels as _kernels
 from gonio.physics.brdf.microfacet import GGX, Beckmann, MicrofacetDistribution
@@ -73,8 +75,9 @@ class Lambert:
         wi = np.asarray(wi)
         wo = np.asarray(wo)
         dt = float_dtype(wi, wo)
-        up = (as_float(wi, dt)[..., 2] > 0) & (as_float(wo, dt)[..., 2] > 0)
-        return np.where(up[..., None], (self.albedo / np.pi).astype(dt), dt.type(0))
+        wi, wo, bad = finite_directions(wi, wo, dt)
+        up = (wi[..., 2] > 0) & (wo[..., 2] > 0)
+        return nan_where(np.where(up[..., None], (self.albedo / np.pi).astype(dt), dt.type(0)), bad)
 
 
 @dataclass(frozen=True)
@@ -128,7 +131,10 @@ class Microfacet:
         """
         ndf = self._kernel_ndf()
         if ndf is not None:
-            return self._compiled(wi, wo, ndf)
+            wi = np.asarray(wi)
+            wo = np.asarray(wo)
+            wi, wo, bad = finite_directions(wi, wo, float_dtype(wi, wo))
+            return nan_where(self._compiled(wi, wo, ndf), bad)
         return self.specular_numpy(wi, wo)
 
     def specular_numpy(self, wi, wo) -> np.ndarray:
@@ -136,8 +142,7 @@ class Microfacet:
         wi = np.asarray(wi)
         wo = np.asarray(wo)
         dt = float_dtype(wi, wo)
-        wi = as_float(wi, dt)
-        wo = as_float(wo, dt)
+        wi, wo, bad = finite_directions(wi, wo, dt)
         h = half_vector(wi, wo)
         d = self.distribution.D(h)
         v = self.distribution.visibility(wi, wo, self.correlated)
@@ -148,13 +153,16 @@ class Microfacet:
         # first so that F = 0 gives 0, where D V could give inf · 0 = NaN.
         with np.errstate(over="ignore"):
             out = (d[..., None] * f) * v[..., None]
-        return np.minimum(out, huge(dt)).astype(dt, copy=False)
+        return nan_where(np.minimum(out, huge(dt)).astype(dt, copy=False), bad)
 
     def eval(self, wi, wo) -> np.ndarray:
-        """BRDF value in 1/sr, shape (..., 3)."""
+        """BRDF value in 1/sr, shape (..., 3); NaN for a pair with a non-finite component."""
         wi = np.asarray(wi)
         wo = np.asarray(wo)
         dt = float_dtype(wi, wo)
+        wi, wo, bad = finite_directions(wi, wo, dt)
+        if bad is not None:
+            return nan_where(self.eval(wi, wo), bad)
         ndf = self._kernel_ndf()
         if ndf is not None and self._ms is None:
             return self._compiled(wi, wo, ndf, self.diffuse)  # the kernel adds the diffuse term

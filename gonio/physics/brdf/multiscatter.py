@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gonio.physics._numerics import as_float, float_dtype
+from gonio.physics._numerics import as_float, finite_directions, float_dtype, nan_where
 from gonio.physics.brdf.microfacet import MicrofacetDistribution
 
 __all__ = ["single_scatter_albedo", "AlbedoTable", "KullaConty"]
@@ -129,11 +129,15 @@ class KullaConty:
         return cls(table, f_ms)
 
     def eval(self, wi, wo) -> np.ndarray:
-        """f_ms(wi, wo), shape (..., channels); 0 unless both are above the surface."""
+        """f_ms(wi, wo), shape (..., channels); 0 unless both are above the
+        surface; NaN for a pair with a non-finite component (gonio.physics._numerics)."""
         wi = np.asarray(wi)
         wo = np.asarray(wo)
         dt = float_dtype(wi, wo)
-        up = (as_float(wi, dt)[..., 2] > 0) & (as_float(wo, dt)[..., 2] > 0)
+        wi, wo, bad = finite_directions(wi, wo, dt)
+        if bad is not None:
+            return nan_where(self.eval(wi, wo), bad)
+        up = (wi[..., 2] > 0) & (wo[..., 2] > 0)
         loss = 1.0 - self.albedo.average
         # Guard: a lobe that loses no energy (α → 0, E_avg → 1) needs no
         # compensation; dividing by 1 - E_avg ≈ 0 would amplify quadrature noise.

@@ -28,8 +28,18 @@ angles of the bin's centre in degrees (``theta_h_deg``, ``theta_d_deg``,
 ``phi_d_deg``: the angles a bin stands for), per-channel mean, standard error
 and count; an unmeasured channel's fields are empty. Read back, a CSV table
 keeps the means, standard errors and counts (not the weights or the scatter
-apart). Files of the first version (angle columns ``theta_h, theta_d, phi_d``
-in radians, the bins' start angles) are read too: the reader takes the indices.
+apart). The first line, before the header, says the table's resolution
+(``# gonio-brdf-table shape 9x9x18``: θh × θd × φd bins), because the rows
+alone cannot: a CSV holds only the measured bins, so the largest index seen
+need not be the last bin. The reader refuses a row whose indices fall outside
+that shape or whose angle columns are not the centres of its bin in it (the
+file and the line named). A file without the line (written before it
+existed) has its resolution inferred from the rows' angle columns, which
+each fix the bin count of their axis; where a row cannot (an axis with only
+bin 0 in a first-version file, or rows that disagree) the file is refused
+rather than read at a guessed resolution. Files of the first version (angle
+columns ``theta_h, theta_d, phi_d`` in radians, the bins' start angles) are
+read too: the reader takes the indices.
 """
 
 from __future__ import annotations
@@ -37,6 +47,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -285,21 +296,41 @@ def read_npz(path) -> BRDFTable:
         raise InputError(name, f"version {version}, this gonio reads version {NPZ_VERSION}", field="version")
     if len(shape) != 3 or min(shape) < 1 or not isinstance(meta, dict):
         raise InputError(name, f"shape {shape} is not three positive bin counts", field="shape")
-    t = BRDFTable(shape, meta)
+    # Every check on the arrays comes before the table is allocated: the stored
+    # arrays must already have the stated shape, so a damaged ``shape`` (10^13
+    # bins) is refused here rather than by a MemoryError.
     for f, a in arrays.items():
         if a.shape != shape + (3,):
-            raise InputError(name, f"has shape {a.shape}, expected {shape + (3,)}", field=f)
+            raise InputError(name, f"has shape {a.shape}, expected {shape + (3,)} (the table's shape field)", field=f)
+        # Real numbers only: a complex or string array would be cast (and a
+        # complex one lose its imaginary part) without a word.
+        if a.dtype.kind not in "biuf":
+            raise InputError(name, f"holds {a.dtype} values; a table statistic is a real number", field=f)
         if not np.all(np.isfinite(a)):
             raise InputError(name, "holds NaN or infinite values", field=f)
-        getattr(t, f)[...] = a
-    if (t.count < 0).any() or (t.sum_w < 0).any() or (t.m2 < 0).any() or (t.var_num < 0).any():
+    count = arrays["count"]
+    # Counts are whole numbers of samples: a float count is refused unless
+    # every value is an integer (an int64 cast would truncate 0.5 to 0 and
+    # leave a bin that holds a mean and weights unmeasured).
+    if count.dtype.kind == "f" and not (np.all(count == np.round(count)) and np.all(np.abs(count) < 2.0**53)):
+        raise InputError(name, "holds counts that are not whole numbers", field="count")
+    if (count < 0).any() or (arrays["sum_w"] < 0).any() or (arrays["m2"] < 0).any() or (arrays["var_num"] < 0).any():
         raise InputError(name, "negative counts, weights or variances", field="count")
+    # A measured bin has a positive weight: its mean is a weighted average and
+    # its standard error divides by the weight.
+    if ((count > 0) & (arrays["sum_w"] <= 0)).any():
+        n = int(((count > 0) & (arrays["sum_w"] <= 0)).sum())
+        raise InputError(name, f"{n} bins have a count > 0 but a total weight 0: a measured bin has a positive weight",
+                         field="sum_w")
+    t = BRDFTable(shape, meta)
+    for f, a in arrays.items():
+        getattr(t, f)[...] = a
     if layer:
         mask, vals = layer.get("filled_mask"), layer.get("filled_mean")
         if mask is None or vals is None:
             raise InputError(name, "a filled layer needs both filled_mean and filled_mask", field="filled_mask")
-        if mask.dtype != bool or mask.shape != shape + (3,) or vals.shape != shape + (3,):
-            raise InputError(name, f"the filled layer must be a boolean mask and values of shape {shape + (3,)}",
+        if mask.dtype != bool or mask.shape != shape + (3,) or vals.shape != shape + (3,) or vals.dtype.kind not in "biuf":
+            raise InputError(name, f"the filled layer must be a boolean mask and real values of shape {shape + (3,)}",
                              field="filled_mask")
         if not np.all(np.isfinite(vals)):
             raise InputError(name, "holds NaN or infinite values", field="filled_mean")
@@ -312,6 +343,14 @@ def read_npz(path) -> BRDFTable:
 
 
 # ------------------------------------------------------------------------ CSV
+CSV_SHAPE_LINE = "# gonio-brdf-table shape {}x{}x{}"
+_CSV_SHAPE_RE = re.compile(r"#\s*gonio-brdf-table\s+shape\s+(\d+)\s*x\s*(\d+)\s*x\s*(\d+)\s*$")
+# Bins per axis a CSV may declare: beyond this a table of float64 statistics
+# would not fit in memory (MERL's 90x90x180 is 1.5 M bins; 10^9 bins is 72 GB
+# per statistic), so a larger number is a damaged line, not a table.
+_CSV_MAX_BINS = 10**8
+
+
 def write_csv(table: BRDFTable, path) -> int:
     meas = table.measured
     rows = np.nonzero(np.any(meas, axis=-1))
@@ -329,22 +368,87 @@ def write_csv(table: BRDFTable, path) -> int:
     cols += [list(map(repr, th[i].tolist())), list(map(repr, td[j].tolist())), list(map(repr, pd[k].tolist()))]
     cols += [floats(c) for c in mean] + [floats(c) for c in se]
     cols += [list(map(str, c)) for c in table.count[rows].T.tolist()]
-    lines = [CSV_HEADER] + [",".join(r) for r in zip(*cols)]
+    lines = [CSV_SHAPE_LINE.format(*table.shape), CSV_HEADER] + [",".join(r) for r in zip(*cols)]
     text = "\n".join(lines) + "\n"
     atomic_write(path, lambda f: f.write(text.encode("ascii")))
     return 0
 
 
+def _csv_angles(idx: np.ndarray, shape, v1: bool) -> np.ndarray:
+    """The angle columns (N, 3) a row of bin ``idx`` holds in a table of ``shape``:
+    the bin centres in degrees, or (first version) the bins' start angles in radians."""
+    n = np.asarray(shape, dtype=np.float64)
+    x = idx + (0.0 if v1 else 0.5)
+    th = (x[:, 0] / n[0]) ** 2 * 90.0
+    td = x[:, 1] * 90.0 / n[1]
+    pd = x[:, 2] * 180.0 / n[2]
+    out = np.stack([th, td, pd], axis=1)
+    return np.radians(out) if v1 else out
+
+
+def _csv_infer_shape(name: str, idx: np.ndarray, ang: np.ndarray, v1: bool) -> tuple[int, int, int]:
+    """The resolution of a CSV without a shape line, from its rows' angle columns.
+
+    Each row's angle and index fix its axis' bin count (θh = ((i + o)/n)²·90°,
+    θd = (j + o)·90°/n, φd = (k + o)·180°/n with o = ½ for centres, 0 for the
+    first version's start angles). An axis no row fixes, or rows that fix
+    different counts, leave the resolution ambiguous: refused, never guessed."""
+    deg = np.degrees(ang) if v1 else ang
+    off = 0.0 if v1 else 0.5
+    x = idx + off
+    with np.errstate(divide="ignore", invalid="ignore"):
+        est = np.stack([x[:, 0] * np.sqrt(90.0 / deg[:, 0]), x[:, 1] * 90.0 / deg[:, 1],
+                        x[:, 2] * 180.0 / deg[:, 2]], axis=1)
+    informative = (x > 0) & (deg > 0) & np.isfinite(est)
+    fix = "; add the line '" + CSV_SHAPE_LINE.format("NH", "ND", "NPHI") + "' before the header"
+    shape = []
+    for axis, label in enumerate(("theta_h", "theta_d", "phi_d")):
+        e = est[informative[:, axis], axis]
+        if e.size == 0:
+            raise InputError(name, f"no resolution line and the rows cannot tell how many {label} bins the "
+                             f"table has (every row is in bin 0 of that axis){fix}")
+        n = np.round(e)
+        if not np.all(np.abs(e - n) <= 1e-6 * n) or not np.all(n == n[0]) or n[0] < 1:
+            raise InputError(name, f"no resolution line and the rows' {label} angles fit no single bin "
+                             f"count{fix}")
+        shape.append(int(n[0]))
+    return tuple(shape)
+
+
 def read_csv(path, shape=None) -> BRDFTable:
-    """Read a gonio CSV table. The resolution is MERL's unless ``shape`` says otherwise."""
+    """Read a gonio CSV table at the resolution its first line states.
+
+    A file without that line has its resolution inferred from the rows where
+    they fix it unambiguously, else it is refused (see the module docstring).
+    ``shape``, where given, must agree with the file's line; for a file
+    without one it is taken as the resolution."""
     name = str(path)
     text = _read_bytes(path).decode("ascii", errors="replace")
     head, _, body = text.partition("\n")
+    lineno = 1  # the file's line number of ``head``
+    declared = None
+    if head.lstrip().startswith("#"):
+        mm = _CSV_SHAPE_RE.match(head.strip())
+        if mm is None:
+            raise InputError(name, "line 1: not a resolution line; expected '"
+                             + CSV_SHAPE_LINE.format("NH", "ND", "NPHI") + "' (bins of theta_h, theta_d, phi_d)")
+        declared = tuple(int(g) for g in mm.groups())
+        if min(declared) < 1 or max(declared) > _CSV_MAX_BINS:
+            raise InputError(name, f"line 1: resolution {declared} must be 1 to {_CSV_MAX_BINS:,} bins per axis")
+        if shape is not None and tuple(int(n) for n in shape) != declared:
+            raise InputError(name, f"line 1: the file holds a {declared} table, not the {tuple(shape)} asked for")
+        head, _, body = body.partition("\n")
+        lineno = 2
+    first_row = lineno + 1  # the file's line number of the first data row
     if head.strip() not in (CSV_HEADER, CSV_HEADER_V1):
-        raise InputError(name, "not a gonio table CSV: the first line must be the header " + CSV_HEADER)
-    t = BRDFTable(shape or MERL_SHAPE, {"source": f"csv:{Path(path).name}", "uncertainty": "propagated"})
+        raise InputError(name, f"not a gonio table CSV: line {lineno} must be the header " + CSV_HEADER)
+    v1 = head.strip() == CSV_HEADER_V1
+    src = {"source": f"csv:{Path(path).name}", "uncertainty": "propagated"}
     if not body.strip():
-        return t
+        if declared is None and shape is None:
+            raise InputError(name, "no resolution line and no rows to infer it from; add the line '"
+                             + CSV_SHAPE_LINE.format("NH", "ND", "NPHI") + "' before the header")
+        return BRDFTable(declared or tuple(shape), src)
     # An empty field (an unmeasured channel) becomes NaN for numpy's C parser;
     # a NaN where a value is required is caught by the checks below.
     while ",," in body:
@@ -357,20 +461,23 @@ def read_csv(path, shape=None) -> BRDFTable:
         raise InputError(name, f"{a.shape[1]} fields per line, expected 15")
 
     def first_bad(mask):
-        return int(np.argmax(mask)) + 2  # line number in the file
+        return int(np.argmax(mask)) + first_row  # line number in the file
 
     ints = a[:, [0, 1, 2, 12, 13, 14]]
-    bad = ~np.all(np.isfinite(ints) & (ints == np.round(ints)), axis=1)
+    # below 2**53 every integer is exact in float64 and fits an int64
+    bad = ~np.all(np.isfinite(ints) & (ints == np.round(ints)) & (np.abs(ints) < 2.0**53), axis=1)
     if bad.any():
         raise InputError(name, f"line {first_bad(bad)}: bin indices and counts must be integers")
     idx = a[:, :3].astype(np.int64)
+    ang = a[:, 3:6]
+    bad = ~np.all(np.isfinite(ang), axis=1)
+    if bad.any():
+        raise InputError(name, f"line {first_bad(bad)}: the angle columns must be numbers")
+    if (idx < 0).any():
+        bad = (idx < 0).any(axis=1)
+        raise InputError(name, f"line {first_bad(bad)}: bin indices must be >= 0")
     cnt = a[:, 12:15].astype(np.int64)
     mean, se = a[:, 6:9], a[:, 9:12]
-    nh, nd, nphi = t.shape
-    bad = ~((idx >= 0) & (idx < np.array([nh, nd, nphi]))).all(axis=1)
-    if bad.any():
-        n = int(np.argmax(bad))
-        raise InputError(name, f"line {n + 2}: bin {tuple(idx[n].tolist())} outside a {t.shape} table")
     has = cnt > 0
     ok = (cnt >= 0) & np.where(has, np.isfinite(mean) & np.isfinite(se) & (se >= 0), np.isnan(mean) & np.isnan(se))
     bad = ~ok.all(axis=1)
@@ -380,9 +487,31 @@ def read_csv(path, shape=None) -> BRDFTable:
             f"line {first_bad(bad)}: each channel needs a finite mean, a standard error >= 0 and a count > 0, "
             "or none of them and count 0",
         )
-    i, j, k = idx.T
-    if len(np.unique((i * nd + j) * nphi + k)) != len(i):
+    if len(np.unique(idx, axis=0)) != len(idx):
         raise InputError(name, "a bin appears on more than one line")
+    if declared is not None:
+        res = declared
+    elif shape is not None:
+        res = tuple(int(n) for n in shape)
+    else:
+        res = _csv_infer_shape(name, idx, ang, v1)
+    nh, nd, nphi = res
+    bad = ~(idx < np.array([nh, nd, nphi])).all(axis=1)
+    if bad.any():
+        n = int(np.argmax(bad))
+        raise InputError(name, f"line {n + first_row}: bin {tuple(idx[n].tolist())} outside a {res} table")
+    # The angle columns must be the ones of the row's bin at this resolution:
+    # a row that fits the indices but not the angles belongs to another table.
+    # (A first-version file read at a resolution the caller gives is placed by
+    # its indices alone, as it always was.)
+    want = _csv_angles(idx, res, v1)
+    bad = (declared is not None or shape is None or not v1) & ~np.all(np.abs(ang - want) <= 1e-9 * np.maximum(np.abs(want), 1.0), axis=1)
+    if bad.any():
+        n = int(np.argmax(bad))
+        raise InputError(name, f"line {n + first_row}: angles {tuple(ang[n].tolist())} are not those of bin "
+                         f"{tuple(idx[n].tolist())} in a {res} table: the rows do not fit its resolution")
+    t = BRDFTable(res, src)
+    i, j, k = idx.T
     w = cnt.astype(np.float64)
     t.count[i, j, k] = cnt
     t.sum_w[i, j, k] = w

@@ -8,8 +8,8 @@ import zipfile
 import numpy as np
 import pytest
 
-from gonio.physics.brdf import GGX, Fresnel, Microfacet
 from gonio.base.errors import InputError
+from gonio.physics.brdf import GGX, Fresnel, Microfacet
 from gonio.physics.table import MERL_SHAPE, BRDFTable, read_table, write_table
 from gonio.physics.table.formats import read_csv, read_merl, read_npz
 
@@ -143,6 +143,8 @@ def test_csv_round_trip_keeps_means_errors_and_counts(tmp_path):
     t = _measured_table()
     write_table(t, tmp_path / "t.csv")
     lines = (tmp_path / "t.csv").read_text().splitlines()
+    assert lines[0] == "# gonio-brdf-table shape {}x{}x{}".format(*t.shape)  # the resolution, before the header
+    lines = lines[1:]
     # the angle columns say their unit, and hold the bin's centre in it
     assert lines[0].startswith("i_theta_h,i_theta_d,i_phi_d,theta_h_deg,theta_d_deg,phi_d_deg,mean_r")
     assert len(lines) - 1 == int(np.any(t.measured, axis=-1).sum())
@@ -175,7 +177,7 @@ def test_csv_round_trip_keeps_means_errors_and_counts(tmp_path):
         ("{h}\n0,0,0,0,0,0,1,,1,0,0,0,1,1,1\n", "line 2: each channel"),
         ("{h}\n0,0,0,0,0,0,1,1,1,0,-1,0,1,1,1\n", "line 2: each channel"),
         ("{h}\n0,0,0,0,0,0,1,1,1,0,0,0,1,1,1\n0,0,0,0,0,0,1,1,1,0,0,0,1,1,1\n", "more than one line"),
-        ("{h}\n95,0,0,0,0,0,1,1,1,0,0,0,1,1,1\n", "outside"),
+        ("# gonio-brdf-table shape 90x90x180\n{h}\n95,0,0,0,0,0,1,1,1,0,0,0,1,1,1\n", "line 3: bin .* outside"),
     ],
 )
 def test_malformed_csv(tmp_path, text, words):
