@@ -27,8 +27,9 @@ def _closed_pipe_run(*args):
 @pytest.mark.parametrize("args", [["table", "info", "{table}"], ["--help"], ["table", "analytic", "--help"]])
 def test_a_reader_that_goes_away_early_gets_no_traceback(tmp_path, args):
     table = tmp_path / "t.npz"
-    subprocess.run([sys.executable, "-P", "-m", "gonio", "table", "analytic", "--material", "gold-ggx",
-                    "--resolution", "9,9,18", "-o", str(table)], check=True, capture_output=True, timeout=120)
+    if "{table}" in args:
+        subprocess.run([sys.executable, "-P", "-m", "gonio", "table", "analytic", "--material", "gold-ggx",
+                        "--resolution", "9,9,18", "-o", str(table)], check=True, capture_output=True, timeout=120)
     code, err = _closed_pipe_run(*[a.format(table=table) for a in args])
     assert "Traceback" not in err and "BrokenPipeError" not in err and "Exception ignored" not in err, err
     # what a process killed by SIGPIPE reports (the shell's convention); argparse's --help swallows the

@@ -436,8 +436,9 @@ def test_lines_the_board_may_send_that_are_not_errors_or_garbage(rig):
 def test_a_mute_board_while_homing_times_out_on_the_rig_clock(rig):
     emu, ctl, stage, clock = rig
     emu.mute()
+    ctl.link.timeout_s = 0.1  # the reset after the timeout waits this long for a banner that never comes
     with pytest.raises(DeviceTimeout):
-        ctl.home(timeout=1.0)
+        ctl.home(timeout=0.4)
 
 
 def test_after_a_reboot_on_opening_the_port_a_zero_is_not_trusted(tmp_path):
