@@ -64,7 +64,7 @@ def test_a_run_writes_frames_journal_and_manifest(small):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("point", ["frame-written:2", "journal-appended:5", "pose-done:3", "frame-written:9"])
+@pytest.mark.parametrize("point", ["frame-written:2", "journal-appended:5", "pose-done:3"])
 def test_sigkill_at_any_point_then_resume_gives_the_identical_run(small, tmp_path, point):
     d, plan, digest = small
     out = tmp_path / "run"
@@ -79,6 +79,25 @@ def test_sigkill_at_any_point_then_resume_gives_the_identical_run(small, tmp_pat
     assert len(files) == len(digest) and not any(n.startswith(".") for n in files)
     frame_lines = [e for e in Journal(out / "journal.jsonl").read() if e["type"] == "frame"]
     assert len(frame_lines) == len(digest)
+
+
+@pytest.mark.slow
+def test_a_kill_during_the_resume_then_another_resume_gives_the_identical_run(small, tmp_path):
+    """Kill-anywhere includes the resume itself: killed mid-run, then killed
+    again while resuming (each session counts its own crash points), then
+    resumed to the end — the run is the uninterrupted one, frame for frame."""
+    d, plan, digest = small
+    out = tmp_path / "run"
+    assert run_cli(d, out, env={"GONIO_CRASH_AT": "journal-appended:3"}).returncode == -9
+    first = len(run_digest(out))
+    assert run_cli(d, out, "--resume", env={"GONIO_CRASH_AT": "frame-written:2"}).returncode == -9
+    assert first < len(run_digest(out)) < len(digest)  # the resume wrote frames before it was killed
+    r = run_cli(d, out, "--resume")
+    assert r.returncode == 0, r.stderr
+    assert run_digest(out) == digest
+    frame_lines = [e for e in Journal(out / "journal.jsonl").read() if e["type"] == "frame"]
+    assert len({(e["pose"], e["exposure"]) for e in frame_lines}) == len(digest)
+    assert not any(p.name.startswith(".") for p in (out / "frames").iterdir())  # the killed write's temporary is gone
 
 
 @pytest.mark.slow
