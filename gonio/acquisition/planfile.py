@@ -110,7 +110,12 @@ def read_plan(path) -> tuple[dict, bytes]:
 
 
 def _finite(v) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+    if not isinstance(v, int | float) or isinstance(v, bool):
+        return False
+    try:
+        return math.isfinite(v)
+    except OverflowError:  # an integer too large for a float (JSON allows any digits): not a usable number
+        return False
 
 
 def _count(v) -> bool:

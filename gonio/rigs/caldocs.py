@@ -107,7 +107,11 @@ class _Check:
             self.fail(where, f"expected a number, got {_short(v)}")
         if integer and not isinstance(v, int):
             self.fail(where, f"expected a whole number, got {_short(v)}")
-        if math.isnan(v) or (finite and math.isinf(v)):
+        try:
+            bad = math.isnan(v) or (finite and math.isinf(v))
+        except OverflowError:  # an integer too large for a float (JSON allows any digits)
+            bad = True
+        if bad:
             self.fail(where, f"expected a finite number, got {_short(v)}")
         if low is not None and (v <= low if low_open else v < low):
             self.fail(where, f"expected a number {'>' if low_open else '≥'} {low:g}, got {_short(v)}")

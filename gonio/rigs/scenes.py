@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from gonio.base.errors import InputError
 from gonio.base.tomlfile import dumps_toml, read_toml
 from gonio.physics.brdf import load_material, resolve_material
 
@@ -30,6 +31,18 @@ def scene_variant(src: Path, path: Path, material, noise: bool = False) -> Path:
     material — an inline material table (dict) or a material file's path — and,
     with ``noise``, shot and read noise at least. Returns ``path``."""
     doc = read_toml(src, "scene")
+    # a scene is tables of values, with one level of sub-tables ([effects.NAME]); anything else is refused
+    # here, before it is rewritten (the simulator's reader names unknown keys when the rig opens the copy)
+    for sec, table in doc.items():
+        if not isinstance(table, dict):
+            raise InputError(str(src), f"a scene holds tables ([scene], [light], [effects.NAME], …); {sec!r} is a "
+                             "value", field=sec)
+        for key, v in table.items():
+            if isinstance(v, dict) and any(isinstance(x, dict) for x in v.values()):
+                raise InputError(str(src), "tables nest one level deep in a scene ([effects.NAME])",
+                                 field=f"[{sec}.{key}]")
+            if isinstance(v, dict) and not v and sec != "effects":
+                raise InputError(str(src), "an empty inline table is not a value a scene takes", field=f"[{sec}].{key}")
     doc.setdefault("scene", {}).pop("material", None)
     doc.pop("material", None)
     if isinstance(material, dict):

@@ -48,6 +48,8 @@ import hashlib
 import io
 import json
 import re
+import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -288,7 +290,8 @@ def read_npz(path) -> BRDFTable:
         meta = json.loads(str(z["metadata"][()]))
         arrays = {f: z[f] for f in _STAT_FIELDS}
         layer = {k: z[k] for k in ("filled_mean", "filled_mask", "filled_method") if k in files}
-    except (ValueError, TypeError, json.JSONDecodeError) as e:
+    except (ValueError, TypeError, json.JSONDecodeError, zipfile.BadZipFile, zlib.error, OSError, EOFError) as e:
+        # an archive whose index reads but one of whose members is damaged (its header or its compressed data)
         raise InputError(name, f"malformed gonio table ({e})") from None
     if fmt != NPZ_FORMAT:
         raise InputError(name, f"format {fmt!r}, expected {NPZ_FORMAT!r}", field="format")
