@@ -45,6 +45,32 @@ def test_demo_on_gonio4(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path / "g"), "--rig", "sim:gonio4", "--quick", "--quiet"]) == 0
     out = capsys.readouterr().out
     assert "rig time" in out and "coverage" in out and "z-scores" in out
+    # the printed figures are those of report.json and of the run on disk (a check for three words passed a
+    # summary that printed the bin-centre metrics twice, or the plan's frame count for the run's)
+    import re
+
+    rep = json.loads((tmp_path / "g" / "report.json").read_text())
+    journal = [json.loads(x) for x in (tmp_path / "g" / "run" / "journal.jsonl").read_text().splitlines() if x.strip()]
+    manifest = json.loads((tmp_path / "g" / "run" / "manifest.json").read_text())
+    frames = [e for e in journal if e["type"] == "frame"]
+    poses = {e["pose"] for e in journal if e["type"] == "pose_done"}
+    rig = re.search(r"rig time: ([\d.]+) s \([\d.]+ min\) for (\d+) poses, (\d+) frames "
+                    r"\(plan estimate ([\d.]+) s for (\d+) frames", out)
+    assert rig, out
+    assert float(rig[1]) == pytest.approx(manifest["ended"]["rig_time_s"], abs=0.05)
+    assert (int(rig[2]), int(rig[3])) == (len(poses), len(frames)) == (rep["reduce"]["poses"], rep["reduce"]["frames"])
+    assert len(frames) == len(list((tmp_path / "g" / "run" / "frames").glob("*.dng")))
+    assert float(rig[4]) == pytest.approx(rep["plan_estimate"]["total_s"], abs=0.05)
+    assert int(rig[5]) == rep["plan_estimate"]["frames"]
+    rms = [float(x) for x in re.findall(r"cosine-weighted RMS \(Ngan 2005\): (\S+) 1/sr", out)]
+    cov = re.search(r"coverage: ([\d.]+) % of the ([\d,]+) bins", out)
+    z = [tuple(map(float, t)) for t in re.findall(r"z-scores against the table's standard errors: mean (\S+), std (\S+),", out)]
+    assert len(rms) == 2 and len(z) == 2 and cov, out
+    for k, key in enumerate(("metrics", "metrics_vs_pixel_truth")):
+        assert rms[k] == pytest.approx(rep[key]["cosine_rms"], rel=1e-3)
+        assert z[k] == pytest.approx((rep[key]["z"]["mean"], rep[key]["z"]["std"]), abs=1e-3)
+    assert float(cov[1]) == pytest.approx(100 * rep["metrics"]["coverage"], abs=0.005)
+    assert int(cov[2].replace(",", "")) == rep["metrics"]["coverage_counts"]["bins"]
 
 
 def test_reduce_cli_and_damaged_frames(demo, tmp_path, capsys):
@@ -106,6 +132,36 @@ def test_compare_cli(demo, tmp_path, capsys):
     assert "cosine-weighted RMS" in out and "log error" in out and "z-scores" in out
     m = json.loads((tmp_path / "m.json").read_text())
     assert m["cosine_rms"] > 0 and 0 < m["coverage"] < 1
+    # the metric's value, against Ngan 2005's definition written here: the (wi, wo)-measure-weighted RMS of
+    # (f_table − f_ref)·cos θi over the bins both hold, with the reference evaluated at bin centres found by
+    # the test's own half/difference → (wi, wo) rotation, and handed in as reference values (a check of
+    # `> 0` alone passed a metric without the cos θi, or without the weights)
+    import math
+
+    from gonio.physics.brdf.material import load_material, resolve_material
+    from gonio.studies.compare import compare
+
+    table = read_table(demo / "table.npz")
+    nh, nd, nphi = table.shape
+    idx = np.nonzero(table.measured.any(-1))
+    th, td, pd = ((idx[0] + 0.5) / nh) ** 2 * (math.pi / 2), (idx[1] + 0.5) * (math.pi / 2 / nd), (idx[2] + 0.5) * (math.pi / nphi)
+    d = np.stack([np.sin(td) * np.cos(pd), np.sin(td) * np.sin(pd), np.cos(td)], -1)  # wi in the half-vector frame
+    c, s_ = np.cos(th), np.sin(th)
+    wi = np.stack([c * d[:, 0] + s_ * d[:, 2], d[:, 1], -s_ * d[:, 0] + c * d[:, 2]], -1)  # rotated by θh about y
+    h = np.stack([s_, np.zeros_like(s_), c], -1)
+    wo = 2 * np.sum(wi * h, -1, keepdims=True) * h - wi
+    up = (wi[:, 2] > 0) & (wo[:, 2] > 0)  # bins whose centre pair is above the surface
+    idx, wi, wo, th, td = tuple(a[up] for a in idx), wi[up], wo[up], th[up], td[up]
+    f_ref = load_material(resolve_material("plastic-beckmann")).eval(wi, wo)
+    ref, ref_has = np.zeros(table.mean.shape), np.zeros(table.mean.shape, dtype=bool)
+    ref[idx], ref_has[idx] = f_ref, True
+    # dωi dωo ∝ sin θh sin θd cos θd dθh (dθd, dφd uniform), dθh from MERL's squared θh edges
+    w = np.sin(th) * np.sin(td) * np.cos(td) * (((idx[0] + 1) / nh) ** 2 - (idx[0] / nh) ** 2)
+    both = table.measured[idx]
+    res = (table.mean[idx] - f_ref) * wi[:, 2:3]
+    W = np.broadcast_to(w[:, None], both.shape)
+    expected = math.sqrt(np.sum(W[both] * res[both] ** 2) / np.sum(W[both]))
+    assert compare(table, ref, ref_has)["cosine_rms"] == pytest.approx(expected, rel=1e-9)
     assert main(["compare", str(demo / "table.npz"), "--reference", str(demo / "table.npz"), "--json",
                  str(tmp_path / "s.json")]) == 0
     s = json.loads((tmp_path / "s.json").read_text())

@@ -1,6 +1,7 @@
 """The acquisition engine: journal and manifest, resume after SIGKILL and
 Ctrl+C at exact points (bit-identical runs), injected device faults, bad input."""
 
+import hashlib
 import json
 import os
 import subprocess
@@ -58,7 +59,9 @@ def test_a_run_writes_frames_journal_and_manifest(small):
     assert len(frames) >= plan["estimate"]["frames"] and entries[-1]["type"] == "end"
     assert {e["pose"] for e in entries if e["type"] == "pose_done"} == set(range(len(plan["poses"])))
     for e in frames:
-        assert (ref / e["file"]).is_file() and len(e["sha256"]) == 64
+        # the journalled checksum is that of the file's bytes on disk (a check of its length alone passed a
+        # checksum of the raw array, or of anything else 64 hex digits long)
+        assert e["sha256"] == hashlib.sha256((ref / e["file"]).read_bytes()).hexdigest()
     # frames come in the plan's order
     assert [e["pose"] for e in entries if e["type"] == "pose_done"] == plan["order"]
 

@@ -50,7 +50,13 @@ def test_recovers_the_hidden_focal_length(hidden):
     assert abs(3600.0 - fx) > 10 * sx
     assert doc["rms_px"] < 0.5 and len(doc["images"]) >= 20
     on_disk = json.loads(out.read_text())
-    assert on_disk["camera"] == doc["camera"] and all(len(i["sha256"]) == 64 for i in on_disk["images"])
+    assert on_disk["camera"] == doc["camera"]
+    # each image's recorded checksum is that of its file's bytes beside the document (a check of its length
+    # alone passed every image recorded with another image's checksum)
+    import hashlib
+
+    for i in on_disk["images"]:
+        assert i["sha256"] == hashlib.sha256((out.parent / i["file"]).read_bytes()).hexdigest(), i["file"]
 
 
 def test_the_same_images_from_a_folder_give_the_same_fit(hidden, tmp_path):

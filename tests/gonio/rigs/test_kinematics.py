@@ -83,6 +83,25 @@ def test_home_poses_are_measuring_poses(g4, sphere):
         g = rig.model.pixel_geometry(rig.model.home_pose(), rig.camera)
         lit = g.hit & (g.wi[..., 2] > 0) & (g.wo[..., 2] > 0)
         assert lit.sum() > 1000  # the sample is in view and lit
+    # how many pixels, from the projected outline of the sample (a count `> 1000` passed a sample a quarter or
+    # twice its size in the image: a radius or distance read wrongly, a focal length in the wrong units)
+    m, cam = g4.model, g4.camera
+    g = m.pixel_geometry(m.home_pose(), cam)
+    assert m.home_pose()["yaw"] == m.home_pose()["tilt"] == 0  # the square faces the camera
+    side_px = cam.fx * m.sample_size / m.camera_distance
+    assert g.hit.sum() == pytest.approx(side_px**2, rel=0.01)
+    assert np.array_equal(g.hit & (g.wi[..., 2] > 0) & (g.wo[..., 2] > 0), g.hit)  # a flat sample: all lit
+    m, cam = sphere.model, sphere.camera
+    g = m.pixel_geometry(m.home_pose(), cam)
+    R, d = m.radius, m.camera_distance
+    r_px = cam.fx * R / math.sqrt(d * d - R * R)  # the tangent cone's radius on the image
+    disc = math.pi * r_px**2
+    assert g.hit.sum() == pytest.approx(disc, rel=0.005)
+    # lit and seen: half the disc plus half the terminator's ellipse, (1 + cos α)/2 of it for the light–camera
+    # separation α (= the light arm's angle), to the few per cent of the light and camera being near
+    lit = g.hit & (g.wi[..., 2] > 0) & (g.wo[..., 2] > 0)
+    alpha = math.radians(m.home_pose()["light"])
+    assert lit.sum() == pytest.approx(disc * (1 + math.cos(alpha)) / 2, rel=0.02)
 
 
 def test_gonio4_pixel_geometry_matches_direct_computation(g4):
