@@ -10,11 +10,11 @@ import sys
 import pytest
 
 from gonio.acquisition.engine import AcquireOptions, RunStopped, acquire
-from gonio.acquisition.rundir import Journal, run_digest
-from gonio.cli.main import main
-from gonio.base.errors import InputError
 from gonio.acquisition.planfile import write_plan
 from gonio.acquisition.planner import PlanOptions, make_plan
+from gonio.acquisition.rundir import Journal, run_digest
+from gonio.base.errors import InputError
+from gonio.cli.main import main
 from gonio.rigs.rigfile import load_rig
 
 SCENE = """

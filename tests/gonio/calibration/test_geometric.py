@@ -7,11 +7,11 @@ import json
 import numpy as np
 import pytest
 
-from gonio.cli.main import main
 from gonio.base.errors import InputError
-from gonio.calibration.camera import BoardSpec, calibrate_camera
-from gonio.rigs.rigfile import load_rig
 from gonio.base.tomlfile import dumps_toml, read_toml
+from gonio.calibration.camera import BoardSpec, calibrate_camera
+from gonio.cli.main import main
+from gonio.rigs.rigfile import load_rig
 
 
 def _scene(tmp_path, rig="sim:gonio4", board=None, **effects):
@@ -199,8 +199,8 @@ def test_sphere_centre_from_its_silhouette(tmp_path):
     """sim:sphere's pose: the sphere sits 2, −1.5, 1 mm off; its silhouette
     under four lights gives the centre within the stated (jackknife)
     uncertainty, across the view to a few hundredths of a millimetre."""
-    from gonio.calibration.show import show_lines
     from gonio.calibration.pose import calibrate_pose
+    from gonio.calibration.show import show_lines
 
     truth = (0.002, -0.0015, 0.001)
     scene = _scene(tmp_path, rig="sim:sphere",
