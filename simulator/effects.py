@@ -242,6 +242,18 @@ EFFECTS = {
 ORDER = list(EFFECTS)
 
 
+#: The largest magnitude of each effect parameter: each far beyond any real rig's error, and far below where
+#: the rendering's products overflow float64 (a sample offset of 1e308 m made the footprint's t² inf).
+#: Lengths in metres (the rigs are under a metre across), angles in degrees, pixels; LIMIT_DEFAULT elsewhere.
+LIMITS = {"offset_m": 1.0, "radial_m": 1.0, "along_m": 1.0, "up_m": 1.0,
+          "yaw": 360.0, "tilt": 360.0, "spin": 360.0, "light": 360.0, "degrees": 360.0, "sigma_deg": 360.0,
+          "tilt_deg": 360.0, "tilt_azimuth_deg": 360.0, "cx_shift_px": 1e5, "cy_shift_px": 1e5,
+          "fx_scale": 100.0, "fy_scale": 100.0, "k1": 1e6, "k2": 1e6, "per_hour": 100.0, "strength": 100.0,
+          "radiance_rgb": 1e6}  # W sr⁻¹ m⁻², as the lamp's MAX_INTENSITY
+#: e.g. read noise in electrons, dark current in e⁻/s, ambient radiance: 1e12 is beyond any sensor or room
+LIMIT_DEFAULT = 1e12
+
+
 def make_effect(name: str, params: dict):
     """An effect from its name and parameters; ValueError names what is wrong."""
     if name not in EFFECTS:
@@ -260,6 +272,9 @@ def make_effect(name: str, params: dict):
             if not (isinstance(v, list) and len(v) == len(default)
                     and all(isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) for x in v)):
                 raise ValueError(f"effect {name!r}: {k} must be a list of {len(default)} finite numbers, got {v!r}")
+            limit = LIMITS.get(k, LIMIT_DEFAULT)
+            if any(abs(x) > limit for x in v):
+                raise ValueError(f"effect {name!r}: each of {k} must be within ±{limit:g}, got {v!r}")
             kw[k] = tuple(float(x) for x in v)
         else:
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
@@ -268,6 +283,9 @@ def make_effect(name: str, params: dict):
                 raise ValueError(f"effect {name!r}: {k} must be >= 0, got {v!r}")
             if k.endswith("_scale") and v <= 0:
                 raise ValueError(f"effect {name!r}: {k} must be > 0, got {v!r}")
+            limit = LIMITS.get(k, LIMIT_DEFAULT)
+            if abs(v) > limit:
+                raise ValueError(f"effect {name!r}: {k} must be within ±{limit:g}, got {v!r}")
             if k == "fraction" and v > 1:
                 raise ValueError(f"effect {name!r}: fraction must be in [0, 1], got {v!r}")
             kw[k] = float(v)

@@ -23,7 +23,7 @@ from gonio.rigs.rigfile import bundled_rigs, load_rig
 from simulator import board as board_module
 from simulator import scene as scene_module
 from simulator.backend import scene_for
-from simulator.effects import EFFECTS
+from simulator.effects import EFFECTS, LIMIT_DEFAULT, LIMITS
 from simulator.scene import load_scene
 from simulator.world import build
 
@@ -253,3 +253,24 @@ def test_the_pose_calibration_finds_the_sphere_scenes_hidden_centre_across_the_v
     for i, a in ((1, "y"), (2, "z")):
         sd = doc["std"][f"offset_{a}_m"]
         assert abs(doc["offset_m"][i] - offset[i]) < 3 * sd and sd < 5e-5, (a, doc["offset_m"][i], offset[i], sd)
+
+
+@pytest.mark.parametrize("effect, values", [
+    ("sample_misalignment", {"offset_m": [1e308, 0.0, 0.0]}),  # the fuzz module's find: t² overflowed to inf
+    ("sample_misalignment", {"offset_m": [0.0, 0.0, -1.5]}),
+    ("light_offset", {"radial_m": 2.0}),
+    ("axis_zero_offsets", {"yaw": -1e300}),
+    ("camera_intrinsics", {"fx_scale": 1e200}),
+    ("ambient_light", {"radiance_rgb": [1e7, 0.0, 0.0]}),
+    ("read_noise", {"sigma_e": 1e13}),
+])
+def test_an_effect_value_past_its_bound_is_refused_with_the_bound(effect, values):
+    (key, value), = values.items()
+    doc = {"scene": {"seed": 1, "material": "gold-ggx"}, "effects": {effect: values}}
+    with pytest.raises(InputError) as e:
+        load_scene(doc)
+    limit = LIMITS.get(key, LIMIT_DEFAULT)
+    assert key in str(e.value) and f"±{limit:g}" in str(e.value)
+    # and the bound itself is accepted (a test that refused everything would pass above)
+    ok = [math.copysign(limit, v) for v in value] if isinstance(value, list) else math.copysign(limit, value)
+    load_scene({**doc, "effects": {effect: {key: ok}}})
