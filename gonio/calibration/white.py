@@ -114,10 +114,17 @@ def measure_white_reference(rig: RigFile, albedo: float, out: Path, scene: str |
         scene_path = (scene_variant(Path(scene) if scene else rig.scene, side.scene, target)
                       if rig.backend == "sim" else None)
         inputs = []
-        with open_rig(rig, scene_path) as r:
-            r.light.on()
-            frames = [r.capture(t, info={"pose_index": 0, "exposure_index": k}) for k, t in enumerate(bracket)]
-            r.light.off()
+        try:
+            with open_rig(rig, scene_path) as r:
+                r.light.on()
+                frames = [r.capture(t, info={"pose_index": 0, "exposure_index": k}) for k, t in enumerate(bracket)]
+                r.light.off()
+        except InputError as e:
+            if scene_path is None or e.source != str(scene_path):
+                raise
+            # the copy is staged in a folder that is gone once this fails: name the user's file, whose
+            # sensor, light and effects the copy holds key for key
+            raise InputError(str(scene) if scene else str(rig.scene), e.message, field=e.field) from None
         for k, f in enumerate(frames):
             path = write_dng(f, side.frames / f"reference-{k:02d}.dng")
             inputs.append({"file": side.rel(path), "sha256": sha256_file(path), "role": "white reference",

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from gonio.cli.main import main
-from gonio.physics.table import read_table
+from gonio.physics.table import read_table, write_table
 from tests.helpers import rig_file_reads
 
 RIG_READS = {}
@@ -162,6 +162,17 @@ def test_compare_cli(demo, tmp_path, capsys):
     W = np.broadcast_to(w[:, None], both.shape)
     expected = math.sqrt(np.sum(W[both] * res[both] ** 2) / np.sum(W[both]))
     assert compare(table, ref, ref_has)["cosine_rms"] == pytest.approx(expected, rel=1e-9)
+    # and through the CLI's own --material reference, on the same table with only those bins measured (the
+    # bins cut by the horizon with their centre below it take their value over their part above: left out)
+    keep = np.zeros(table.mean.shape, dtype=bool)
+    keep[idx] = True
+    for name in ("count", "sum_w", "sum_w2", "mean", "m2", "var_num"):
+        getattr(table, name)[~keep] = 0
+    write_table(table, tmp_path / "centres.npz")
+    assert main(["compare", str(tmp_path / "centres.npz"), "--material", "plastic-beckmann", "--json",
+                 str(tmp_path / "c.json")]) == 0
+    c = json.loads((tmp_path / "c.json").read_text())
+    assert c["cosine_rms"] == pytest.approx(expected, rel=1e-9) and c["bins_compared"] == int(both.any(-1).sum())
     assert main(["compare", str(demo / "table.npz"), "--reference", str(demo / "table.npz"), "--json",
                  str(tmp_path / "s.json")]) == 0
     s = json.loads((tmp_path / "s.json").read_text())
@@ -276,6 +287,18 @@ def test_show_a_white_reference_as_the_demo_wrote_it(tmp_path, capsys):
     assert main(["calibrate", "show", str(tmp_path / "calibration.json")]) == 0
     out = capsys.readouterr().out
     assert "K (DN/s" in out and "a bracket of 3 exposures" in out and "reference-scene.toml (as recorded)" in out
+
+
+def test_a_bad_scene_given_to_the_white_reference_is_named_not_its_staged_copy(tmp_path, capsys):
+    """The white reference renders a copy of the scene with the target as material; a value the simulator
+    refuses in it was reported against that copy, in a staging folder gone once the command had failed."""
+    scene = tmp_path / "my-scene.toml"
+    scene.write_text('[scene]\nseed = 1\nmaterial = "gold-ggx"\n[effects.read_noise]\nsigma_e = -3.0\n')
+    assert main(["calibrate", "white-reference", "--rig", "sim:sphere", "--scene", str(scene), "-o",
+                 str(tmp_path / "w.json")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"gonio: error: {scene}: [effects.read_noise]: "), err
+    assert "sigma_e" in err and sorted(p.name for p in tmp_path.iterdir()) == ["my-scene.toml"]
 
 
 def test_a_refused_calibration_leaves_the_output_folder_as_it_was(tmp_path, capsys):
