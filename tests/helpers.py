@@ -1,10 +1,13 @@
 """Helpers for the test suite: seeded direction samples and quadratures
 written independently of gonio's own (so that a test of an integral does not
-reuse the integrator it checks), and a counter of the rig files a command parses."""
+reuse the integrator it checks), a counter of the rig files a command parses, and
+the rigs' pinhole camera written apart from the rig model's pixel_geometry (so that
+a test of the simulator or the reducer does not take its directions from them)."""
 
 from __future__ import annotations
 
 import contextlib
+import math
 import sys
 
 import numpy as np
@@ -82,3 +85,43 @@ def directional_albedo(brdf_eval, wi, n_theta=600, n_phi=256):
     f = brdf_eval(np.broadcast_to(wi, wo.shape), wo)
     jac = np.where((d > 0) & (wo[..., 2] > 0), 4.0 * d * wo[..., 2], 0.0)
     return np.tensordot(W * jac, f, axes=([0, 1], [0, 1])) if f.ndim == 3 else np.sum(W * jac * f)
+
+
+def pinhole_geometry(rf, pose):
+    """Per pixel (v, u): hit, wi and wo in a local frame of the surface (any tangent frame: the materials are
+    isotropic), the distance to the lamp, and the pixels within a hair of the sample's outline (left out).
+    The camera is the rig files' pinhole on +x looking at the origin (x_cam = K·[R|t]·X with the image's
+    right = +y, down = −z); the lamp is on its arm in the x-y plane at the arm's angle."""
+    m, cam = rf.model, rf.camera
+    assert np.allclose(cam.position, [m.camera_distance, 0, 0]) and np.allclose(cam.forward, [-1, 0, 0])
+    assert np.allclose(cam.right, [0, 1, 0]) and np.allclose(cam.down, [0, 0, -1]) and cam.k1 == cam.k2 == 0
+    v, u = np.mgrid[0:cam.height, 0:cam.width].astype(float)
+    d = np.stack([-np.ones_like(u), (u - cam.cx) / cam.fx, -(v - cam.cy) / cam.fy], -1)
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    o = np.array([m.camera_distance, 0.0, 0.0])
+    a = math.radians(pose["light"])
+    lamp = m.light_distance * np.array([math.cos(a), math.sin(a), 0.0])
+    if hasattr(m, "radius"):  # a sphere of radius R at the origin
+        b = d @ o
+        disc = b * b - (o @ o - m.radius**2)
+        hit = disc > 0
+        p = o + (-b - np.sqrt(np.maximum(disc, 0)))[..., None] * d
+        n = p / m.radius
+        edge = np.abs(disc) < 1e-3 * m.radius**2
+    else:  # a square of side s through the origin, turned by the stage
+        R = m.sample_rotation(pose)
+        n = np.broadcast_to(R[:, 2], d.shape)
+        tt = -(o @ R[:, 2]) / (d @ R[:, 2])
+        p = o + tt[..., None] * d
+        x, y = p @ R[:, 0], p @ R[:, 1]
+        lim = np.maximum(np.abs(x), np.abs(y))
+        hit = (tt > 0) & (lim <= m.sample_size / 2)
+        edge = np.abs(lim - m.sample_size / 2) < 1e-3 * m.sample_size
+    t1 = np.cross(n, [0.0, 0.0, 1.0])
+    t1 = np.where(np.linalg.norm(t1, axis=-1, keepdims=True) > 1e-6, t1, np.cross(n, [0.0, 1.0, 0.0]))
+    t1 /= np.linalg.norm(t1, axis=-1, keepdims=True)
+    t2 = np.cross(n, t1)
+    to_l = lamp - p
+    r_l = np.linalg.norm(to_l, axis=-1)
+    frame = lambda w: np.stack([np.sum(w * t1, -1), np.sum(w * t2, -1), np.sum(w * n, -1)], -1)
+    return hit, frame(to_l / r_l[..., None]), frame(-d), r_l, edge

@@ -11,6 +11,7 @@ from gonio.rigs.rigfile import load_rig
 from simulator import effects as fx
 from simulator.scene import load_scene
 from simulator.world import build
+from tests.helpers import pinhole_geometry
 
 GOLD = {"model": "microfacet", "ndf": "ggx", "alpha": 0.2, "fresnel": "conductor",
         "eta": [0.18, 0.42, 1.37], "k": [3.42, 2.35, 1.77]}
@@ -33,46 +34,6 @@ def devices(rig="sim:gonio4", **kw):
     return d
 
 
-def _pinhole_geometry(rf, pose):
-    """Per pixel (v, u): hit, wi and wo in a local frame of the surface (any tangent frame: the materials are
-    isotropic), the distance to the lamp, and the pixels within a hair of the sample's outline (left out).
-    The camera is the rig files' pinhole on +x looking at the origin (x_cam = K·[R|t]·X with the image's
-    right = +y, down = −z); the lamp is on its arm in the x-y plane at the arm's angle."""
-    m, cam = rf.model, rf.camera
-    assert np.allclose(cam.position, [m.camera_distance, 0, 0]) and np.allclose(cam.forward, [-1, 0, 0])
-    assert np.allclose(cam.right, [0, 1, 0]) and np.allclose(cam.down, [0, 0, -1]) and cam.k1 == cam.k2 == 0
-    v, u = np.mgrid[0:cam.height, 0:cam.width].astype(float)
-    d = np.stack([-np.ones_like(u), (u - cam.cx) / cam.fx, -(v - cam.cy) / cam.fy], -1)
-    d /= np.linalg.norm(d, axis=-1, keepdims=True)
-    o = np.array([m.camera_distance, 0.0, 0.0])
-    a = math.radians(pose["light"])
-    lamp = m.light_distance * np.array([math.cos(a), math.sin(a), 0.0])
-    if hasattr(m, "radius"):  # a sphere of radius R at the origin
-        b = d @ o
-        disc = b * b - (o @ o - m.radius**2)
-        hit = disc > 0
-        p = o + (-b - np.sqrt(np.maximum(disc, 0)))[..., None] * d
-        n = p / m.radius
-        edge = np.abs(disc) < 1e-3 * m.radius**2
-    else:  # a square of side s through the origin, turned by the stage
-        R = m.sample_rotation(pose)
-        n = np.broadcast_to(R[:, 2], d.shape)
-        tt = -(o @ R[:, 2]) / (d @ R[:, 2])
-        p = o + tt[..., None] * d
-        x, y = p @ R[:, 0], p @ R[:, 1]
-        lim = np.maximum(np.abs(x), np.abs(y))
-        hit = (tt > 0) & (lim <= m.sample_size / 2)
-        edge = np.abs(lim - m.sample_size / 2) < 1e-3 * m.sample_size
-    t1 = np.cross(n, [0.0, 0.0, 1.0])
-    t1 = np.where(np.linalg.norm(t1, axis=-1, keepdims=True) > 1e-6, t1, np.cross(n, [0.0, 1.0, 0.0]))
-    t1 /= np.linalg.norm(t1, axis=-1, keepdims=True)
-    t2 = np.cross(n, t1)
-    to_l = lamp - p
-    r_l = np.linalg.norm(to_l, axis=-1)
-    frame = lambda w: np.stack([np.sum(w * t1, -1), np.sum(w * t2, -1), np.sum(w * n, -1)], -1)
-    return hit, frame(to_l / r_l[..., None]), frame(-d), r_l, edge
-
-
 @pytest.mark.parametrize("rig, material, pose", [
     ("sim:gonio4", GOLD, {"yaw": 10.0, "tilt": -5.0, "spin": 30.0, "light": 50.0}),
     ("sim:sphere", PLASTIC, {"light": 60.0}),
@@ -87,7 +48,7 @@ def test_ideal_scene_renders_the_analytic_prediction(rig, material, pose):
     rf = load_rig(rig)
     # the prediction's geometry from a pinhole written here, not from the simulator's own pixel_geometry (which
     # the renderer calls: a wrong ray, light position or normal there was in both sides of the old comparison)
-    hit, wi, wo, r_l, edge = _pinhole_geometry(rf, pose)
+    hit, wi, wo, r_l, edge = pinhole_geometry(rf, pose)
     brdf = d.world.scene.material.eval(wi, wo)
     ch = cfa_channel_map("RGGB", *f.raw.shape)
     fc = np.take_along_axis(brdf, ch[..., None].astype(int), -1)[..., 0]

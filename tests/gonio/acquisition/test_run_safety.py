@@ -223,19 +223,41 @@ def test_dry_run_counts_the_adaptive_exposures(ref, tmp_path, capsys):
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes through a read-only mode")
+def _in_a_read_only_mount(directory, argv):
+    """argv run with ``directory`` a read-only tmpfs, in a mount namespace of its own (root writes through
+    a 0o555 mode, so a real read-only file system is how a root CI sees EROFS); None where the machine
+    does not allow one."""
+    if not shutil.which("unshare"):
+        return None
+    probe = subprocess.run(["unshare", "-m", "sh", "-c", 'mount -t tmpfs -o ro none "$1"', "sh", str(directory)],
+                           capture_output=True)
+    if probe.returncode != 0:
+        return None
+    return subprocess.run(["unshare", "-m", "sh", "-c", 'mount -t tmpfs -o ro none "$1" && shift && exec "$@"', "sh",
+                           str(directory), *argv], capture_output=True, text=True, timeout=60)
+
+
 def test_a_read_only_out_is_refused_by_dry_run_and_run(ref, tmp_path, capsys):
     d, plan, digest = ref
     ro = tmp_path / "ro"
     ro.mkdir()
-    ro.chmod(0o555)
-    try:
-        for dry in (["--dry-run"], []):
-            assert main(_args(d, ro / "run", *dry)) == 2
-            assert "cannot" in _one_line_error(capsys)
-        assert list(ro.iterdir()) == []
-    finally:
-        ro.chmod(0o755)
+    for dry in (["--dry-run"], []):
+        if os.geteuid() != 0:
+            ro.chmod(0o555)
+            try:
+                assert main(_args(d, ro / "run", *dry)) == 2
+                err = _one_line_error(capsys)
+            finally:
+                ro.chmod(0o755)
+        else:
+            r = _in_a_read_only_mount(ro, [sys.executable, "-P", "-m", "gonio", *_args(d, ro / "run", *dry)])
+            if r is None:
+                pytest.skip("root, and no mount namespace to make a read-only file system in")
+            assert r.returncode == 2, r.stderr
+            err = r.stderr
+            assert err.count("\n") == 1 and err.startswith("gonio: error: ") and "Traceback" not in err, err
+        assert "cannot" in err and str(ro / "run") in err
+    assert list(ro.iterdir()) == []
 
 
 def test_a_new_run_directory_gets_the_umask_mode_and_a_lock_file(ref, tmp_path):

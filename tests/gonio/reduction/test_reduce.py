@@ -7,16 +7,17 @@ import pytest
 
 from drivers.raw import read_raw
 from gonio.acquisition.engine import AcquireOptions, acquire
+from gonio.acquisition.planfile import write_plan
+from gonio.acquisition.planner import PlanOptions, make_plan
 from gonio.acquisition.rundir import Journal
 from gonio.physics.brdf import load_material, resolve_material
 from gonio.physics.geometry import to_half_diff
-from gonio.acquisition.planfile import write_plan
-from gonio.acquisition.planner import PlanOptions, make_plan
+from gonio.physics.table import bin_index
 from gonio.reduction.hdr import NoiseModel, merge_bracket
 from gonio.reduction.reducer import pose_samples, reduce_run
 from gonio.rigs.caldocs import Calibration
 from gonio.rigs.rigfile import load_rig
-from gonio.physics.table import bin_index
+from tests.helpers import pinhole_geometry
 
 SENS = np.array([3.0e5, 3.5e5, 2.5e5])
 CASES = {
@@ -52,6 +53,25 @@ def frames_by_pose(out):
     return by
 
 
+def independent_geometry(rf, frame, s):
+    """wi, wo (in a tangent frame of the surface) and the lamp distance at the pixels the reducer used,
+    from the pinhole written in tests/helpers.py rather than the rig model's pixel_geometry that the
+    reducer (and the simulator) call: a truth evaluated at the reducer's own directions agreed with a
+    reducer that put every pixel at the wrong angles. Also checks that the reducer's directions are these
+    (cos θi, cos θo and wi·wo: the materials are isotropic, so the tangent frame is free)."""
+    mask = s["mask"]
+    hit, wi, wo, r_l, _ = pinhole_geometry(rf, {**rf.model.home_pose(), **frame.positions})
+    assert not (mask & ~hit).any()  # every pixel used sees the sample
+    wi, wo, r_l = wi[mask], wo[mask], r_l[mask]
+    g = s["geometry"]
+    gi, go = g.wi[mask], g.wo[mask]
+    np.testing.assert_allclose(gi[:, 2], wi[:, 2], atol=1e-9)
+    np.testing.assert_allclose(go[:, 2], wo[:, 2], atol=1e-9)
+    np.testing.assert_allclose(np.sum(gi * go, -1), np.sum(wi * wo, -1), atol=1e-9)
+    np.testing.assert_allclose(g.light_distance[mask], r_l, rtol=1e-12)
+    return wi, wo, r_l
+
+
 EXACT = Calibration(tuple(SENS))  # K = sensitivity × intensity (1 W/sr): the scene's truth
 
 
@@ -70,11 +90,11 @@ def test_ideal_scene_is_reduced_exactly(tmp_path, rig):
     for p, frames in frames_by_pose(tmp_path / "run").items():
         (f,) = frames
         s = pose_samples(rf, frames, EXACT, noise)  # which pixels the reducer used
-        g, mask = s["geometry"], s["mask"]
-        wi, wo = g.wi[mask], g.wo[mask]
+        mask = s["mask"]
+        wi, wo, r_l = independent_geometry(rf, f, s)
         ch = f.channel_map()[mask]
-        truth = load_material(resolve_material(CASES[rig][0])).eval(wi, wo)[np.arange(ch.size), ch]
-        geom = wi[:, 2] / g.light_distance[mask] ** 2
+        truth = material.eval(wi, wo)[np.arange(ch.size), ch]
+        geom = wi[:, 2] / r_l**2
         dn = 256.0 + SENS[ch] * f.exposure_s * truth * geom
         quantised = (np.rint(dn) - 256.0) / (f.exposure_s * SENS[ch] * geom)
         bound = 0.5 / (f.exposure_s * SENS[ch] * geom)
@@ -115,9 +135,11 @@ def test_noisy_scene_uncertainty_is_honest(tmp_path, rig):
     sums, counts = np.zeros(table.mean.shape), np.zeros(table.mean.shape)
     for p, frames in frames_by_pose(tmp_path / "run").items():
         s = pose_samples(rf, frames, EXACT, NoiseModel())
-        g, mask = s["geometry"], s["mask"]
-        truth = material.eval(g.wi[mask], g.wo[mask])[np.arange(s["channel"].size), s["channel"]]
-        i, j, k = s["index"]
+        wi, wo, _ = independent_geometry(rf, frames[0], s)
+        truth = material.eval(wi, wo)[np.arange(s["channel"].size), s["channel"]]
+        th, _, td, pd = to_half_diff(wi, wo)
+        i, j, k = bin_index(th, td, pd)
+        assert all(np.array_equal(a, b) for a, b in zip((i, j, k), s["index"]))  # the reducer binned them there
         np.add.at(sums, (i, j, k, s["channel"]), truth)
         np.add.at(counts, (i, j, k, s["channel"]), 1)
     se = table.std_error()
