@@ -50,6 +50,7 @@ _PHASES = [Phase.explicit, Phase.generate] if os.environ.get("GONIO_FUZZ_NO_SHRI
 
 
 def fuzz_settings(n: int):
+    n *= int(os.environ.get("GONIO_FUZZ_SCALE", "1"))  # the fault campaign (benchmarks/fault_campaign.py) scales it
     return settings(max_examples=n, deadline=None, derandomize=True, database=None, phases=_PHASES,
                     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow,
                                            HealthCheck.data_too_large, HealthCheck.filter_too_much])
