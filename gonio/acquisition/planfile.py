@@ -130,7 +130,11 @@ _ESTIMATE_KEYS = ("poses", "frames", "total_s", "moving_s", "settling_s", "expos
 def _check_estimate(name: str, e: dict, where: str) -> None:
     if not isinstance(e, dict):
         raise InputError(name, f"missing or not a dict (got {e!r})", field=where)
-    for key in _ESTIMATE_KEYS + tuple(k for k in ("exposure_fraction_bound", "moving_settling_bound_s") if k in e):
+    bounds = ("exposure_fraction_bound", "moving_settling_bound_s")
+    if sum(k in e for k in bounds) == 1:  # the summary reads both or neither
+        have, lack = sorted(bounds, key=lambda k: k not in e)
+        raise InputError(name, f"has {have} without {lack} (the bound on motion is the pair)", field=f"{where}.{lack}")
+    for key in _ESTIMATE_KEYS + tuple(k for k in bounds if k in e):
         v = e.get(key)
         ok = _count(v) if key in ("poses", "frames") else _finite(v) and v >= 0
         if not ok:

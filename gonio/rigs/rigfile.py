@@ -119,6 +119,12 @@ class RigFile:
 # reduction holds a few float64 copies of it) would not fit in memory: a rig
 # file asking for more is a typo, refused before anything is allocated.
 MAX_SENSOR_SIDE = 65_535
+# No gonioreflectometer is larger than a room: lengths (distances, the sample's size) up to 100 m, which keeps
+# every product of the ray geometry finite (a sphere radius of 1e200 m overflowed its ray intersection).
+MAX_LENGTH_M = 100.0
+# Focal lengths in pixels: one pixel is a field of view of over 90° either side of the axis, beyond any lens
+# the pinhole model describes; 1e8 is a telescope's. Outside them the rays' arithmetic leaves float64.
+MIN_FOCAL_PX, MAX_FOCAL_PX = 1.0, 1e8
 MAX_SENSOR_PIXELS = 500_000_000
 
 
@@ -228,8 +234,8 @@ def load_rig(spec: str | Path) -> RigFile:
     if scene is not None and not isinstance(scene, str):
         raise InputError(src, f"expected a scene file path, got {scene!r}", field="[rig].scene")
     geo = _T(doc.get("geometry", {}), src, "geometry", _GEOM_KEYS[kind])
-    dc = geo.num("camera_distance_m", lo=0.0, lo_open=True)
-    dl = geo.num("light_distance_m", lo=0.0, lo_open=True)
+    dc = geo.num("camera_distance_m", lo=0.0, lo_open=True, hi=MAX_LENGTH_M)
+    dl = geo.num("light_distance_m", lo=0.0, lo_open=True, hi=MAX_LENGTH_M)
     sep = geo.num("min_separation_deg", default=0.0, lo=0.0)
     cam = _T(doc.get("camera", {}), src, "camera", _CAM_KEYS)
     w = cam.num("width", lo=2, integer=True, hi=MAX_SENSOR_SIDE)
@@ -237,10 +243,11 @@ def load_rig(spec: str | Path) -> RigFile:
     if w * h > MAX_SENSOR_PIXELS:
         raise InputError(src, f"width × height = {w * h:,} pixels, more than {MAX_SENSOR_PIXELS:,} (no camera has as "
                          "many; a frame of them would not fit in memory)", field="[camera].width")
-    fx = cam.num("fx", lo=0.0, lo_open=True)
+    fx = cam.num("fx", lo=MIN_FOCAL_PX, hi=MAX_FOCAL_PX)
     camera = CameraModel.looking_at_origin(
-        w, h, fx, cam.num("fy", default=fx, lo=0.0, lo_open=True),
-        cam.num("cx", default=(w - 1) / 2), cam.num("cy", default=(h - 1) / 2), distance=dc,
+        w, h, fx, cam.num("fy", default=fx, lo=MIN_FOCAL_PX, hi=MAX_FOCAL_PX),
+        cam.num("cx", default=(w - 1) / 2, lo=-10.0 * w, hi=11.0 * w),
+        cam.num("cy", default=(h - 1) / 2, lo=-10.0 * h, hi=11.0 * h), distance=dc,
     )
     cfa = cam.string("cfa", choices=["BGGR", "GBRG", "GRBG", "RGGB"], default="RGGB")
     white = cam.num("white_level", default=4095, lo=1, integer=True)
@@ -277,9 +284,14 @@ def load_rig(spec: str | Path) -> RigFile:
         if roles.count(r) != 1:
             raise InputError(src, f"a {kind} rig needs exactly one axis with role {r!r}, found {roles.count(r)}", field="[axes]")
     if kind == "gonio4":
-        model = Gonio4(name, axes, dc, dl, sep, sample_size=geo.num("sample_size_m", lo=0.0, lo_open=True))
+        model = Gonio4(name, axes, dc, dl, sep, sample_size=geo.num("sample_size_m", lo=0.0, lo_open=True,
+                                                                     hi=MAX_LENGTH_M))
     else:
-        model = Sphere(name, axes, dc, dl, sep, radius=geo.num("sphere_radius_m", lo=0.0, lo_open=True))
+        radius = geo.num("sphere_radius_m", lo=0.0, lo_open=True, hi=MAX_LENGTH_M)
+        if radius >= min(dc, dl):
+            raise InputError(src, f"a sphere of radius {radius:g} m holds its camera or its light (at {dc:g} and "
+                             f"{dl:g} m from its centre)", field="[geometry].sphere_radius_m")
+        model = Sphere(name, axes, dc, dl, sep, radius=radius)
     try:
         model.check_pose(model.home_pose())
     except Exception as e:

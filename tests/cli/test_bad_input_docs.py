@@ -9,6 +9,7 @@ import copy
 import json
 import math
 
+import numpy as np
 import pytest
 
 from gonio.acquisition.engine import AcquireOptions, acquire
@@ -252,3 +253,102 @@ def test_compare_json_into_a_missing_folder_is_refused_before_the_work(tmp_path,
                  str(tmp_path / "nodir" / "m.json")])
     out, err = capsys.readouterr()
     assert code == 2 and err.count("\n") == 1 and "does not exist" in err and out == ""
+
+
+# ---------------------------------------------------------------- the fault campaign's second run (issue 15)
+def _one_line(capsys):
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("gonio: error: ") and "Traceback" not in err, err
+    return err
+
+
+def _table_npz(tmp_path, change):
+    """A small measured .npz written by gonio, then one of its arrays replaced."""
+    import io
+    import zipfile
+
+    import numpy as np
+
+    from gonio.physics.table import BRDFTable, write_table
+
+    t = BRDFTable((9, 9, 18))
+    t.add((np.array([1, 2]), np.array([3, 3]), np.array([4, 5])), np.array([[0.1, 0.2, 0.3], [0.2, 0.3, 0.4]]))
+    good = tmp_path / "good.npz"
+    write_table(t, good)
+    with np.load(good, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    change(arrays)
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(buf.getvalue())
+    assert zipfile.is_zipfile(bad)
+    return bad
+
+
+def _set(key, fn):
+    def change(a):
+        a[key] = fn(a[key])
+    return change
+
+
+@pytest.mark.parametrize("case, change, words", [
+    # table info's median of two such means overflowed to inf (a RuntimeWarning out of main)
+    ("a mean of 1e308", _set("mean", lambda m: m + 1e308 * (m > 0)), "beyond ±1e+100"),
+    ("a weight of 1e-300", _set("sum_w", lambda w: np.where(w > 0, 1e-300, 0.0)), "between 0 and 1e-100"),
+    ("Σw² above (Σw)²", _set("sum_w2", lambda w2: w2 * 4.0), "sum of squared weights"),
+    # int() of a complex array warned (ComplexWarning out of main) and took the real part
+    ("a complex shape", _set("shape", lambda s: s.astype(complex)), "shape holds complex128"),
+    ("a float version", _set("version", lambda v: v.astype(float)), "version holds float64"),
+])
+@pytest.mark.parametrize("command", ["info", "compare"])
+def test_a_table_beyond_a_tables_values_is_refused(tmp_path, capsys, case, change, words, command):
+    bad = _table_npz(tmp_path, change)
+    argv = (["table", "info", str(bad)] if command == "info" else
+            ["compare", str(bad), "--material", "gold-ggx", "--json", str(tmp_path / "c.json")])
+    assert main(argv) == 2
+    err = _one_line(capsys)
+    assert str(bad) in err and words in err, err
+    assert not (tmp_path / "c.json").exists()
+
+
+def test_a_merl_binary_beyond_a_tables_values_is_refused(tmp_path, capsys):
+    import numpy as np
+
+    data = np.full(3 * 90 * 90 * 180, 0.5)
+    data[7] = 1e300
+    f = tmp_path / "huge.binary"
+    f.write_bytes(np.array([90, 90, 180], "<i4").tobytes() + data.astype("<f8").tobytes())
+    assert main(["table", "info", str(f)]) == 2
+    assert "beyond ±1e+100" in _one_line(capsys)
+
+
+@pytest.mark.parametrize("key, value, words", [
+    ("sphere_radius_m", 1e200, "<= 100"),  # the ray–sphere intersection overflowed (OverflowError out of plan)
+    ("sphere_radius_m", 0.9, "holds its camera or its light"),
+    ("camera_distance_m", 1e300, "<= 100"),
+])
+def test_a_rig_beyond_a_room_is_refused(tmp_path, capsys, key, value, words):
+    from importlib.resources import files
+
+    text = (files("gonio") / "data" / "rigs" / "sphere.toml").read_text()
+    lines = [f"{key} = {value!r}" if line.startswith(f"{key} =") else line for line in text.splitlines()]
+    lines = [line for line in lines if not line.startswith("scene =")]
+    rig = tmp_path / "big.toml"
+    rig.write_text("\n".join(lines) + "\n")
+    assert main(["plan", "--rig", str(rig), "--scheme", "merl-grid", "--stride", "45,45,90", "-o",
+                 str(tmp_path / "p.json")]) == 2
+    err = _one_line(capsys)
+    assert f"[geometry].{key}" in err and words in err, err
+    assert not (tmp_path / "p.json").exists()
+
+
+def test_a_plan_with_half_the_motion_bound_is_refused(tmp_path, capsys):
+    rig = load_rig("sim:gonio4")
+    plan = make_plan(rig, PlanOptions("merl-grid", stride=(45, 45, 90)))
+    assert "moving_settling_bound_s" in plan["estimate"]
+    del plan["estimate"]["moving_settling_bound_s"]  # plan --show read it (KeyError out of main)
+    write_plan(plan, tmp_path / "p.json")
+    assert main(["plan", "--show", str(tmp_path / "p.json")]) == 2
+    err = _one_line(capsys)
+    assert "estimate.moving_settling_bound_s" in err and "without" in err

@@ -146,6 +146,20 @@ def _read_side(path, stored: np.ndarray, data: bytes) -> np.ndarray | None:
     return mask
 
 
+#: The largest magnitude a table's value (a mean, a standard error, a weight or one of its sums) may have.
+#: The brightest real BRDF peaks are about 1e6 1/sr; the limit keeps every later product of two of them (a
+#: variance, Σw², a median's midpoint) a finite float64, where a stored 1e308 overflowed `table info`.
+MAX_TABLE_VALUE = 1e100
+#: and the smallest non-zero weight: a standard error divides by the weight squared
+MIN_TABLE_WEIGHT = 1e-100
+
+
+def _check_magnitude(name, a, what: str, field: str | None = None) -> None:
+    if a.size and float(np.max(np.abs(a))) > MAX_TABLE_VALUE:
+        raise InputError(name, f"{what} beyond ±{MAX_TABLE_VALUE:g}: not a BRDF table's values (real peaks are "
+                         "about 1e6 1/sr)", field=field)
+
+
 def read_merl(path) -> BRDFTable:
     """Read a MERL ``.binary`` table; negative values are unmeasured bins, and
     the bins its side file (:func:`filled_side_file`) flags are a filled layer."""
@@ -164,6 +178,7 @@ def read_merl(path) -> BRDFTable:
     bad = ~np.isfinite(stored)
     if bad.any():
         raise InputError(str(path), f"{int(bad.sum())} stored values are NaN or infinite; a MERL table holds finite numbers")
+    _check_magnitude(str(path), stored, "holds values")
     filled = _read_side(path, stored, data)
     t = BRDFTable(MERL_SHAPE, {"source": f"merl:{Path(path).name}", "uncertainty": "unknown"})
     ok = stored >= 0
@@ -285,6 +300,9 @@ def read_npz(path) -> BRDFTable:
         raise InputError(name, f"not a gonio table: missing arrays {missing}")
     try:
         fmt = str(z["format"][()])
+        for key in ("version", "shape"):  # integers: int() of a complex or float array casts with a warning or not at all
+            if z[key].dtype.kind not in "iu":
+                raise ValueError(f"{key} holds {z[key].dtype} values, expected integers")
         version = int(z["version"][()])
         shape = tuple(int(x) for x in z["shape"])
         meta = json.loads(str(z["metadata"][()]))
@@ -311,6 +329,7 @@ def read_npz(path) -> BRDFTable:
             raise InputError(name, f"holds {a.dtype} values; a table statistic is a real number", field=f)
         if not np.all(np.isfinite(a)):
             raise InputError(name, "holds NaN or infinite values", field=f)
+        _check_magnitude(name, a, "holds values", field=f)
     count = arrays["count"]
     # Counts are whole numbers of samples: a float count is refused unless
     # every value is an integer (an int64 cast would truncate 0.5 to 0 and
@@ -325,6 +344,14 @@ def read_npz(path) -> BRDFTable:
         n = int(((count > 0) & (arrays["sum_w"] <= 0)).sum())
         raise InputError(name, f"{n} bins have a count > 0 but a total weight 0: a measured bin has a positive weight",
                          field="sum_w")
+    w, w2 = arrays["sum_w"].astype(np.float64), arrays["sum_w2"].astype(np.float64)
+    if ((w > 0) & (w < MIN_TABLE_WEIGHT)).any():
+        raise InputError(name, f"holds total weights between 0 and {MIN_TABLE_WEIGHT:g}: a standard error divides by "
+                         "their square", field="sum_w")
+    # Σw² ≤ (Σw)² for any non-negative weights (and any merge of such sums); the scatter error relies on it
+    if (w2 > w * w * (1 + 1e-9) + MIN_TABLE_WEIGHT**2).any() or (w2 < 0).any():
+        raise InputError(name, "holds a sum of squared weights above the squared sum of weights (or below 0): not the "
+                         "sums of one set of non-negative weights", field="sum_w2")
     t = BRDFTable(shape, meta)
     for f, a in arrays.items():
         getattr(t, f)[...] = a
@@ -337,6 +364,7 @@ def read_npz(path) -> BRDFTable:
                              field="filled_mask")
         if not np.all(np.isfinite(vals)):
             raise InputError(name, "holds NaN or infinite values", field="filled_mean")
+        _check_magnitude(name, vals, "holds values", field="filled_mean")
         if (mask & t.measured).any():
             raise InputError(name, "marks measured bins as filled: a filled bin is one nothing was measured in",
                              field="filled_mask")
@@ -490,6 +518,8 @@ def read_csv(path, shape=None) -> BRDFTable:
             f"line {first_bad(bad)}: each channel needs a finite mean, a standard error >= 0 and a count > 0, "
             "or none of them and count 0",
         )
+    _check_magnitude(name, np.where(has, mean, 0.0), "line values (means)")
+    _check_magnitude(name, np.where(has, se, 0.0), "line values (standard errors)")
     if len(np.unique(idx, axis=0)) != len(idx):
         raise InputError(name, "a bin appears on more than one line")
     if declared is not None:
