@@ -281,6 +281,9 @@ def acquire(opt: AcquireOptions) -> list[str]:
         if staging is None:  # a resume: the journal read (and repaired) under the lock, then what a kill left
             entries = journal.read(repair=opt.repair_journal)
             remove_stale_temporaries(out)
+            # a frames/ deleted by hand (the journal then names no file that verifies): made again, so that the
+            # resume recaptures every frame into it rather than failing each write as if the disk were full
+            (out / "frames").mkdir(exist_ok=True)
         else:  # a new run: published only once the rig answers, so a rig that does not leaves no directory
             entries = []
             try:

@@ -287,6 +287,16 @@ def test_resume_removes_a_kills_temporaries(ref, tmp_path):
     assert run_digest(out) == digest
 
 
+def test_resume_after_frames_was_deleted_captures_every_frame_again(ref, tmp_path, capsys):
+    """The fault campaign's find: with frames/ gone every write failed, reported as a full disk, on every resume."""
+    d, plan, digest = ref
+    out = _copy(d, tmp_path)
+    shutil.rmtree(out / "frames")
+    assert main(_args(d, out, "--resume")) == 0
+    assert f"{len(digest)} recaptured" in capsys.readouterr().out
+    assert run_digest(out) == digest
+
+
 def test_repair_journal_replaces_the_journal_atomically(ref, tmp_path, monkeypatch):
     d, plan, digest = ref
     out = _copy(d, tmp_path)
