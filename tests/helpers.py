@@ -9,9 +9,15 @@ from __future__ import annotations
 import contextlib
 import math
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
+
+#: sim:sphere as it was before issue 16 — a 256 × 256 sensor, the sphere 200 pixels across — for the tests where
+#: the resolution is not the point (a frame costs a twentieth of the bundled 1.4 MP one's); a path, as a user's
+#: own rig file is named
+SPHERE_256 = str(Path(__file__).resolve().parent / "data" / "rigs" / "sphere-256.toml")
 
 
 @contextlib.contextmanager

@@ -13,7 +13,9 @@ def register(sub) -> None:
         "report and a PNG of BRDF slices into --out, and prints the rig time, compute time, coverage and error.",
     )
     d.add_argument("--out", default="gonio-demo", metavar="DIR", help="output folder (default gonio-demo)")
-    d.add_argument("--rig", default="sim:sphere", choices=["sim:sphere", "sim:gonio4"], help="default sim:sphere")
+    d.add_argument("--rig", default="sim:sphere", metavar="RIG",
+                   help="a simulated rig with a scene: sim:sphere (the default: a 1.4 MP camera), sim:sphere-24mp "
+                   "(a 24 MP DSLR), sim:gonio4, or a rig file of your own with backend = \"sim\"")
     d.add_argument("--quick", action="store_true", help="a coarse plan that finishes in seconds")
     d.add_argument("--quiet", action="store_true", help="no progress bar")
     d.set_defaults(func=cmd_demo)

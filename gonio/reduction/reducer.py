@@ -35,7 +35,15 @@ try:  # the run's lock (who is writing it now), where the run directory format h
 except ImportError:  # pragma: no cover
     lock_holder = None
 from gonio.physics.geometry import to_half_diff
-from gonio.physics.table import MERL_SHAPE, BRDFTable, bin_index, coverage_counts, negative_means
+from gonio.physics.table import (
+    MERL_SHAPE,
+    REACHABLE_KEY,
+    THETA_H_STEP_KEY,
+    BRDFTable,
+    bin_index,
+    coverage_counts,
+    negative_means,
+)
 from gonio.reduction.hdr import NoiseModel, merge_bracket
 from gonio.rigs.caldocs import Calibration
 from gonio.rigs.rigfile import RigFile
@@ -111,7 +119,10 @@ def reduce_run(run, rig: RigFile, cal: Calibration, noise: NoiseModel | None = N
         by_pose = {p: v for p, v in by_pose.items() if p in set(poses)}
     step = progress(len(by_pose)) if progress is not None else None
     table = BRDFTable(shape, {"source": f"run:{run.name}", "uncertainty": "propagated", "rig": rig.name,
-                              "calibration": cal.source, "gonio_version": __version__})
+                              "calibration": cal.source, "gonio_version": __version__,
+                              # what the rig can reach and resolve, for every later coverage report
+                              REACHABLE_KEY: list(rig.model.theta_d_range()),
+                              THETA_H_STEP_KEY: rig.model.theta_h_step_deg(rig.camera if camera is None else camera)})
     n_frames = n_samples = n_pixels = 0
     for p in sorted(by_pose):
         frames = []

@@ -230,6 +230,25 @@ class RigModel:
     def camera_position(self) -> np.ndarray:
         return np.array([self.camera_distance, 0.0, 0.0])
 
+    def theta_d_range(self) -> tuple[float, float]:
+        """(low, high) degrees: the θd the rig reaches, half the angle between
+        light and camera seen from the sample centre over the arm's travel
+        outside the minimum separation (the arm angle a is measured from the
+        camera, so that angle is |a| folded into [0°, 180°]). Seen from other
+        points of the sample the angle differs by the parallax (for the bundled
+        rigs under 2° at the sample's edge)."""
+        arm = self.role("light_arm")
+        sep = self.min_separation_deg
+        # the folded angle is piecewise linear in a, with its turns at multiples of 180°: its extremes over an
+        # interval lie at the interval's ends or at those turns
+        cand = [arm.min, arm.max, sep, -sep] + [180.0 * k for k in range(math.floor(arm.min / 180.0),
+                                                                         math.ceil(arm.max / 180.0) + 1)]
+        ok = [a for a in cand if arm.min <= a <= arm.max and abs(a) >= sep]
+        if not ok:
+            return (0.0, 0.0)
+        fold = [abs((a + 180.0) % 360.0 - 180.0) for a in ok]
+        return (min(fold) / 2.0, max(fold) / 2.0)
+
     def check_pose(self, pose: Mapping[str, float]) -> None:
         """Raise Unreachable when a pose leaves the limits or the separation."""
         for n, v in pose.items():
@@ -362,6 +381,14 @@ class Gonio4(RigModel):
                     out.append({names["sample_yaw"]: yk, names["sample_tilt"]: td, names["sample_spin"]: sk})
         return out
 
+    def theta_h_step_deg(self, camera: CameraModel) -> float:
+        """About how far θh moves from one pixel to the next, degrees. The
+        sample is flat: the normal stays, wo turns by a pixel's angle 1/f and
+        wi by the pixel's footprint over the lamp distance, (D/f)/L, so the
+        half vector by about the mean of the two (small angles)."""
+        f = min(camera.fx, camera.fy)
+        return math.degrees(0.5 * (1.0 + self.camera_distance / self.light_distance) / f)
+
     def pixel_geometry(self, pose, camera: CameraModel, rotation=None, offset=np.zeros(3),
                        light_offset=None) -> PixelGeometry:
         """Per pixel: ray–plane intersection with the sample square, and its geometry.
@@ -397,6 +424,15 @@ class Sphere(RigModel):
     """Spherical sample of ``radius`` at the origin, light arm, fixed camera."""
 
     radius: float = 0.02
+
+    def theta_h_step_deg(self, camera: CameraModel) -> float:
+        """About how far θh moves from one pixel to the next, degrees, at the
+        middle of the sphere's image, where it moves least: a pixel spans
+        (D − R)/f of the surface there, which turns the normal by that over R;
+        the directions to light and camera hardly turn, so θh moves with the
+        normal. Towards the limb a pixel spans more of the surface."""
+        f = min(camera.fx, camera.fy)
+        return math.degrees((self.camera_distance - self.radius) / (f * self.radius))
 
     def pixel_geometry(self, pose, camera: CameraModel, rotation=None, offset=np.zeros(3),
                        light_offset=None) -> PixelGeometry:

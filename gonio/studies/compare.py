@@ -35,7 +35,7 @@ import math
 
 import numpy as np
 
-from gonio.physics.table import BRDFTable, above_horizon, bin_angles, bin_values, coverage_counts
+from gonio.physics.table import BRDFTable, above_horizon, bin_angles, bin_measure, bin_values, coverage_counts
 
 __all__ = ["COVERAGE_DENOMINATOR", "bin_centres", "bin_weights", "compare", "coverage_line", "material_table",
            "metrics_json", "negative_mean_lines", "report_lines"]
@@ -52,15 +52,10 @@ def bin_centres(shape):
     return th[:, None, None], td[None, :, None], pd[None, None, :]
 
 
-@functools.lru_cache(maxsize=8)
 def bin_weights(shape) -> np.ndarray:
-    """Each bin's share of the (wi, wo) measure, shape ``shape`` (read-only, cached)."""
-    nh, nd, nphi = shape
-    th, td, _ = bin_centres(shape)
-    i = np.arange(nh)
-    dth = (((i + 1) / nh) ** 2 - (i / nh) ** 2)[:, None, None] * HALF_PI
-    w = np.sin(th) * np.sin(td) * np.cos(td) * dth * (HALF_PI / nd) * (math.pi / nphi)
-    return np.broadcast_to(w, shape)  # a read-only view
+    """Each bin's share of the (wi, wo) measure, shape ``shape`` (read-only, cached):
+    :func:`gonio.physics.table.bin_measure`."""
+    return bin_measure(tuple(shape))
 
 
 class _CosThetaI:
@@ -136,7 +131,22 @@ def coverage_line(cov: dict) -> str:
         extra.append(f"{cov['outside']:,} more measured bins lie wholly below the horizon (not counted)")
     if cov.get("filled"):
         extra.append(f"{cov['filled']:,} filled bins are estimates, not measurements (not counted)")
-    return text + ("; " + "; ".join(extra) if extra else "")
+    text += "; " + "; ".join(extra) if extra else ""
+    r = cov.get("reachable")
+    if r:
+        per = ", ".join(f"{c} {100 * x / max(1, r['bins']):.2f} %" for c, x in zip("RGB", r["per_channel"]))
+        wper = ", ".join(f"{c} {100 * x:.2f} %" for c, x in zip("RGB", r["weighted_per_channel"]))
+        lo, hi = r["theta_d_deg"]
+        text += (f"\nof the {r['bins']:,} bins this rig reaches (above the horizon, θd {lo:.1f}–{hi:.1f}°: its light–"
+                 f"camera separation and arm travel): {100 * r['all_channels'] / max(1, r['bins']):.2f} % measured "
+                 f"in all channels ({per}); weighted by the (ωi, ωo) measure "
+                 f"{100 * r['weighted_all_channels']:.2f} % ({wper})")
+        if r.get("finer_than_a_pixel"):
+            text += (f"\n{r['finer_than_a_pixel']:,} reachable bins are narrower in θh than the "
+                     f"{r['theta_h_step_deg']:.3f}° θh moves from one pixel to the next here (MERL's θh bins near the "
+                     f"specular peak): a pixel straddles several, and {r['finer_than_a_pixel_measured']:,} of them got "
+                     "a pixel at all — a finer camera, or a closer one, resolves them")
+    return text
 
 
 def _deg_range(r, digits=1) -> str:
@@ -199,8 +209,11 @@ def metrics_json(m: dict) -> str:
     return json.dumps(_finite_or_none(m), indent=1, allow_nan=False) + "\n"
 
 
-def report_lines(m: dict) -> list[str]:
-    lines = [coverage_line(m["coverage_counts"]) + f"; {m['bins_compared']:,} bins compared"]
+def report_lines(m: dict, coverage: bool = True) -> list[str]:
+    """The metrics' lines: the coverage's (see :func:`coverage_line`), unless not ``coverage``, then the errors'."""
+    lines = coverage_line(m["coverage_counts"]).split("\n") if coverage else []
+    if coverage:
+        lines[0] += f"; {m['bins_compared']:,} bins compared"
     if m.get("reference"):
         lines.append(f"reference: {m['reference']}")
     if m.get("bins_compared"):

@@ -187,7 +187,8 @@ def run_demo(out: Path, rig: RigFile, quick: bool = False, quiet: bool = False) 
     if out.exists() and any(out.iterdir()):
         raise InputError(str(out), "already exists and is not empty; choose a new --out")
     if rig.backend != "sim" or rig.scene is None:
-        raise InputError(rig.spec, "gonio demo runs on a simulated rig with a scene (sim:sphere, sim:gonio4)")
+        raise InputError(rig.spec, "gonio demo runs on a simulated rig with a scene (sim:sphere, sim:sphere-24mp, "
+                         "sim:gonio4, or a rig file with backend = \"sim\" and a scene)")
     truth, truth_name = scene_material(rig.scene)
     prior = scene_prior(rig.scene)  # before anything is written: a scene without a material stops here
     out.mkdir(parents=True, exist_ok=True)
@@ -259,7 +260,7 @@ def run_demo(out: Path, rig: RigFile, quick: bool = False, quiet: bool = False) 
     lines.append("against the material at the bin centres:")
     lines += ["  " + x for x in report_lines(m)]
     lines.append("against the truth averaged over each bin's own pixels (the measurement's accuracy):")
-    lines += ["  " + x for x in report_lines(m_gt)[1:]]
+    lines += ["  " + x for x in report_lines(m_gt, coverage=False)]
     lines.append(f"wrote {out}: plan.json, calibration.json, run/, table.npz, table.binary, report.json, slices.png")
     (out / "report.md").write_text("# gonio demo\n\n" + "\n".join(f"- {x}" for x in lines) + "\n")
     return lines

@@ -13,7 +13,7 @@ import pytest
 import gonio
 from gonio.cli.main import main
 from gonio.physics.brdf.fresnel import fresnel_conductor, fresnel_dielectric
-from tests.helpers import rig_file_reads
+from tests.helpers import SPHERE_256, rig_file_reads
 
 
 def run(capsys, *argv):
@@ -40,9 +40,11 @@ def test_help_describes_every_command_and_option(capsys):
 
 @pytest.mark.slow
 def test_each_command_parses_its_rig_file_once(tmp_path, capsys, monkeypatch):
-    # the bundled sphere rig as a user's own file, named as a user types it
-    for name in ("sphere.toml", "sphere-scene.toml"):
-        (tmp_path / name).write_bytes((Path(gonio.__file__).parent / "data" / "rigs" / name).read_bytes())
+    # the 256-pixel sphere rig (the tests' SPHERE_256) as a user's own file, named as a user types it
+    (tmp_path / "sphere.toml").write_text(Path(SPHERE_256).read_text().replace(
+        "../../../gonio/data/rigs/sphere-scene.toml", "sphere-scene.toml"))
+    (tmp_path / "sphere-scene.toml").write_bytes((Path(gonio.__file__).parent / "data" / "rigs" /
+                                                  "sphere-scene.toml").read_bytes())
     monkeypatch.chdir(tmp_path)
     rig = "./sphere.toml"
     for argv in (["plan", "--rig", rig, "--stride", "8,4,16", "-o", "p.json"],

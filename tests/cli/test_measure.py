@@ -7,7 +7,7 @@ import pytest
 
 from gonio.cli.main import main
 from gonio.physics.table import read_table, write_table
-from tests.helpers import rig_file_reads
+from tests.helpers import SPHERE_256, rig_file_reads
 
 RIG_READS = {}
 
@@ -16,7 +16,7 @@ RIG_READS = {}
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo") / "d"
     with rig_file_reads() as reads:
-        assert main(["demo", "--out", str(out), "--quick", "--quiet"]) == 0
+        assert main(["demo", "--rig", SPHERE_256, "--out", str(out), "--quick", "--quiet"]) == 0
     RIG_READS["demo"] = list(reads)
     return out
 
@@ -24,7 +24,7 @@ def demo(tmp_path_factory):
 @pytest.mark.slow
 def test_demo_parses_its_rig_file_once(demo):
     # plan, white reference, engine and reducer all take the rig loaded by the command
-    assert RIG_READS["demo"] == ["sim:sphere"]
+    assert RIG_READS["demo"] == [SPHERE_256]
 
 
 @pytest.mark.slow
@@ -184,11 +184,11 @@ def test_compare_cli(demo, tmp_path, capsys):
 
 
 def test_calibrate_white_reference_cli(tmp_path, capsys):
-    assert main(["calibrate", "white-reference", "--rig", "sim:sphere", "-o", str(tmp_path / "cal.json")]) == 0
+    assert main(["calibrate", "white-reference", "--rig", SPHERE_256, "-o", str(tmp_path / "cal.json")]) == 0
     cal = json.loads((tmp_path / "cal.json").read_text())
     assert cal["format"] == "gonio-calibration" and len(cal["k_rgb"]) == 3 and cal["reference_albedo"] == 0.98
     np.testing.assert_allclose(cal["k_rgb"], [3.0e5, 3.5e5, 2.5e5], rtol=1e-2)
-    assert main(["calibrate", "white-reference", "--rig", "sim:sphere", "--albedo", "1.5", "-o",
+    assert main(["calibrate", "white-reference", "--rig", SPHERE_256, "--albedo", "1.5", "-o",
                  str(tmp_path / "bad.json")]) == 2
     assert not (tmp_path / "bad.json").exists()
 
@@ -220,11 +220,11 @@ def test_sphere_calibrations_keep_an_ideal_rig_nominal(tmp_path, capsys):
     mirror sphere does not see, traded for the pose's −0.63 mm depth) and made
     a reduced table 17 % low."""
     cal = tmp_path / "cal"
-    assert main(["calibrate", "camera", "--rig", "sim:sphere", "-o", str(cal / "camera.json")]) == 0
-    assert main(["calibrate", "pose", "--rig", "sim:sphere", "--camera", str(cal / "camera.json"),
+    assert main(["calibrate", "camera", "--rig", SPHERE_256, "-o", str(cal / "camera.json")]) == 0
+    assert main(["calibrate", "pose", "--rig", SPHERE_256, "--camera", str(cal / "camera.json"),
                  "-o", str(cal / "stage.json")]) == 0
     capsys.readouterr()
-    assert main(["calibrate", "light", "--rig", "sim:sphere", "--camera", str(cal / "camera.json"),
+    assert main(["calibrate", "light", "--rig", SPHERE_256, "--camera", str(cal / "camera.json"),
                  "--pose", str(cal / "stage.json"), "-o", str(cal / "pose.json")]) == 0
     out = capsys.readouterr().out
     cam = json.loads((cal / "camera.json").read_text())
@@ -256,7 +256,7 @@ def test_white_reference_side_files_beside_it_and_relative_to_it(tmp_path, monke
     work = tmp_path / "work"
     work.mkdir()
     monkeypatch.chdir(work)
-    assert main(["calibrate", "white-reference", "--rig", "sim:sphere", "-o", "../cal/ref.json"]) == 0
+    assert main(["calibrate", "white-reference", "--rig", SPHERE_256, "-o", "../cal/ref.json"]) == 0
     cal = tmp_path / "cal"
     doc = json.loads((cal / "ref.json").read_text())
     assert sorted(p.name for p in cal.iterdir()) == ["ref-scene.toml", "ref.frames", "ref.json"]
@@ -294,7 +294,7 @@ def test_a_bad_scene_given_to_the_white_reference_is_named_not_its_staged_copy(t
     refuses in it was reported against that copy, in a staging folder gone once the command had failed."""
     scene = tmp_path / "my-scene.toml"
     scene.write_text('[scene]\nseed = 1\nmaterial = "gold-ggx"\n[effects.read_noise]\nsigma_e = -3.0\n')
-    assert main(["calibrate", "white-reference", "--rig", "sim:sphere", "--scene", str(scene), "-o",
+    assert main(["calibrate", "white-reference", "--rig", SPHERE_256, "--scene", str(scene), "-o",
                  str(tmp_path / "w.json")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith(f"gonio: error: {scene}: [effects.read_noise]: "), err
@@ -309,28 +309,28 @@ def test_a_refused_calibration_leaves_the_output_folder_as_it_was(tmp_path, caps
     from gonio.rigs.rigfile import load_rig
 
     cal = tmp_path / "cal"
-    assert main(["calibrate", "radiometric", "--rig", "sim:sphere", "-o", str(cal / "rad.json")]) == 0
+    assert main(["calibrate", "radiometric", "--rig", SPHERE_256, "-o", str(cal / "rad.json")]) == 0
     before = _tree(tmp_path)
     assert "cal/rad.frames" in before and "cal/rad-scene.toml" in before
     capsys.readouterr()
     # linearity beyond the stated tolerance: one line, exit 2, nothing changed
-    assert main(["calibrate", "radiometric", "--rig", "sim:sphere", "--linearity-tolerance", "1e-6",
+    assert main(["calibrate", "radiometric", "--rig", SPHERE_256, "--linearity-tolerance", "1e-6",
                  "-o", str(cal / "rad.json")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "not linear within the tolerance" in err and "--linearity-tolerance" in err
     assert _tree(tmp_path) == before
     # a saturated reference, into a folder that did not exist: the folder is not made
-    assert main(["calibrate", "radiometric", "--rig", "sim:sphere", "--exposure", "1", "-o",
+    assert main(["calibrate", "radiometric", "--rig", SPHERE_256, "--exposure", "1", "-o",
                  str(tmp_path / "new" / "deeper" / "rad.json")]) == 2
     assert "saturated" in capsys.readouterr().err
     assert _tree(tmp_path) == before
     # a light whose lamp is dead: no spot, refused, nothing left
-    doc = read_toml(load_rig("sim:sphere").scene, "scene")
+    doc = read_toml(load_rig(SPHERE_256).scene, "scene")
     doc["scene"]["rig"] = "sim:sphere"
     doc["faults"] = {"lamp_fails_at_capture": 1}
     (tmp_path / "dead.toml").write_text(dumps_toml(doc))
     before = _tree(tmp_path)
-    assert main(["calibrate", "light", "--rig", "sim:sphere", "--scene", str(tmp_path / "dead.toml"),
+    assert main(["calibrate", "light", "--rig", SPHERE_256, "--scene", str(tmp_path / "dead.toml"),
                  "-o", str(cal / "pose.json")]) == 2
     assert "only 0 usable spots" in capsys.readouterr().err
     assert _tree(tmp_path) == before

@@ -23,6 +23,7 @@ from gonio.physics.table import (
     read_table,
     write_table,
 )
+from tests.helpers import SPHERE_256
 
 HALF_PI = 0.5 * math.pi
 
@@ -212,8 +213,8 @@ def dark_run(tmp_path_factory):
     """Two poses of a dark sphere (noise about a BRDF near 0), no calibration yet."""
     d = tmp_path_factory.mktemp("dark")
     (d / "scene.toml").write_text(DARK_SCENE)
-    assert main(["plan", "--rig", "sim:sphere", "--stride", "1,45,1", "-o", str(d / "p.json")]) == 0
-    assert main(["acquire", "--rig", "sim:sphere", "--plan", str(d / "p.json"), "--out", str(d / "run"), "--scene",
+    assert main(["plan", "--rig", SPHERE_256, "--stride", "1,45,1", "-o", str(d / "p.json")]) == 0
+    assert main(["acquire", "--rig", SPHERE_256, "--plan", str(d / "p.json"), "--out", str(d / "run"), "--scene",
                  str(d / "scene.toml"), "--quiet"]) == 0
     return d
 
@@ -223,7 +224,7 @@ def test_reduce_without_a_calibration_says_how_to_make_one(dark_run, tmp_path, c
     shutil.copytree(dark_run / "run", run_dir)
     code, _, err = run(capsys, "reduce", run_dir, "-o", tmp_path / "t.npz", "--quiet")
     assert code == 2 and err.count("\n") == 1
-    assert f"gonio calibrate white-reference --rig sim:sphere -o {run_dir / 'calibration.json'}" in err
+    assert f"gonio calibrate white-reference --rig {SPHERE_256} -o {run_dir / 'calibration.json'}" in err
     assert "--calibration" in err
     assert not (tmp_path / "t.npz").exists()
 
@@ -231,7 +232,7 @@ def test_reduce_without_a_calibration_says_how_to_make_one(dark_run, tmp_path, c
 def test_reduce_info_and_compare_print_one_coverage_and_reduce_locates_negative_means(dark_run, tmp_path, capsys):
     run_dir = tmp_path / "run"
     shutil.copytree(dark_run / "run", run_dir)
-    assert main(["calibrate", "white-reference", "--rig", "sim:sphere", "-o", str(run_dir / "calibration.json")]) == 0
+    assert main(["calibrate", "white-reference", "--rig", SPHERE_256, "-o", str(run_dir / "calibration.json")]) == 0
     capsys.readouterr()
     code, red, _ = run(capsys, "reduce", run_dir, "-o", tmp_path / "t.npz", "--quiet")
     assert code == 0

@@ -26,6 +26,7 @@ from simulator.backend import scene_for
 from simulator.effects import EFFECTS, LIMIT_DEFAULT, LIMITS
 from simulator.scene import load_scene
 from simulator.world import build
+from tests.helpers import SPHERE_256
 
 ROOT = Path(__file__).resolve().parents[2]
 DOC = ROOT / "docs" / "scenes.md"
@@ -247,7 +248,7 @@ def test_the_pose_calibration_finds_the_sphere_scenes_hidden_centre_across_the_v
     from gonio.calibration.pose import calibrate_pose
 
     offset = documented_truth("sphere-misaligned-scene.toml")["effects.sample_misalignment.offset_m"]
-    doc = calibrate_pose(load_rig("sim:sphere"), tmp_path / "pose.json",
+    doc = calibrate_pose(load_rig(SPHERE_256), tmp_path / "pose.json",
                          scene=str(RIGS / "sphere-misaligned-scene.toml"), progress=lambda s: None)
     # across the view (y, z) the nominal camera's focal length barely matters; along it (x) it does
     for i, a in ((1, "y"), (2, "z")):

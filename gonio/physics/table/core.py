@@ -69,8 +69,13 @@ __all__ = [
     "bin_angles",
     "bin_edges",
     "bin_index",
+    "bin_measure",
     "bin_values",
     "coverage_counts",
+    "reachable_bins",
+    "reachable_coverage",
+    "REACHABLE_KEY",
+    "THETA_H_STEP_KEY",
     "fill_nearest",
     "negative_means",
 ]
@@ -262,6 +267,55 @@ def bin_values(material, shape=MERL_SHAPE, samples: int = 1, chunk: int = 1 << 1
     return np.where(up[..., None], out, 0.0)
 
 
+@functools.lru_cache(maxsize=8)
+def _bin_measure(shape) -> np.ndarray:
+    nh, nd, nphi = shape
+    th, td, _ = bin_angles(shape)
+    i = np.arange(nh)
+    dth = (((i + 1) / nh) ** 2 - (i / nh) ** 2) * _HALF_PI
+    w = (np.sin(th) * dth)[:, None, None] * (np.sin(td) * np.cos(td))[None, :, None] * (_HALF_PI / nd) * (math.pi / nphi)
+    w = np.ascontiguousarray(np.broadcast_to(w, shape))
+    w.setflags(write=False)
+    return w
+
+
+def bin_measure(shape=MERL_SHAPE) -> np.ndarray:
+    """Each bin's share of the (ωi, ωo) measure, shape ``shape`` (read-only, cached):
+    dωi dωo = 4 cos θd dωh dωd = 4 sin θh cos θd sin θd dθh dφh dθd dφd
+    (Rusinkiewicz 1998, "A new change of variables for efficient BRDF
+    representation", §3), taken at the bin's centre and times its extent
+    (θh's from MERL's squared edges); the constant 4 · 2π of φh is left out."""
+    return _bin_measure(_check_shape(shape))
+
+
+#: a table's metadata key for the θd range its rig reaches, [low, high] degrees
+REACHABLE_KEY = "reachable_theta_d_deg"
+#: and for how far θh moves from one pixel to the next on it, degrees
+THETA_H_STEP_KEY = "theta_h_step_deg"
+
+
+def reachable_bins(shape, theta_d_deg) -> np.ndarray:
+    """The bins a rig can reach, shape ``shape``: above the horizon
+    (:func:`above_horizon`) and with a θd interval that meets the rig's range
+    ``theta_d_deg`` = (low, high), degrees. θd is half the angle between the
+    light and the camera seen from the sample, which a rig's arm travel and
+    its light–camera separation bound (:meth:`gonio.rigs.kinematics.RigModel.theta_d_range`)."""
+    lo, hi = (math.radians(float(x)) for x in theta_d_deg)
+    _, ed, _ = bin_edges(shape)
+    meets = (ed[1:] > lo) & (ed[:-1] < hi)  # the open bin meets the closed range: a bin touching it at a point does not
+    return above_horizon(shape) & meets[None, :, None]
+
+
+def _reachable_range(metadata):
+    """The metadata's θd range when it is one ([low, high], 0 ≤ low ≤ high ≤ 90, finite), else None: the key is
+    a report's aid, so a table whose metadata lacks it, or mangles it, is read as before (no reachable block)."""
+    r = metadata.get(REACHABLE_KEY) if isinstance(metadata, dict) else None
+    if (isinstance(r, list) and len(r) == 2 and all(isinstance(x, int | float) and not isinstance(x, bool)
+                                                    and math.isfinite(x) for x in r) and 0 <= r[0] <= r[1] <= 90):
+        return float(r[0]), float(r[1])
+    return None
+
+
 def coverage_counts(table) -> dict:
     """What a table holds of the bins it is expected to hold (:func:`above_horizon`):
     ``bins`` (their number), ``all_channels`` (of them, measured in every
@@ -278,7 +332,7 @@ def coverage_counts(table) -> dict:
     filled = 0
     if table.filled is not None:
         filled = int(np.count_nonzero(np.any(table.filled.mask & ~meas, axis=-1)))
-    return {
+    out = {
         "bins": n,
         "all_channels": all_ch,
         "per_channel": [int(np.count_nonzero(meas[..., c] & up)) for c in range(meas.shape[-1])],
@@ -286,6 +340,45 @@ def coverage_counts(table) -> dict:
         "filled": filled,
         "fraction": all_ch / n if n else 0.0,
     }
+    rng = _reachable_range(table.metadata)
+    if rng is not None:
+        step = table.metadata.get(THETA_H_STEP_KEY)
+        ok = isinstance(step, int | float) and not isinstance(step, bool) and math.isfinite(step) and step > 0
+        out["reachable"] = reachable_coverage(table, rng, float(step) if ok else None)
+    return out
+
+
+def reachable_coverage(table, theta_d_deg, theta_h_step_deg: float | None = None) -> dict:
+    """Coverage of the bins a rig reaches (:func:`reachable_bins`): ``theta_d_deg``,
+    ``bins``, ``per_channel`` and ``all_channels`` (counts of them measured),
+    and the same as fractions of the measure (:func:`bin_measure`):
+    ``weighted_per_channel``, ``weighted_all_channels`` — a bin near the
+    specular peak (small θh) weighs little, one at grazing θd little too.
+
+    With ``theta_h_step_deg`` (how far θh moves from one pixel to the next,
+    :meth:`theta_h_step_deg` of the rig models in :mod:`gonio.rigs.kinematics`) also
+    ``theta_h_step_deg`` and ``finer_than_a_pixel``: the reachable bins
+    narrower in θh than that step (MERL's θh bins near 0 are a few hundredths
+    of a degree) — a pixel straddles several of them, so most get no pixel of
+    their own at this resolution — and ``finer_than_a_pixel_measured``: how
+    many of those some pixel fell in anyway."""
+    reach = reachable_bins(table.shape, theta_d_deg)
+    meas = table.measured
+    w = bin_measure(table.shape)
+    total = float(np.sum(w[reach]))
+    frac = (lambda m: float(np.sum(w[m & reach]) / total)) if total > 0 else (lambda m: 0.0)
+    full = np.all(meas, axis=-1)
+    out = {"theta_d_deg": [float(x) for x in theta_d_deg], "bins": int(np.count_nonzero(reach)),
+           "per_channel": [int(np.count_nonzero(meas[..., c] & reach)) for c in range(meas.shape[-1])],
+           "all_channels": int(np.count_nonzero(full & reach)),
+           "weighted_per_channel": [frac(meas[..., c]) for c in range(meas.shape[-1])],
+           "weighted_all_channels": frac(full)}
+    if theta_h_step_deg is not None:
+        eh, _, _ = bin_edges(table.shape)
+        fine = (np.diff(eh) < math.radians(theta_h_step_deg))[:, None, None] & reach
+        out |= {"theta_h_step_deg": float(theta_h_step_deg), "finer_than_a_pixel": int(np.count_nonzero(fine)),
+                "finer_than_a_pixel_measured": int(np.count_nonzero(fine & np.any(meas, axis=-1)))}
+    return out
 
 
 def negative_means(table) -> list[dict]:

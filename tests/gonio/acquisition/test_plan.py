@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 
 from gonio.acquisition.engine import AcquireOptions, acquire
-from gonio.base.errors import InputError
 from gonio.acquisition.planfile import read_plan, summary, write_plan
 from gonio.acquisition.planner import PlanOptions, _dn_for_snr, make_plan, plan_targets, predicted_radiance, targets_for
+from gonio.base.errors import InputError
 from gonio.rigs.rigfile import load_rig
+from tests.helpers import SPHERE_256
 
 
 @pytest.fixture(scope="module")
@@ -91,7 +92,7 @@ def test_optimised_order_beats_the_given_order(g4_plan):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("rig, opt", [("sim:gonio4", PlanOptions("merl-grid", stride=(18, 18, 36))),
-                                      ("sim:sphere", PlanOptions("merl-grid", stride=(30, 10, 60)))])
+                                      (SPHERE_256, PlanOptions("merl-grid", stride=(30, 10, 60)))])
 def test_estimate_matches_the_simulated_rig_clock(tmp_path, rig, opt):
     rig = load_rig(rig)
     plan = make_plan(rig, opt)

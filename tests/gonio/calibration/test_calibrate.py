@@ -9,14 +9,15 @@ import re
 import numpy as np
 import pytest
 
+from gonio.base.errors import InputError
+from gonio.base.files import sha256_file
+from gonio.base.tomlfile import dumps_toml, read_toml
 from gonio.calibration.radiometric import RadiometricOptions, dark_statistics, linearity, radiometric
 from gonio.calibration.show import show_lines
 from gonio.cli.main import main
-from gonio.base.errors import InputError
-from gonio.base.files import sha256_file
 from gonio.rigs.caldocs import read_calibration
 from gonio.rigs.rigfile import load_rig
-from gonio.base.tomlfile import dumps_toml, read_toml
+from tests.helpers import SPHERE_256
 
 
 def _scene(tmp_path, **light):
@@ -153,7 +154,7 @@ def test_linearity_uses_the_same_unclipped_pixels():
 
 def test_cli_radiometric_and_show(tmp_path, capsys):
     out = tmp_path / "c.json"
-    assert main(["calibrate", "radiometric", "--rig", "sim:sphere", "-o", str(out)]) == 0
+    assert main(["calibrate", "radiometric", "--rig", SPHERE_256, "-o", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "K (DN/s" in printed and f"wrote {out}" in printed
     assert re.search(r"dark current -?[0-9.e-]+ ± [0-9.e-]+ DN/s", printed), printed
@@ -169,10 +170,10 @@ def test_cli_radiometric_and_show(tmp_path, capsys):
     bad.write_text("{}")
     assert main(["calibrate", "show", str(bad)]) == 2
     assert "not a gonio calibration file" in capsys.readouterr().err
-    assert main(["calibrate", "radiometric", "--rig", "sim:sphere", "--albedo", "1.5", "-o", str(tmp_path / "x.json")]) == 2
+    assert main(["calibrate", "radiometric", "--rig", SPHERE_256, "--albedo", "1.5", "-o", str(tmp_path / "x.json")]) == 2
     assert not (tmp_path / "x.json").exists()
     capsys.readouterr()
-    assert main(["calibrate", "radiometric", "--rig", "sim:sphere", "--linearity-tolerance", "0", "-o",
+    assert main(["calibrate", "radiometric", "--rig", SPHERE_256, "--linearity-tolerance", "0", "-o",
                  str(tmp_path / "x.json")]) == 2
     assert "--linearity-tolerance: 0 is not a relative tolerance" in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.json", "c-scene.toml", "c.frames", "c.json"]

@@ -12,6 +12,7 @@ from gonio.base.tomlfile import dumps_toml, read_toml
 from gonio.calibration.camera import BoardSpec, calibrate_camera
 from gonio.cli.main import main
 from gonio.rigs.rigfile import load_rig
+from tests.helpers import SPHERE_256
 
 
 def _scene(tmp_path, rig="sim:gonio4", board=None, **effects):
@@ -97,14 +98,14 @@ def test_a_rig_without_a_sample_stage_is_calibrated_with_a_held_board(tmp_path):
     the sphere at the same spread of orientations; the focal length is found."""
     scene = _scene(tmp_path, rig="sim:sphere", camera_intrinsics={"fx_scale": 1.01, "fy_scale": 1.01,
                                                                   "cx_shift_px": 0.0, "cy_shift_px": 0.0})
-    doc = calibrate_camera(load_rig("sim:sphere"), tmp_path / "c.json", scene=scene, progress=lambda s: None)
+    doc = calibrate_camera(load_rig(SPHERE_256), tmp_path / "c.json", scene=scene, progress=lambda s: None)
     fx, sx = doc["camera"]["fx"], doc["std"]["fx"]
     assert doc["rejected"] == [] and abs(fx - 4040.0) < 3 * sx and abs(fx / 4040.0 - 1) < 0.005
     # a real rig without a stage has no one to hold the board: it needs images
     from gonio.calibration.boards import board_poses
 
     with pytest.raises(InputError, match="cannot pose a board.*--images"):
-        board_poses(load_rig("sim:sphere"))
+        board_poses(load_rig(SPHERE_256))
 
 
 def test_a_board_in_a_sphere_scene_is_refused(tmp_path):
@@ -112,7 +113,7 @@ def test_a_board_in_a_sphere_scene_is_refused(tmp_path):
 
     scene = _scene(tmp_path, rig="sim:sphere", board={})
     with pytest.raises(InputError, match="needs a flat sample holder"):
-        open_rig(load_rig("sim:sphere"), scene)
+        open_rig(load_rig(SPHERE_256), scene)
 
 
 def test_wide_field_camera_fits_principal_point_and_distortion(tmp_path):
@@ -184,7 +185,7 @@ def test_light_on_a_sphere_rig_from_a_mirror_sphere(tmp_path):
 
     scene = _scene(tmp_path, rig="sim:sphere", axis_zero_offsets={"light": 0.3},
                    light_offset={"radial_m": 0.003, "along_m": 0.0, "up_m": 0.002})
-    doc = calibrate_light(load_rig("sim:sphere"), tmp_path / "pose.json", None, scene=scene, progress=lambda s: None)
+    doc = calibrate_light(load_rig(SPHERE_256), tmp_path / "pose.json", None, scene=scene, progress=lambda s: None)
     sd = doc["std"]
     assert abs(doc["zero_deg"]["light"] - 0.3) < 3 * sd["zero_light_deg"] and sd["zero_light_deg"] < 0.06
     assert abs(doc["light_offset_m"][2] - 0.002) < 3 * sd["light_up_m"] and sd["light_up_m"] < 1e-3
@@ -205,7 +206,7 @@ def test_sphere_centre_from_its_silhouette(tmp_path):
     truth = (0.002, -0.0015, 0.001)
     scene = _scene(tmp_path, rig="sim:sphere",
                    sample_misalignment={"tilt_deg": 0.0, "tilt_azimuth_deg": 0.0, "offset_m": list(truth)})
-    doc = calibrate_pose(load_rig("sim:sphere"), tmp_path / "pose.json", scene=scene, progress=lambda s: None)
+    doc = calibrate_pose(load_rig(SPHERE_256), tmp_path / "pose.json", scene=scene, progress=lambda s: None)
     for k, axis in enumerate("xyz"):
         est, sd = doc["offset_m"][k], doc["std"][f"offset_{axis}_m"]
         assert abs(est - truth[k]) < 3 * sd, (axis, est, truth[k], sd)

@@ -26,6 +26,7 @@ from gonio.reduction.hdr import NoiseModel
 from gonio.reduction.reducer import pose_samples
 from gonio.rigs.caldocs import Calibration, StageGeometry, load_calibrations
 from gonio.rigs.rigfile import load_rig
+from tests.helpers import SPHERE_256
 
 ZERO = 0.3  # the light arm's zero (deg)
 LAMP = (0.003, 0.0, -0.002)  # radial, along, up (m)
@@ -36,7 +37,7 @@ INTENSITY = (1.1, 0.9, 1.2)
 @pytest.fixture(scope="module")
 def sphere_run(tmp_path_factory):
     d = tmp_path_factory.mktemp("sphere-hidden")
-    rig = load_rig("sim:sphere")
+    rig = load_rig(SPHERE_256)
     doc = read_toml(rig.scene, "scene")
     doc["scene"]["rig"] = "sim:sphere"
     doc["light"] = {"intensity": list(INTENSITY)}

@@ -17,12 +17,12 @@ from gonio.reduction.hdr import NoiseModel, merge_bracket
 from gonio.reduction.reducer import pose_samples, reduce_run
 from gonio.rigs.caldocs import Calibration
 from gonio.rigs.rigfile import load_rig
-from tests.helpers import pinhole_geometry
+from tests.helpers import SPHERE_256, pinhole_geometry
 
 SENS = np.array([3.0e5, 3.5e5, 2.5e5])
 CASES = {
     "sim:gonio4": ("gold-ggx", PlanOptions("merl-grid", stride=(18, 18, 36), prior="gold-ggx")),
-    "sim:sphere": ("plastic-beckmann", PlanOptions("merl-grid", stride=(1, 9, 1), prior="plastic-beckmann")),
+    SPHERE_256: ("plastic-beckmann", PlanOptions("merl-grid", stride=(1, 9, 1), prior="plastic-beckmann")),
 }
 
 

@@ -11,6 +11,7 @@ import pytest
 from gonio.acquisition.planfile import summary
 from gonio.rigs.rigfile import load_rig
 from gonio.studies.demo import run_demo
+from tests.helpers import SPHERE_256
 
 PHASES = ("white reference", "plan", "acquire", "reduce", "ground truth", "report")
 
@@ -20,7 +21,7 @@ def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo") / "d"
     err = io.StringIO()  # not a terminal: no bars, one line per phase
     with contextlib.redirect_stderr(err):
-        lines = run_demo(out, load_rig("sim:sphere"), quick=True)
+        lines = run_demo(out, load_rig(SPHERE_256), quick=True)
     return out, lines, err.getvalue()
 
 
@@ -43,7 +44,7 @@ def test_the_plan_assumes_the_scenes_material(demo):
     assert prior["material"]["name"] == "plastic-beckmann"  # the scene's, not "generic-prior"
     from gonio.studies.demo import scene_prior
 
-    assert prior == scene_prior(load_rig("sim:sphere").scene)
+    assert prior == scene_prior(load_rig(SPHERE_256).scene)
     assert not any("generic material" in x for x in summary(plan))
     assert any(f"for {plan['estimate']['frames']} frames" in x for x in lines)
 
@@ -68,8 +69,8 @@ def test_quiet_prints_no_progress(tmp_path, capsys, monkeypatch):
 
     monkeypatch.setattr(demo_mod, "acquire", no_acquire)
     with pytest.raises(Stop):
-        run_demo(tmp_path / "q", load_rig("sim:sphere"), quick=True, quiet=True)
+        run_demo(tmp_path / "q", load_rig(SPHERE_256), quick=True, quiet=True)
     assert capsys.readouterr().err == ""
     with pytest.raises(Stop):
-        run_demo(tmp_path / "v", load_rig("sim:sphere"), quick=True)
+        run_demo(tmp_path / "v", load_rig(SPHERE_256), quick=True)
     assert [x.split(":")[0] for x in capsys.readouterr().err.splitlines()] == ["white reference", "plan"]

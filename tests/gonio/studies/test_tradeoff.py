@@ -5,10 +5,11 @@ import csv
 import numpy as np
 import pytest
 
-from gonio.studies import tradeoff as tr
-from gonio.base.errors import InputError
 from gonio.acquisition.planner import PlanOptions
+from gonio.base.errors import InputError
 from gonio.rigs.rigfile import load_rig
+from gonio.studies import tradeoff as tr
+from tests.helpers import SPHERE_256
 
 
 def test_pareto_front():
@@ -39,7 +40,7 @@ def test_a_small_sweep_writes_csv_markdown_and_plots(tmp_path, monkeypatch):
              ("stride 1,15,1", PlanOptions("merl-grid", stride=(1, 15, 1))),
              ("samples 4", PlanOptions("uniform", samples=4))]
     monkeypatch.setattr(tr, "settings_for", lambda sphere, quick: small)
-    rows = tr.run_tradeoff(load_rig("sim:sphere"), "plastic-beckmann", tmp_path / "t", quick=True, progress=False)
+    rows = tr.run_tradeoff(load_rig(SPHERE_256), "plastic-beckmann", tmp_path / "t", quick=True, progress=False)
     assert len(rows) == 3
     with open(tmp_path / "t" / "tradeoff.csv") as f:
         got = list(csv.DictReader(f))
@@ -62,6 +63,6 @@ def test_bad_input(tmp_path):
     (tmp_path / "x").mkdir()
     (tmp_path / "x" / "keep").write_text("mine")
     with pytest.raises(InputError, match="not empty"):
-        tr.run_tradeoff(load_rig("sim:sphere"), "plastic-beckmann", tmp_path / "x", quick=True, progress=False)
+        tr.run_tradeoff(load_rig(SPHERE_256), "plastic-beckmann", tmp_path / "x", quick=True, progress=False)
     with pytest.raises(InputError, match="bundled materials"):
-        tr.run_tradeoff(load_rig("sim:sphere"), "unobtainium", tmp_path / "y", quick=True, progress=False)
+        tr.run_tradeoff(load_rig(SPHERE_256), "unobtainium", tmp_path / "y", quick=True, progress=False)
