@@ -5,9 +5,9 @@ import pytest
 
 from drivers.clock import VirtualClock
 from drivers.devices import AxisLimits
+from gonio.rigs.rigfile import load_rig
 from simulator.light import SimLight
 from simulator.stage import SimAxis, SimStage
-from gonio.rigs.rigfile import load_rig
 
 
 def sim_axis():

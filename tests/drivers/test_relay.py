@@ -6,7 +6,6 @@ from drivers.errors import DeviceError
 from drivers.relay import SerialRelayLight
 from simulator.relay_emulator import RelayEmulator
 
-
 Relay = RelayEmulator
 
 

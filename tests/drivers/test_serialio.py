@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from drivers.errors import Disconnected, DeviceTimeout
+from drivers.errors import DeviceTimeout, Disconnected
 from drivers.serialio import SerialLink
 
 

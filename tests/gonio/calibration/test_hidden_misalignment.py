@@ -12,21 +12,19 @@ import pytest
 
 from drivers.raw import read_raw
 from gonio.acquisition.engine import AcquireOptions, acquire
-from gonio.physics.brdf import load_material, resolve_material
-from gonio.calibration.radiometric import RadiometricOptions, radiometric
-from gonio.rigs.caldocs import load_calibrations
-from gonio.calibration.camera import calibrate_camera
-from gonio.calibration.light import calibrate_light
-from gonio.calibration.pose import calibrate_pose
-from gonio.rigs.caldocs import StageGeometry
 from gonio.acquisition.planfile import write_plan
 from gonio.acquisition.planner import PlanOptions, make_plan
 from gonio.acquisition.rundir import run_frames
+from gonio.base.tomlfile import dumps_toml, read_toml
+from gonio.calibration.camera import calibrate_camera
+from gonio.calibration.light import calibrate_light
+from gonio.calibration.pose import calibrate_pose
+from gonio.calibration.radiometric import RadiometricOptions, radiometric
+from gonio.physics.brdf import load_material, resolve_material
 from gonio.reduction.hdr import NoiseModel
 from gonio.reduction.reducer import pose_samples
-from gonio.rigs.caldocs import Calibration
+from gonio.rigs.caldocs import Calibration, StageGeometry, load_calibrations
 from gonio.rigs.rigfile import load_rig
-from gonio.base.tomlfile import dumps_toml, read_toml
 
 FX_SCALE = 1.012
 ZEROS = {"yaw": 0.2, "tilt": -0.15, "spin": 0.3, "light": 0.25}

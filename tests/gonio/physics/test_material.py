@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
+from gonio.base.errors import InputError
 from gonio.physics.brdf import GGX, Beckmann, Lambert, Microfacet, bundled_materials, load_material, resolve_material
 from gonio.physics.brdf.fresnel import fresnel_conductor, schlick_f0
-from gonio.base.errors import InputError
 
 GOLD = {
     "model": "microfacet", "ndf": "ggx", "alpha": 0.2, "fresnel": "conductor",
