@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -32,8 +33,11 @@ def register(sub) -> None:
         "(killed or stopped before its end, being written, frames missing or damaged) is reduced and its table marked "
         "so (metadata 'complete': false, 'incomplete': why); the exit status is then 1 unless --allow-incomplete.",
     )
-    r.add_argument("run", metavar="RUN", help="a run directory (gonio acquire --out)")
-    r.add_argument("-o", "--output", required=True, metavar="TABLE", help="the table to write (.npz keeps every statistic)")
+    r.add_argument("run", metavar="RUN", nargs="+",
+                   help="a run directory (gonio acquire --out); several (a material library) with -o a folder")
+    r.add_argument("-o", "--output", required=True, metavar="TABLE",
+                   help="the table to write (.npz keeps every statistic); with several runs a folder, where each "
+                   "run's table is RUN_NAME.npz")
     r.add_argument("--calibration", action="append", metavar="FILE",
                    help="a calibration file (repeatable, one of each kind: radiometric, camera, pose); default: the "
                    "run manifest's calibrations, else RUN/calibration.json")
@@ -41,6 +45,13 @@ def register(sub) -> None:
     r.add_argument("--allow-incomplete", action="store_true",
                    help="exit 0 for a run that is not complete (killed or stopped before its end, frames missing or "
                    "damaged); its table says so either way, and without this the exit status is 1")
+    r.add_argument("--dask", nargs="?", const="", default=None, metavar="ADDRESS",
+                   help="reduce on a Dask cluster: the scheduler's address (tcp://HOST:8786; the runs must be at the "
+                   "same paths on every worker), or none for a cluster on this machine; needs pip install "
+                   "'gonio[dask]'")
+    r.add_argument("--chunk-poses", type=int, default=None, metavar="N",
+                   help="poses per chunk (a Dask task; default 8 with --dask, the whole run without): the same "
+                   "chunks give the same table bit for bit, with or without Dask")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_reduce)
 
@@ -179,14 +190,14 @@ def register(sub) -> None:
     sh.set_defaults(func=cmd_show)
 
 
-def cmd_reduce(args) -> int:
+def _reduce_inputs(run_arg: str, args):
+    """A run's directory, rig and calibrations, as ``gonio reduce`` finds them."""
     from gonio.acquisition.rundir import read_manifest, recorded_calibrations
-    from gonio.reduction.reducer import reduce_run
     from gonio.rigs.caldocs import load_calibrations
 
-    run = Path(args.run)
+    run = Path(run_arg)
     if not (run / "manifest.json").is_file():
-        raise InputError(args.run, "is not a run directory (no manifest.json)")
+        raise InputError(run_arg, "is not a run directory (no manifest.json)")
     manifest = read_manifest(run / "manifest.json")
     rig = load_rig(args.rig or manifest["rig"]["spec"])
     paths = list(args.calibration or [])
@@ -207,48 +218,95 @@ def cmd_reduce(args) -> int:
     if cs.radiometric is None:
         raise InputError(str(paths[0]), "no radiometric calibration among the calibration files; give --calibration "
                          "(gonio calibrate radiometric, or white-reference)")
-    cal = cs.radiometric
-    format_of(args.output)
-    bars = []
+    return run, rig, cs
 
-    def progress(total):
-        import sys
 
-        from tqdm import tqdm
+def cmd_reduce(args) -> int:
+    from gonio.reduction.reducer import reduce_run
 
-        bars.append(tqdm(total=total, unit="pose", desc="reduce", file=sys.stderr, dynamic_ncols=True,
-                         disable=None))
-        return bars[0].update
-
+    if args.chunk_poses is not None and args.chunk_poses < 1:
+        raise InputError("--chunk-poses", f"expected a number of poses >= 1, got {args.chunk_poses}")
+    runs = list(dict.fromkeys(args.run))
+    if len(runs) > 1:
+        outdir = Path(args.output)
+        if outdir.exists() and not outdir.is_dir():
+            raise InputError(args.output, "with several runs -o names a folder (each run's table is RUN_NAME.npz)")
+        names = [Path(r).resolve().name for r in runs]
+        if len(set(names)) != len(names):
+            raise InputError(args.output, "two runs share a folder name; their tables would be one file")
+        outputs = [outdir / f"{n}.npz" for n in names]
+    else:
+        format_of(args.output)
+        outputs = [Path(args.output)]
+    inputs = [_reduce_inputs(r, args) for r in runs]  # every input checked before any work
     t0 = time.perf_counter()
-    try:
-        table, rep = reduce_run(run, rig, cal, progress=None if args.quiet else progress, camera=cs.camera,
-                                stage=cs.stage)
+    if args.dask is not None:
+        from gonio.reduction.distributed import CHUNK_POSES, RunJob, client_for, reduce_runs_dask
+
+        jobs = [RunJob(run, rig, cs.radiometric, camera=cs.camera, stage=cs.stage) for run, rig, cs in inputs]
+        client = client_for(args.dask or None)
+        try:
+            print(f"dask: {client.scheduler.address}, {len(client.scheduler_info()['workers'])} workers")
+            results = reduce_runs_dask(jobs, client, args.chunk_poses or CHUNK_POSES,
+                                       progress=not args.quiet and sys.stderr.isatty())
+        finally:
+            cluster = getattr(client, "_gonio_cluster", None)
+            client.close()
+            if cluster is not None:
+                cluster.close()
+        dt = time.perf_counter() - t0
+        times = [dt] * len(results)
+    else:
+        results, times = [], []
+        for run, rig, cs in inputs:
+            bars = []
+
+            def progress(total):
+                from tqdm import tqdm
+
+                bars.append(tqdm(total=total, unit="pose", desc="reduce", file=sys.stderr, dynamic_ncols=True,
+                                 disable=None))
+                return bars[0].update
+
+            t1 = time.perf_counter()
+            try:
+                results.append(reduce_run(run, rig, cs.radiometric, progress=None if args.quiet else progress,
+                                          camera=cs.camera, stage=cs.stage, chunk_poses=args.chunk_poses))
+            finally:
+                for b in bars:
+                    b.close()
+            times.append(time.perf_counter() - t1)
+    if len(runs) > 1:
+        Path(args.output).mkdir(parents=True, exist_ok=True)
+    incomplete = []
+    for (run, rig, cs), (table, rep), out, dt in zip(inputs, results, outputs, times):
         table.metadata["calibrations"] = cs.records
-    finally:
-        for b in bars:
-            b.close()
-    dt = time.perf_counter() - t0
-    write_table(table, args.output)
-    for p in rep["problems"]:
-        print(f"warning: {p}")
-    se = rep["median_relative_stderr"]
-    print(f"reduced {rep['frames']:,} frames of {rep['poses']:,} poses: {rep['samples']:,} samples into "
-          f"{rep['bins_filled']:,} bins; "
-          + (f"median relative standard error {100 * se:.2f} %" if math.isfinite(se) else
-             "no measured bin with a positive mean, so no relative standard error"))
-    kept = format_of(args.output) == "npz"  # the one format with metadata: a .binary or .csv cannot say it
-    if not rep["complete"]:
-        print(f"incomplete run: {'; '.join(rep['incomplete'])}; "
-              + ("the table says so (metadata 'incomplete')" if kept else
-                 f"a {Path(args.output).suffix} table cannot say so (write .npz to keep the mark)"))
-    print(coverage_line(rep["coverage_counts"]))
-    for line in negative_mean_lines(rep["negative_means"]):
-        print(line)
-    print(f"compute time {dt:.2f} s ({rep['pixels'] / 1e6 / max(dt, 1e-9):.1f} MP/s, "
-          f"{rep['frames'] / max(dt, 1e-9):.1f} frames/s); wrote {args.output}")
-    if not rep["complete"] and not args.allow_incomplete:
-        raise IncompleteRun(f"{args.run}: the run is incomplete: {'; '.join(rep['incomplete'])}. {args.output} was "
+        write_table(table, out)
+        if len(runs) > 1:
+            print(f"{run}:")
+        for p in rep["problems"]:
+            print(f"warning: {p}")
+        se = rep["median_relative_stderr"]
+        print(f"reduced {rep['frames']:,} frames of {rep['poses']:,} poses: {rep['samples']:,} samples into "
+              f"{rep['bins_filled']:,} bins; "
+              + (f"median relative standard error {100 * se:.2f} %" if math.isfinite(se) else
+                 "no measured bin with a positive mean, so no relative standard error"))
+        kept = format_of(out) == "npz"  # the one format with metadata: a .binary or .csv cannot say it
+        if not rep["complete"]:
+            print(f"incomplete run: {'; '.join(rep['incomplete'])}; "
+                  + ("the table says so (metadata 'incomplete')" if kept else
+                     f"a {out.suffix} table cannot say so (write .npz to keep the mark)"))
+            incomplete.append((run, rep, out, kept))
+        print(coverage_line(rep["coverage_counts"]))
+        for line in negative_mean_lines(rep["negative_means"]):
+            print(line)
+        what = "all runs, on the cluster" if args.dask is not None and len(runs) > 1 else "this run"
+        print(f"compute time {dt:.2f} s for {what} ({rep['pixels'] / 1e6 / max(dt, 1e-9):.1f} MP/s, "
+              f"{rep['frames'] / max(dt, 1e-9):.1f} frames/s); wrote {out}")
+    if incomplete and not args.allow_incomplete:
+        run, rep, out, kept = incomplete[0]
+        more = f" (and {len(incomplete) - 1} more runs)" if len(incomplete) > 1 else ""
+        raise IncompleteRun(f"{run}: the run is incomplete: {'; '.join(rep['incomplete'])}{more}. {out} was "
                             f"written{', marked incomplete' if kept else ''}; give --allow-incomplete to accept a "
                             "partial table")
     return 0

@@ -48,7 +48,8 @@ from gonio.reduction.hdr import NoiseModel, merge_bracket
 from gonio.rigs.caldocs import Calibration
 from gonio.rigs.rigfile import RigFile
 
-__all__ = ["add_samples", "pose_samples", "reduce_run", "run_incomplete"]
+__all__ = ["add_samples", "chunks_of", "finish", "merge_chunks", "pose_samples", "reduce_chunk", "reduce_run",
+           "run_incomplete"]
 
 
 # ------------------------------------------------------------------ per pose
@@ -103,41 +104,65 @@ def add_samples(table: BRDFTable, s) -> int:
 
 
 # ------------------------------------------------------------------- per run
-def reduce_run(run, rig: RigFile, cal: Calibration, noise: NoiseModel | None = None, poses=None,
-               shape=MERL_SHAPE, progress=None, camera=None, stage=None) -> tuple[BRDFTable, dict]:
-    """Reduce a run directory (optionally only ``poses``) to a table; returns
-    (table, report). Damaged or unreadable frames are reported and skipped.
-    ``progress``, if given, is called once with the number of poses and
-    returns the function called after each pose (a progress bar's update).
-    ``camera`` and ``stage``: a geometric calibration (see pose_samples)."""
+def _table(run: Path, rig: RigFile, cal: Calibration, shape, camera) -> BRDFTable:
+    return BRDFTable(shape, {"source": f"run:{run.name}", "uncertainty": "propagated", "rig": rig.name,
+                             "calibration": cal.source, "gonio_version": __version__,
+                             # what the rig can reach and resolve, for every later coverage report
+                             REACHABLE_KEY: list(rig.model.theta_d_range()),
+                             THETA_H_STEP_KEY: rig.model.theta_h_step_deg(rig.camera if camera is None else camera)})
+
+
+def reduce_chunk(run, rig: RigFile, cal: Calibration, noise: NoiseModel, entries: dict, shape=MERL_SHAPE,
+                 camera=None, stage=None, step=None) -> tuple[BRDFTable, dict]:
+    """One chunk of a run: the poses of ``entries`` ({pose: its journal frame entries}, :func:`run_frames`),
+    in sorted order, into a table of their own. Returns (table, counts): ``frames``, ``samples``, ``pixels``
+    and ``problems`` (frames that could not be decoded, skipped). The unit of work of :func:`reduce_run`'s
+    chunks and of a Dask task (:mod:`gonio.reduction.distributed`): the same chunk gives the same table."""
     run = Path(run)
-    noise = noise or NoiseModel(rig.radiometry.electrons_per_dn, rig.radiometry.read_noise_e)
-    by_pose, problems = run_frames(run)
-    incomplete = run_incomplete(run)
-    n_missing = len(problems)
-    if poses is not None:
-        by_pose = {p: v for p, v in by_pose.items() if p in set(poses)}
-    step = progress(len(by_pose)) if progress is not None else None
-    table = BRDFTable(shape, {"source": f"run:{run.name}", "uncertainty": "propagated", "rig": rig.name,
-                              "calibration": cal.source, "gonio_version": __version__,
-                              # what the rig can reach and resolve, for every later coverage report
-                              REACHABLE_KEY: list(rig.model.theta_d_range()),
-                              THETA_H_STEP_KEY: rig.model.theta_h_step_deg(rig.camera if camera is None else camera)})
-    n_frames = n_samples = n_pixels = 0
-    for p in sorted(by_pose):
+    table = _table(run, rig, cal, shape, camera)
+    counts = {"frames": 0, "samples": 0, "pixels": 0, "problems": []}
+    for p in sorted(entries):
         frames = []
-        for e in by_pose[p]:
+        for e in entries[p]:
             try:
                 frames.append(read_raw(run / e["file"]))
             except ValueError as err:
-                problems.append(f"{e['file']}: {err}; skipped")
+                counts["problems"].append(f"{e['file']}: {err}; skipped")
         if frames:
             s = pose_samples(rig, frames, cal, noise, camera=camera, stage=stage, shape=shape)
-            n_samples += add_samples(table, s)
-            n_frames += len(frames)
-            n_pixels += sum(f.raw.size for f in frames)
+            counts["samples"] += add_samples(table, s)
+            counts["frames"] += len(frames)
+            counts["pixels"] += sum(f.raw.size for f in frames)
         if step is not None:
             step(1)
+    return table, counts
+
+
+def chunks_of(by_pose: dict, chunk_poses: int | None) -> list[dict]:
+    """The poses in sorted order, ``chunk_poses`` at a time (all in one chunk for None)."""
+    keys = sorted(by_pose)
+    n = len(keys) if not chunk_poses else int(chunk_poses)
+    return [{k: by_pose[k] for k in keys[i:i + n]} for i in range(0, len(keys), max(n, 1))] or [{}]
+
+
+def merge_chunks(results) -> tuple[BRDFTable, dict]:
+    """The chunks' (table, counts), merged in the order given (:meth:`BRDFTable.merge` is exact; the order
+    fixes the last bits of the sums, so the same chunks in the same order give the same table, bit for bit)."""
+    table, counts = None, {"frames": 0, "samples": 0, "pixels": 0, "problems": []}
+    for t, c in results:
+        table = t if table is None else table.merge(t)
+        for k in ("frames", "samples", "pixels"):
+            counts[k] += c[k]
+        counts["problems"] += c["problems"]
+    return table, counts
+
+
+def finish(run, table: BRDFTable, counts: dict, n_poses: int, problems: list[str], incomplete: list[str]) -> dict:
+    """A reduced run's report, and its completeness in the table's metadata. ``problems``: the journalled
+    frames missing or damaged (:func:`run_frames`); ``incomplete``: :func:`run_incomplete`'s reasons."""
+    n_missing = len(problems)
+    problems = problems + counts["problems"]
+    incomplete = list(incomplete)
     if n_missing:
         incomplete.append(f"{n_missing} journalled frame{'s' * (n_missing != 1)} missing or damaged (gonio acquire "
                           "--resume captures them again)")
@@ -153,12 +178,34 @@ def reduce_run(run, rig: RigFile, cal: Calibration, noise: NoiseModel | None = N
     se, mean = table.std_error(where=np.unravel_index(ok, green.shape)), table.mean.reshape(-1)[ok]
     ok = ok.size > 0
     cov = coverage_counts(table)
-    report = {"frames": n_frames, "poses": len(by_pose), "samples": n_samples, "pixels": n_pixels,
-              "bins_filled": int(np.any(table.measured, axis=-1).sum()), "coverage": cov["fraction"],
-              "coverage_counts": cov, "negative_means": negative_means(table),
-              "median_relative_stderr": float(np.median(se / mean)) if ok else math.nan,
-              "problems": problems, "complete": not incomplete, "incomplete": incomplete}
-    return table, report
+    return {"frames": counts["frames"], "poses": n_poses, "samples": counts["samples"], "pixels": counts["pixels"],
+            "bins_filled": int(np.any(table.measured, axis=-1).sum()), "coverage": cov["fraction"],
+            "coverage_counts": cov, "negative_means": negative_means(table),
+            "median_relative_stderr": float(np.median(se / mean)) if ok else math.nan,
+            "problems": problems, "complete": not incomplete, "incomplete": incomplete}
+
+
+def reduce_run(run, rig: RigFile, cal: Calibration, noise: NoiseModel | None = None, poses=None,
+               shape=MERL_SHAPE, progress=None, camera=None, stage=None,
+               chunk_poses: int | None = None) -> tuple[BRDFTable, dict]:
+    """Reduce a run directory (optionally only ``poses``) to a table; returns
+    (table, report). Damaged or unreadable frames are reported and skipped.
+    ``progress``, if given, is called once with the number of poses and
+    returns the function called after each pose (a progress bar's update).
+    ``camera`` and ``stage``: a geometric calibration (see pose_samples).
+    ``chunk_poses``: reduce the poses that many at a time, each chunk into a
+    table of its own, merged in order — what ``gonio reduce --dask`` does with
+    the same chunks, bit for bit (None: one chunk, the whole run)."""
+    run = Path(run)
+    noise = noise or NoiseModel(rig.radiometry.electrons_per_dn, rig.radiometry.read_noise_e)
+    by_pose, problems = run_frames(run)
+    incomplete = run_incomplete(run)
+    if poses is not None:
+        by_pose = {p: v for p, v in by_pose.items() if p in set(poses)}
+    step = progress(len(by_pose)) if progress is not None else None
+    table, counts = merge_chunks(reduce_chunk(run, rig, cal, noise, c, shape, camera, stage, step)
+                                 for c in chunks_of(by_pose, chunk_poses))
+    return table, finish(run, table, counts, len(by_pose), problems, incomplete)
 
 
 def run_incomplete(run) -> list[str]:

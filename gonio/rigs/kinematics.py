@@ -136,6 +136,11 @@ class CameraModel:
             np.array([0.0, 0.0, -1.0]), float(k1), float(k2),
         )
 
+    def __getstate__(self):
+        """Pickled (a Dask task's argument) without the image's cached rays (45 MB at 1.4 MP, computed again by
+        the receiver the first time it asks)."""
+        return {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
+
     def rays(self, u=None, v=None):
         """Unit ray directions (world) through pixel centres, shape (h, w, 3)
         (or of the broadcast shape of ``u``, ``v``), and the pixel solid angle
@@ -150,7 +155,7 @@ class CameraModel:
         and returned read-only: every pose of a run shares them.
         """
         if u is None:
-            cached = self.__dict__.get("_image_rays")
+            cached = self.__dict__.get("_image_rays")  # see __getstate__
             if cached is None:
                 v, u = np.mgrid[0 : self.height, 0 : self.width].astype(np.float64)
                 cached = self._rays(u, v)
@@ -215,6 +220,11 @@ class RigModel:
 
     def home_pose(self) -> dict[str, float]:
         return {n: a.home for n, a in self.axes.items()}
+
+    def __getstate__(self):
+        """Pickled (a Dask task's argument) without the per-camera caches: a sphere's camera side is 200 MB at
+        24 MP, and the receiver computes it again from the camera it is handed."""
+        return {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
 
     def light_position(self, pose: Mapping[str, float], offset=None) -> np.ndarray:
         """The light (world, m) at the arm angle of ``pose``; ``offset`` = (radial,

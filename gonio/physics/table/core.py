@@ -694,6 +694,17 @@ class BRDFTable:
         out._set_stats(slice(None), merged)
         return out
 
+    def merge_entries(self, flat_idx, stats: dict) -> None:
+        """Merge in place another table's statistics given only at the entries it holds: ``flat_idx`` into
+        the flattened shape + (3,) arrays, ``stats`` {field: values there} (count, sum_w, sum_w2, mean, m2,
+        var_num). The result is :meth:`merge`'s, bit for bit: where the other table holds nothing the merge
+        leaves each value as it is (a + 0, a + δ·0), so only its own entries need the arithmetic — a chunk
+        of a few poses fills a few percent of a MERL-size table."""
+        idx = np.asarray(flat_idx, dtype=np.intp)
+        mine = _Stats(*(getattr(self, f).reshape(-1)[idx] for f in _FIELDS))
+        other = _Stats(*(np.asarray(stats[f]) for f in _FIELDS))
+        self._set_stats(idx, _merge(mine, other))
+
     # ------------------------------------------------------- analytic fill
     @classmethod
     def from_material(cls, material, shape=MERL_SHAPE, metadata: dict | None = None, chunk: int = 1 << 18,
