@@ -420,3 +420,28 @@ def test_bin_index_of_any_finite_angle_is_valid():
     i, j, k = bin_index(np.array([-1e308, 1e308, 3.0]), np.array([1e308, -5.0, 2.0]), np.array([1e308, -1e308, 7.5]))
     assert np.all((i >= 0) & (i < 90) & (j >= 0) & (j < 90) & (k >= 0) & (k < 180))
     assert [int(x) for x in bin_index(0.1, 0.2, 0.3 + 4 * np.pi)] == [int(x) for x in bin_index(0.1, 0.2, 0.3)]
+
+
+def test_merge_entries_is_merge_bit_for_bit():
+    """What a Dask chunk sends back (the entries it holds) merges to merge()'s exact bits, overlapping
+    entries included (where both tables hold samples the asymmetric Chan update runs)."""
+    from gonio.physics.table import BRDFTable
+
+    rng = np.random.default_rng(7)
+    shape = (9, 9, 18)
+
+    def table(n):
+        t = BRDFTable(shape)
+        idx = tuple(rng.integers(0, m, n) for m in shape)
+        t.add(idx, rng.random((n, 3)), weights=rng.random((n, 3)) + 0.1, variances=rng.random((n, 3)) * 1e-3)
+        return t
+
+    a, b = table(400), table(300)
+    want = a.merge(b)
+    held = np.flatnonzero(b.count.reshape(-1) > 0)
+    assert 0 < held.size < b.count.size and (a.count.reshape(-1)[held] > 0).any()  # some entries in both
+    fields = ("count", "sum_w", "sum_w2", "mean", "m2", "var_num")
+    got = a.copy()
+    got.merge_entries(held, {f: getattr(b, f).reshape(-1)[held] for f in fields})
+    for f in fields:
+        assert np.array_equal(getattr(got, f), getattr(want, f)), f
