@@ -102,6 +102,10 @@ class AcquireOptions:
     progress: bool = True
     extra: dict = field(default_factory=dict)
     calibration: tuple = ()  # calibration files to record in the manifest
+    # called after each pose is closed (and for each pose a resume finds done) with the run directory, the
+    # pose's index and its frames' journal entries; returns a short status for the progress bar, or None
+    # (gonio acquire --reduce: the live table). The engine does not reduce: the layers above it do.
+    on_pose: object = None
 
 
 def _check_plan(opt: AcquireOptions) -> tuple[dict, bytes]:
@@ -344,6 +348,10 @@ def acquire(opt: AcquireOptions) -> list[str]:
             # done when closed and every frame the journal has for it still verifies, the adaptive extras
             # beyond the planned bracket included (a pose was skipped once its planned frames verified)
             if idx in poses_done and all(k in have for k in range(len(planned))) and have.keys() >= journalled.keys():
+                if opt.on_pose is not None:
+                    status = opt.on_pose(out, idx, [have[k] for k in sorted(have)])
+                    if status:
+                        bar.postfix(status)
                 bar.update(1)
                 continue
             _move_verified(rig, pose["axes"], opt)
@@ -368,8 +376,10 @@ def acquire(opt: AcquireOptions) -> list[str]:
                         exposures.append(nxt)
             journal.append({"type": "pose_done", "pose": idx, "exposures": exposures, **_now(rig)})
             crash("pose-done")
+            status = opt.on_pose(out, idx, [got[k] for k in sorted(got)]) if opt.on_pose is not None else None
             bar.postfix(f"frames {written} ({extra} adaptive), rig ETA "
-                        f"{max(0.0, est_total * (1 - (step + 1) / max(1, n_poses))):.0f} s")
+                        f"{max(0.0, est_total * (1 - (step + 1) / max(1, n_poses))):.0f} s"
+                        + (f", {status}" if status else ""))
             bar.update(1)
         bar.done(f"{n_poses:,} poses, {written:,} frames written ({extra:,} adaptive), {rig.time():.1f} s of rig time")
         ended = _now(rig)

@@ -63,6 +63,10 @@ def register(sub) -> None:
                    help="with --resume: drop a journal's cut-short last line (after a backup)")
     a.add_argument("--dry-run", action="store_true",
                    help="check the plan against the rig and the disk, print the estimate, move nothing")
+    a.add_argument("--reduce", metavar="TABLE",
+                   help="reduce each pose as it is captured into TABLE (the progress bar shows the coverage as it "
+                   "grows); needs a radiometric calibration among --calibration (or, with --resume, the run's). "
+                   "The table equals gonio reduce RUN --chunk-poses 1; a stopped run's is written marked incomplete")
     a.add_argument("--quiet", action="store_true", help="no progress bar")
     a.set_defaults(func=cmd_acquire)
 
@@ -99,6 +103,51 @@ def cmd_acquire(args) -> int:
     opt = AcquireOptions(load_rig(args.rig), args.plan, args.out, scene=args.scene, resume=args.resume,
                          repair_journal=args.repair_journal, quiet=args.quiet,
                          calibration=tuple(args.calibration or ()))
-    lines = dry_run(opt) if args.dry_run else acquire(opt)
+    live = _live_reduction(args, opt) if args.reduce else None
+    if args.dry_run:
+        print("\n".join(dry_run(opt)))
+        return 0
+    if live is None:
+        print("\n".join(acquire(opt)))
+        return 0
+    from gonio.acquisition.engine import RunStopped
+    from gonio.physics.table import write_table
+    from gonio.studies.compare import coverage_line
+
+    opt.on_pose = live.add_pose
+    try:
+        lines = acquire(opt)
+    except RunStopped:
+        if live._poses:  # what was reduced before the stop, marked incomplete, beside the resume hint
+            table, rep = live.result(args.out)
+            write_table(table, args.reduce)
+        raise
+    table, rep = live.result(args.out)
+    write_table(table, args.reduce)
     print("\n".join(lines))
+    print(f"reduced while acquiring: {rep['frames']:,} frames of {rep['poses']:,} poses into {rep['bins_filled']:,} "
+          f"bins; wrote {args.reduce}")
+    print(coverage_line(rep["coverage_counts"]))
     return 0
+
+
+def _live_reduction(args, opt):
+    """The live table of ``--reduce``, its inputs checked before the run starts (the table's format, the
+    radiometric calibration)."""
+    from gonio.physics.table.formats import format_of
+    from gonio.reduction.live import LiveReduction
+    from gonio.rigs.caldocs import load_calibrations
+
+    format_of(args.reduce)
+    paths = list(args.calibration or ())
+    if not paths and args.resume:
+        from gonio.acquisition.rundir import read_manifest, recorded_calibrations
+
+        manifest = Path(args.out) / "manifest.json"
+        if manifest.is_file():
+            paths = recorded_calibrations(Path(args.out), read_manifest(manifest))[0]
+    cs = load_calibrations(paths, opt.rig) if paths else None
+    if cs is None or cs.radiometric is None:
+        raise InputError("--reduce", "needs a radiometric calibration: give --calibration FILE (gonio calibrate "
+                         "white-reference or radiometric)")
+    return LiveReduction(opt.rig, cs.radiometric, camera=cs.camera, stage=cs.stage)
