@@ -35,8 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gonio.rigs.board import BoardSpec
 from gonio.base.errors import InputError
+from gonio.rigs.board import BoardSpec
 
 __all__ = ["Board", "board_from_table"]
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from drivers.clock import Clock, VirtualClock
 from drivers.devices import Axis, AxisLimits, Stage
-from drivers.errors import DeviceError, Disconnected, DeviceTimeout
+from drivers.errors import DeviceError, DeviceTimeout, Disconnected
 
 __all__ = ["SimAxis", "SimStage", "Profile"]
 

@@ -15,9 +15,9 @@ import numpy as np
 
 from drivers.clock import VirtualClock
 from drivers.devices import AxisLimits
+from gonio.base.errors import InputError
 from simulator.camera import SimCamera
 from simulator.light import SimLight
-from gonio.base.errors import InputError
 from simulator.scene import Scene
 from simulator.stage import SimAxis, SimStage
 

@@ -12,14 +12,14 @@ import argparse
 import sys
 
 from gonio import __version__
+from gonio.base.errors import GonioError
 from gonio.cli import capture as capture_cmd
 from gonio.cli import demo as demo_cmd
 from gonio.cli import measure as measure_cmd
 from gonio.cli import rigcmd as rig_cmd
 from gonio.cli import run as run_cmd
-from gonio.cli import tradeoff as tradeoff_cmd
 from gonio.cli import table as table_cmd
-from gonio.base.errors import GonioError
+from gonio.cli import tradeoff as tradeoff_cmd
 
 EXIT_INPUT = 2
 

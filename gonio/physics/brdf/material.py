@@ -31,11 +31,11 @@ from pathlib import Path
 
 import numpy as np
 
+from gonio.base.errors import InputError
+from gonio.base.tomlfile import read_toml
 from gonio.physics.brdf.fresnel import schlick_f0
 from gonio.physics.brdf.microfacet import ALPHA_MIN, distribution
 from gonio.physics.brdf.models import Fresnel, Lambert, Microfacet
-from gonio.base.errors import InputError
-from gonio.base.tomlfile import read_toml
 
 __all__ = ["load_material", "read_material_file", "bundled_materials", "resolve_material", "ALPHA_MAX"]
 
