@@ -281,8 +281,8 @@ def make_effect(name: str, params: dict):
                 raise ValueError(f"effect {name!r}: {k} must be a finite number, got {v!r}")
             if k not in signed and v < 0:
                 raise ValueError(f"effect {name!r}: {k} must be >= 0, got {v!r}")
-            if k.endswith("_scale") and v <= 0:
-                raise ValueError(f"effect {name!r}: {k} must be > 0, got {v!r}")
+            if k.endswith("_scale") and v < 1.0 / LIMITS[k]:  # a focal length scaled to 1e-300 divided by zero
+                raise ValueError(f"effect {name!r}: {k} must be within [{1.0 / LIMITS[k]:g}, {LIMITS[k]:g}], got {v!r}")
             limit = LIMITS.get(k, LIMIT_DEFAULT)
             if abs(v) > limit:
                 raise ValueError(f"effect {name!r}: {k} must be within ±{limit:g}, got {v!r}")

@@ -287,6 +287,9 @@ def acquire(opt: AcquireOptions) -> list[str]:
             remove_stale_temporaries(out)
             # a frames/ deleted by hand (the journal then names no file that verifies): made again, so that the
             # resume recaptures every frame into it rather than failing each write as if the disk were full
+            if (out / "frames").exists() and not (out / "frames").is_dir():
+                raise InputError(str(out / "frames"), "is not a folder: a run keeps its frames in RUN/frames/ (move "
+                                 "the file away and resume)")
             (out / "frames").mkdir(exist_ok=True)
         else:  # a new run: published only once the rig answers, so a rig that does not leaves no directory
             entries = []
@@ -348,6 +351,8 @@ def acquire(opt: AcquireOptions) -> list[str]:
             # done when closed and every frame the journal has for it still verifies, the adaptive extras
             # beyond the planned bracket included (a pose was skipped once its planned frames verified)
             if idx in poses_done and all(k in have for k in range(len(planned))) and have.keys() >= journalled.keys():
+                if interrupted["flag"]:  # a long re-reduction of the poses done (--resume --reduce) stops too
+                    raise KeyboardInterrupt
                 if opt.on_pose is not None:
                     status = opt.on_pose(out, idx, [have[k] for k in sorted(have)])
                     if status:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import sys
@@ -45,10 +46,12 @@ def register(sub) -> None:
     r.add_argument("--allow-incomplete", action="store_true",
                    help="exit 0 for a run that is not complete (killed or stopped before its end, frames missing or "
                    "damaged); its table says so either way, and without this the exit status is 1")
-    r.add_argument("--dask", nargs="?", const="", default=None, metavar="ADDRESS",
-                   help="reduce on a Dask cluster: the scheduler's address (tcp://HOST:8786; the runs must be at the "
-                   "same paths on every worker), or none for a cluster on this machine; needs pip install "
-                   "'gonio[dask]'")
+    r.add_argument("--dask", action="store_true",
+                   help="reduce on a Dask cluster: the one at --scheduler, or else a LocalCluster on this machine; "
+                   "needs pip install 'gonio[dask]'")
+    r.add_argument("--scheduler", metavar="ADDRESS",
+                   help="with --dask: the scheduler's address, tcp://HOST:8786 (the runs must be at the same paths "
+                   "on every worker)")
     r.add_argument("--chunk-poses", type=int, default=None, metavar="N",
                    help="poses per chunk (a Dask task; default 8 with --dask, the whole run without): the same "
                    "chunks give the same table bit for bit, with or without Dask")
@@ -229,7 +232,7 @@ def cmd_reduce(args) -> int:
     runs = list(dict.fromkeys(args.run))
     if len(runs) > 1:
         outdir = Path(args.output)
-        if outdir.exists() and not outdir.is_dir():
+        if (outdir.exists() and not outdir.is_dir()) or outdir.suffix in (".npz", ".binary", ".csv"):
             raise InputError(args.output, "with several runs -o names a folder (each run's table is RUN_NAME.npz)")
         names = [Path(r).resolve().name for r in runs]
         if len(set(names)) != len(names):
@@ -238,71 +241,66 @@ def cmd_reduce(args) -> int:
     else:
         format_of(args.output)
         outputs = [Path(args.output)]
+    if args.scheduler and not args.dask:
+        raise InputError("--scheduler", "is the address of a Dask scheduler: give --dask too")
     inputs = [_reduce_inputs(r, args) for r in runs]  # every input checked before any work
-    t0 = time.perf_counter()
-    if args.dask is not None:
-        from gonio.reduction.distributed import CHUNK_POSES, RunJob, client_for, reduce_runs_dask
-
-        jobs = [RunJob(run, rig, cs.radiometric, camera=cs.camera, stage=cs.stage) for run, rig, cs in inputs]
-        client = client_for(args.dask or None)
-        try:
-            print(f"dask: {client.scheduler.address}, {len(client.scheduler_info()['workers'])} workers")
-            results = reduce_runs_dask(jobs, client, args.chunk_poses or CHUNK_POSES,
-                                       progress=not args.quiet and sys.stderr.isatty())
-        finally:
-            cluster = getattr(client, "_gonio_cluster", None)
-            client.close()
-            if cluster is not None:
-                cluster.close()
-        dt = time.perf_counter() - t0
-        times = [dt] * len(results)
-    else:
-        results, times = [], []
-        for run, rig, cs in inputs:
-            bars = []
-
-            def progress(total):
-                from tqdm import tqdm
-
-                bars.append(tqdm(total=total, unit="pose", desc="reduce", file=sys.stderr, dynamic_ncols=True,
-                                 disable=None))
-                return bars[0].update
-
-            t1 = time.perf_counter()
-            try:
-                results.append(reduce_run(run, rig, cs.radiometric, progress=None if args.quiet else progress,
-                                          camera=cs.camera, stage=cs.stage, chunk_poses=args.chunk_poses))
-            finally:
-                for b in bars:
-                    b.close()
-            times.append(time.perf_counter() - t1)
     if len(runs) > 1:
         Path(args.output).mkdir(parents=True, exist_ok=True)
     incomplete = []
-    for (run, rig, cs), (table, rep), out, dt in zip(inputs, results, outputs, times):
-        table.metadata["calibrations"] = cs.records
-        write_table(table, out)
-        if len(runs) > 1:
-            print(f"{run}:")
-        for p in rep["problems"]:
-            print(f"warning: {p}")
-        se = rep["median_relative_stderr"]
-        print(f"reduced {rep['frames']:,} frames of {rep['poses']:,} poses: {rep['samples']:,} samples into "
-              f"{rep['bins_filled']:,} bins; "
-              + (f"median relative standard error {100 * se:.2f} %" if math.isfinite(se) else
-                 "no measured bin with a positive mean, so no relative standard error"))
-        kept = format_of(out) == "npz"  # the one format with metadata: a .binary or .csv cannot say it
-        if not rep["complete"]:
-            print(f"incomplete run: {'; '.join(rep['incomplete'])}; "
-                  + ("the table says so (metadata 'incomplete')" if kept else
-                     f"a {out.suffix} table cannot say so (write .npz to keep the mark)"))
-            incomplete.append((run, rep, out, kept))
-        print(coverage_line(rep["coverage_counts"]))
-        for line in negative_mean_lines(rep["negative_means"]):
-            print(line)
-        what = "all runs, on the cluster" if args.dask is not None and len(runs) > 1 else "this run"
-        print(f"compute time {dt:.2f} s for {what} ({rep['pixels'] / 1e6 / max(dt, 1e-9):.1f} MP/s, "
-              f"{rep['frames'] / max(dt, 1e-9):.1f} frames/s); wrote {out}")
+    with contextlib.ExitStack() as stack:
+        if args.dask:
+            from gonio.reduction.distributed import CHUNK_POSES, RunJob, client_for, gather_run, submit_runs
+
+            client = client_for(args.scheduler, stack)
+            print(f"dask: {client.scheduler.address}, {len(client.scheduler_info()['workers'])} workers")
+            handles = submit_runs([RunJob(run, rig, cs.radiometric, camera=cs.camera, stage=cs.stage)
+                                   for run, rig, cs in inputs], client, args.chunk_poses or CHUNK_POSES)
+        # each run written and reported as it is done (a library's tables are never all in memory at once)
+        for k, ((run, rig, cs), out) in enumerate(zip(inputs, outputs)):
+            t1 = time.perf_counter()
+            if args.dask:
+                table, rep = gather_run(client, handles[k], progress=not args.quiet and sys.stderr.isatty())
+            else:
+                bars = []
+
+                def progress(total):
+                    from tqdm import tqdm
+
+                    bars.append(tqdm(total=total, unit="pose", desc="reduce", file=sys.stderr, dynamic_ncols=True,
+                                     disable=None))
+                    return bars[0].update
+
+                try:
+                    table, rep = reduce_run(run, rig, cs.radiometric, progress=None if args.quiet else progress,
+                                            camera=cs.camera, stage=cs.stage, chunk_poses=args.chunk_poses)
+                finally:
+                    for b in bars:
+                        b.close()
+            dt = time.perf_counter() - t1
+            table.metadata["calibrations"] = cs.records
+            write_table(table, out)
+            if len(runs) > 1:
+                print(f"{run}:")
+            for p in rep["problems"]:
+                print(f"warning: {p}")
+            se = rep["median_relative_stderr"]
+            print(f"reduced {rep['frames']:,} frames of {rep['poses']:,} poses: {rep['samples']:,} samples into "
+                  f"{rep['bins_filled']:,} bins; "
+                  + (f"median relative standard error {100 * se:.2f} %" if math.isfinite(se) else
+                     "no measured bin with a positive mean, so no relative standard error"))
+            kept = format_of(out) == "npz"  # the one format with metadata: a .binary or .csv cannot say it
+            if not rep["complete"]:
+                print(f"incomplete run: {'; '.join(rep['incomplete'])}; "
+                      + ("the table says so (metadata 'incomplete')" if kept else
+                         f"a {out.suffix} table cannot say so (write .npz to keep the mark)"))
+                incomplete.append((run, rep, out, kept))
+            print(coverage_line(rep["coverage_counts"]))
+            for line in negative_mean_lines(rep["negative_means"]):
+                print(line)
+            # on a cluster the runs' tasks run together: a run's time is the wait for its last chunk
+            what = " (waiting for its chunks on the cluster)" if args.dask else ""
+            print(f"compute time {dt:.2f} s{what} ({rep['pixels'] / 1e6 / max(dt, 1e-9):.1f} MP/s, "
+                  f"{rep['frames'] / max(dt, 1e-9):.1f} frames/s); wrote {out}")
     if incomplete and not args.allow_incomplete:
         run, rep, out, kept = incomplete[0]
         more = f" (and {len(incomplete) - 1} more runs)" if len(incomplete) > 1 else ""

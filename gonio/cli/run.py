@@ -114,20 +114,42 @@ def cmd_acquire(args) -> int:
     from gonio.physics.table import write_table
     from gonio.studies.compare import coverage_line
 
-    opt.on_pose = live.add_pose
+    failed = []
+
+    def on_pose(run, pose, entries):
+        # the reduction is the user's extra: a failure in it (a bug, memory) must not stop the acquisition,
+        # whose frames are the data; it stops the live table, and the run goes on
+        if failed:
+            return None
+        try:
+            return live.add_pose(run, pose, entries)
+        except Exception as e:  # noqa: BLE001 - any failure of the optional reduction, reported below
+            failed.append(f"{type(e).__name__}: {e}")
+            return "live reduction stopped"
+
+    def write_live() -> str:
+        table, rep = live.result(args.out)
+        try:
+            write_table(table, args.reduce)
+        except OSError as e:  # a full disk stopped the run: its message (and resume hint) must still show
+            return f"warning: the live table could not be written ({e.strerror or e}); gonio reduce makes it later"
+        mark = "" if rep["complete"] else f" (incomplete: {'; '.join(rep['incomplete'])})"
+        return (f"reduced while acquiring: {rep['frames']:,} frames of {rep['poses']:,} poses into "
+                f"{rep['bins_filled']:,} bins; wrote {args.reduce}{mark}\n" + coverage_line(rep["coverage_counts"]))
+
+    opt.on_pose = on_pose
     try:
         lines = acquire(opt)
     except RunStopped:
-        if live._poses:  # what was reduced before the stop, marked incomplete, beside the resume hint
-            table, rep = live.result(args.out)
-            write_table(table, args.reduce)
+        if live.poses and not failed:  # what was reduced before the stop, marked incomplete, beside the hint
+            print(write_live())
         raise
-    table, rep = live.result(args.out)
-    write_table(table, args.reduce)
     print("\n".join(lines))
-    print(f"reduced while acquiring: {rep['frames']:,} frames of {rep['poses']:,} poses into {rep['bins_filled']:,} "
-          f"bins; wrote {args.reduce}")
-    print(coverage_line(rep["coverage_counts"]))
+    if failed:
+        print(f"warning: the live reduction stopped ({failed[0]}); the run is whole: gonio reduce {args.out} -o "
+              f"{args.reduce} makes the table")
+    else:
+        print(write_live())
     return 0
 
 

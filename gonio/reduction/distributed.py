@@ -28,12 +28,12 @@ from pathlib import Path
 import numpy as np
 
 from gonio.acquisition.rundir import run_frames
-from gonio.base.errors import InputError
+from gonio.base.errors import GonioError, InputError
 from gonio.physics.table import MERL_SHAPE, BRDFTable
 from gonio.reduction.hdr import NoiseModel
 from gonio.reduction.reducer import chunks_of, finish, reduce_chunk, run_incomplete
 
-__all__ = ["RunJob", "client_for", "reduce_runs_dask"]
+__all__ = ["RunJob", "TaskFailed", "client_for", "gather_run", "reduce_runs_dask", "submit_runs"]
 
 #: a run's poses per task: a few seconds of work at the bundled resolutions, few enough tasks per run for the
 #: scheduler (its overhead is about a millisecond a task), enough to spread one run over many workers
@@ -54,11 +54,26 @@ class RunJob:
 _FIELDS = ("count", "sum_w", "sum_w2", "mean", "m2", "var_num")
 
 
-def _chunk_task(*args):
+class TaskFailed(GonioError):
+    """A Dask task failed on a worker (its message says where and why); exit status 1."""
+
+    exit_status = 1
+
+
+def _chunk_task(run, *args):
     """:func:`reduce_chunk` on a worker, its table sent back as the bins it holds: a MERL-size table is 210 MB
     of statistics, of which a chunk of a few poses fills a few percent (sending it whole made two local
-    workers slower than one process)."""
-    table, counts = reduce_chunk(*args)
+    workers slower than one process). A worker that cannot see the run's frames says so by name: read_raw's
+    ValueError would report every frame as undecodable and return an empty table."""
+    import socket
+
+    entries = args[3]
+    missing = [e["file"] for es in entries.values() for e in es if not (Path(run) / e["file"]).is_file()]
+    if not Path(run).is_dir() or missing:
+        raise RuntimeError(f"worker {socket.gethostname()} cannot see {run}"
+                           + (f"/{missing[0]} (and {len(missing) - 1} more frames)" if missing else "")
+                           + ": the runs must be at the same path on every worker (a shared file system)")
+    table, counts = reduce_chunk(run, *args)
     idx = np.flatnonzero(table.count.reshape(-1) > 0)  # an unmeasured entry holds 0 in every statistic
     return table.shape, table.metadata, idx, {f: getattr(table, f).reshape(-1)[idx] for f in _FIELDS}, counts
 
@@ -89,44 +104,58 @@ def _dask():
     return distributed
 
 
-def client_for(address: str | None):
+def client_for(address: str | None, stack):
     """A client of the scheduler at ``address`` (e.g. ``tcp://10.0.0.5:8786``), or of a new LocalCluster on
-    this machine (one single-threaded worker process per core) when None. Closing the client closes a
-    LocalCluster it made."""
+    this machine (one single-threaded worker process per core) when None; both closed by ``stack`` (a
+    contextlib.ExitStack), the cluster even when its client fails. Waits up to 30 s for a first worker: a
+    scheduler without any would hold the tasks forever."""
     distributed = _dask()
     if address:
         try:
-            return distributed.Client(address, timeout="10s")
+            client = stack.enter_context(distributed.Client(address, timeout="10s"))
         except (OSError, TimeoutError, ValueError) as e:  # refused or silent (after 10 s); a malformed address
             raise InputError(address, f"no Dask scheduler answers there ({e}); start one with `dask scheduler` and "
-                             "workers with `dask worker ADDRESS`, or leave the address out for a cluster on this "
+                             "workers with `dask worker ADDRESS`, or leave --scheduler out for a cluster on this "
                              "machine") from None
-    cluster = distributed.LocalCluster(n_workers=max(1, min(os.cpu_count() or 1, 8)), threads_per_worker=1,
-                                       processes=True, dashboard_address=":0")  # any free port, never a clash
-    client = distributed.Client(cluster)
-    client._gonio_cluster = cluster  # closed with the client (see reduce_runs_dask)
-    return client
+        try:
+            client.wait_for_workers(1, timeout=30)
+        except (TimeoutError, OSError):
+            raise InputError(address, "the scheduler has no worker (30 s): start some with `dask worker "
+                             f"{address}`") from None
+        return client
+    cluster = stack.enter_context(distributed.LocalCluster(
+        n_workers=max(1, min(os.cpu_count() or 1, 8)), threads_per_worker=1, processes=True,
+        dashboard_address=":0"))  # any free port, never a clash
+    return stack.enter_context(distributed.Client(cluster))
+
+
+def submit_runs(jobs: list[RunJob], client, chunk_poses: int = CHUNK_POSES):
+    """Every job's chunks submitted at once (one task graph for a library); returns a handle per job, for
+    :func:`gather_run` in any order."""
+    handles = []
+    for job in jobs:
+        by_pose, problems = run_frames(job.run)
+        incomplete = run_incomplete(job.run)
+        fs = [client.submit(_chunk_task, str(job.run), job.rig, job.cal, job.noise, c, job.shape, job.camera,
+                            job.stage, pure=False) for c in chunks_of(by_pose, chunk_poses)]
+        handles.append((job, len(by_pose), problems, incomplete, fs))
+    return handles
+
+
+def gather_run(client, handle, progress: bool = False):
+    """One run's (table, report): its chunks gathered (only its own: the others' stay on the workers) and
+    merged in order."""
+    job, n_poses, problems, incomplete, fs = handle
+    if progress:
+        _dask().progress(fs)
+    try:
+        results = client.gather(fs)  # in the order submitted: the run's chunks in order
+    except Exception as e:  # the task's own exception, re-raised here by Dask
+        raise TaskFailed(f"{job.run}: a Dask task failed: {type(e).__name__}: {e}") from None
+    table, counts = _merge_sparse(results)
+    return table, finish(job.run, table, counts, n_poses, problems, incomplete)
 
 
 def reduce_runs_dask(jobs: list[RunJob], client, chunk_poses: int = CHUNK_POSES, progress: bool = False):
     """Reduce every job's run on the cluster of ``client``; returns [(table, report)] in the jobs' order."""
-    distributed = _dask()
-    plans = []
-    futures = []
-    for job in jobs:
-        by_pose, problems = run_frames(job.run)
-        incomplete = run_incomplete(job.run)
-        chunks = chunks_of(by_pose, chunk_poses)
-        fs = [client.submit(_chunk_task, str(job.run), job.rig, job.cal, job.noise, c, job.shape, job.camera,
-                            job.stage, pure=False) for c in chunks]
-        plans.append((job, len(by_pose), problems, incomplete, len(fs)))
-        futures += fs
-    if progress:
-        distributed.progress(futures)
-    results = client.gather(futures)  # in the order submitted: each run's chunks in order
-    out, k = [], 0
-    for job, n_poses, problems, incomplete, n in plans:
-        table, counts = _merge_sparse(results[k:k + n])
-        k += n
-        out.append((table, finish(job.run, table, counts, n_poses, problems, incomplete)))
-    return out
+    return [gather_run(client, h, progress) for h in submit_runs(jobs, client, chunk_poses)]

@@ -5,10 +5,12 @@ a resume, for each pose found done), with the pose's journalled frames. Each
 pose is reduced on its own (:func:`gonio.reduction.reducer.reduce_chunk`) and
 kept as the bins it filled; a running table of every pose so far gives the
 coverage the progress bar shows, so a user sees the holes before the run
-ends. :meth:`LiveReduction.result` merges the poses in pose order: the table
-of ``gonio reduce RUN --chunk-poses 1`` bit for bit, and of ``gonio reduce
-RUN`` to the rounding of the sums' order (1e-12 relative). A pose captured
-again (a resume that recaptured a damaged frame) replaces its earlier reduction.
+ends. :meth:`LiveReduction.result` merges the poses in pose order: for a
+finished run the table of ``gonio reduce RUN --chunk-poses 1`` bit for bit,
+and of ``gonio reduce RUN`` to the rounding of the sums' order (1e-12
+relative). A stopped run's holds its closed poses only (``gonio reduce`` also
+takes the frames of a pose cut short). A pose captured again (a resume that
+recaptured a damaged frame) replaces its earlier reduction.
 
 Memory: the bins a pose filled (a sphere pose at 1.4 MP: about 50,000
 entries, 2.7 MB) for every pose, and one running table.
@@ -57,6 +59,11 @@ class LiveReduction:
             self._running = self._merged()[0]
             self._stale = False
         return self.status()
+
+    @property
+    def poses(self) -> int:
+        """How many poses the table holds."""
+        return len(self._poses)
 
     def status(self) -> str:
         if self._running is None:

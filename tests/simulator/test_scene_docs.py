@@ -262,6 +262,7 @@ def test_the_pose_calibration_finds_the_sphere_scenes_hidden_centre_across_the_v
     ("light_offset", {"radial_m": 2.0}),
     ("axis_zero_offsets", {"yaw": -1e300}),
     ("camera_intrinsics", {"fx_scale": 1e200}),
+    ("camera_intrinsics", {"fy_scale": 1e-300}),  # the rays' solid angle divided by fx·fy = 0
     ("ambient_light", {"radiance_rgb": [1e7, 0.0, 0.0]}),
     ("read_noise", {"sigma_e": 1e13}),
 ])
@@ -271,7 +272,9 @@ def test_an_effect_value_past_its_bound_is_refused_with_the_bound(effect, values
     with pytest.raises(InputError) as e:
         load_scene(doc)
     limit = LIMITS.get(key, LIMIT_DEFAULT)
-    assert key in str(e.value) and f"±{limit:g}" in str(e.value)
+    assert key in str(e.value) and (f"±{limit:g}" in str(e.value) or f"[{1 / limit:g}, {limit:g}]" in str(e.value))
     # and the bound itself is accepted (a test that refused everything would pass above)
     ok = [math.copysign(limit, v) for v in value] if isinstance(value, list) else math.copysign(limit, value)
+    if key.endswith("_scale") and value < 1:
+        ok = 1.0 / limit  # a scale's lower bound
     load_scene({**doc, "effects": {effect: {key: ok}}})

@@ -341,7 +341,7 @@ def coverage_counts(table) -> dict:
         "fraction": all_ch / n if n else 0.0,
     }
     rng = _reachable_range(table.metadata)
-    if rng is not None:
+    if rng is not None and np.any(reachable_bins(table.shape, rng)):  # a range that meets no bin: no block
         step = table.metadata.get(THETA_H_STEP_KEY)
         ok = isinstance(step, int | float) and not isinstance(step, bool) and math.isfinite(step) and step > 0
         out["reachable"] = reachable_coverage(table, rng, float(step) if ok else None)

@@ -297,6 +297,16 @@ def test_resume_after_frames_was_deleted_captures_every_frame_again(ref, tmp_pat
     assert run_digest(out) == digest
 
 
+def test_resume_with_a_file_in_place_of_frames_is_one_line(ref, tmp_path, capsys):
+    d, plan, digest = ref
+    out = _copy(d, tmp_path)
+    shutil.rmtree(out / "frames")
+    (out / "frames").write_text("not a folder")
+    assert main(_args(d, out, "--resume")) == 2
+    err = _one_line_error(capsys)
+    assert f"{out / 'frames'}: is not a folder" in err
+
+
 def test_repair_journal_replaces_the_journal_atomically(ref, tmp_path, monkeypatch):
     d, plan, digest = ref
     out = _copy(d, tmp_path)

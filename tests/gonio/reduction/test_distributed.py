@@ -76,11 +76,11 @@ def test_a_run_on_two_workers_is_the_single_process_table(runs, client):
 
 
 def test_reduce_a_library_of_runs_on_a_scheduler_s_address(runs, client, tmp_path, capsys):
-    """The CLI against a running scheduler, as on a real cluster (`--dask tcp://HOST:8786`); `--dask` alone
+    """The CLI against a running scheduler, as on a real cluster (`--dask --scheduler tcp://HOST:8786`); `--dask` alone
     starts a LocalCluster the same way, with one worker per core (not run here: a second cluster's start)."""
     d, jobs = runs
     address = client.scheduler.address
-    argv = ["reduce", *(str(r) for r, _ in jobs), "--dask", address, "--chunk-poses", "3", "-o",
+    argv = ["reduce", *(str(r) for r, _ in jobs), "--dask", "--scheduler", address, "--chunk-poses", "3", "-o",
             str(tmp_path / "lib"), "--quiet"]
     assert main(argv) == 0
     out = capsys.readouterr().out
@@ -95,7 +95,8 @@ def test_reduce_a_library_of_runs_on_a_scheduler_s_address(runs, client, tmp_pat
 
 def test_a_bad_dask_address_or_chunk_is_one_line(runs, tmp_path, capsys):
     d, ((run, _), _) = runs
-    for extra, words in ((["--dask", "nonsense"], "no Dask scheduler answers there"),
+    for extra, words in ((["--dask", "--scheduler", "nonsense"], "no Dask scheduler answers there"),
+                         (["--scheduler", "tcp://127.0.0.1:8786"], "give --dask too"),
                          (["--chunk-poses", "0"], "expected a number of poses >= 1")):
         assert main(["reduce", str(run), "-o", str(tmp_path / "t.npz"), "--quiet", *extra]) == 2
         err = capsys.readouterr().err
@@ -105,3 +106,21 @@ def test_a_bad_dask_address_or_chunk_is_one_line(runs, tmp_path, capsys):
     (tmp_path / "file.npz").write_bytes(b"")
     assert main(["reduce", str(run), str(d / "gonio4"), "-o", str(tmp_path / "file.npz"), "--quiet"]) == 2
     assert "names a folder" in capsys.readouterr().err
+    assert main(["reduce", str(run), str(d / "gonio4"), "-o", str(tmp_path / "new.npz"), "--quiet"]) == 2
+    assert "names a folder" in capsys.readouterr().err and not (tmp_path / "new.npz").exists()
+
+
+def test_a_worker_that_cannot_see_the_run_says_so(runs, client, tmp_path):
+    """On a cluster without a shared file system every frame read failed as undecodable and the table came
+    back empty (exit 0 with --allow-incomplete)."""
+    import shutil
+
+    from gonio.reduction.distributed import RunJob, TaskFailed, gather_run, submit_runs
+
+    _, ((run, rig), _) = runs
+    moved = tmp_path / "elsewhere"
+    shutil.copytree(run, moved)
+    handles = submit_runs([RunJob(moved, rig, _cal(run, rig))], client, 2)
+    shutil.rmtree(moved / "frames")  # as a worker without the client's file system sees it
+    with pytest.raises(TaskFailed, match=r"cannot see .*the same path on every worker"):
+        gather_run(client, handles[0])

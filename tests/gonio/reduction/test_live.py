@@ -82,3 +82,23 @@ def test_reduce_without_a_radiometric_calibration_is_refused_before_the_run(setu
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "needs a radiometric calibration" in err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_failing_live_reduction_never_stops_the_run(setup, tmp_path, capsys, monkeypatch):
+    """The frames are the data and the live table an extra: an exception in the reduction (a bug, memory)
+    had escaped the engine past its stop handling, with a traceback and no `stopped` line."""
+    from gonio.acquisition.rundir import run_digest
+    from gonio.reduction.live import LiveReduction
+
+    d, rig, n = setup
+
+    def broken(self, run, pose, entries):
+        raise MemoryError("no room for the live table")
+
+    monkeypatch.setattr(LiveReduction, "add_pose", broken)
+    out = tmp_path / "run"
+    assert main(_args(d, out, "--calibration", str(d / "white.json"), "--reduce", str(tmp_path / "live.npz"))) == 0
+    text = capsys.readouterr().out
+    assert "warning: the live reduction stopped (MemoryError: no room for the live table)" in text
+    assert "run complete" in text and not (tmp_path / "live.npz").exists()
+    assert len(run_digest(out)) > n  # every frame written
