@@ -171,6 +171,7 @@ def light_factory(request):
 def watch_folder_camera(request):
     """A watch-folder camera fed by a stand-in vendor tool that saves the
     frame it is asked for (its exposure and gain) into the folder."""
+    import shutil
     import tempfile
 
     import numpy as np
@@ -181,6 +182,7 @@ def watch_folder_camera(request):
 
     def make():
         folder = tempfile.mkdtemp(prefix="gonio-watch-")
+        request.addfinalizer(lambda: shutil.rmtree(folder, ignore_errors=True))  # every run had left two in /tmp
         n = [0]
 
         def vendor(exposure, gain):
