@@ -4,9 +4,11 @@
 
 Acquires a run on the simulated rig (the sphere's full θd range by default),
 then times (a) rawpy decoding every frame (open, copy raw_image_visible: the
-physical floor of any raw pipeline) and (b) gonio's whole reduction of the run
-(decode, HDR merge, calibration, geometry, binning). Writes
-benchmarks/results.json (key "reduce").
+physical floor of any raw pipeline), (b) gonio's whole reduction of the run
+(checksums, decode, HDR merge, calibration, geometry, binning: the compiled
+pass of gonio.reduction.fused) and (c) the same through the numpy reference
+path (pose_samples; once, it is slow). Issue 16's targets: (b) within 2 × (a),
+and at least 100 MP/s. Writes benchmarks/results.json (key "reduce").
 """
 
 from __future__ import annotations
@@ -23,9 +25,9 @@ import rawpy
 
 from gonio import __version__
 from gonio.acquisition.engine import AcquireOptions, acquire
-from gonio.acquisition.rundir import Journal
 from gonio.acquisition.planfile import write_plan
 from gonio.acquisition.planner import PlanOptions, make_plan
+from gonio.acquisition.rundir import Journal
 from gonio.reduction.reducer import reduce_run
 from gonio.rigs.caldocs import Calibration
 from gonio.rigs.rigfile import load_rig
@@ -56,11 +58,23 @@ def main(argv=None):
         def reduce():
             reduce_run(d / "run", rig, cal)
 
+        def reduce_numpy():
+            from gonio.reduction import fused
+
+            was, fused.AVAILABLE = fused.AVAILABLE, False
+            try:
+                reduce_run(d / "run", rig, cal)
+            finally:
+                fused.AVAILABLE = was
+
         out = {}
-        for name, fn in (("rawpy decode only", decode), ("gonio reduce", reduce)):
+        for name, fn, repeat in (("rawpy decode only", decode, args.repeat), ("gonio reduce", reduce, args.repeat),
+                                 ("gonio reduce, numpy path", reduce_numpy, 1)):
             fn()
-            best = min(_timed(fn) for _ in range(args.repeat))
+            best = min(_timed(fn) for _ in range(repeat))
             out[name] = {"seconds": best, "frames_per_s": len(files) / best, "megapixels_per_s": pixels / 1e6 / best}
+        for v in out.values():
+            v["ratio_to_decode"] = v["seconds"] / out["rawpy decode only"]["seconds"]
         # Peak memory (tracemalloc: Python and numpy allocations) reducing half
         # the poses and all of them: it must not grow with the number of frames.
         import tracemalloc
@@ -74,7 +88,9 @@ def main(argv=None):
             tracemalloc.stop()
     print(f"{args.rig}: {len(files)} frames, {pixels / 1e6:.1f} MP; best of {args.repeat}")
     for k, v in out.items():
-        print(f"  {k:18s} {v['seconds']:7.2f} s  {v['frames_per_s']:7.1f} frames/s  {v['megapixels_per_s']:7.1f} MP/s")
+        print(f"  {k:26s} {v['seconds']:7.2f} s  {v['frames_per_s']:7.1f} frames/s  {v['megapixels_per_s']:7.1f} MP/s"
+              f"  {v['ratio_to_decode']:5.1f} × decode")
+    print("  targets (issue 16): gonio reduce within 2 × decode and at least 100 MP/s")
     for k, v in memory.items():
         print(f"  peak memory, {k} ({v['poses']}): {v['peak_mb']:.0f} MB")
     results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}

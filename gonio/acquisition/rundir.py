@@ -30,6 +30,7 @@ import math
 import os
 import re
 import socket
+from concurrent.futures import ThreadPoolExecutor
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -320,8 +321,11 @@ def run_frames(run: Path) -> tuple[dict[int, list[dict]], list[str]]:
         raise InputError(str(run), "is not a run directory (needs manifest.json and journal.jsonl)")
     by_pose: dict[int, list[dict]] = {}
     problems = []
-    for (p, _), e in sorted(last_frames(Journal(jpath).read()).items()):
-        why = frame_problem(run, e)
+    frames = sorted(last_frames(Journal(jpath).read()).items())
+    # the checksums on every core (hashlib releases the GIL), the results in the journal's order
+    with ThreadPoolExecutor(max_workers=min(8, os.cpu_count() or 1)) as pool:
+        whys = list(pool.map(lambda item: frame_problem(run, item[1]), frames))
+    for ((p, _), e), why in zip(frames, whys):
         if why is not None:
             problems.append(f"{e['file']}: {why}; skipped")
             continue

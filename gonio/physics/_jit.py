@@ -27,3 +27,20 @@ def jit(fn):
     if not AVAILABLE:
         return None
     return _nb.njit(**OPTIONS)(fn)
+
+
+def pjit(fn):
+    """``fn`` compiled to run its ``prange`` loops on every core numba has (or None without numba)."""
+    if not AVAILABLE:
+        return None
+    return _nb.njit(parallel=True, nogil=True, **OPTIONS)(fn)  # nogil: other threads (a decode) run meanwhile
+
+
+#: numba's parallel range where it is available, Python's range otherwise (a pjit function's source runs
+#: uncompiled only in a test of it)
+prange = _nb.prange if _nb is not None else range
+
+
+def threads() -> int:
+    """How many threads numba's parallel loops use (1 without numba)."""
+    return int(_nb.get_num_threads()) if AVAILABLE else 1

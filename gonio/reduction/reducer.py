@@ -20,6 +20,7 @@ where the negative means are, in standard errors of their bins
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -44,11 +45,12 @@ from gonio.physics.table import (
     coverage_counts,
     negative_means,
 )
+from gonio.reduction import fused
 from gonio.reduction.hdr import NoiseModel, merge_bracket
 from gonio.rigs.caldocs import Calibration
 from gonio.rigs.rigfile import RigFile
 
-__all__ = ["add_samples", "chunks_of", "finish", "merge_chunks", "pose_samples", "reduce_chunk", "reduce_run",
+__all__ = ["PoseGeometry", "add_samples", "chunks_of", "finish", "merge_chunks", "pose_samples", "reduce_chunk", "reduce_run",
            "run_incomplete"]
 
 
@@ -92,6 +94,73 @@ def pose_samples(rig: RigFile, frames: list[Frame], cal: Calibration, noise: Noi
             "rate": rate[mask]}
 
 
+class PoseGeometry:
+    """The fused path's geometry of a run's poses (:mod:`gonio.reduction.fused`): for a spherical sample,
+    whose camera side does not depend on the pose, the pixels that see it and their surface points, frames
+    and wo are gathered once per (camera, offset) and only the light moves; any other rig's geometry is
+    the rig's own per pose."""
+
+    def __init__(self, rig: RigFile, camera, stage, erode: int):
+        self.rig, self.cam, self.stage, self.erode = rig, rig.camera if camera is None else camera, stage, erode
+        self._sphere = None
+        self._last = None  # the last pose's (pose, geometry, pixels) of a rig whose geometry is per pose
+
+    def _inside(self, hit):
+        return ndimage.binary_erosion(hit, iterations=self.erode) if self.erode else hit
+
+    def samples(self, frames, pose, cal, shape, bracket):
+        model = self.rig.model
+        full_pose = {**model.home_pose(), **pose}
+        cfa = frames[0].channel_map()[:2, :2]
+        width = frames[0].raw.shape[1]
+        K = np.asarray(cal.k_rgb, dtype=np.float64)
+        if hasattr(model, "_camera_side"):  # the sphere: the light moves, nothing else does
+            offset = np.zeros(3) if self.stage is None else np.asarray(self.stage.offset_m, dtype=np.float64)
+            key = (tuple(offset), width)
+            if self._sphere is None or self._sphere[0] != key:
+                hit, p, tx, ty, nrm, wo, _, _ = model._camera_side(self.cam, offset)
+                ys, xs = np.nonzero(self._inside(hit))
+                pix, site = fused.pixels(ys, xs, width)
+                self._sphere = (key, pix, site, fused.light_geometry(p, tx, ty, nrm, wo, ys * hit.shape[1] + xs))
+            _, pix, site, G = self._sphere
+            if self.stage is None:
+                lp = model.light_position(full_pose)
+            else:
+                lp = model.light_position(self.stage.true_pose(full_pose), getattr(self.stage, "light_offset_m", None))
+            return fused.samples_from_light(bracket, pix, site, cfa, G, lp, K, shape)
+        if self.stage is None:
+            g = model.pixel_geometry(full_pose, self.cam)
+        else:
+            g = model.pixel_geometry(self.stage.true_pose(full_pose), self.cam,
+                                     rotation=self.stage.rotation(model, full_pose),
+                                     offset=np.asarray(self.stage.offset_m, dtype=np.float64),
+                                     light_offset=getattr(self.stage, "light_offset_m", None))
+        ys, xs = np.nonzero(self._inside(g.hit))
+        self._last = (full_pose, g, ys, xs)
+        pix, site = fused.pixels(ys, xs, width)
+        return fused.samples_from_directions(bracket, pix, site, cfa, g.wi[ys, xs], g.wo[ys, xs],
+                                             g.light_distance[ys, xs], K, shape)
+
+
+    def directions(self, pose):
+        """(wi, wo), (n, 3) in the sample's frame, of the pixels the last :meth:`samples` call at ``pose``
+        went through, in its order (the simulator's truth is evaluated there)."""
+        model = self.rig.model
+        full_pose = {**model.home_pose(), **pose}
+        if self._sphere is not None and hasattr(model, "_camera_side"):
+            G = self._sphere[3]
+            lp = model.light_position(full_pose if self.stage is None else self.stage.true_pose(full_pose),
+                                      None if self.stage is None else getattr(self.stage, "light_offset_m", None))
+            to_l = lp[:, None] - G[0:3]
+            to_l /= np.sqrt(np.einsum("ij,ij->j", to_l, to_l))
+            wi = np.stack([np.einsum("ij,ij->j", to_l, G[r:r + 3]) for r in (3, 6, 9)], axis=-1)
+            return wi, G[12:15].T.copy()
+        if self._last is None or self._last[0] != full_pose:
+            raise ValueError("PoseGeometry.directions: call samples() at this pose first")
+        _, g, ys, xs = self._last
+        return g.wi[ys, xs], g.wo[ys, xs]
+
+
 def add_samples(table: BRDFTable, s) -> int:
     n = len(s["f"])
     if n == 0:
@@ -121,21 +190,48 @@ def reduce_chunk(run, rig: RigFile, cal: Calibration, noise: NoiseModel, entries
     run = Path(run)
     table = _table(run, rig, cal, shape, camera)
     counts = {"frames": 0, "samples": 0, "pixels": 0, "problems": []}
-    for p in sorted(entries):
-        frames = []
+    # the compiled pass per pose (gonio.reduction.fused) where numba is, pose_samples' numpy path otherwise
+    geometry = PoseGeometry(rig, camera, stage, erode=1) if fused.AVAILABLE else None
+
+    def read(p):
+        frames, problems = [], []
         for e in entries[p]:
             try:
                 frames.append(read_raw(run / e["file"]))
             except ValueError as err:
-                counts["problems"].append(f"{e['file']}: {err}; skipped")
-        if frames:
+                problems.append(f"{e['file']}: {err}; skipped")
+        return frames, problems
+
+    for p, (frames, problems) in _prefetched(read, sorted(entries)):
+        counts["problems"] += problems
+        if frames and geometry is not None:
+            pose = dict(frames[0].positions)
+            flat, f, var = geometry.samples(frames, pose, cal, shape, fused.bracket_params(frames, noise))
+            counts["samples"] += table.add_unit(flat, f, var)
+        elif frames:
             s = pose_samples(rig, frames, cal, noise, camera=camera, stage=stage, shape=shape)
             counts["samples"] += add_samples(table, s)
+        if frames:
             counts["frames"] += len(frames)
             counts["pixels"] += sum(f.raw.size for f in frames)
         if step is not None:
             step(1)
     return table, counts
+
+
+def _prefetched(fn, keys):
+    """(key, fn(key)) in order, fn of the next key running on a thread while the caller works on this one:
+    decoding a pose's raw files (LibRaw releases the GIL) overlaps the compiled pass over the last one."""
+    keys = list(keys)
+    if not keys:
+        return
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        nxt = pool.submit(fn, keys[0])
+        for i, k in enumerate(keys):
+            cur = nxt.result()
+            if i + 1 < len(keys):
+                nxt = pool.submit(fn, keys[i + 1])
+            yield k, cur
 
 
 def chunks_of(by_pose: dict, chunk_poses: int | None) -> list[dict]:

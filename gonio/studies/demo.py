@@ -22,8 +22,9 @@ from gonio.base.tomlfile import read_toml
 from gonio.calibration.white import measure_white_reference
 from gonio.physics.brdf.material import read_material_file, resolve_material
 from gonio.physics.table import MERL_SHAPE, bin_index, write_table
+from gonio.reduction import fused
 from gonio.reduction.hdr import NoiseModel
-from gonio.reduction.reducer import pose_samples, reduce_run
+from gonio.reduction.reducer import PoseGeometry, pose_samples, reduce_run
 from gonio.rigs.kinematics import Sphere
 from gonio.rigs.rigfile import RigFile
 from gonio.rigs.scenes import scene_material
@@ -149,14 +150,25 @@ def truth_as_measured(run: Path, rig, material, cal, noise, progress=None) -> tu
     counts = np.zeros(MERL_SHAPE + (3,))
     by_pose, _ = run_frames(run)
     step = progress(len(by_pose)) if progress is not None else None
+    geometry = PoseGeometry(rig, None, None, erode=1) if fused.AVAILABLE else None
     for p in sorted(by_pose):
         frames = [read_raw(run / e["file"]) for e in by_pose[p]]
-        s = pose_samples(rig, frames, cal, noise)
-        g, mask = s["geometry"], s["mask"]
-        f = material.eval(g.wi[mask], g.wo[mask])[np.arange(s["channel"].size), s["channel"]]
-        i, j, k = s["index"]
-        np.add.at(sums, (i, j, k, s["channel"]), f)
-        np.add.at(counts, (i, j, k, s["channel"]), 1)
+        if geometry is not None:  # the reducer's compiled pass: its pixels, bins and channels
+            pose = dict(frames[0].positions)
+            flat, _, _ = geometry.samples(frames, pose, cal, MERL_SHAPE, fused.bracket_params(frames, noise))
+            wi, wo = geometry.directions(pose)
+            keep = flat >= 0
+            flat = flat[keep]
+            f = material.eval(wi[keep], wo[keep])[np.arange(flat.size), flat % 3]
+            sums.reshape(-1)[:] += np.bincount(flat, f, sums.size)
+            counts.reshape(-1)[:] += np.bincount(flat, None, counts.size)
+        else:
+            s = pose_samples(rig, frames, cal, noise)
+            g, mask = s["geometry"], s["mask"]
+            f = material.eval(g.wi[mask], g.wo[mask])[np.arange(s["channel"].size), s["channel"]]
+            i, j, k = s["index"]
+            np.add.at(sums, (i, j, k, s["channel"]), f)
+            np.add.at(counts, (i, j, k, s["channel"]), 1)
         if step is not None:
             step(1)
     has = counts > 0

@@ -58,7 +58,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gonio.physics._jit import jit
+from gonio.physics._jit import jit, pjit, threads
+from gonio.physics._jit import prange as _prange
 from gonio.physics.geometry import from_half_diff, to_half_diff
 
 __all__ = [
@@ -511,6 +512,50 @@ def _accumulate_py(flat, w, x, var, count, sum_w, sum_w2, mean, m2, var_num):  #
 _accumulate = jit(_accumulate_py)
 
 
+def _accumulate_unit_py(flat, x, var, count, sum_w, sum_w2, mean, m2, var_num, parts):  # pragma: no cover
+    """:func:`_accumulate_py` for unit weights, skipping samples with ``flat`` < 0, in parallel: part p of
+    ``parts`` updates only the entries in its p-th contiguous range, each in the samples' order, so every
+    entry sees its samples in the same order as the serial loop, and the result is that loop's bit for bit
+    (W' = W + 1; δ w / W' = δ / W'). Each part reads all samples (a sequential scan) and writes its own
+    range of the table (random access): two cores halve the part that costs. Returns −1 (nothing added)
+    if an index is out of range or a value or variance is not finite (or a variance negative), else the
+    number of samples added."""
+    total = count.shape[0]
+    n = flat.shape[0]
+    bad = 0
+    added = 0
+    for s in range(n):  # checked before anything is written: a bad batch leaves the table as it was
+        b = flat[s]
+        ok = (b < total) & np.isfinite(x[s]) & np.isfinite(var[s]) & (var[s] >= 0.0)
+        bad += (b >= 0) & ~ok
+        added += b >= 0
+    if bad:
+        return -1
+    span = (total + parts - 1) // parts
+    for part in _prange(parts):
+        lo = part * span
+        hi = min(total, lo + span)
+        for s in range(n):
+            b = flat[s]
+            if b < lo or b >= hi:
+                continue
+            w_new = sum_w[b] + 1.0
+            d = x[s] - mean[b]
+            r = d * 1.0 / w_new
+            mean[b] += r
+            m2[b] += sum_w[b] * d * r
+            sum_w[b] = w_new
+            sum_w2[b] += 1.0
+            var_num[b] += 1.0 * 1.0 * var[s]
+            count[b] += 1
+    return added
+
+
+_accumulate_unit = pjit(_accumulate_unit_py)
+_BAD_UNIT = ("samples not added: a bin index out of range for a table of shape {shape}, a value that is not finite "
+             "or a variance that is not finite and non-negative")
+
+
 class BRDFTable:
     """An isotropic half/difference BRDF table with per-bin statistics, RGB.
 
@@ -684,6 +729,41 @@ class BRDFTable:
         )
         cur = _Stats(*(getattr(self, f).reshape(-1)[uniq] for f in _FIELDS))
         self._set_stats(uniq, _merge(cur, batch))
+
+    def add_unit(self, flat, values, variances) -> int:
+        """Accumulate samples of unit weight, one channel each: ``flat`` indexes the flattened shape + (3,)
+        arrays ((bin index) · 3 + channel; entries < 0 are skipped), ``values`` and ``variances`` (n,).
+        The same as :meth:`add` of those samples with a one-hot weight on their channel, bit for bit, in
+        parallel where numba is installed. Returns the number of samples added."""
+        flat = np.asarray(flat, dtype=np.int64).reshape(-1)
+        values = np.asarray(values, dtype=np.float64).reshape(-1)
+        variances = np.asarray(variances, dtype=np.float64).reshape(-1)
+        if not (values.shape == variances.shape == flat.shape):
+            raise ValueError(f"add_unit: {flat.size} indices, {values.size} values and {variances.size} variances")
+        if _accumulate_unit is None:
+            keep = flat >= 0
+            n = int(np.count_nonzero(keep))
+            if n and int(flat.max()) >= self.n_bins * self.channels:
+                raise ValueError(f"bin indices out of range for a table of shape {self.shape}")
+            v, s2 = values[keep], variances[keep]
+            if not (np.all(np.isfinite(v)) and np.all(np.isfinite(s2) & (s2 >= 0))):
+                raise ValueError(_BAD_UNIT.format(shape=self.shape))
+            if n == 0:
+                return 0
+            i, c = np.divmod(flat[keep], self.channels)
+            w = np.zeros((n, self.channels))
+            w[np.arange(n), c] = 1.0
+            self.add(np.unravel_index(i, self.shape), np.repeat(v[:, None], self.channels, axis=1),
+                     weights=w, variances=np.repeat(s2[:, None], self.channels, axis=1))
+            return n
+        for f, dt in zip(_FIELDS, (np.int64,) + (np.float64,) * 5):
+            a = getattr(self, f)
+            if not (a.flags.c_contiguous and a.flags.writeable and a.dtype == dt):
+                setattr(self, f, np.array(a, dtype=dt, order="C"))  # so that the flat views below write through
+        n = _accumulate_unit(flat, values, variances, *(getattr(self, f).reshape(-1) for f in _FIELDS), threads())
+        if n < 0:
+            raise ValueError(_BAD_UNIT.format(shape=self.shape))
+        return int(n)
 
     def merge(self, other: BRDFTable) -> BRDFTable:
         """A new table holding the samples of both (exact merge); shapes must match."""
