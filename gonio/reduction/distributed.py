@@ -25,13 +25,11 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import numpy as np
-
 from gonio.acquisition.rundir import run_frames
 from gonio.base.errors import GonioError, InputError
 from gonio.physics.table import MERL_SHAPE, BRDFTable
 from gonio.reduction.hdr import NoiseModel
-from gonio.reduction.reducer import chunks_of, finish, reduce_chunk, run_incomplete
+from gonio.reduction.reducer import add_counts, chunks_of, finish, new_counts, reduce_chunk, run_incomplete
 
 __all__ = ["RunJob", "TaskFailed", "client_for", "gather_run", "reduce_runs_dask", "submit_runs"]
 
@@ -51,9 +49,6 @@ class RunJob:
 
 
 #: a table's statistics (:class:`gonio.physics.table.BRDFTable`)
-_FIELDS = ("count", "sum_w", "sum_w2", "mean", "m2", "var_num")
-
-
 class TaskFailed(GonioError):
     """A Dask task failed on a worker (its message says where and why); exit status 1."""
 
@@ -74,24 +69,18 @@ def _chunk_task(run, *args):
                            + (f"/{missing[0]} (and {len(missing) - 1} more frames)" if missing else "")
                            + ": the runs must be at the same path on every worker (a shared file system)")
     table, counts = reduce_chunk(run, *args)
-    idx = np.flatnonzero(table.count.reshape(-1) > 0)  # an unmeasured entry holds 0 in every statistic
-    return table.shape, table.metadata, idx, {f: getattr(table, f).reshape(-1)[idx] for f in _FIELDS}, counts
+    return table.shape, table.metadata, *table.entries(), counts
 
 
 def _merge_sparse(results):
     """The chunks' sparse tables merged in order into one (:meth:`BRDFTable.merge_entries`: what
     :func:`merge_chunks` gives from the whole tables, bit for bit) and their counts summed."""
-    table, counts = None, {"frames": 0, "samples": 0, "pixels": 0, "problems": []}
+    table, counts = None, new_counts()
     for shape, metadata, idx, stats, c in results:
         if table is None:
             table = BRDFTable(shape, metadata)
-            for f, v in stats.items():
-                getattr(table, f).reshape(-1)[idx] = v
-        else:
-            table.merge_entries(idx, stats)
-        for k in ("frames", "samples", "pixels"):
-            counts[k] += c[k]
-        counts["problems"] += c["problems"]
+        table.merge_entries(idx, stats)  # into the empty table: the first chunk's exactly
+        add_counts(counts, c)
     return table, counts
 
 

@@ -20,17 +20,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from gonio.acquisition.rundir import run_frames
 from gonio.physics.table import MERL_SHAPE, BRDFTable
 from gonio.reduction.hdr import NoiseModel
-from gonio.reduction.reducer import finish, reduce_chunk, run_incomplete
+from gonio.reduction.reducer import add_counts, finish, new_counts, reduce_chunk, run_incomplete
 
 __all__ = ["LiveReduction"]
-
-_FIELDS = ("count", "sum_w", "sum_w2", "mean", "m2", "var_num")
-
 
 class LiveReduction:
     """A table that grows as the poses of a run are captured (see the module docstring)."""
@@ -46,8 +41,8 @@ class LiveReduction:
         """Reduce one pose's frames into the live table; returns the coverage, for a progress bar."""
         table, counts = reduce_chunk(Path(run), self.rig, self.cal, self.noise, {int(pose): entries}, self.shape,
                                      self.camera, self.stage)
-        idx = np.flatnonzero(table.count.reshape(-1) > 0)
-        packed = (idx, {f: getattr(table, f).reshape(-1)[idx] for f in _FIELDS}, counts, table.metadata)
+        idx, stats = table.entries()
+        packed = (idx, stats, counts, table.metadata)
         if self._running is None:
             self._running = BRDFTable(self.shape, table.metadata)
         if int(pose) in self._poses:
@@ -78,13 +73,11 @@ class LiveReduction:
 
     def _merged(self) -> tuple[BRDFTable, dict]:
         table = BRDFTable(self.shape, next(iter(self._poses.values()))[3] if self._poses else {})
-        counts = {"frames": 0, "samples": 0, "pixels": 0, "problems": []}
+        counts = new_counts()
         for pose in sorted(self._poses):  # pose order, as reduce_run's chunks
             idx, stats, c, _ = self._poses[pose]
             table.merge_entries(idx, stats)
-            for k in ("frames", "samples", "pixels"):
-                counts[k] += c[k]
-            counts["problems"] += c["problems"]
+            add_counts(counts, c)
         return table, counts
 
     def result(self, run) -> tuple[BRDFTable, dict]:

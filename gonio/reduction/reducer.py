@@ -50,7 +50,7 @@ from gonio.reduction.hdr import NoiseModel, merge_bracket
 from gonio.rigs.caldocs import Calibration
 from gonio.rigs.rigfile import RigFile
 
-__all__ = ["PoseGeometry", "add_samples", "chunks_of", "finish", "merge_chunks", "pose_samples", "reduce_chunk", "reduce_run",
+__all__ = ["PoseGeometry", "add_counts", "add_samples", "chunks_of", "finish", "merge_chunks", "new_counts", "pose_samples", "reduce_chunk", "reduce_run",
            "run_incomplete"]
 
 
@@ -189,7 +189,7 @@ def reduce_chunk(run, rig: RigFile, cal: Calibration, noise: NoiseModel, entries
     chunks and of a Dask task (:mod:`gonio.reduction.distributed`): the same chunk gives the same table."""
     run = Path(run)
     table = _table(run, rig, cal, shape, camera)
-    counts = {"frames": 0, "samples": 0, "pixels": 0, "problems": []}
+    counts = new_counts()
     # the compiled pass per pose (gonio.reduction.fused) where numba is, pose_samples' numpy path otherwise
     geometry = PoseGeometry(rig, camera, stage, erode=1) if fused.AVAILABLE else None
 
@@ -241,15 +241,26 @@ def chunks_of(by_pose: dict, chunk_poses: int | None) -> list[dict]:
     return [{k: by_pose[k] for k in keys[i:i + n]} for i in range(0, len(keys), max(n, 1))] or [{}]
 
 
+def new_counts() -> dict:
+    """A chunk's counts before its first pose (see :func:`reduce_chunk`)."""
+    return {"frames": 0, "samples": 0, "pixels": 0, "problems": []}
+
+
+def add_counts(total: dict, c: dict) -> dict:
+    """``c``'s counts added into ``total`` (returned)."""
+    for k in ("frames", "samples", "pixels"):
+        total[k] += c[k]
+    total["problems"] += c["problems"]
+    return total
+
+
 def merge_chunks(results) -> tuple[BRDFTable, dict]:
     """The chunks' (table, counts), merged in the order given (:meth:`BRDFTable.merge` is exact; the order
     fixes the last bits of the sums, so the same chunks in the same order give the same table, bit for bit)."""
-    table, counts = None, {"frames": 0, "samples": 0, "pixels": 0, "problems": []}
+    table, counts = None, new_counts()
     for t, c in results:
         table = t if table is None else table.merge(t)
-        for k in ("frames", "samples", "pixels"):
-            counts[k] += c[k]
-        counts["problems"] += c["problems"]
+        add_counts(counts, c)
     return table, counts
 
 

@@ -774,6 +774,17 @@ class BRDFTable:
         out._set_stats(slice(None), merged)
         return out
 
+    #: the per-entry statistics, in the order :meth:`entries` and :meth:`merge_entries` use
+    STATISTICS = _FIELDS
+
+    def entries(self) -> tuple[np.ndarray, dict]:
+        """The entries this table holds, as (flat_idx, {statistic: values}) into the flattened shape + (3,)
+        arrays: a table of a few poses, sent or kept, at a few percent of a MERL-size table's 210 MB. An
+        unmeasured entry holds 0 in every statistic, so :meth:`merge_entries` of these into an empty table
+        gives this table back exactly."""
+        idx = np.flatnonzero(self.count.reshape(-1) > 0)
+        return idx, {f: getattr(self, f).reshape(-1)[idx] for f in _FIELDS}
+
     def merge_entries(self, flat_idx, stats: dict) -> None:
         """Merge in place another table's statistics given only at the entries it holds: ``flat_idx`` into
         the flattened shape + (3,) arrays, ``stats`` {field: values there} (count, sum_w, sum_w2, mean, m2,

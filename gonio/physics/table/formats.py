@@ -77,7 +77,7 @@ _MERL_N = int(np.prod(MERL_SHAPE))
 _MERL_SIZE = 12 + 3 * _MERL_N * 8
 NPZ_FORMAT = "gonio-brdf-table"
 NPZ_VERSION = 1
-_STAT_FIELDS = ("count", "sum_w", "sum_w2", "mean", "m2", "var_num")
+_STAT_FIELDS = BRDFTable.STATISTICS
 FORMATS = {".binary": "merl", ".npz": "npz", ".csv": "csv"}
 CSV_HEADER = (
     "i_theta_h,i_theta_d,i_phi_d,theta_h_deg,theta_d_deg,phi_d_deg,"
