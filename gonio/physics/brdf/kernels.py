@@ -25,6 +25,10 @@ What makes them fast (0014):
   vector moves D by more than the budget — the kernel computes in float64 and
   rounds once.
 
+The non-finite rule (:mod:`gonio.physics._numerics`) is applied in the loops,
+branch-free (0028): a pair with a NaN or infinite component is NaN in every
+channel, with no isfinite pass over the arrays before the kernel.
+
 The Beckmann kernel computes in float64 (its exp and erfc are libm calls that
 LLVM does not vectorise); its Λ uses ν·erfc(ν) where the numpy path has
 exp(-ν²)·ν·erfcx(ν), the same quantity (numba has no erfcx).
@@ -234,6 +238,16 @@ def _schlick(c, f0, ONE):  # pragma: no cover - compiled
 
 
 @_inline
+def _nonfinite(xi, yi, zi, xo, yo, zo):  # pragma: no cover - compiled
+    # the non-finite rule in arithmetic: x - x is 0 for finite x and NaN for
+    # NaN and ±inf, so the sum is 0 for a finite pair and NaN otherwise, and
+    # adding it to a (finite, non-negative) value is exact or gives NaN. No
+    # branch, no compare: the loop stays vectorised (a compare-and-select form
+    # was measured 2-3x slower). Only valid without fastmath's nnan/ninf flags.
+    return ((xi - xi) + (yi - yi) + (zi - zi)) + ((xo - xo) + (yo - yo) + (zo - zo))
+
+
+@_inline
 def _plus(r, q, up, huge, ZERO):  # pragma: no cover - compiled
     # the Lambertian term ρ/π where both directions are above the surface; the
     # sum may pass the largest finite value only where r already stands in for ∞
@@ -248,7 +262,8 @@ def _plus(r, q, up, huge, ZERO):  # pragma: no cover - compiled
 # so that no float64 scalar promotes a float32 loop)
 _P_AX, _P_AY, _P_IAX, _P_IAY, _P_PEAK, _P_HUGE, _P_EPS2, _P_TINY = range(8)
 _P_ETA, _P_K, _P_F0, _P_EE, _P_EK2, _P_DIF = 8, 11, 14, 17, 20, 23
-_P_LEN = 26
+_P_NAN = 26
+_P_LEN = 27
 
 
 @_jit
@@ -262,7 +277,7 @@ def _block(X, O, m, P, ndf, kind, corr):  # pragma: no cover - compiled
     HALF = ONE / TWO
     QUARTER = HALF * HALF
     ax, ay, iax, iay, peak = P[_P_AX], P[_P_AY], P[_P_IAX], P[_P_IAY], P[_P_PEAK]
-    huge, eps2, tiny = P[_P_HUGE], P[_P_EPS2], P[_P_TINY]
+    huge, eps2, tiny, nan = P[_P_HUGE], P[_P_EPS2], P[_P_TINY], P[_P_NAN]
     e0, e1, e2 = P[_P_ETA], P[_P_ETA + 1], P[_P_ETA + 2]
     ee0, ee1, ee2 = P[_P_EE], P[_P_EE + 1], P[_P_EE + 2]
     ek0, ek1, ek2 = P[_P_EK2], P[_P_EK2 + 1], P[_P_EK2 + 2]
@@ -284,9 +299,10 @@ def _block(X, O, m, P, ndf, kind, corr):  # pragma: no cover - compiled
                 r1 = _out(dv, _conductor(c, cos2, sin2, ee1, ek1, ZERO, ONE, TWO, HALF), huge, ZERO)
                 r2 = _out(dv, _conductor(c, cos2, sin2, ee2, ek2, ZERO, ONE, TWO, HALF), huge, ZERO)
                 up = (zi > ZERO) and (zo > ZERO)
-                O[0, p] = _plus(r0, q0, up, huge, ZERO)
-                O[1, p] = _plus(r1, q1, up, huge, ZERO)
-                O[2, p] = _plus(r2, q2, up, huge, ZERO)
+                bad = _nonfinite(xi, yi, zi, xo, yo, zo)
+                O[0, p] = _plus(r0, q0, up, huge, ZERO) + bad
+                O[1, p] = _plus(r1, q1, up, huge, ZERO) + bad
+                O[2, p] = _plus(r2, q2, up, huge, ZERO) + bad
         elif kind == DIELECTRIC:
             for p in range(m):
                 xi, yi, zi, xo, yo, zo = X[0, p], X[1, p], X[2, p], X[3, p], X[4, p], X[5, p]
@@ -301,9 +317,10 @@ def _block(X, O, m, P, ndf, kind, corr):  # pragma: no cover - compiled
                 r1 = _out(dv, _dielectric(c, sin2, e1, ZERO, ONE, HALF), huge, ZERO)
                 r2 = _out(dv, _dielectric(c, sin2, e2, ZERO, ONE, HALF), huge, ZERO)
                 up = (zi > ZERO) and (zo > ZERO)
-                O[0, p] = _plus(r0, q0, up, huge, ZERO)
-                O[1, p] = _plus(r1, q1, up, huge, ZERO)
-                O[2, p] = _plus(r2, q2, up, huge, ZERO)
+                bad = _nonfinite(xi, yi, zi, xo, yo, zo)
+                O[0, p] = _plus(r0, q0, up, huge, ZERO) + bad
+                O[1, p] = _plus(r1, q1, up, huge, ZERO) + bad
+                O[2, p] = _plus(r2, q2, up, huge, ZERO) + bad
         else:
             for p in range(m):
                 xi, yi, zi, xo, yo, zo = X[0, p], X[1, p], X[2, p], X[3, p], X[4, p], X[5, p]
@@ -317,12 +334,18 @@ def _block(X, O, m, P, ndf, kind, corr):  # pragma: no cover - compiled
                 r1 = _out(dv, _schlick(c, g1, ONE), huge, ZERO)
                 r2 = _out(dv, _schlick(c, g2, ONE), huge, ZERO)
                 up = (zi > ZERO) and (zo > ZERO)
-                O[0, p] = _plus(r0, q0, up, huge, ZERO)
-                O[1, p] = _plus(r1, q1, up, huge, ZERO)
-                O[2, p] = _plus(r2, q2, up, huge, ZERO)
+                bad = _nonfinite(xi, yi, zi, xo, yo, zo)
+                O[0, p] = _plus(r0, q0, up, huge, ZERO) + bad
+                O[1, p] = _plus(r1, q1, up, huge, ZERO) + bad
+                O[2, p] = _plus(r2, q2, up, huge, ZERO) + bad
     else:
         for p in range(m):
             xi, yi, zi, xo, yo, zo = X[0, p], X[1, p], X[2, p], X[3, p], X[4, p], X[5, p]
+            if not _nonfinite(xi, yi, zi, xo, yo, zo) == 0.0:
+                O[0, p] = nan
+                O[1, p] = nan
+                O[2, p] = nan
+                continue
             if not ((zi > 0.0) and (zo > 0.0)):
                 O[0, p] = 0.0
                 O[1, p] = 0.0
@@ -381,15 +404,16 @@ def microfacet_specular(wi, wo, ndf, alpha_x, alpha_y, kind, eta, k, f0, correla
     """D F G2 / (4 cos θi cos θo) of a GGX or Beckmann lobe (``ndf`` "ggx" or
     "beckmann") for (..., 3) direction arrays, shape (..., 3) in ``dtype``,
     plus ``diffuse``/π (an RGB albedo) where both directions are above the
-    surface. ``kind``: "conductor", "dielectric" or "schlick"."""
+    surface. ``kind``: "conductor", "dielectric" or "schlick".
+
+    The non-finite rule (:mod:`gonio.physics._numerics`) is applied in the
+    loop: a pair with a NaN or infinite component gives NaN in every channel,
+    so a caller needs no isfinite pass of its own (0028)."""
     wi, wo = np.broadcast_arrays(np.asarray(wi), np.asarray(wo))
     lead = wi.shape[:-1]
-    a = wi.reshape(-1, 3)
-    b = wo.reshape(-1, 3)
-    if a.dtype not in (np.float32, np.float64):
-        a = a.astype(np.float64)
-    if b.dtype != a.dtype:
-        b = b.astype(a.dtype)
+    # the directions in the computation dtype (no copy when they already are)
+    a = wi.reshape(-1, 3).astype(dtype, copy=False)
+    b = wo.reshape(-1, 3).astype(dtype, copy=False)
     # a broadcast operand (stride 0) is copied out; a C-contiguous one is used in place
     a = np.ascontiguousarray(a)
     b = np.ascontiguousarray(b)
@@ -408,6 +432,7 @@ def microfacet_specular(wi, wo, ndf, alpha_x, alpha_y, kind, eta, k, f0, correla
     P[_P_HUGE] = float(np.finfo(dtype).max)
     P[_P_EPS2] = 64.0 * float(np.finfo(a.dtype).eps) ** 2
     P[_P_TINY] = float(np.finfo(work).tiny)
+    P[_P_NAN] = np.nan
     P[_P_ETA:_P_ETA + 3] = eta
     P[_P_K:_P_K + 3] = k
     P[_P_F0:_P_F0 + 3] = np.asarray(f0 if f0 is not None else z, dtype=np.float64)

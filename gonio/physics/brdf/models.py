@@ -131,10 +131,7 @@ class Microfacet:
         """
         ndf = self._kernel_ndf()
         if ndf is not None:
-            wi = np.asarray(wi)
-            wo = np.asarray(wo)
-            wi, wo, bad = finite_directions(wi, wo, float_dtype(wi, wo))
-            return nan_where(self._compiled(wi, wo, ndf), bad)
+            return self._compiled(wi, wo, ndf)  # the kernel applies the non-finite rule (0028)
         return self.specular_numpy(wi, wo)
 
     def specular_numpy(self, wi, wo) -> np.ndarray:
@@ -157,15 +154,17 @@ class Microfacet:
 
     def eval(self, wi, wo) -> np.ndarray:
         """BRDF value in 1/sr, shape (..., 3); NaN for a pair with a non-finite component."""
+        ndf = self._kernel_ndf()
+        if ndf is not None and self._ms is None:
+            # the kernel adds the diffuse term and applies the non-finite rule in its loop: no isfinite
+            # pass here, which on one core took up to four times the kernel's own time (0028)
+            return self._compiled(wi, wo, ndf, self.diffuse)
         wi = np.asarray(wi)
         wo = np.asarray(wo)
         dt = float_dtype(wi, wo)
         wi, wo, bad = finite_directions(wi, wo, dt)
         if bad is not None:
             return nan_where(self.eval(wi, wo), bad)
-        ndf = self._kernel_ndf()
-        if ndf is not None and self._ms is None:
-            return self._compiled(wi, wo, ndf, self.diffuse)  # the kernel adds the diffuse term
         out = self.specular(wi, wo)
         added = False
         if np.any(self.diffuse):
