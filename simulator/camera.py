@@ -48,7 +48,12 @@ class RenderContext:
     gain: float
     rig_time_s: float
     channels: np.ndarray  # (h, w) colour index of each pixel
-    cos_off_axis: np.ndarray  # (h, w) cosine of each pixel's ray to the optical axis
+    world: object = None  # the World rendered: its cos_off_axis, computed when an effect first asks
+
+    @property
+    def cos_off_axis(self) -> np.ndarray:
+        """(h, w) cosine of each pixel's ray to the optical axis."""
+        return self.world.cos_off_axis
 
 
 class SimCamera(Camera):
@@ -65,6 +70,7 @@ class SimCamera(Camera):
         w, h = self.resolution
         self._channels = cfa_channel_map(self.cfa_pattern, h, w)
         self._black = np.tile(self.black_level, ((h + 1) // 2, (w + 1) // 2))[:h, :w]
+        self._black_dn = None  # the black frame, DN (made at the first capture of an ideal scene)
 
     def expected_signal(self, exposure_s: float, gain: float = 1.0, rig_time_s: float | None = None) -> np.ndarray:
         """The noise-free signal above black (DN, float, unclipped) for the
@@ -85,12 +91,22 @@ class SimCamera(Camera):
         L = world.radiance(self._channels, t0, shot=pose_index)
         if self.lamp_fails_at_capture and self._count >= self.lamp_fails_at_capture:
             L = np.zeros_like(L)  # the lamp has burnt out: only what the effects add remains
-        ctx = RenderContext(scene.seed, exposure_s, gain, t0, self._channels, world.cos_off_axis)
+        ctx = RenderContext(scene.seed, exposure_s, gain, t0, self._channels, world)
         for eff in scene.effects:
             if hasattr(eff, "radiance"):
                 L = eff.radiance(ctx, L)
-        signal = scene.sensitivity[self._channels] * exposure_s * gain * L  # DN above black
         noisy = [e for e in scene.effects if hasattr(e, "electrons")]
+        lit = world.lit_window
+        if lit is not None and not noisy and not any(hasattr(e, "radiance") for e in scene.effects):
+            # nothing acts on the whole frame: outside the window of what is lit the frame is black
+            if self._black_dn is None:
+                self._black_dn = np.clip(np.rint(self._black + 0.0), 0, self.white_level).astype(np.uint16)
+            dn = self._black_dn.copy()
+            y0, y1, x0, x1 = lit
+            signal = scene.sensitivity[self._channels[y0:y1, x0:x1]] * exposure_s * gain * L[y0:y1, x0:x1]
+            dn[y0:y1, x0:x1] = np.clip(np.rint(self._black[y0:y1, x0:x1] + signal), 0, self.white_level).astype(np.uint16)
+            return self._frame(dn, exposure_s, gain, t0, wall, info, pose_index, exposure_index)
+        signal = scene.sensitivity[self._channels] * exposure_s * gain * L  # DN above black
         if noisy:
             k = scene.electrons_per_dn / gain  # electrons per DN at this gain
             rng = np.random.default_rng([scene.seed, pose_index, exposure_index])
@@ -99,6 +115,10 @@ class SimCamera(Camera):
                 e = eff.electrons(ctx, e, rng)
             signal = e / k
         dn = np.clip(np.rint(self._black + signal), 0, self.white_level).astype(np.uint16)
+        return self._frame(dn, exposure_s, gain, t0, wall, info, pose_index, exposure_index)
+
+    def _frame(self, dn, exposure_s, gain, t0, wall, info, pose_index, exposure_index) -> Frame:
+        world, scene = self.world, self.world.scene
         self.clock.sleep(exposure_s + self.readout_s)
         positions = world.stage.positions() if world.stage.connected else {}
         return Frame(

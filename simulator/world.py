@@ -5,11 +5,18 @@
 the devices. The world keeps what only the simulator knows — the true axis
 positions, a hidden sample misalignment, the lens distortion — and computes
 the radiance every pixel sees.
+
+Only the pixels that can see the sample are rendered (the rig model's
+``sample_window``, and the held board's own window): the rest of the frame is
+black, to which the scene's effects (ambient light, vignetting, noise) add
+as they do everywhere, so the cost grows with the sample's image, not the
+sensor's.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 
@@ -50,8 +57,12 @@ class World:
         self.misalignment = build.misalignment
         self.offset = build.offset
         self.light_offset = build.light_offset
-        rays, _ = camera_model.rays()
-        self.cos_off_axis = np.einsum("...i,i->...", rays, camera_model.forward)
+        #: True: geometry and BRDF inside the sample's window only; None: over the whole frame (the reference path
+        #: the tests compare with; the frames are bit for bit the same)
+        self.window = True
+        #: (y0, y1, x0, x1) holding every pixel the last radiance lit (the sample's window and the held board's);
+        #: None: the whole frame
+        self.lit_window: tuple | None = None
         self._cache: tuple | None = None
         self.board = scene.board
         if self.board is not None:
@@ -60,11 +71,25 @@ class World:
                                  field="[board]")
             self._texture = self.board.texture()
 
+    @cached_property
+    def cos_off_axis(self) -> np.ndarray:
+        """(h, w) cosine of each pixel's ray to the optical axis (the vignetting effect's), computed a few rows
+        at a time when first asked for: the whole image's rays (770 MB at 24 MP) are never held."""
+        cam = self.camera_model
+        out = np.empty((cam.height, cam.width))
+        step = max(1, (1 << 18) // max(cam.width, 1))
+        for y0 in range(0, cam.height, step):
+            v, u = np.mgrid[y0 : min(y0 + step, cam.height), 0 : cam.width].astype(np.float64)
+            rays, _ = cam.rays(u, v)
+            out[y0 : y0 + step] = np.einsum("...i,i->...", rays, cam.forward)
+        return out
+
     def true_pose(self) -> dict[str, float]:
         return self.stage.true_positions()
 
     def geometry(self, pose=None):
-        """Pixel geometry at the true pose (cached while the pose is unchanged)."""
+        """Pixel geometry at the true pose (cached while the pose is unchanged), of the sample's window
+        (``g.window``; the whole frame where :attr:`window` is None)."""
         return self._geometry(pose)[0]
 
     def _geometry(self, pose=None):
@@ -77,7 +102,7 @@ class World:
             elif not np.array_equal(self.misalignment, np.eye(3)):
                 rotation = self.misalignment
             g = self.model.pixel_geometry(pose, self.camera_model, rotation=rotation, offset=self.offset,
-                                          light_offset=self.light_offset)
+                                          light_offset=self.light_offset, window=self.window)
             self._cache = (key, g, rotation)
         return self._cache[1], self._cache[2]
 
@@ -86,36 +111,53 @@ class World:
         ``shot``: the capture's index, which held board pose is in view."""
         g, rotation = self._geometry()
         hit = g.hit
-        ch = channels[hit].astype(np.intp)
+        out = np.zeros(channels.shape)
+        y0, y1, x0, x1 = g.window or (0, channels.shape[0], 0, channels.shape[1])
+        inside = out[y0:y1, x0:x1]  # a view: the sample's window, where every hit lies
+        ch = channels[y0:y1, x0:x1][hit].astype(np.intp)
+        wi = g.wi[hit]
         if self.board is not None and not self.board.poses:
             # a Lambertian print: albedo / π, the same in every channel
             local = (g.point[hit] - self.offset) @ rotation
             fc = self.board.albedo(local[:, 0], local[:, 1], self._texture) / np.pi
         else:
             # Only pixels that see the sample are evaluated; each for its own colour.
-            f = self.scene.material.eval(g.wi[hit], g.wo[hit])  # (n, 3)
+            f = self.scene.material.eval(wi, g.wo[hit])  # (n, 3)
             fc = f[np.arange(len(ch)), ch]
-        out = np.zeros(hit.shape)
         intensity = self.scene.intensity[ch] * self.light.output(t)
-        cos_i = np.maximum(g.wi[hit][:, 2], 0.0)
-        out[hit] = fc * intensity * cos_i / g.light_distance[hit] ** 2
+        cos_i = np.maximum(wi[:, 2], 0.0)
+        inside[hit] = fc * intensity * cos_i / g.light_distance[hit] ** 2
+        self.lit_window = g.window
         if self.board is not None and self.board.poses:
-            self._held_board(out, channels, t, shot)
+            b = self._held_board(out, channels, t, shot)
+            w = self.lit_window
+            self.lit_window = None if b is None or w is None else b if w[0] == w[1] else w if b[0] == b[1] else (
+                min(w[0], b[0]), max(w[1], b[1]), min(w[2], b[2]), max(w[3], b[3]))
         return out
 
-    def _held_board(self, out: np.ndarray, channels: np.ndarray, t: float, shot: int) -> None:
+    def _held_board(self, out: np.ndarray, channels: np.ndarray, t: float, shot: int):
         """Overwrite the pixels that see the held board with its radiance: a
-        Lambertian print, albedo/π · I cos θi / r², seen in front of the rest."""
+        Lambertian print, albedo/π · I cos θi / r², seen in front of the rest.
+        Returns the board's window (None: the whole frame)."""
         R, tb = self.board.held(shot)
-        d, _ = self.camera_model.rays()
-        C = np.asarray(self.camera_model.position, dtype=np.float64)
+        cam = self.camera_model
+        lx, ly = self.board.size_m
+        win = None
+        if self.window is not None:
+            s = np.linspace(0.0, 1.0, self.model.OUTLINE_POINTS)
+            z, one = np.zeros_like(s), np.ones_like(s)
+            edge = np.concatenate([np.stack(c, axis=-1) for c in ((s, z), (s, one), (z, s), (one, s))])
+            win = cam.outline_window(tb + (edge * [lx, ly]) @ R[:, :2].T)
+        y0, y1, x0, x1 = win or (0, cam.height, 0, cam.width)
+        out, channels = out[y0:y1, x0:x1], channels[y0:y1, x0:x1]  # views: the board's window
+        d, _ = cam.rays(window=win)
+        C = np.asarray(cam.position, dtype=np.float64)
         n = R[:, 2]
         den = d @ n
         ok = np.abs(den) > 1e-12
         s = np.where(ok, ((tb - C) @ n) / np.where(ok, den, 1.0), -1.0)
         p = C + s[..., None] * d
         pb = (p - tb) @ R  # board coordinates
-        lx, ly = self.board.size_m
         on = ok & (s > 0) & (pb[..., 0] >= 0) & (pb[..., 0] < lx) & (pb[..., 1] >= 0) & (pb[..., 1] < ly)
         lp = self.model.light_position(self.true_pose(), self.light_offset)
         to_l = lp - p[on]
@@ -125,6 +167,7 @@ class World:
         alb = self.board.albedo(pb[on][:, 0] - lx / 2, ly / 2 - pb[on][:, 1], self._texture)
         ch = channels[on].astype(np.intp)
         out[on] = alb / np.pi * self.scene.intensity[ch] * self.light.output(t) * cos_i / r**2
+        return win
 
 
 @dataclass

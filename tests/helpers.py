@@ -19,6 +19,10 @@ import pytest
 #: own rig file is named
 SPHERE_256 = str(Path(__file__).resolve().parent / "data" / "rigs" / "sphere-256.toml")
 
+#: sim:gonio4 as it was before issue 16 — a 320 × 240 sensor, the sample 180 pixels across — for the tests where the
+#: resolution is not the point (the bundled rig's 5 MP camera has 65 times its pixels); a path, as SPHERE_256
+GONIO4_320 = str(Path(__file__).resolve().parent / "data" / "rigs" / "gonio4-320.toml")
+
 
 @contextlib.contextmanager
 def rig_file_reads():

@@ -37,6 +37,7 @@ from hypothesis import HealthCheck, Phase, given, reject, settings
 from hypothesis import strategies as st
 
 from gonio.cli.main import main
+from tests.helpers import GONIO4_320
 
 pytestmark = pytest.mark.slow
 
@@ -344,11 +345,11 @@ def mutated_csv(draw, raw: bytes) -> bytes:
 def assets(tmp_path_factory):
     d = tmp_path_factory.mktemp("fuzz-assets")
     made = [
-        ["plan", "--rig", "sim:gonio4", "--stride", "60,60,90", "-o", d / "plan.json"],
-        ["calibrate", "white-reference", "--rig", "sim:gonio4", "--albedo", "0.98", "-o", d / "cal.json"],
+        ["plan", "--rig", GONIO4_320, "--stride", "60,60,90", "-o", d / "plan.json"],
+        ["calibrate", "white-reference", "--rig", GONIO4_320, "--albedo", "0.98", "-o", d / "cal.json"],
         ["table", "analytic", "--material", "gold-ggx", "--resolution", "9,9,18", "-o", d / "t.npz"],
         ["table", "convert", d / "t.npz", d / "t.csv"],
-        ["acquire", "--rig", "sim:gonio4", "--plan", d / "plan.json", "--out", d / "run", "--quiet"],
+        ["acquire", "--rig", GONIO4_320, "--plan", d / "plan.json", "--out", d / "run", "--quiet"],
     ]
     for argv in made:
         status, _, err = run_cli(argv)
@@ -439,7 +440,7 @@ def test_capture_scene(assets, doc):
         f = _write(d, name, data)
         out = d / "frame.dng"
         png = d / "frame.png"
-        rig = "sim:sphere" if name.startswith("sphere") else "sim:gonio4"  # each scene names its rig
+        rig = "sim:sphere" if name.startswith("sphere") else GONIO4_320  # each scene names its rig
         check(["capture", "--rig", rig, "--scene", f, "--exposure", "0.01", "-o", out, "--png", png],
               workdir=d, inputs=[f], outputs=[out, png], document=data)
 
@@ -454,7 +455,7 @@ def test_acquire_scene(assets, doc, dry):
     with example_dir() as d:
         f = _write(d, name, data)
         out = d / "run"
-        check(["acquire", "--rig", "sim:gonio4", "--plan", assets / "plan.json", "--scene", f, "--out", out,
+        check(["acquire", "--rig", GONIO4_320, "--plan", assets / "plan.json", "--scene", f, "--out", out,
                "--quiet"] + (["--dry-run"] if dry else []),
               workdir=d, inputs=[f, assets / "plan.json"], outputs=[out], no_create=dry, document=data)
 
@@ -466,7 +467,7 @@ def test_calibrate_white_reference_scene(assets, doc):
     with example_dir() as d:
         f = _write(d, name, data)
         out = d / "cal.json"
-        check(["calibrate", "white-reference", "--rig", "sim:gonio4", "--scene", f, "-o", out],
+        check(["calibrate", "white-reference", "--rig", GONIO4_320, "--scene", f, "-o", out],
               workdir=d, inputs=[f], outputs=[out, d / "cal.frames", d / "cal-scene.toml"], document=data)
 
 
@@ -490,7 +491,7 @@ def test_acquire_plan_dry_run(assets, data):
     with example_dir() as d:
         f = _write(d, "plan.json", doc)
         out = d / "run"
-        check(["acquire", "--rig", "sim:gonio4", "--plan", f, "--out", out, "--dry-run", "--quiet"],
+        check(["acquire", "--rig", GONIO4_320, "--plan", f, "--out", out, "--dry-run", "--quiet"],
               workdir=d, inputs=[f], outputs=[out], no_create=True, document=doc)
 
 
@@ -501,7 +502,7 @@ def test_acquire_plan(assets, data):
     with example_dir() as d:
         f = _write(d, "plan.json", doc)
         out = d / "run"
-        check(["acquire", "--rig", "sim:gonio4", "--plan", f, "--out", out, "--quiet"],
+        check(["acquire", "--rig", GONIO4_320, "--plan", f, "--out", out, "--quiet"],
               workdir=d, inputs=[f], outputs=[out], document=doc)
 
 
@@ -525,7 +526,7 @@ def test_acquire_calibration_dry_run(assets, data):
     with example_dir() as d:
         f = _write(d, "cal.json", doc)
         out = d / "run"
-        check(["acquire", "--rig", "sim:gonio4", "--plan", assets / "plan.json", "--calibration", f,
+        check(["acquire", "--rig", GONIO4_320, "--plan", assets / "plan.json", "--calibration", f,
                "--out", out, "--dry-run", "--quiet"],
               workdir=d, inputs=[f, assets / "plan.json"], outputs=[out], no_create=True, document=doc)
 
@@ -622,7 +623,7 @@ def test_acquire_resume_run_files(assets, data, name):
         run = d / "run"
         shutil.copytree(assets / "run", run)
         (run / name).write_bytes(doc)
-        check(["acquire", "--rig", "sim:gonio4", "--plan", run / "plan.json", "--out", run, "--resume", "--quiet"],
+        check(["acquire", "--rig", GONIO4_320, "--plan", run / "plan.json", "--out", run, "--resume", "--quiet"],
               workdir=d, inputs=[], outputs=[], allowed=(".lock",), document=doc)
 
 
@@ -663,7 +664,7 @@ def test_known_plan_huge_integer(assets, command):
         f = _write(d, "plan.json", doc)
         out = d / "run"
         argv = (["plan", "--show", f] if command == "plan --show" else
-                ["acquire", "--rig", "sim:gonio4", "--plan", f, "--out", out, "--dry-run"])
+                ["acquire", "--rig", GONIO4_320, "--plan", f, "--out", out, "--dry-run"])
         status, _, err = check(argv, workdir=d, inputs=[f], outputs=[out], no_create=True, document=doc, known=False)
         assert status == 2, err
 
@@ -675,7 +676,7 @@ def test_known_calibration_huge_integer(assets, command):
         f = _write(d, "cal.json", doc)
         out = d / "out"
         argv = {"calibrate show": ["calibrate", "show", f],
-                "acquire --calibration --dry-run": ["acquire", "--rig", "sim:gonio4", "--plan", assets / "plan.json",
+                "acquire --calibration --dry-run": ["acquire", "--rig", GONIO4_320, "--plan", assets / "plan.json",
                                                     "--calibration", f, "--out", out, "--dry-run"],
                 "reduce --calibration": ["reduce", assets / "run", "-o", d / "t.binary", "--calibration", f]}[command]
         status, _, err = check(argv, workdir=d, inputs=[f, assets / "run"], outputs=[out, d / "t.binary"],
@@ -725,7 +726,7 @@ def test_known_white_reference_scene_empty_table(assets):
     with example_dir() as d:
         f = _write(d, "scene.toml", doc)
         out = d / "cal.json"
-        status, _, err = check(["calibrate", "white-reference", "--rig", "sim:gonio4", "--scene", f, "-o", out],
+        status, _, err = check(["calibrate", "white-reference", "--rig", GONIO4_320, "--scene", f, "-o", out],
                                workdir=d, inputs=[f], outputs=[out], document=doc, known=False)
         assert status == 2, err
 
@@ -741,6 +742,6 @@ def test_known_white_reference_scene_not_a_table(assets, damage):
     with example_dir() as d:
         f = _write(d, "scene.toml", data)
         out = d / "cal.json"
-        status, _, err = check(["calibrate", "white-reference", "--rig", "sim:gonio4", "--scene", f, "-o", out],
+        status, _, err = check(["calibrate", "white-reference", "--rig", GONIO4_320, "--scene", f, "-o", out],
                                workdir=d, inputs=[f], outputs=[out], document=data, known=False)
         assert status == 2, err

@@ -137,33 +137,135 @@ class CameraModel:
         )
 
     def __getstate__(self):
-        """Pickled (a Dask task's argument) without the image's cached rays (45 MB at 1.4 MP, computed again by
-        the receiver the first time it asks)."""
+        """Pickled (a Dask task's argument) without the cached rays (45 MB for the whole image at 1.4 MP,
+        computed again by the receiver the first time it asks)."""
         return {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
 
-    def rays(self, u=None, v=None):
+    def rays(self, u=None, v=None, window=None):
         """Unit ray directions (world) through pixel centres, shape (h, w, 3)
         (or of the broadcast shape of ``u``, ``v``), and the pixel solid angle
         (sr) of each: (1/(fx fy)) cos³ of the angle to the optical axis.
+
+        ``window`` = (y0, y1, x0, x1): only the pixels of rows y0..y1-1 and
+        columns x0..x1-1 (half-open, within the image), shape (y1-y0, x1-x0, 3):
+        bit for bit the crop of the whole image's rays.
 
         Distortion: the normalised image point (x, y) seen at a pixel is the
         distorted image of the ray; the ray is found by inverting
         x_d = x (1 + k1 r² + k2 r⁴) with fixed-point iterations (OpenCV's
         undistortPoints does the same), skipped when k1 = k2 = 0.
 
-        The whole image's rays (no ``u``, ``v``) are computed once per camera
-        and returned read-only: every pose of a run shares them.
+        The rays of the whole image (no ``u``, ``v``) or of a window are
+        cached, the most recent window's only, and returned read-only: every
+        capture at a pose, or every pose of a sphere, shares them.
         """
         if u is None:
-            cached = self.__dict__.get("_image_rays")  # see __getstate__
-            if cached is None:
-                v, u = np.mgrid[0 : self.height, 0 : self.width].astype(np.float64)
-                cached = self._rays(u, v)
-                for a in cached:
+            win = (0, self.height, 0, self.width) if window is None else self.check_window(window)
+            cached = self.__dict__.get("_window_rays")  # see __getstate__
+            if cached is None or cached[0] != win:
+                y0, y1, x0, x1 = win
+                v, u = np.mgrid[y0:y1, x0:x1].astype(np.float64)
+                cached = (win, self._rays(u, v))
+                for a in cached[1]:
                     a.flags.writeable = False
-                object.__setattr__(self, "_image_rays", cached)  # a cache, not state: fields are frozen
-            return cached
+                object.__setattr__(self, "_window_rays", cached)  # a cache, not state: fields are frozen
+            return cached[1]
+        if window is not None:
+            raise ValueError("rays: give pixel coordinates (u, v) or a window, not both")
         return self._rays(u, v)
+
+    def check_window(self, window) -> tuple[int, int, int, int]:
+        """``window`` as a tuple of ints (y0, y1, x0, x1), checked to lie in the image."""
+        y0, y1, x0, x1 = (int(x) for x in window)
+        if not (0 <= y0 <= y1 <= self.height and 0 <= x0 <= x1 <= self.width):
+            raise ValueError(f"window {tuple(window)} is not within the {self.width} x {self.height} image "
+                             "(y0, y1, x0, x1 with 0 <= y0 <= y1 <= height, 0 <= x0 <= x1 <= width)")
+        return (y0, y1, x0, x1)
+
+    def project(self, points) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(u, v, z) of world points (..., 3): pixel coordinates by the forward
+        model (pinhole, then x_d = x (1 + k1 r² + k2 r⁴)) and the depth along
+        the optical axis (the point is behind the camera where z <= 0; u, v are
+        then meaningless)."""
+        x, y, z = self._normalised(points)
+        return (*self._distort(x, y), z)
+
+    def _normalised(self, points):
+        q = np.asarray(points, dtype=np.float64) - self.position
+        z = q @ self.forward
+        zs = np.where(z > 0, z, 1.0)
+        return (q @ self.right) / zs, (q @ self.down) / zs, z
+
+    def _distort(self, x, y):
+        if self.k1 or self.k2:
+            r2 = x * x + y * y
+            s = 1.0 + self.k1 * r2 + self.k2 * r2 * r2
+            x, y = x * s, y * s
+        return self.cx + self.fx * x, self.cy + self.fy * y
+
+    def undistorted_radius_limit(self) -> float:
+        """The largest undistorted normalised radius r any pixel's ray has,
+        when the distortion is well behaved over the image: the forward model
+        increasing in r up to there and the fixed-point inversion of
+        :meth:`rays` converged (to a hundredth of a pixel) at every radius
+        the image holds; ``inf`` without distortion, ``nan`` where it is not
+        well behaved (a window must then be the whole image)."""
+        if not (self.k1 or self.k2):
+            return math.inf
+        cached = self.__dict__.get("_radius_limit")
+        if cached is not None:
+            return cached
+        cx, cy = (np.array([0.0, self.width - 1.0]) - self.cx) / self.fx, (np.array([0.0, self.height - 1.0]) - self.cy) / self.fy
+        rd_max = float(np.sqrt(np.max(cx**2) + np.max(cy**2)))  # the farthest pixel is a corner
+        rd = np.linspace(0.0, rd_max, 4097)
+        r = rd
+        for _ in range(20):  # as _rays does, radially (x and y scale alike)
+            r2 = r * r
+            r = rd / (1.0 + self.k1 * r2 + self.k2 * r2 * r2)
+        r2 = r * r
+        fwd = r * (1.0 + self.k1 * r2 + self.k2 * r2 * r2)
+        slope = 1.0 + 3.0 * self.k1 * r2 + 5.0 * self.k2 * r2 * r2
+        f = max(self.fx, self.fy)
+        good = bool(np.all(np.isfinite(r)) and np.all(np.abs(fwd - rd) * f < 0.01) and np.all(slope > 0)
+                    and np.all(np.diff(r) > 0))
+        out = float(r[-1]) if good else math.nan
+        object.__setattr__(self, "_radius_limit", out)
+        return out
+
+    def outline_window(self, points, margin: int = 2):
+        """A conservative pixel bounding box (y0, y1, x0, x1) of the image of a
+        region whose outline (its image's boundary) ``points`` (n, 3, world)
+        sample densely, padded by ``margin`` pixels and clipped to the image;
+        the whole image when a point is behind the camera or the distortion is
+        not well behaved over the image (:meth:`undistorted_radius_limit`).
+        The region must be one whose image is bounded by its outline's (a
+        flat convex shape, a sphere's silhouette)."""
+        full = (0, self.height, 0, self.width)
+        x, y, z = self._normalised(points)
+        if not np.all(z > 1e-9 * np.max(np.abs(z), initial=1.0)):
+            return full
+        limit = self.undistorted_radius_limit()
+        if math.isnan(limit):
+            return full
+        if math.isfinite(limit):
+            # No pixel's ray lies beyond the limit: the pixels that see the region see its part inside the disk
+            # r <= limit, whose boundary is the outline's part inside it and arcs of the disk's edge, each the
+            # radial projection of an outline point beyond (the ray from the axis through it leaves the region
+            # there). So the outline's points are drawn in to the disk's edge, where the forward model holds.
+            r = np.hypot(x, y)
+            k = np.where(r > limit, limit / np.where(r > limit, r, 1.0), 1.0)
+            x, y = x * k, y * k
+        u, v = self._distort(x, y)
+        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(v))):
+            return full
+        m = int(margin)
+        x0 = int(np.clip(math.floor(float(u.min())) - m, 0, self.width))
+        x1 = int(np.clip(math.floor(float(u.max())) + 1 + m, 0, self.width))
+        y0 = int(np.clip(math.floor(float(v.min())) - m, 0, self.height))
+        y1 = int(np.clip(math.floor(float(v.max())) + 1 + m, 0, self.height))
+        if x0 >= x1 or y0 >= y1:
+            return (0, 0, 0, 0)
+        return (y0, y1, x0, x1)
 
     def _rays(self, u, v):
         xd = (np.asarray(u, dtype=np.float64) - self.cx) / self.fx
@@ -190,6 +292,8 @@ class PixelGeometry:
     light_distance : |light - point| (m)
     solid_angle : the pixel's solid angle seen from the camera (sr)
     footprint : area of sample surface the pixel covers (m²)
+    window : None for the whole image; else (y0, y1, x0, x1), the crop of the
+        image (rows y0..y1-1, columns x0..x1-1) the arrays cover
     """
 
     hit: np.ndarray
@@ -199,6 +303,7 @@ class PixelGeometry:
     light_distance: np.ndarray
     solid_angle: np.ndarray
     footprint: np.ndarray
+    window: tuple | None = None
 
 
 @dataclass(frozen=True)
@@ -277,6 +382,38 @@ class RigModel:
     def move_time(self, a: Mapping[str, float], b: Mapping[str, float]) -> float:
         """Time of a coordinated move from pose a to pose b: its slowest axis."""
         return max((self.axes[n].move_time(a[n], b[n]) for n in b if n in a), default=0.0)
+
+    #: outline points sampled per edge of a flat sample, or around a sphere's silhouette: at a few pixels apart
+    #: even on a 24 MP sensor, the bounding box of a curve (a distorted edge) is then a thousandth of a pixel off
+    OUTLINE_POINTS = 4096
+
+    def sample_window(self, pose, camera: CameraModel, rotation=None, offset=np.zeros(3),
+                      margin: int = 2) -> tuple[int, int, int, int]:
+        """A conservative pixel bounding box (y0, y1, x0, x1) (half-open rows
+        and columns, clipped to the image) of every pixel whose ray can meet
+        the sample at ``pose`` (``rotation``, ``offset`` as pixel_geometry
+        takes them), padded by ``margin`` pixels: the sample's outline
+        projected by the camera's forward model (distortion included). Empty
+        (y0 == y1) where no pixel sees it; the whole image where the outline
+        cannot be projected (a point behind the camera, distortion not
+        monotonic or not invertible there)."""
+        pts = self._outline(pose, camera, rotation, offset)
+        if pts is None:
+            return (0, 0, 0, 0)
+        if isinstance(pts, str):  # "full"
+            return (0, camera.height, 0, camera.width)
+        return camera.outline_window(pts, margin)
+
+    def _outline(self, pose, camera, rotation, offset):  # pragma: no cover - each rig has its own
+        return "full"
+
+    def _window(self, pose, camera, rotation, offset, window):
+        """pixel_geometry's ``window`` argument resolved: None (the whole image) or a checked tuple."""
+        if window is None:
+            return None
+        if window is True:
+            return self.sample_window(pose, camera, rotation=rotation, offset=offset)
+        return camera.check_window(window)
 
 
 @dataclass(frozen=True)
@@ -399,18 +536,34 @@ class Gonio4(RigModel):
         f = min(camera.fx, camera.fy)
         return math.degrees(0.5 * (1.0 + self.camera_distance / self.light_distance) / f)
 
+    def _outline(self, pose, camera, rotation, offset):
+        """The square's border (world points); None where the camera sees its back (no ray meets its front)."""
+        R = self.sample_rotation(pose) if rotation is None else rotation
+        n = R[:, 2]
+        if not (dot(offset - camera.position, n) < 0):  # as pixel_geometry's t > 0 with the ray meeting the front
+            return None
+        half = 0.5 * self.sample_size
+        s = np.linspace(-half, half, self.OUTLINE_POINTS)
+        e = np.full_like(s, half)
+        xy = np.concatenate([np.stack(c, axis=-1) for c in ((s, -e), (s, e), (-e, s), (e, s))])
+        return offset + xy @ R[:, :2].T
+
     def pixel_geometry(self, pose, camera: CameraModel, rotation=None, offset=np.zeros(3),
-                       light_offset=None) -> PixelGeometry:
+                       light_offset=None, window=None) -> PixelGeometry:
         """Per pixel: ray–plane intersection with the sample square, and its geometry.
 
         ``rotation`` and ``offset`` override the sample's true orientation and
         position (the simulator's misalignment effect, or a calibration); by
         default the sample is where the pose puts it. ``light_offset``: the
-        lamp's displacement on its arm (see light_position).
+        lamp's displacement on its arm (see light_position). ``window``: None
+        for the whole image; (y0, y1, x0, x1) for that crop of it, or True for
+        :meth:`sample_window`'s (the arrays are then the crop's, bit for bit
+        the whole image's there).
         """
         R = self.sample_rotation(pose) if rotation is None else rotation
+        win = self._window(pose, camera, R, offset, window)
         n = R[:, 2]
-        d, solid = camera.rays()
+        d, solid = camera.rays(window=win)
         o = camera.position
         denom = dot(d, n)
         ok = denom < -1e-12  # the ray meets the front of the plane
@@ -426,7 +579,7 @@ class Gonio4(RigModel):
         wo = (-d) @ R
         cos_o = np.maximum(wo[..., 2], 1e-12)
         footprint = np.where(hit, solid * t * t / cos_o, 0.0)
-        return PixelGeometry(hit, p, wi, wo, r_l, solid, footprint)
+        return PixelGeometry(hit, p, wi, wo, r_l, solid, footprint, win)
 
 
 @dataclass(frozen=True)
@@ -444,31 +597,51 @@ class Sphere(RigModel):
         f = min(camera.fx, camera.fy)
         return math.degrees((self.camera_distance - self.radius) / (f * self.radius))
 
+    def _outline(self, pose, camera, rotation, offset):
+        """The silhouette (world points): the circle where the cone of rays from
+        the camera centre touches the sphere, and the sphere's centre; the whole
+        image where the camera is inside the sphere."""
+        c = np.asarray(offset, dtype=np.float64).reshape(3)
+        w = camera.position - c
+        D = float(np.sqrt(dot(w, w)))
+        if not D > self.radius * (1.0 + 1e-9):
+            return "full"
+        a = w / D
+        e1 = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        e1 /= np.sqrt(dot(e1, e1))
+        e2 = np.cross(a, e1)
+        rho = self.radius * math.sqrt(1.0 - (self.radius / D) ** 2)
+        phi = np.linspace(0.0, 2.0 * math.pi, self.OUTLINE_POINTS, endpoint=False)
+        ring = c + a * (self.radius**2 / D) + rho * (np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2)
+        return np.vstack((ring, c))
+
     def pixel_geometry(self, pose, camera: CameraModel, rotation=None, offset=np.zeros(3),
-                       light_offset=None) -> PixelGeometry:
+                       light_offset=None, window=None) -> PixelGeometry:
         """Per pixel: ray–sphere intersection and the local frame at the hit point.
 
         The local frame's z is the outward normal; its x is the projection of
         world z onto the tangent plane (world x near the poles). Only the
-        relation of wi and wo to the normal matters for an isotropic sample.
+        relation of wi and wo to the normal matters for an isotropic sample
+        (``rotation`` is not used). ``window`` as Gonio4.pixel_geometry takes it.
         """
-        hit, p, tx, ty, nrm, wo, solid, footprint = self._camera_side(camera, offset)
+        win = self._window(pose, camera, rotation, offset, window)
+        hit, p, tx, ty, nrm, wo, solid, footprint = self._camera_side(camera, offset, win)
         lp = self.light_position(pose, light_offset)
         to_l = lp - p
         r_l = np.sqrt(dot(to_l, to_l))
         li = to_l / r_l[..., None]
         wi = np.stack((dot(li, tx), dot(li, ty), dot(li, nrm)), axis=-1)
-        return PixelGeometry(hit, p, wi, wo, r_l, solid, footprint)
+        return PixelGeometry(hit, p, wi, wo, r_l, solid, footprint, win)
 
-    def _camera_side(self, camera: CameraModel, offset):
+    def _camera_side(self, camera: CameraModel, offset, window=None):
         """What does not depend on the pose: the sphere and the camera are
-        fixed, only the light arm moves. Computed once per (camera, offset)
-        and returned read-only (every pose of a run shares it)."""
-        key = tuple(float(x) for x in np.asarray(offset, dtype=np.float64).reshape(3))
+        fixed, only the light arm moves. Computed once per (camera, offset,
+        window) and returned read-only (every pose of a run shares it)."""
+        key = (tuple(float(x) for x in np.asarray(offset, dtype=np.float64).reshape(3)), window)
         cached = self.__dict__.get("_camera_cache")
         if cached is not None and cached[0] is camera and cached[1] == key:
             return cached[2]
-        d, solid = camera.rays()
+        d, solid = camera.rays(window=window)
         o = camera.position - offset
         b = dot(o, d)
         c = dot(o, o) - self.radius**2

@@ -17,6 +17,7 @@ from gonio.acquisition.planfile import write_plan
 from gonio.acquisition.planner import PlanOptions, make_plan
 from gonio.cli.main import main
 from gonio.rigs.rigfile import load_rig
+from tests.helpers import GONIO4_320
 
 HEAD = {"format": "gonio-calibration", "version": 1, "rig": "gonio4", "rig_source": "sim:gonio4",
         "date": "2026-01-01T00:00:00+00:00", "gonio_version": "0.1.0"}
@@ -111,7 +112,7 @@ def damaged(kind, path, value):
 def run(tmp_path_factory):
     """A finished six-pose gonio4 run, the good calibrations and a plan."""
     d = tmp_path_factory.mktemp("docs")
-    rig = load_rig("sim:gonio4")
+    rig = load_rig(GONIO4_320)
     write_plan(make_plan(rig, PlanOptions("merl-grid", stride=(45, 45, 90), prior="gold-ggx")), d / "plan.json")
     (d / "scene.toml").write_text('[scene]\nseed = 4\nmaterial = "gold-ggx"\n')
     acquire(AcquireOptions(rig, str(d / "plan.json"), str(d / "run"), scene=str(d / "scene.toml"), quiet=True))
@@ -154,7 +155,7 @@ def test_a_damaged_calibration_is_refused_naming_its_field(run, tmp_path, capsys
     extra = [] if kind == "radiometric" else ["--calibration", run / "radiometric.json"]
     refused(capsys, ["reduce", run / "run", "-o", tmp_path / "t.npz", "--quiet", "--calibration", bad, *extra],
             bad, field)
-    refused(capsys, ["acquire", "--rig", "sim:gonio4", "--plan", run / "plan.json", "--out", tmp_path / "out",
+    refused(capsys, ["acquire", "--rig", GONIO4_320, "--plan", run / "plan.json", "--out", tmp_path / "out",
                      "--scene", run / "scene.toml", "--quiet", "--calibration", bad], bad, field)
     assert listing(tmp_path) == before  # no table, no run directory
 
@@ -181,7 +182,7 @@ def test_a_toml_file_that_is_not_utf8_is_one_line(tmp_path, capsys, kind):
     bad.write_bytes(LATIN1)
     argv = {"material": ["table", "analytic", "--material", bad, "-o", tmp_path / "t.npz"],
             "rig": ["plan", "--rig", bad, "-o", tmp_path / "p.json"],
-            "scene": ["calibrate", "white-reference", "--rig", "sim:gonio4", "--scene", bad, "-o",
+            "scene": ["calibrate", "white-reference", "--rig", GONIO4_320, "--scene", bad, "-o",
                       tmp_path / "c.json"]}[kind]
     before = listing(tmp_path)
     code = main([str(a) for a in argv])
@@ -205,7 +206,7 @@ def test_a_calibration_into_a_new_folder_makes_it_as_the_calibrations_do(tmp_pat
     """The calibrations make their output's folders (and remove them after a
     refusal: tests/cli/test_measure.py): `-o nodir/c.json` is written (it was
     a FileNotFoundError traceback)."""
-    assert main(["calibrate", "white-reference", "--rig", "sim:gonio4", "-o", str(tmp_path / "nodir" / "c.json")]) == 0
+    assert main(["calibrate", "white-reference", "--rig", GONIO4_320, "-o", str(tmp_path / "nodir" / "c.json")]) == 0
     capsys.readouterr()
     assert json.loads((tmp_path / "nodir" / "c.json").read_text())["kind"] == "radiometric"
 
@@ -216,7 +217,7 @@ def test_a_calibration_output_that_cannot_be_written_is_one_line(tmp_path, capsy
     out = tmp_path / "afile" / "c.json" if where.startswith("a file") else tmp_path
     before = listing(tmp_path)
     for kind in ("white-reference", "radiometric"):
-        code = main(["calibrate", kind, "--rig", "sim:gonio4", "-o", str(out)])
+        code = main(["calibrate", kind, "--rig", GONIO4_320, "-o", str(out)])
         err = capsys.readouterr().err
         assert code == 2 and err.count("\n") == 1, err
         assert ("'" + str(tmp_path / "afile") + "' is a file, not a folder" in err if where.startswith("a file")
@@ -344,7 +345,7 @@ def test_a_rig_beyond_a_room_is_refused(tmp_path, capsys, key, value, words):
 
 
 def test_a_plan_with_half_the_motion_bound_is_refused(tmp_path, capsys):
-    rig = load_rig("sim:gonio4")
+    rig = load_rig(GONIO4_320)
     plan = make_plan(rig, PlanOptions("merl-grid", stride=(45, 45, 90)))
     assert "moving_settling_bound_s" in plan["estimate"]
     del plan["estimate"]["moving_settling_bound_s"]  # plan --show read it (KeyError out of main)

@@ -7,7 +7,7 @@ import pytest
 
 from gonio.cli.main import main
 from gonio.physics.table import read_table, write_table
-from tests.helpers import SPHERE_256, rig_file_reads
+from tests.helpers import GONIO4_320, SPHERE_256, rig_file_reads
 
 RIG_READS = {}
 
@@ -42,7 +42,7 @@ def test_demo_writes_everything_and_reports_honest_errors(demo, capsys):
 
 @pytest.mark.slow
 def test_demo_on_gonio4(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path / "g"), "--rig", "sim:gonio4", "--quick", "--quiet"]) == 0
+    assert main(["demo", "--out", str(tmp_path / "g"), "--rig", GONIO4_320, "--quick", "--quiet"]) == 0
     out = capsys.readouterr().out
     assert "rig time" in out and "coverage" in out and "z-scores" in out
     # the printed figures are those of report.json and of the run on disk (a check for three words passed a
@@ -335,12 +335,12 @@ def test_a_refused_calibration_leaves_the_output_folder_as_it_was(tmp_path, caps
     assert "only 0 usable spots" in capsys.readouterr().err
     assert _tree(tmp_path) == before
     # a board on the holder that is not the configured one
-    doc = read_toml(load_rig("sim:gonio4").scene, "scene")
+    doc = read_toml(load_rig(GONIO4_320).scene, "scene")
     doc["scene"]["rig"] = "sim:gonio4"
     doc["board"] = {}  # DICT_4X4_50
     (tmp_path / "board.toml").write_text(dumps_toml(doc))
     before = _tree(tmp_path)
-    assert main(["calibrate", "camera", "--rig", "sim:gonio4", "--scene", str(tmp_path / "board.toml"),
+    assert main(["calibrate", "camera", "--rig", GONIO4_320, "--scene", str(tmp_path / "board.toml"),
                  "--board-dictionary", "DICT_5X5_50", "-o", str(cal / "camera.json")]) == 2
     assert "no ArUco markers" in capsys.readouterr().err
     assert _tree(tmp_path) == before

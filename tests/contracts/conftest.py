@@ -8,6 +8,7 @@ from drivers.devices import AxisLimits
 from gonio.rigs.rigfile import load_rig
 from simulator.light import SimLight
 from simulator.stage import SimAxis, SimStage
+from tests.helpers import GONIO4_320
 
 
 def sim_axis():
@@ -38,7 +39,7 @@ def sim_light():
 def sim_camera():
     from gonio.rigs.rig import open_rig
 
-    rig = open_rig(load_rig("sim:gonio4"))
+    rig = open_rig(load_rig(GONIO4_320))
     rig.connect()
     rig.light.on()
     return rig.camera, rig.clock

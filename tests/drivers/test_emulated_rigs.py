@@ -14,21 +14,22 @@ from gonio.base.tomlfile import dumps_toml, read_toml
 from gonio.reduction.reducer import reduce_run
 from gonio.rigs.caldocs import Calibration
 from gonio.rigs.rigfile import load_rig, resolve_rig
+from tests.helpers import GONIO4_320
 
 LETTERS = {"yaw": "X", "tilt": "Y", "spin": "Z", "light": "A"}
 
 
 def _rig(tmp_path, faults=None, backend="sim-grbl"):
     """The bundled gonio4 on the sim-grbl (or sim-smc100) back end (its scene, with faults)."""
-    base = load_rig("sim:gonio4")
+    base = load_rig(GONIO4_320)
     scene = tmp_path / "scene.toml"
     doc = read_toml(base.scene, "scene")
     doc["scene"]["rig"] = str(tmp_path / "rig.toml")
     if faults:
         doc["faults"] = faults
     scene.write_text(dumps_toml(doc))
-    text = resolve_rig("sim:gonio4").read_text()
-    text = text.replace('backend = "sim"', f'backend = "{backend}"').replace('scene = "gonio4-scene.toml"',
+    text = resolve_rig(GONIO4_320).read_text()
+    text = text.replace('backend = "sim"', f'backend = "{backend}"').replace('scene = "../../../gonio/data/rigs/gonio4-scene.toml"',
                                                                        f'scene = "{scene}"')
     if backend == "sim-grbl":
         text += "".join(f'\n[controller.axes.{a}]\nletter = "{x}"\n' for a, x in LETTERS.items())

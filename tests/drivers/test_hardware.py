@@ -13,6 +13,7 @@ import pytest
 from gonio.cli.main import main
 from gonio.rigs.rigfile import load_rig, resolve_rig
 from simulator.grbl_emulator import DEFAULT_SETTINGS, GrblEmulator
+from tests.helpers import GONIO4_320
 
 SHOOT = Path(__file__).with_name("fakes") / "vendor_shoot.py"
 
@@ -21,8 +22,8 @@ FORK = {**DEFAULT_SETTINGS, 30: 1000.0, 103: 88.889, 113: 1800.0, 123: 50.0, 133
 
 
 def _rig(tmp_path, port, camera_type="watch-folder", light="grbl-pwm", homing=True):
-    text = resolve_rig("sim:gonio4").read_text()
-    text = text.replace('backend = "sim"', 'backend = "hardware"').replace('scene = "gonio4-scene.toml"\n', "")
+    text = resolve_rig(GONIO4_320).read_text()
+    text = text.replace('backend = "sim"', 'backend = "hardware"').replace('scene = "../../../gonio/data/rigs/gonio4-scene.toml"\n', "")
     (tmp_path / "incoming").mkdir(exist_ok=True)
     text += f'''
 [controller]

@@ -11,7 +11,7 @@ from gonio.rigs.rigfile import load_rig
 from simulator import effects as fx
 from simulator.scene import load_scene
 from simulator.world import build
-from tests.helpers import pinhole_geometry
+from tests.helpers import GONIO4_320, pinhole_geometry
 
 GOLD = {"model": "microfacet", "ndf": "ggx", "alpha": 0.2, "fresnel": "conductor",
         "eta": [0.18, 0.42, 1.37], "k": [3.42, 2.35, 1.77]}
@@ -25,7 +25,7 @@ def scene(material=GOLD, effects=None, seed=3, intensity=(1.0, 0.9, 0.8), sensit
                        "effects": effects or {}})
 
 
-def devices(rig="sim:gonio4", **kw):
+def devices(rig=GONIO4_320, **kw):
     d = build(load_rig(rig), scene(**kw))
     d.stage.connect()
     d.camera.connect()
@@ -35,7 +35,7 @@ def devices(rig="sim:gonio4", **kw):
 
 
 @pytest.mark.parametrize("rig, material, pose", [
-    ("sim:gonio4", GOLD, {"yaw": 10.0, "tilt": -5.0, "spin": 30.0, "light": 50.0}),
+    (GONIO4_320, GOLD, {"yaw": 10.0, "tilt": -5.0, "spin": 30.0, "light": 50.0}),
     ("sim:sphere", PLASTIC, {"light": 60.0}),
 ])
 def test_ideal_scene_renders_the_analytic_prediction(rig, material, pose):
@@ -184,7 +184,7 @@ def test_sphere_highlight_is_where_the_geometry_puts_it():
 
 
 def test_light_warmup():
-    d = build(load_rig("sim:gonio4"), load_scene({"scene": {"seed": 1}, "material": GOLD,
+    d = build(load_rig(GONIO4_320), load_scene({"scene": {"seed": 1}, "material": GOLD,
                                                   "light": {"warmup_s": 60.0}}))
     d.light.connect()
     d.light.on()
@@ -246,7 +246,7 @@ def test_frames_carry_the_stage_read_back():
     any camera that cannot (tests/drivers/test_hardware.py)."""
     from gonio.rigs.rig import open_rig
 
-    rig = open_rig(load_rig("sim:gonio4"))
+    rig = open_rig(load_rig(GONIO4_320))
     with rig:
         rig.move({"yaw": 12.0, "light": 50.0})
         f = rig.capture(0.01)

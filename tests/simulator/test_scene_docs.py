@@ -26,7 +26,7 @@ from simulator.backend import scene_for
 from simulator.effects import EFFECTS, LIMIT_DEFAULT, LIMITS
 from simulator.scene import load_scene
 from simulator.world import build
-from tests.helpers import SPHERE_256
+from tests.helpers import GONIO4_320, SPHERE_256
 
 ROOT = Path(__file__).resolve().parents[2]
 DOC = ROOT / "docs" / "scenes.md"
@@ -235,7 +235,7 @@ def test_a_misaligned_scene_hides_its_values_where_its_rig_renders_them(name):
 def test_the_camera_calibration_finds_the_gonio4_scenes_hidden_focal_length(tmp_path):
     from gonio.calibration.camera import calibrate_camera
 
-    rig = load_rig("sim:gonio4")
+    rig = load_rig(GONIO4_320)
     scale = documented_truth("gonio4-misaligned-scene.toml")["effects.camera_intrinsics.fx_scale"]
     cam = calibrate_camera(rig, tmp_path / "cam.json", scene=str(RIGS / "gonio4-misaligned-scene.toml"),
                            progress=lambda s: None)

@@ -9,6 +9,7 @@ import numpy as np
 from gonio.rigs.rigfile import load_rig
 from simulator.scene import load_scene
 from simulator.world import build
+from tests.helpers import GONIO4_320
 
 POSE = {"yaw": 10.0, "tilt": -5.0, "spin": 30.0, "light": 50.0}
 NOISE = {"shot_noise": {}, "read_noise": {"sigma_e": 3.0}}
@@ -17,7 +18,7 @@ NOISE = {"shot_noise": {}, "read_noise": {"sigma_e": 3.0}}
 def _capture(effects, seed=3, pose_index=2, exposure_index=0, t=0.003):
     sc = load_scene({"scene": {"seed": seed, "material": "gold-ggx"}, "light": {"intensity": [1.0, 0.9, 0.8]},
                      "sensor": {"sensitivity": [3e5, 3.5e5, 2.5e5], "electrons_per_dn": 2.0}, "effects": effects})
-    d = build(load_rig("sim:gonio4"), sc)
+    d = build(load_rig(GONIO4_320), sc)
     d.stage.connect()
     d.camera.connect()
     d.light.connect()

@@ -16,6 +16,7 @@ from gonio.acquisition.rundir import Journal, run_digest
 from gonio.base.errors import InputError
 from gonio.cli.main import main
 from gonio.rigs.rigfile import load_rig
+from tests.helpers import GONIO4_320
 
 SCENE = """
 [scene]
@@ -32,16 +33,16 @@ sensitivity = [3.0e5, 3.5e5, 2.5e5]
 def small(tmp_path_factory):
     """A small gonio4 plan and an uninterrupted reference run of it."""
     d = tmp_path_factory.mktemp("acq")
-    plan = make_plan(load_rig("sim:gonio4"), PlanOptions("merl-grid", stride=(30, 30, 60), prior="gold-ggx"))
+    plan = make_plan(load_rig(GONIO4_320), PlanOptions("merl-grid", stride=(30, 30, 60), prior="gold-ggx"))
     write_plan(plan, d / "plan.json")
     (d / "scene.toml").write_text(SCENE)
     ref = d / "ref"
-    acquire(AcquireOptions(load_rig("sim:gonio4"), str(d / "plan.json"), str(ref), scene=str(d / "scene.toml"), quiet=True))
+    acquire(AcquireOptions(load_rig(GONIO4_320), str(d / "plan.json"), str(ref), scene=str(d / "scene.toml"), quiet=True))
     return d, plan, run_digest(ref)
 
 
 def run_cli(d, out, *extra, env=None, scene=True):
-    cmd = [sys.executable, "-P", "-m", "gonio", "acquire", "--rig", "sim:gonio4", "--plan", str(d / "plan.json"),
+    cmd = [sys.executable, "-P", "-m", "gonio", "acquire", "--rig", GONIO4_320, "--plan", str(d / "plan.json"),
            "--out", str(out), "--quiet", *extra]
     if scene:
         cmd += ["--scene", str(d / "scene.toml")]
@@ -52,7 +53,7 @@ def test_a_run_writes_frames_journal_and_manifest(small):
     d, plan, digest = small
     ref = d / "ref"
     m = json.loads((ref / "manifest.json").read_text())
-    assert m["format"] == "gonio-run" and m["rig"]["spec"] == "sim:gonio4" and m["scene"]["sha256"]
+    assert m["format"] == "gonio-run" and m["rig"]["spec"] == GONIO4_320 and m["scene"]["sha256"]
     assert m["plan_sha256"] and m["ended"]["rig_time_s"] > 0 and m["gonio_version"] and m["calibration"] == []
     entries = Journal(ref / "journal.jsonl").read()
     frames = [e for e in entries if e["type"] == "frame"]
@@ -119,7 +120,7 @@ def test_ctrl_c_finishes_the_frame_stops_and_resumes(small, tmp_path):
 def test_a_damaged_frame_is_captured_again(small, tmp_path):
     d, plan, digest = small
     out = tmp_path / "run"
-    opt = AcquireOptions(load_rig("sim:gonio4"), str(d / "plan.json"), str(out), scene=str(d / "scene.toml"), quiet=True)
+    opt = AcquireOptions(load_rig(GONIO4_320), str(d / "plan.json"), str(out), scene=str(d / "scene.toml"), quiet=True)
     acquire(opt)
     victim = out / [e for e in Journal(out / "journal.jsonl").read() if e["type"] == "frame"][1]["file"]
     victim.write_bytes(victim.read_bytes()[:-100] + b"\0" * 100)
@@ -142,7 +143,7 @@ def test_injected_faults_stop_cleanly_and_the_run_resumes(small, tmp_path, fault
     bad = tmp_path / "faulty.toml"
     bad.write_text(SCENE + "[faults]\n" + faults + "\n")
     out = tmp_path / "run"
-    opt = AcquireOptions(load_rig("sim:gonio4"), str(d / "plan.json"), str(out), scene=str(bad), quiet=True)
+    opt = AcquireOptions(load_rig(GONIO4_320), str(d / "plan.json"), str(out), scene=str(bad), quiet=True)
     with pytest.raises(RunStopped, match=words) as e:
         acquire(opt)
     assert "resume with" in str(e.value)
@@ -157,7 +158,7 @@ def test_injected_faults_stop_cleanly_and_the_run_resumes(small, tmp_path, fault
 
 def test_bad_run_directories_and_journals(small, tmp_path, capsys):
     d, plan, digest = small
-    base = ["acquire", "--rig", "sim:gonio4", "--plan", str(d / "plan.json"), "--quiet", "--scene", str(d / "scene.toml")]
+    base = ["acquire", "--rig", GONIO4_320, "--plan", str(d / "plan.json"), "--quiet", "--scene", str(d / "scene.toml")]
     # not a run directory
     (tmp_path / "x").mkdir()
     assert main(base + ["--out", str(tmp_path / "x"), "--resume"]) == 2
@@ -167,14 +168,14 @@ def test_bad_run_directories_and_journals(small, tmp_path, capsys):
     assert main(base + ["--out", str(tmp_path / "x")]) == 2
     assert "not empty" in capsys.readouterr().err and (tmp_path / "x" / "f").read_text() == "keep me"
     # a run of another plan
-    other = make_plan(load_rig("sim:gonio4"), PlanOptions("merl-grid", stride=(45, 45, 90)))
+    other = make_plan(load_rig(GONIO4_320), PlanOptions("merl-grid", stride=(45, 45, 90)))
     write_plan(other, tmp_path / "other.json")
     ref_copy = tmp_path / "refcopy"
     import shutil
 
     shutil.copytree(d / "ref", ref_copy)
     before = sorted((p.name, p.stat().st_size) for p in ref_copy.rglob("*"))
-    assert main(["acquire", "--rig", "sim:gonio4", "--plan", str(tmp_path / "other.json"), "--out", str(ref_copy),
+    assert main(["acquire", "--rig", GONIO4_320, "--plan", str(tmp_path / "other.json"), "--out", str(ref_copy),
                  "--resume", "--quiet"]) == 2
     assert "belongs to another plan" in capsys.readouterr().err
     # a journal with a cut-short last line
@@ -195,10 +196,10 @@ def test_plan_pose_outside_limits_and_dry_run(small, tmp_path, capsys):
     bad = json.loads((d / "plan.json").read_text())
     bad["poses"][0]["axes"]["tilt"] = 120.0
     (tmp_path / "bad.json").write_text(json.dumps(bad))
-    assert main(["acquire", "--rig", "sim:gonio4", "--plan", str(tmp_path / "bad.json"), "--out",
+    assert main(["acquire", "--rig", GONIO4_320, "--plan", str(tmp_path / "bad.json"), "--out",
                  str(tmp_path / "run"), "--quiet"]) == 2
     assert "poses[0]" in capsys.readouterr().err and not (tmp_path / "run").exists()
-    assert main(["acquire", "--rig", "sim:gonio4", "--plan", str(d / "plan.json"), "--out", str(tmp_path / "run"),
+    assert main(["acquire", "--rig", GONIO4_320, "--plan", str(d / "plan.json"), "--out", str(tmp_path / "run"),
                  "--dry-run"]) == 0
     out = capsys.readouterr().out
     assert "rig time" in out and "nothing moved" in out and not (tmp_path / "run").exists()
@@ -212,7 +213,7 @@ def test_resuming_a_finished_run_moves_and_writes_nothing(small, tmp_path):
 
     out = tmp_path / "done"
     shutil.copytree(d / "ref", out)
-    lines = acquire(AcquireOptions(load_rig("sim:gonio4"), str(d / "plan.json"), str(out), scene=str(d / "scene.toml"),
+    lines = acquire(AcquireOptions(load_rig(GONIO4_320), str(d / "plan.json"), str(out), scene=str(d / "scene.toml"),
                                    quiet=True, resume=True))
     assert "0 frames written this session" in lines[0]
     m = json.loads((out / "manifest.json").read_text())

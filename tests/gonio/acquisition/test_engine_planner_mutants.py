@@ -19,6 +19,7 @@ from gonio.acquisition.planfile import write_plan
 from gonio.acquisition.planner import PlanOptions, make_plan
 from gonio.acquisition.rundir import Journal
 from gonio.rigs.rigfile import load_rig
+from tests.helpers import GONIO4_320
 
 
 # ------------------------------------------------------------------ planner: 2-opt
@@ -105,7 +106,7 @@ def test_every_appended_journal_line_is_fsynced_before_append_returns(tmp_path, 
 
 
 # ------------------------------------------------------------------ engine: adaptive exposures
-_G4 = load_rig("sim:gonio4")
+_G4 = load_rig(GONIO4_320)
 _OPT = AcquireOptions(_G4, "plan.json", "run", quiet=True)
 _FULL = _G4.white_level - _G4.black_level
 
@@ -166,7 +167,7 @@ sensitivity = [3.0e5, 3.5e5, 2.5e5]
 
 
 def test_a_saturated_bracket_gets_a_quarter_exposure_in_the_journal(tmp_path):
-    rig = load_rig("sim:gonio4")
+    rig = load_rig(GONIO4_320)
     plan = make_plan(rig, PlanOptions("merl-grid", stride=(60, 60, 90)))
     emax = rig.exposure_range[1]
     forced = plan["order"][0]

@@ -13,16 +13,16 @@ from gonio.acquisition.planfile import read_plan, summary, write_plan
 from gonio.acquisition.planner import PlanOptions, _dn_for_snr, make_plan, plan_targets, predicted_radiance, targets_for
 from gonio.base.errors import InputError
 from gonio.rigs.rigfile import load_rig
-from tests.helpers import SPHERE_256
+from tests.helpers import GONIO4_320, SPHERE_256
 
 
 @pytest.fixture(scope="module")
 def g4_plan():
-    return make_plan(load_rig("sim:gonio4"), PlanOptions("merl-grid", stride=(12, 12, 24)))
+    return make_plan(load_rig(GONIO4_320), PlanOptions("merl-grid", stride=(12, 12, 24)))
 
 
 def test_every_reachable_target_maps_back_through_fk(g4_plan):
-    rig = load_rig("sim:gonio4")
+    rig = load_rig(GONIO4_320)
     targets = plan_targets(g4_plan)
     for p in g4_plan["poses"]:
         (n,) = p["targets"]
@@ -58,7 +58,7 @@ def test_schemes_cover_the_domain():
 
 
 def test_brackets_serve_every_predicted_pixel(g4_plan):
-    rig = load_rig("sim:gonio4")
+    rig = load_rig(GONIO4_320)
     from gonio.acquisition.planner import GENERIC_PRIOR
     from gonio.physics.brdf import load_material
 
@@ -91,7 +91,7 @@ def test_optimised_order_beats_the_given_order(g4_plan):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("rig, opt", [("sim:gonio4", PlanOptions("merl-grid", stride=(18, 18, 36))),
+@pytest.mark.parametrize("rig, opt", [(GONIO4_320, PlanOptions("merl-grid", stride=(18, 18, 36))),
                                       (SPHERE_256, PlanOptions("merl-grid", stride=(30, 10, 60)))])
 def test_estimate_matches_the_simulated_rig_clock(tmp_path, rig, opt):
     rig = load_rig(rig)
@@ -126,7 +126,7 @@ def test_ordering_scales_and_improves_on_nearest_neighbour():
     longer than the nearest-neighbour start, and beats the given order."""
     from gonio.acquisition.ordering import _MoveCost, order_poses
 
-    rig = load_rig("sim:gonio4")
+    rig = load_rig(GONIO4_320)
     rng = np.random.default_rng(3)
     poses = [{"yaw": float(rng.uniform(-90, 90)), "tilt": float(rng.uniform(-60, 60)),
               "spin": float(rng.uniform(-180, 180)), "light": float(rng.uniform(10, 160))} for _ in range(3000)]
@@ -151,7 +151,7 @@ def test_move_time_bound_holds_and_is_tight_for_a_one_axis_sweep(g4_plan):
     attains it exactly (every pose entered from its neighbour)."""
     from gonio.acquisition.ordering import move_time_bound
 
-    rig = load_rig("sim:gonio4")
+    rig = load_rig(GONIO4_320)
     home = rig.model.home_pose()
     e = g4_plan["estimate"]
     bound = move_time_bound(rig.model, [{**home, **p["axes"]} for p in g4_plan["poses"]], home)
@@ -172,16 +172,16 @@ def test_a_camera_with_discrete_shutter_speeds_gets_only_those(tmp_path):
     from gonio.rigs.rigfile import resolve_rig
 
     speeds = [1 / 4000, 1 / 2000, 1 / 1000, 1 / 500, 1 / 250, 1 / 125, 1 / 60, 1 / 30, 1 / 15, 1 / 8, 1 / 4, 1 / 2, 1.0]
-    text = resolve_rig("sim:gonio4").read_text().replace(
+    text = resolve_rig(GONIO4_320).read_text().replace(
         "readout_s = 0.05", "readout_s = 0.05\nshutter_speeds_s = [" + ", ".join(f"{s!r}" for s in speeds) + "]")
-    text = text.replace('scene = "gonio4-scene.toml"', f'scene = "{load_rig("sim:gonio4").scene}"')
+    text = text.replace('scene = "../../../gonio/data/rigs/gonio4-scene.toml"', f'scene = "{load_rig(GONIO4_320).scene}"')
     (tmp_path / "dslr.toml").write_text(text)
     rig = load_rig(tmp_path / "dslr.toml")
     assert rig.shutter_speeds == tuple(sorted(speeds))
     plan = make_plan(load_rig(str(tmp_path / "dslr.toml")), PlanOptions("merl-grid", stride=(18, 18, 36)))
     used = {t for p in plan["poses"] for t in p["bracket"]}
     assert used and all(any(abs(t - s) < 1e-12 for s in speeds) for t in used)
-    free = make_plan(load_rig("sim:gonio4"), PlanOptions("merl-grid", stride=(18, 18, 36)))
+    free = make_plan(load_rig(GONIO4_320), PlanOptions("merl-grid", stride=(18, 18, 36)))
     assert plan["exposure"]["pixels_out_of_range"] <= free["exposure"]["pixels_out_of_range"] + 5
     bad = text.replace("shutter_speeds_s = [", "shutter_speeds_s = [99.0, ")
     (tmp_path / "bad.toml").write_text(bad)

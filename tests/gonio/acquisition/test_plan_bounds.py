@@ -4,7 +4,7 @@ at the validation layer, with one InputError each (issue 15, item 12)."""
 from __future__ import annotations
 
 import math
-from importlib import resources
+from pathlib import Path
 
 import pytest
 
@@ -13,8 +13,7 @@ from gonio.base.errors import InputError
 from gonio.cli.main import main
 from gonio.rigs.rigfile import load_rig
 from simulator.scene import load_scene
-
-RIGS = resources.files("gonio") / "data" / "rigs"
+from tests.helpers import GONIO4_320
 
 
 @pytest.mark.parametrize("kw, option", [
@@ -46,7 +45,7 @@ def test_plan_options_at_the_bounds_are_accepted():
 
 
 def test_make_plan_refuses_an_snr_no_frame_reaches():
-    rig = load_rig("sim:gonio4")
+    rig = load_rig(GONIO4_320)
     # independently: 4095 DN × 0.8 (headroom) × 2 e-/DN = 6552 e-, read noise 3 e-
     e = (rig.white_level - rig.black_level) * 0.8 * rig.radiometry.electrons_per_dn
     ceiling = e / math.sqrt(e + rig.radiometry.read_noise_e ** 2)
@@ -59,7 +58,7 @@ def test_make_plan_refuses_an_snr_no_frame_reaches():
                                   ["--snr", "inf"]])
 def test_plan_command_refuses_in_one_line(tmp_path, capsys, argv):
     out = tmp_path / "p.json"
-    code = main(["plan", "--rig", "sim:gonio4", "-o", str(out), *argv])
+    code = main(["plan", "--rig", GONIO4_320, "-o", str(out), *argv])
     err = capsys.readouterr().err
     assert code == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err
     assert argv[0] in err
@@ -67,10 +66,10 @@ def test_plan_command_refuses_in_one_line(tmp_path, capsys, argv):
 
 
 def _rig_file(tmp_path, old, new):
-    text = (RIGS / "gonio4.toml").read_text()
+    text = Path(GONIO4_320).read_text()
     assert old in text
     p = tmp_path / "rig.toml"
-    p.write_text(text.replace(old, new).replace('scene = "gonio4-scene.toml"', ""))
+    p.write_text(text.replace(old, new).replace('scene = "../../../gonio/data/rigs/gonio4-scene.toml"', ""))
     return p
 
 

@@ -11,10 +11,11 @@ from gonio.acquisition.planfile import summary
 from gonio.acquisition.planner import PlanOptions, make_plan
 from gonio.cli.main import main
 from gonio.rigs.rigfile import load_rig
+from tests.helpers import GONIO4_320
 
 
 def test_the_summary_warns_when_the_prior_is_the_generic_one():
-    rig = load_rig("sim:gonio4")
+    rig = load_rig(GONIO4_320)
     generic = summary(make_plan(rig, PlanOptions("merl-grid", stride=(45, 45, 90))))
     warned = [x for x in generic if "generic material" in x]
     assert len(warned) == 1 and "--prior" in warned[0]
@@ -23,7 +24,7 @@ def test_the_summary_warns_when_the_prior_is_the_generic_one():
 
 
 @pytest.mark.parametrize("argv, missing, given", [
-    (["--rig", "sim:gonio4", "--samples", "16"], "-o PLAN.json", "--rig"),
+    (["--rig", GONIO4_320, "--samples", "16"], "-o PLAN.json", "--rig"),
     (["-o", "PLAN", "--samples", "16"], "--rig RIG", "-o"),
     (["--samples", "16"], "--rig RIG and -o PLAN.json", None),
 ])

@@ -12,6 +12,7 @@ import pytest
 
 from gonio.acquisition.planner import PlanOptions, _dn_for_snr, bracket_for, targets_for
 from gonio.rigs.rigfile import load_rig
+from tests.helpers import GONIO4_320
 
 
 @pytest.mark.parametrize("snr, k, read_e", [(20.0, 2.0, 3.0), (5.0, 1.0, 10.0), (50.0, 0.5, 25.0), (3.0, 4.0, 0.0)])
@@ -38,7 +39,7 @@ def _levels(rig, opt):
 
 
 def test_one_pixel_gets_one_exposure_that_puts_it_at_full_scale():
-    rig = load_rig("sim:gonio4")
+    rig = load_rig(GONIO4_320)
     opt = PlanOptions()
     full, _ = _levels(rig, opt)
     r = 2.0e5  # DN/s: full scale at ~15 ms, inside the camera's range
@@ -48,7 +49,7 @@ def test_one_pixel_gets_one_exposure_that_puts_it_at_full_scale():
 
 
 def test_brackets_are_the_fewest_and_each_exposure_the_longest_it_may_be():
-    rig = load_rig("sim:gonio4")
+    rig = load_rig(GONIO4_320)
     opt = PlanOptions()
     full, lo = _levels(rig, opt)
     q = full / lo  # one exposure serves rates within a factor q

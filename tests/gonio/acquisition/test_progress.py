@@ -14,6 +14,7 @@ from gonio.acquisition.planner import PlanOptions, make_plan
 from gonio.acquisition.rundir import Journal
 from gonio.base.progress import Phase
 from gonio.rigs.rigfile import load_rig
+from tests.helpers import GONIO4_320
 
 
 class FakeBar:
@@ -50,7 +51,7 @@ def adaptive_plan(tmp_path_factory):
     """A gonio4 plan whose generic prior underexposes the gold sample: the
     engine adds an exposure at every pose (6 planned frames, 12 taken)."""
     d = tmp_path_factory.mktemp("prog")
-    plan = make_plan(load_rig("sim:gonio4"), PlanOptions("merl-grid", stride=(45, 45, 90)))
+    plan = make_plan(load_rig(GONIO4_320), PlanOptions("merl-grid", stride=(45, 45, 90)))
     write_plan(plan, d / "plan.json")
     return d, plan
 
@@ -61,7 +62,7 @@ def test_the_acquire_bar_never_goes_back(adaptive_plan, tmp_path, monkeypatch):
 
     FakeBar.made = []
     monkeypatch.setattr(tqdm, "tqdm", FakeBar)
-    acquire(AcquireOptions(load_rig("sim:gonio4"), str(d / "plan.json"), str(tmp_path / "run")))
+    acquire(AcquireOptions(load_rig(GONIO4_320), str(d / "plan.json"), str(tmp_path / "run")))
     (bar,) = [b for b in FakeBar.made if b.desc == "acquire"]
     frames = sum(e["type"] == "frame" for e in Journal(tmp_path / "run" / "journal.jsonl").read())
     assert frames > plan["estimate"]["frames"]  # adaptive exposures were added (else this tests nothing)
@@ -74,11 +75,11 @@ def test_the_acquire_bar_never_goes_back(adaptive_plan, tmp_path, monkeypatch):
 
 def test_acquire_prints_its_line_off_a_terminal(adaptive_plan, tmp_path, capsys):
     d, plan = adaptive_plan
-    acquire(AcquireOptions(load_rig("sim:gonio4"), str(d / "plan.json"), str(tmp_path / "run")))
+    acquire(AcquireOptions(load_rig(GONIO4_320), str(d / "plan.json"), str(tmp_path / "run")))
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 1 and err[0].startswith(f"acquire: {len(plan['poses'])} poses, ") and "adaptive" in err[0]
     assert err[0].endswith(" s") and "\r" not in err[0]  # no bar drawn into a log
-    acquire(AcquireOptions(load_rig("sim:gonio4"), str(d / "plan.json"), str(tmp_path / "run2"), quiet=True))
+    acquire(AcquireOptions(load_rig(GONIO4_320), str(d / "plan.json"), str(tmp_path / "run2"), quiet=True))
     assert capsys.readouterr().err == ""  # --quiet: neither bar nor line
 
 
@@ -112,5 +113,5 @@ def test_plan_reports_progress_per_pose():
         calls.append(("total", total))
         return lambda n: calls.append(("step", n))
 
-    plan = make_plan(load_rig("sim:gonio4"), PlanOptions("merl-grid", stride=(45, 45, 90)), progress=progress)
+    plan = make_plan(load_rig(GONIO4_320), PlanOptions("merl-grid", stride=(45, 45, 90)), progress=progress)
     assert calls[0] == ("total", len(plan["poses"])) and calls[1:] == [("step", 1)] * len(plan["poses"])

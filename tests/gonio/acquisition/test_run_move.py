@@ -19,12 +19,13 @@ from gonio.calibration.white import measure_white_reference
 from gonio.reduction.reducer import reduce_run
 from gonio.rigs.caldocs import load_calibrations
 from gonio.rigs.rigfile import load_rig
+from tests.helpers import GONIO4_320
 
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     d = tmp_path_factory.mktemp("move")
-    rig = load_rig("sim:gonio4")
+    rig = load_rig(GONIO4_320)
     (d / "cal").mkdir()
     measure_white_reference(rig, 0.98, d / "cal" / "white.json")
     write_plan(make_plan(rig, PlanOptions("merl-grid", stride=(45, 45, 90), prior="gold-ggx")), d / "plan.json")
@@ -39,7 +40,7 @@ def _own_run(d, tmp_path):
     """A run of the module's plan with its own calibration file (to delete)."""
     (tmp_path / "cal").mkdir()
     shutil.copy(d / "cal" / "white.json", tmp_path / "cal" / "white.json")
-    acquire(AcquireOptions(load_rig("sim:gonio4"), str(d / "plan.json"), str(tmp_path / "run"), quiet=True,
+    acquire(AcquireOptions(load_rig(GONIO4_320), str(d / "plan.json"), str(tmp_path / "run"), quiet=True,
                            calibration=(str(tmp_path / "cal" / "white.json"),)))
     return tmp_path / "run"
 

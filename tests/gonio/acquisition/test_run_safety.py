@@ -25,6 +25,7 @@ from gonio.base.files import sha256_file
 from gonio.calibration.white import measure_white_reference
 from gonio.cli.main import main
 from gonio.rigs.rigfile import load_rig
+from tests.helpers import GONIO4_320
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +33,7 @@ def ref(tmp_path_factory):
     """A 6-pose gonio4 plan (one planned exposure a pose; the rig's own scene makes the engine add adaptive
     ones) and an uninterrupted run of it that records a white reference."""
     d = tmp_path_factory.mktemp("safety")
-    rig = load_rig("sim:gonio4")
+    rig = load_rig(GONIO4_320)
     measure_white_reference(rig, 0.98, d / "white.json")
     plan = make_plan(rig, PlanOptions("merl-grid", stride=(45, 45, 90)))
     write_plan(plan, d / "plan.json")
@@ -47,7 +48,7 @@ def _copy(d, tmp_path):
 
 
 def _args(d, out, *extra):
-    return ["acquire", "--rig", "sim:gonio4", "--plan", str(d / "plan.json"), "--out", str(out), "--quiet", *extra]
+    return ["acquire", "--rig", GONIO4_320, "--plan", str(d / "plan.json"), "--out", str(out), "--quiet", *extra]
 
 
 def _snapshot(root):
@@ -73,7 +74,7 @@ def test_damaged_adaptive_extras_are_captured_again(ref, tmp_path):
     deleted, damaged = out / frames[extras[0]]["file"], out / frames[extras[-1]]["file"]
     deleted.unlink()
     damaged.write_bytes(damaged.read_bytes()[:-64] + b"\0" * 64)
-    lines = acquire(AcquireOptions(load_rig("sim:gonio4"), str(d / "plan.json"), str(out), quiet=True, resume=True))
+    lines = acquire(AcquireOptions(load_rig(GONIO4_320), str(d / "plan.json"), str(out), quiet=True, resume=True))
     assert "2 recaptured" in lines[0]
     after = last_frames(Journal(out / "journal.jsonl").read())
     for key, path in ((extras[0], deleted), (extras[-1], damaged)):
@@ -157,7 +158,7 @@ def test_a_bad_plan_is_refused_before_anything_is_made(ref, tmp_path, capsys, ca
     d, plan, digest = ref
     bad = _plan_with(d, tmp_path, BAD_PLANS[case])
     out = tmp_path / "out" / "run"
-    argv = ["acquire", "--rig", "sim:gonio4", "--plan", str(bad), "--out", str(out), "--quiet"]
+    argv = ["acquire", "--rig", GONIO4_320, "--plan", str(bad), "--out", str(out), "--quiet"]
     assert main(argv + (["--dry-run"] if dry else [])) == 2
     _one_line_error(capsys)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.json"]  # no --out, no parent made, no staging
@@ -263,7 +264,7 @@ def test_a_read_only_out_is_refused_by_dry_run_and_run(ref, tmp_path, capsys):
 def test_a_new_run_directory_gets_the_umask_mode_and_a_lock_file(ref, tmp_path):
     d, plan, digest = ref
     out = tmp_path / "run"
-    acquire(AcquireOptions(load_rig("sim:gonio4"), str(d / "plan.json"), str(out), quiet=True))
+    acquire(AcquireOptions(load_rig(GONIO4_320), str(d / "plan.json"), str(out), quiet=True))
     umask = os.umask(0)
     os.umask(umask)
     assert out.stat().st_mode & 0o777 == 0o777 & ~umask
@@ -282,7 +283,7 @@ def test_resume_removes_a_kills_temporaries(ref, tmp_path):
         p.write_bytes(b"half a file")
     keep = out / "frames" / "notes.txt"
     keep.write_text("mine")
-    acquire(AcquireOptions(load_rig("sim:gonio4"), str(d / "plan.json"), str(out), quiet=True, resume=True))
+    acquire(AcquireOptions(load_rig(GONIO4_320), str(d / "plan.json"), str(out), quiet=True, resume=True))
     assert not any(p.exists() for p in left) and keep.read_text() == "mine"
     assert run_digest(out) == digest
 
@@ -323,7 +324,7 @@ def test_repair_journal_replaces_the_journal_atomically(ref, tmp_path, monkeypat
         return real_open(file, mode, *a, **k)
 
     monkeypatch.setattr(builtins, "open", no_rewrite_in_place)
-    acquire(AcquireOptions(load_rig("sim:gonio4"), str(d / "plan.json"), str(out), quiet=True, resume=True,
+    acquire(AcquireOptions(load_rig(GONIO4_320), str(d / "plan.json"), str(out), quiet=True, resume=True,
                            repair_journal=True))
     assert j.stat().st_ino != inode  # a new file renamed onto the journal, not the old one truncated
     assert (out / "journal.jsonl.bak").read_bytes() == damaged

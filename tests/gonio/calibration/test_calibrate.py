@@ -17,13 +17,13 @@ from gonio.calibration.show import show_lines
 from gonio.cli.main import main
 from gonio.rigs.caldocs import read_calibration
 from gonio.rigs.rigfile import load_rig
-from tests.helpers import SPHERE_256
+from tests.helpers import GONIO4_320, SPHERE_256
 
 
 def _scene(tmp_path, **light):
     """The gonio4 default scene with a brighter, hidden light intensity and
     the given [light] options (the rig file's nominal radiometry is not told)."""
-    rig = load_rig("sim:gonio4")
+    rig = load_rig(GONIO4_320)
     doc = read_toml(rig.scene, "scene")
     doc["light"] = {"intensity": [1.1, 0.9, 1.2], **light}
     doc["scene"]["rig"] = "sim:gonio4"
@@ -35,7 +35,7 @@ def _scene(tmp_path, **light):
 def test_recovers_the_hidden_light_and_sensor(tmp_path):
     scene, rig = _scene(tmp_path)
     out = tmp_path / "cal" / "radiometric.json"
-    doc = radiometric(load_rig("sim:gonio4"), out, RadiometricOptions(gains=(1.0, 4.0)), scene=scene, progress=lambda s: None)
+    doc = radiometric(load_rig(GONIO4_320), out, RadiometricOptions(gains=(1.0, 4.0)), scene=scene, progress=lambda s: None)
     truth = np.asarray(rig.radiometry.sensitivity) * np.array([1.1, 0.9, 1.2])
     k, se = np.array(doc["k_rgb"]), np.array(doc["k_stderr"])
     assert np.all(se > 0) and np.all(se < 1e-3 * k)
@@ -63,7 +63,7 @@ def test_recovers_the_hidden_light_and_sensor(tmp_path):
 def test_waits_for_a_warming_light_and_reports_its_drift(tmp_path):
     scene, rig = _scene(tmp_path, warmup_s=120.0)
     out = tmp_path / "cal.json"
-    doc = radiometric(load_rig("sim:gonio4"), out, RadiometricOptions(), scene=scene, progress=lambda s: None)
+    doc = radiometric(load_rig(GONIO4_320), out, RadiometricOptions(), scene=scene, progress=lambda s: None)
     w = doc["warmup"]
     # output 1 - 0.2 exp(-t/120): a change below 1e-3 over 30 s needs
     # 0.2 (1 - e^(-1/4)) e^(-t/120) < 1e-3, t > 120 ln(44.2) ≈ 455 s
@@ -82,7 +82,7 @@ def test_a_light_that_never_settles_is_an_error_and_writes_nothing(tmp_path):
     scene, _ = _scene(tmp_path, warmup_s=2000.0)
     out = tmp_path / "cal.json"
     with pytest.raises(InputError, match="did not settle within 60 s"):
-        radiometric(load_rig("sim:gonio4"), out, RadiometricOptions(warmup_timeout_s=60.0), scene=scene, progress=lambda s: None)
+        radiometric(load_rig(GONIO4_320), out, RadiometricOptions(warmup_timeout_s=60.0), scene=scene, progress=lambda s: None)
     assert not out.exists()
 
 
@@ -90,7 +90,7 @@ def test_a_saturated_reference_is_an_error_naming_the_frame(tmp_path):
     scene, _ = _scene(tmp_path)
     out = tmp_path / "cal.json"
     with pytest.raises(InputError, match=r"sweep-.*\.dng.*saturated.*shorten --exposure"):
-        radiometric(load_rig("sim:gonio4"), out, RadiometricOptions(exposure_s=0.5), scene=scene, progress=lambda s: None)
+        radiometric(load_rig(GONIO4_320), out, RadiometricOptions(exposure_s=0.5), scene=scene, progress=lambda s: None)
     assert not out.exists()
 
 
@@ -190,5 +190,5 @@ def test_a_lamp_failing_during_the_sweep_is_a_non_monotone_error(tmp_path):
     scene.write_text(dumps_toml(doc))
     out = tmp_path / "cal.json"
     with pytest.raises(InputError, match=r"sweep-.*\.dng.*not monotone in channel R.*\(.*sweep-.*\.dng\)"):
-        radiometric(load_rig("sim:gonio4"), out, RadiometricOptions(), scene=scene, progress=lambda s: None)
+        radiometric(load_rig(GONIO4_320), out, RadiometricOptions(), scene=scene, progress=lambda s: None)
     assert not out.exists()

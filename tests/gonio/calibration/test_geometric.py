@@ -12,10 +12,10 @@ from gonio.base.tomlfile import dumps_toml, read_toml
 from gonio.calibration.camera import BoardSpec, calibrate_camera
 from gonio.cli.main import main
 from gonio.rigs.rigfile import load_rig
-from tests.helpers import SPHERE_256
+from tests.helpers import GONIO4_320, SPHERE_256
 
 
-def _scene(tmp_path, rig="sim:gonio4", board=None, **effects):
+def _scene(tmp_path, rig=GONIO4_320, board=None, **effects):
     r = load_rig(rig)
     doc = read_toml(r.scene, "scene")
     doc["scene"]["rig"] = rig
@@ -35,7 +35,7 @@ def hidden(tmp_path_factory):
     scene = _scene(d, camera_intrinsics={"fx_scale": 1.012, "fy_scale": 1.012, "cx_shift_px": 3.0,
                                          "cy_shift_px": -2.0})
     out = d / "cam.json"
-    doc = calibrate_camera(load_rig("sim:gonio4"), out, scene=scene, progress=lambda s: None)
+    doc = calibrate_camera(load_rig(GONIO4_320), out, scene=scene, progress=lambda s: None)
     return d, out, doc
 
 
@@ -62,7 +62,7 @@ def test_recovers_the_hidden_focal_length(hidden):
 
 def test_the_same_images_from_a_folder_give_the_same_fit(hidden, tmp_path):
     d, _, doc = hidden
-    again = calibrate_camera(load_rig("sim:gonio4"), tmp_path / "again.json", images=d / "cam.frames", progress=lambda s: None)
+    again = calibrate_camera(load_rig(GONIO4_320), tmp_path / "again.json", images=d / "cam.frames", progress=lambda s: None)
     assert again["camera"]["fx"] == pytest.approx(doc["camera"]["fx"], rel=1e-9)
 
 
@@ -70,27 +70,27 @@ def test_a_board_that_is_not_the_configured_one_is_refused(tmp_path):
     scene = _scene(tmp_path, board={})  # the board on the holder: DICT_4X4_50
     out = tmp_path / "cam.json"
     with pytest.raises(InputError, match=r"only 0 of \d+ images.*board-00\.dng: no ArUco markers of DICT_5X5_50"):
-        calibrate_camera(load_rig("sim:gonio4"), out, BoardSpec(dictionary="DICT_5X5_50"), scene=scene, progress=lambda s: None)
+        calibrate_camera(load_rig(GONIO4_320), out, BoardSpec(dictionary="DICT_5X5_50"), scene=scene, progress=lambda s: None)
     assert not out.exists()
 
 
 def test_a_folder_without_usable_images(tmp_path):
     (tmp_path / "notes.txt").write_text("no images here")
     with pytest.raises(InputError, match="holds no raw images"):
-        calibrate_camera(load_rig("sim:gonio4"), tmp_path / "c.json", images=tmp_path, progress=lambda s: None)
+        calibrate_camera(load_rig(GONIO4_320), tmp_path / "c.json", images=tmp_path, progress=lambda s: None)
     # raw frames of something else (dark frames of the radiometric calibration)
     from drivers.raw import write_dng
     from gonio.rigs.rig import open_rig
 
-    r = open_rig(load_rig("sim:gonio4"))
+    r = open_rig(load_rig(GONIO4_320))
     with r:
         for k in range(7):
             write_dng(r.camera.capture(0.01), tmp_path / f"dark-{k}.dng")
     with pytest.raises(InputError, match=r"only 0 of 7 images.*dark-0\.dng: no ArUco markers"):
-        calibrate_camera(load_rig("sim:gonio4"), tmp_path / "c.json", images=tmp_path, progress=lambda s: None)
+        calibrate_camera(load_rig(GONIO4_320), tmp_path / "c.json", images=tmp_path, progress=lambda s: None)
     assert not (tmp_path / "c.json").exists()
     with pytest.raises(InputError, match="no such folder"):
-        calibrate_camera(load_rig("sim:gonio4"), tmp_path / "c.json", images=tmp_path / "missing", progress=lambda s: None)
+        calibrate_camera(load_rig(GONIO4_320), tmp_path / "c.json", images=tmp_path / "missing", progress=lambda s: None)
 
 
 def test_a_rig_without_a_sample_stage_is_calibrated_with_a_held_board(tmp_path):
@@ -121,8 +121,8 @@ def test_wide_field_camera_fits_principal_point_and_distortion(tmp_path):
     k1) is determinable and found."""
     from gonio.rigs.rigfile import resolve_rig
 
-    doc = read_toml(resolve_rig("sim:gonio4"), "rig")
-    doc["rig"]["scene"] = str((load_rig("sim:gonio4").scene).resolve())
+    doc = read_toml(resolve_rig(GONIO4_320), "rig")
+    doc["rig"]["scene"] = str((load_rig(GONIO4_320).scene).resolve())
     doc["geometry"]["camera_distance_m"] = 0.25
     doc["camera"].update({"width": 640, "height": 480, "fx": 1400.0})
     rig_path = tmp_path / "wide.toml"
@@ -143,10 +143,10 @@ def test_cli_camera_and_show(hidden, tmp_path, capsys):
     assert main(["calibrate", "show", str(out)]) == 0
     text = capsys.readouterr().out
     assert "narrow field model" in text and "fx = " in text and "held at nominal" in text
-    assert main(["calibrate", "camera", "--rig", "sim:gonio4", "--images", str(d / "cam.frames"),
+    assert main(["calibrate", "camera", "--rig", GONIO4_320, "--images", str(d / "cam.frames"),
                  "-o", str(tmp_path / "c.json")]) == 0
     assert "wrote" in capsys.readouterr().out
-    assert main(["calibrate", "camera", "--rig", "sim:gonio4", "--board-dictionary", "DICT_NOPE",
+    assert main(["calibrate", "camera", "--rig", GONIO4_320, "--board-dictionary", "DICT_NOPE",
                  "-o", str(tmp_path / "x.json")]) == 2
     assert "not an OpenCV ArUco dictionary" in capsys.readouterr().err
     assert not (tmp_path / "x.json").exists()
@@ -193,7 +193,7 @@ def test_light_on_a_sphere_rig_from_a_mirror_sphere(tmp_path):
     assert doc["not_observable"] == ["light_radial_m"] and doc["light_offset_m"][0] == 0.0
     assert doc["kept_nominal"] == []
     with pytest.raises(InputError, match="needs its pose calibration first"):
-        calibrate_light(load_rig("sim:gonio4"), tmp_path / "x.json", None, progress=lambda s: None)
+        calibrate_light(load_rig(GONIO4_320), tmp_path / "x.json", None, progress=lambda s: None)
 
 
 def test_sphere_centre_from_its_silhouette(tmp_path):
@@ -220,6 +220,6 @@ def test_bad_camera_command_arguments(tmp_path, capsys):
                         (["--board-squares", "2,5"], "at least 3 × 3 squares"),
                         (["--board-marker-mm", "12"], "markers smaller than squares"),
                         (["--distance-tolerance-mm", "0"], "expected a number > 0")):
-        assert main(["calibrate", "camera", "--rig", "sim:gonio4", "-o", str(tmp_path / "c.json"), *args]) == 2
+        assert main(["calibrate", "camera", "--rig", GONIO4_320, "-o", str(tmp_path / "c.json"), *args]) == 2
         assert words in capsys.readouterr().err
     assert not (tmp_path / "c.json").exists()

@@ -25,6 +25,7 @@ from gonio.reduction.hdr import NoiseModel
 from gonio.reduction.reducer import pose_samples
 from gonio.rigs.caldocs import Calibration, StageGeometry, load_calibrations
 from gonio.rigs.rigfile import load_rig
+from tests.helpers import GONIO4_320
 
 FX_SCALE = 1.012
 ZEROS = {"yaw": 0.2, "tilt": -0.15, "spin": 0.3, "light": 0.25}
@@ -37,7 +38,7 @@ INTENSITY = (1.1, 0.9, 1.2)
 @pytest.fixture(scope="module")
 def rig_run(tmp_path_factory):
     d = tmp_path_factory.mktemp("hidden")
-    rig = load_rig("sim:gonio4")
+    rig = load_rig(GONIO4_320)
     doc = read_toml(rig.scene, "scene")
     doc["scene"]["rig"] = "sim:gonio4"
     doc["light"] = {"intensity": list(INTENSITY)}

@@ -14,7 +14,7 @@ from gonio.physics.table import read_table
 from gonio.reduction.reducer import reduce_run
 from gonio.rigs.caldocs import load_calibrations
 from gonio.rigs.rigfile import load_rig
-from tests.helpers import SPHERE_256
+from tests.helpers import GONIO4_320, SPHERE_256
 
 distributed = pytest.importorskip("distributed")  # the test extra installs gonio[dask]; a bare install skips
 
@@ -29,7 +29,7 @@ def runs(tmp_path_factory):
     d = tmp_path_factory.mktemp("dask")
     out = []
     for name, spec, opt in (("sphere", SPHERE_256, PlanOptions("merl-grid", stride=(1, 1, 1))),
-                            ("gonio4", "sim:gonio4", PlanOptions("merl-grid", stride=(45, 30, 60)))):
+                            ("gonio4", GONIO4_320, PlanOptions("merl-grid", stride=(45, 30, 60)))):
         rig = load_rig(spec)
         run = d / name
         plan = make_plan(rig, opt)

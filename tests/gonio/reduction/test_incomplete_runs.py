@@ -19,6 +19,7 @@ from gonio.acquisition.planner import PlanOptions, make_plan
 from gonio.cli.main import main
 from gonio.physics.table import read_table
 from gonio.rigs.rigfile import load_rig
+from tests.helpers import GONIO4_320
 
 SCENE = ('[scene]\nseed = 4\nmaterial = "gold-ggx"\n[sensor]\nsensitivity = [3.0e5, 3.5e5, 2.5e5]\n')
 CAL = {"format": "gonio-calibration", "version": 1, "kind": "radiometric", "rig": "gonio4",
@@ -30,12 +31,12 @@ def runs(tmp_path_factory):
     """A finished six-pose gonio4 run, and the same plan killed (SIGKILL, the
     engine's own crash point) after its fourth pose."""
     d = tmp_path_factory.mktemp("incomplete")
-    rig = load_rig("sim:gonio4")
+    rig = load_rig(GONIO4_320)
     write_plan(make_plan(rig, PlanOptions("merl-grid", stride=(45, 45, 90), prior="gold-ggx")), d / "plan.json")
     (d / "scene.toml").write_text(SCENE)
     (d / "cal.json").write_text(json.dumps(CAL))
     acquire(AcquireOptions(rig, str(d / "plan.json"), str(d / "done"), scene=str(d / "scene.toml"), quiet=True))
-    r = subprocess.run([sys.executable, "-P", "-m", "gonio", "acquire", "--rig", "sim:gonio4", "--plan",
+    r = subprocess.run([sys.executable, "-P", "-m", "gonio", "acquire", "--rig", GONIO4_320, "--plan",
                         str(d / "plan.json"), "--out", str(d / "killed"), "--scene", str(d / "scene.toml"), "--quiet"],
                        check=False, capture_output=True, text=True, timeout=120,
                        env={**os.environ, "GONIO_CRASH_AT": "pose-done:4"})

@@ -17,11 +17,11 @@ from gonio.reduction.hdr import NoiseModel, merge_bracket
 from gonio.reduction.reducer import pose_samples, reduce_run
 from gonio.rigs.caldocs import Calibration
 from gonio.rigs.rigfile import load_rig
-from tests.helpers import SPHERE_256, pinhole_geometry
+from tests.helpers import GONIO4_320, SPHERE_256, pinhole_geometry
 
 SENS = np.array([3.0e5, 3.5e5, 2.5e5])
 CASES = {
-    "sim:gonio4": ("gold-ggx", PlanOptions("merl-grid", stride=(18, 18, 36), prior="gold-ggx")),
+    GONIO4_320: ("gold-ggx", PlanOptions("merl-grid", stride=(18, 18, 36), prior="gold-ggx")),
     SPHERE_256: ("plastic-beckmann", PlanOptions("merl-grid", stride=(1, 9, 1), prior="plastic-beckmann")),
 }
 
@@ -172,14 +172,14 @@ def test_hdr_merge_properties():
 def test_white_reference_recovers_k(tmp_path):
     from gonio.calibration.white import measure_white_reference
 
-    cal = measure_white_reference(load_rig("sim:gonio4"), 0.9, tmp_path / "cal.json")
+    cal = measure_white_reference(load_rig(GONIO4_320), 0.9, tmp_path / "cal.json")
     np.testing.assert_allclose(cal.k_rgb, SENS, rtol=5e-3)  # the scene's sensitivity × intensity (1 W/sr)
     assert all(0 < s < 0.01 * k for s, k in zip(cal.k_stderr, cal.k_rgb))
 
 
 def test_damaged_frames_are_skipped_and_chunks_merge_exactly(tmp_path):
-    run(tmp_path, "sim:gonio4")
-    rf = load_rig("sim:gonio4")
+    run(tmp_path, GONIO4_320)
+    rf = load_rig(GONIO4_320)
     out = tmp_path / "run"
     shape = (30, 30, 60)  # the merge is exact at any resolution; a small table keeps the test quick
     whole, _ = reduce_run(out, rf, EXACT, shape=shape)

@@ -9,11 +9,12 @@ import pytest
 from gonio.physics.geometry import to_half_diff
 from gonio.rigs.kinematics import Unreachable, trapezoid_time
 from gonio.rigs.rigfile import load_rig
+from tests.helpers import GONIO4_320
 
 
 @pytest.fixture(scope="module")
 def g4():
-    return load_rig("sim:gonio4")
+    return load_rig(GONIO4_320)
 
 
 @pytest.fixture(scope="module")

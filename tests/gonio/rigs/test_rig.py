@@ -13,10 +13,11 @@ from gonio.acquisition.planner import PlanOptions, make_plan
 from gonio.rigs import rig as rig_module
 from gonio.rigs.rig import open_rig
 from gonio.rigs.rigfile import load_rig
+from tests.helpers import GONIO4_320
 
 
 def test_a_frame_s_pose_is_the_stage_read_back_not_the_raw_file_s_own():
-    rig = open_rig(load_rig("sim:gonio4"))
+    rig = open_rig(load_rig(GONIO4_320))
     with rig:
         rig.move({"yaw": 20.0, "light": 45.0})
         shoot = rig.camera.capture
@@ -43,7 +44,7 @@ def test_rig_time_counts_from_the_connect_not_from_the_clock_s_origin(monkeypatc
 
     real_open = rig_module.open_rig
     monkeypatch.setattr("gonio.acquisition.engine.open_rig", opened_long_after_boot)
-    rf = load_rig("sim:gonio4")
+    rf = load_rig(GONIO4_320)
     plan = make_plan(rf, PlanOptions("merl-grid", stride=(60, 60, 90)))
     write_plan(plan, tmp_path / "plan.json")
     lines = acquire(AcquireOptions(rf, str(tmp_path / "plan.json"), str(tmp_path / "run"), quiet=True))

@@ -7,6 +7,7 @@ import pytest
 
 from gonio.physics.table import BRDFTable
 from gonio.studies.demo import plan_theta_d_bins, slice_curves, slices_figure
+from tests.helpers import GONIO4_320
 
 SHAPE = (12, 18, 36)  # φd bins 5° wide: centres 77.5° … 102.5° lie within 15° of 90°
 
@@ -102,7 +103,7 @@ def test_the_theta_d_bins_of_a_plan():
 
     sphere = make_plan(load_rig("sim:sphere"), PlanOptions("merl-grid", stride=(45, 30, 90)))
     assert list(plan_theta_d_bins(sphere)) == sorted(p["slice"] for p in sphere["poses"])
-    g4 = make_plan(load_rig("sim:gonio4"), PlanOptions("merl-grid", stride=(30, 30, 60)))
+    g4 = make_plan(load_rig(GONIO4_320), PlanOptions("merl-grid", stride=(30, 30, 60)))
     t = plan_targets(g4)
     reached = sorted({int(t[p["targets"][0], 1] / (np.pi / 2) * 90) for p in g4["poses"]})
     assert list(plan_theta_d_bins(g4)) == reached
