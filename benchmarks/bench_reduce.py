@@ -56,14 +56,16 @@ def main(argv=None):
                     np.array(r.raw_image_visible, copy=True)
 
         def reduce():
-            reduce_run(d / "run", rig, cal)
+            # the rig loaded again, as gonio reduce does: the sphere's camera side (rays, hit points, frames of
+            # the sample's window) computed once per run is part of the figure
+            reduce_run(d / "run", load_rig(args.rig), cal)
 
         def reduce_numpy():
             from gonio.reduction import fused
 
             was, fused.AVAILABLE = fused.AVAILABLE, False
             try:
-                reduce_run(d / "run", rig, cal)
+                reduce_run(d / "run", load_rig(args.rig), cal)
             finally:
                 fused.AVAILABLE = was
 

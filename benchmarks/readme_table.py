@@ -12,25 +12,41 @@ ROOT = Path(__file__).resolve().parents[1]
 BEGIN, END = "<!-- perf:begin -->", "<!-- perf:end -->"
 
 
+def _rate(rows, case, dtype, pairs):
+    got = [r["pairs_per_s"] for r in rows if r["case"] == case and r["dtype"] == dtype and r["pairs"] == pairs]
+    return got[0] if got else None
+
+
 def targets(results: dict) -> list[str]:
-    """The performance targets of issue 6 beside the measured figures."""
+    """The performance targets (issues 6 and 16) beside the measured figures."""
     rows = ["| target | measured | met |", "|---|---|---|"]
     b = results.get("brdf")
     if b:
-        gold = [r for r in b["evaluation"] if r["case"] == "GGX conductor"] or b["evaluation"]
-        for dt in ("float32", "float64"):
-            g = [r for r in gold if r["dtype"] == dt]
-            if not g:
+        ev, ref = b["evaluation"], b.get("reference", [])
+        n = max(r["pairs"] for r in ev)
+        mi = _rate(ref, "Mitsuba 3 llvm_ad_rgb roughconductor (resident)", "float32", n)
+        for dt, need in (("float32", 1.0), ("float64", 1 / 1.5)):
+            g = _rate(ev, "GGX conductor", dt, n)
+            if g is None:
                 continue
-            lo, hi = min(r["pairs_per_s"] for r in g), max(r["pairs_per_s"] for r in g)
-            sizes = sorted({r["pairs"] for r in g})
-            span = f"{lo / 1e6:.0f}–{hi / 1e6:.0f}" if len(sizes) > 1 else f"{hi / 1e6:.0f}"
-            rows.append(f"| BRDF evaluation ≥ 150 M RGB evaluations/s (GGX conductor) | {span} M/s ({dt}, "
-                        f"{' and '.join(f'{n:.0e}' for n in sizes)} pairs) | {'yes' if lo >= 150e6 else 'no'} |")
+            if mi is None:
+                rows.append(f"| BRDF evaluation (GGX conductor, {dt}) beside Mitsuba 3 | {g / 1e6:.0f} M/s at {n:.0e} "
+                            "pairs; Mitsuba not installed in this run | — |")
+                continue
+            what = "at least Mitsuba 3's" if need == 1.0 else "within 1.5 × of Mitsuba 3's"
+            rows.append(f"| BRDF evaluation {what} `roughconductor` (GGX conductor, {dt}, {n:.0e} pairs, same run) | "
+                        f"{g / 1e6:.0f} M/s against {mi / 1e6:.0f} M/s ({g / mi:.2f} ×); the kernel is arithmetic-bound "
+                        f"(decision 0028) | {'yes' if g >= need * mi else 'no'} |")
     r = results.get("reduce")
     if r:
-        ratio = r["rows"]["gonio reduce"]["seconds"] / r["rows"]["rawpy decode only"]["seconds"]
-        rows.append(f"| reduction ≤ 2 × rawpy's decode-only time | {ratio:.0f} × | {'yes' if ratio <= 2 else 'no'} |")
+        rows_ = r["rows"]
+        red, dec = rows_["gonio reduce"], rows_["rawpy decode only"]
+        ratio = red["seconds"] / dec["seconds"]
+        rows.append(f"| reduction ≤ 2 × rawpy's decode-only time ({r['rig']}, {r['frames']} frames) | {ratio:.1f} × "
+                    f"({red['seconds']:.2f} s against {dec['seconds']:.2f} s; checksums, decode and the table's fixed "
+                    f"costs leave no room on two cores, decision 0029) | {'yes' if ratio <= 2 else 'no'} |")
+        rows.append(f"| reduction ≥ 100 MP/s on two cores | {red['megapixels_per_s']:.0f} MP/s | "
+                    f"{'yes' if red['megapixels_per_s'] >= 100 else 'no'} |")
         m = r.get("memory")
         if m:
             half, full = m["half the poses"], m["all poses"]
@@ -57,7 +73,7 @@ def targets(results: dict) -> list[str]:
 
 def render(results: dict) -> str:
     b = results["brdf"]
-    lines = ["Targets (issue 6) beside the measured figures:", "", *targets(results), "",
+    lines = ["Targets (issues 6 and 16) beside the measured figures:", "", *targets(results), "",
         f"BRDF evaluation (RGB per pair), best of {b['repeat']}, {b['cores']} cores, numpy {b['numpy']}:",
         "",
         "| model | pairs | float64, M pairs/s | float32, M pairs/s |",
@@ -68,6 +84,12 @@ def render(results: dict) -> str:
         by.setdefault((r["case"], r["pairs"]), {})[r["dtype"]] = r["pairs_per_s"] / 1e6
     for (case, n), d in by.items():
         lines.append(f"| {case} | {n:,} | {d.get('float64', float('nan')):.2f} | {d.get('float32', float('nan')):.2f} |")
+    if b.get("reference"):
+        lines += ["", "The GGX conductor beside the kernel alone, the numpy reference path and Mitsuba 3 (same pairs, same "
+                  "run; Mitsuba resident: its arrays already in Dr.Jit; numpy in/out: copies both ways, gonio's contract):",
+                  "", "| case | dtype | pairs | M pairs/s |", "|---|---|---:|---:|"]
+        for r in b["reference"]:
+            lines.append(f"| {r['case']} | {r['dtype']} | {r['pairs']:,} | {r['pairs_per_s'] / 1e6:.1f} |")
     lines += ["", "| operation | seconds | rate |", "|---|---:|---:|"]
     for r in b["other"]:
         rate = f"{r['pairs_per_s'] / 1e6:.2f} M/s" if "pairs_per_s" in r else ""
@@ -75,17 +97,21 @@ def render(results: dict) -> str:
     if "render" in results:
         r = results["render"]
         lines += ["", f"Simulated camera, one frame at the home pose, best of {r['repeat']} "
-                  f"(noisy: {', '.join(r['noisy_effects'])}):", "",
-                  "| rig | scene | megapixels | s per frame | MP/s |", "|---|---|---:|---:|---:|"]
+                  f"(noisy: {', '.join(r['noisy_effects'])}; whole: the whole-frame path kept for the tests, window: "
+                  "the sample's pixels only, decision 0027):", "",
+                  "| rig | scene | path | sensor MP | rendered MP | ms, same pose | ms, new pose |",
+                  "|---|---|---|---:|---:|---:|---:|"]
         for row in r["rows"]:
-            lines.append(f"| {row['rig']} | {row['scene']} | {row['megapixels']:.3f} | {row['seconds']:.4f} | "
-                         f"{row['megapixels_per_s']:.2f} |")
+            if "ms_same_pose" in row:
+                lines.append(f"| {row['rig']} | {row['scene']} | {row['path']} | {row['sensor_mp']:.2f} | "
+                             f"{row['window_mp']:.2f} | {row['ms_same_pose']:.0f} | {row['ms_new_pose']:.0f} |")
     if "reduce" in results:
         r = results["reduce"]
         lines += ["", f"Reducer on a {r['rig']} run ({r['frames']} frames, {r['megapixels']:.1f} MP), best of {r['repeat']}:",
-                  "", "| step | seconds | frames/s | MP/s |", "|---|---:|---:|---:|"]
+                  "", "| step | seconds | frames/s | MP/s | × decode |", "|---|---:|---:|---:|---:|"]
         for name, v in r["rows"].items():
-            lines.append(f"| {name} | {v['seconds']:.2f} | {v['frames_per_s']:.1f} | {v['megapixels_per_s']:.1f} |")
+            lines.append(f"| {name} | {v['seconds']:.2f} | {v['frames_per_s']:.1f} | {v['megapixels_per_s']:.1f} | "
+                         f"{v.get('ratio_to_decode', v['seconds'] / r['rows']['rawpy decode only']['seconds']):.1f} |")
     if "plan" in results:
         lines += ["", "Bundled example plans (`gonio plan --rig RIG ARGS`; rig time on the simulated rig's clock):", "",
                   "| rig | args | poses | frames | rig time | moving | settling | exposing | read-out | "

@@ -288,7 +288,9 @@ def light_geometry(p, tx, ty, nrm, wo, pix):
     pix = np.asarray(pix, dtype=np.intp)
     G = np.empty((15, len(pix)))
     for a, arr in enumerate((p, tx, ty, nrm, wo)):
-        G[3 * a:3 * a + 3] = np.asarray(arr, dtype=np.float64).reshape(-1, 3)[pix].T
+        flat = np.asarray(arr, dtype=np.float64).reshape(-1, 3)
+        for c in range(3):  # a component at a time: take on a strided view, no (n, 3) temporary
+            flat[:, c].take(pix, out=G[3 * a + c])
     return G
 
 

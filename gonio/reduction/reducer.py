@@ -20,6 +20,7 @@ where the negative means are, in standard errors of their bins
 from __future__ import annotations
 
 import math
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -104,11 +105,14 @@ class PoseGeometry:
         self.rig, self.cam, self.stage, self.erode = rig, rig.camera if camera is None else camera, stage, erode
         self._sphere = None
         self._last = None  # the last pose's (pose, geometry, pixels) of a rig whose geometry is per pose
+        self._lock = threading.Lock()
 
     def _inside(self, hit):
         return ndimage.binary_erosion(hit, iterations=self.erode) if self.erode else hit
 
     def samples(self, frames, pose, cal, shape, bracket):
+        """The pose's samples (flat, f, var) through the fused pass, its kernel on every core. The sphere's
+        camera side is built once (under a lock: thread-safe)."""
         model = self.rig.model
         full_pose = {**model.home_pose(), **pose}
         cfa = frames[0].channel_map()[:2, :2]
@@ -117,30 +121,43 @@ class PoseGeometry:
         if hasattr(model, "_camera_side"):  # the sphere: the light moves, nothing else does
             offset = np.zeros(3) if self.stage is None else np.asarray(self.stage.offset_m, dtype=np.float64)
             key = (tuple(offset), width)
-            if self._sphere is None or self._sphere[0] != key:
-                hit, p, tx, ty, nrm, wo, _, _ = model._camera_side(self.cam, offset)
-                ys, xs = np.nonzero(self._inside(hit))
-                pix, site = fused.pixels(ys, xs, width)
-                self._sphere = (key, pix, site, fused.light_geometry(p, tx, ty, nrm, wo, ys * hit.shape[1] + xs))
+            with self._lock:
+                self._sphere_side(model, full_pose, offset, key, width)
             _, pix, site, G = self._sphere
             if self.stage is None:
                 lp = model.light_position(full_pose)
             else:
                 lp = model.light_position(self.stage.true_pose(full_pose), getattr(self.stage, "light_offset_m", None))
             return fused.samples_from_light(bracket, pix, site, cfa, G, lp, K, shape)
+        return self._per_pose(model, full_pose, cfa, width, K, shape, bracket)
+
+    def _sphere_side(self, model, full_pose, offset, key, width):
+        """The sphere's pixels and their pose-independent geometry, gathered once per (offset, width)."""
+        if self._sphere is not None and self._sphere[0] == key:
+            return
+        # the sample's window (pose-independent here), at least erode pixels beyond the sample's image, so that
+        # the erosion inside it is the whole frame's
+        y0, y1, x0, x1 = win = model.sample_window(full_pose, self.cam, offset=offset, margin=max(2, self.erode + 1))
+        hit, p, tx, ty, nrm, wo, _, _ = model._camera_side(self.cam, offset, win)
+        ys, xs = np.nonzero(self._inside(hit))
+        pix, site = fused.pixels(ys + y0, xs + x0, width)
+        self._sphere = (key, pix, site, fused.light_geometry(p, tx, ty, nrm, wo, ys * hit.shape[1] + xs))
+
+    def _per_pose(self, model, full_pose, cfa, width, K, shape, bracket):
+        margin = max(2, self.erode + 1)
         if self.stage is None:
-            g = model.pixel_geometry(full_pose, self.cam)
+            pose_g, rotation, offset, light = full_pose, None, np.zeros(3), None
         else:
-            g = model.pixel_geometry(self.stage.true_pose(full_pose), self.cam,
-                                     rotation=self.stage.rotation(model, full_pose),
-                                     offset=np.asarray(self.stage.offset_m, dtype=np.float64),
-                                     light_offset=getattr(self.stage, "light_offset_m", None))
+            pose_g, rotation = self.stage.true_pose(full_pose), self.stage.rotation(model, full_pose)
+            offset = np.asarray(self.stage.offset_m, dtype=np.float64)
+            light = getattr(self.stage, "light_offset_m", None)
+        win = model.sample_window(pose_g, self.cam, rotation=rotation, offset=offset, margin=margin)
+        g = model.pixel_geometry(pose_g, self.cam, rotation=rotation, offset=offset, light_offset=light, window=win)
         ys, xs = np.nonzero(self._inside(g.hit))
         self._last = (full_pose, g, ys, xs)
-        pix, site = fused.pixels(ys, xs, width)
+        pix, site = fused.pixels(ys + win[0], xs + win[2], width)
         return fused.samples_from_directions(bracket, pix, site, cfa, g.wi[ys, xs], g.wo[ys, xs],
                                              g.light_distance[ys, xs], K, shape)
-
 
     def directions(self, pose):
         """(wi, wo), (n, 3) in the sample's frame, of the pixels the last :meth:`samples` call at ``pose``
@@ -200,13 +217,15 @@ def reduce_chunk(run, rig: RigFile, cal: Calibration, noise: NoiseModel, entries
                 frames.append(read_raw(run / e["file"]))
             except ValueError as err:
                 problems.append(f"{e['file']}: {err}; skipped")
-        return frames, problems
+        # the bracket's stacked frames too, on the reading thread
+        return frames, problems, (fused.bracket_params(frames, noise) if frames and geometry is not None else None)
 
-    for p, (frames, problems) in _prefetched(read, sorted(entries)):
+    # the next pose read and decoded on a thread while the compiled pass (on every core, without the GIL)
+    # reduces this one; the samples added in pose order
+    for p, (frames, problems, bracket) in _ordered(read, sorted(entries), 1):
         counts["problems"] += problems
-        if frames and geometry is not None:
-            pose = dict(frames[0].positions)
-            flat, f, var = geometry.samples(frames, pose, cal, shape, fused.bracket_params(frames, noise))
+        if bracket is not None:
+            flat, f, var = geometry.samples(frames, dict(frames[0].positions), cal, shape, bracket)
             counts["samples"] += table.add_unit(flat, f, var)
         elif frames:
             s = pose_samples(rig, frames, cal, noise, camera=camera, stage=stage, shape=shape)
@@ -219,18 +238,20 @@ def reduce_chunk(run, rig: RigFile, cal: Calibration, noise: NoiseModel, entries
     return table, counts
 
 
-def _prefetched(fn, keys):
-    """(key, fn(key)) in order, fn of the next key running on a thread while the caller works on this one:
-    decoding a pose's raw files (LibRaw releases the GIL) overlaps the compiled pass over the last one."""
+def _ordered(fn, keys, workers: int):
+    """(key, fn(key)) in the keys' order, fn running on ``workers`` threads (at least one ahead of the
+    caller, which works on the results meanwhile), at most workers + 1 results held at once: memory stays
+    that of a few poses, however many there are."""
     keys = list(keys)
     if not keys:
         return
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        nxt = pool.submit(fn, keys[0])
+    ahead = max(1, int(workers)) + 1
+    with ThreadPoolExecutor(max_workers=max(1, int(workers))) as pool:
+        pending = [pool.submit(fn, k) for k in keys[:ahead]]
         for i, k in enumerate(keys):
-            cur = nxt.result()
-            if i + 1 < len(keys):
-                nxt = pool.submit(fn, keys[i + 1])
+            cur = pending.pop(0).result()
+            if i + ahead < len(keys):
+                pending.append(pool.submit(fn, keys[i + ahead]))
             yield k, cur
 
 
