@@ -22,6 +22,16 @@ def targets(results: dict) -> list[str]:
     rows = ["| target | measured | met |", "|---|---|---|"]
     b = results.get("brdf")
     if b:
+        gold = [r for r in b["evaluation"] if r["case"] == "GGX conductor"] or b["evaluation"]
+        for dt in ("float32", "float64"):
+            g = [r for r in gold if r["dtype"] == dt]
+            if not g:
+                continue
+            lo, hi = min(r["pairs_per_s"] for r in g), max(r["pairs_per_s"] for r in g)
+            sizes = sorted({r["pairs"] for r in g})
+            span = f"{lo / 1e6:.0f}–{hi / 1e6:.0f}" if len(sizes) > 1 else f"{hi / 1e6:.0f}"
+            rows.append(f"| BRDF evaluation ≥ 150 M RGB evaluations/s (GGX conductor; issue 6) | {span} M/s ({dt}, "
+                        f"{' and '.join(f'{n:.0e}' for n in sizes)} pairs) | {'yes' if lo >= 150e6 else 'no'} |")
         ev, ref = b["evaluation"], b.get("reference", [])
         n = max(r["pairs"] for r in ev)
         mi = _rate(ref, "Mitsuba 3 llvm_ad_rgb roughconductor (resident)", "float32", n)

@@ -204,7 +204,8 @@ def predicted_radiance(rig: RigFile, prior, pose) -> np.ndarray:
     """Predicted radiance (per channel) of the lit sample pixels on a coarse
     pixel grid, (n, 3): f · I · cos θi / r² with the rig's nominal light."""
     cam = _coarse_camera(rig.camera)
-    g = rig.model.pixel_geometry(pose, cam)
+    # the sample's window only: the same pixels in the same order as the whole frame's (decision 0027)
+    g = rig.model.pixel_geometry(pose, cam, window=True)
     ok = g.hit & (g.wi[..., 2] > 0) & (g.wo[..., 2] > 0)
     f = prior.eval(g.wi[ok], g.wo[ok])
     I = np.asarray(rig.radiometry.light_intensity)
