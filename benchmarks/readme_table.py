@@ -29,7 +29,7 @@ def targets(results: dict) -> list[str]:
                 continue
             lo, hi = min(r["pairs_per_s"] for r in g), max(r["pairs_per_s"] for r in g)
             sizes = sorted({r["pairs"] for r in g})
-            span = f"{lo / 1e6:.0f}–{hi / 1e6:.0f}" if len(sizes) > 1 else f"{hi / 1e6:.0f}"
+            span = f"{lo / 1e6:.0f}–{hi / 1e6:.0f}" if f"{lo / 1e6:.0f}" != f"{hi / 1e6:.0f}" else f"{hi / 1e6:.0f}"
             rows.append(f"| BRDF evaluation ≥ 150 M RGB evaluations/s (GGX conductor; issue 6) | {span} M/s ({dt}, "
                         f"{' and '.join(f'{n:.0e}' for n in sizes)} pairs) | {'yes' if lo >= 150e6 else 'no'} |")
         ev, ref = b["evaluation"], b.get("reference", [])
@@ -55,7 +55,8 @@ def targets(results: dict) -> list[str]:
         rows.append(f"| reduction ≤ 2 × rawpy's decode-only time ({r['rig']}, {r['frames']} frames) | {ratio:.1f} × "
                     f"({red['seconds']:.2f} s against {dec['seconds']:.2f} s; checksums, decode and the table's fixed "
                     f"costs leave no room on two cores, decision 0029) | {'yes' if ratio <= 2 else 'no'} |")
-        rows.append(f"| reduction ≥ 100 MP/s on two cores | {red['megapixels_per_s']:.0f} MP/s | "
+        rows.append(f"| reduction ≥ 100 MP/s on two cores | {red['megapixels_per_s']:.1f} MP/s (the rig loaded afresh in "
+                    f"each run, as gonio reduce does; its camera side is computed once per run) | "
                     f"{'yes' if red['megapixels_per_s'] >= 100 else 'no'} |")
         m = r.get("memory")
         if m:
