@@ -223,6 +223,8 @@ def _finish(q, lo, wi0, wi1, wi2, wo0, wo1, wo2, r2, site, Ks, chan, have, wsum,
     flat[lo + q] = np.int64(b * 3.0 + chan[st]) if ok else -1
 
 
+# The two kernels repeat their block scaffold (buffers, bounds, merge): the same lines as an inline function
+# returning the buffers ran 60 % slower (measured), numba no longer keeping them local to the block.
 @_par
 def _light_kernel(raws, pix, site, scale, tg, k, rn2, white, black, G, lp, Ks, chan, nh, nd, nphi,
                   flat, f, var):  # pragma: no cover - compiled
