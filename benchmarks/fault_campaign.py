@@ -460,8 +460,8 @@ def full_disk(ref: Ref, d: Path, dry: bool, why_not) -> Case:
     try:
         n = len(run_digest(copy))
         case.notes.append(f"{n} of {len(ref.digest)} frames fitted")
-    except Exception:  # noqa: BLE001
-        pass
+    except Exception as e:  # noqa: BLE001 - a disk full before the journal's first line leaves none to count
+        case.notes.append(f"no journal to count the frames of ({type(e).__name__})")
     resume_to_end(case, ref, copy, unique=False)
     # a disk too small for even the run directory: exit 2, nothing left
     tiny = d / "tiny"

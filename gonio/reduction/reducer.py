@@ -49,6 +49,7 @@ from gonio.physics.table import (
 from gonio.reduction import fused
 from gonio.reduction.hdr import NoiseModel, merge_bracket
 from gonio.rigs.caldocs import Calibration
+from gonio.rigs.kinematics import Sphere
 from gonio.rigs.rigfile import RigFile
 
 __all__ = ["PoseGeometry", "add_counts", "add_samples", "chunks_of", "finish", "merge_chunks", "new_counts", "pose_samples", "reduce_chunk", "reduce_run",
@@ -118,7 +119,7 @@ class PoseGeometry:
         cfa = frames[0].channel_map()[:2, :2]
         width = frames[0].raw.shape[1]
         K = np.asarray(cal.k_rgb, dtype=np.float64)
-        if hasattr(model, "_camera_side"):  # the sphere: the light moves, nothing else does
+        if isinstance(model, Sphere):  # the sphere: the light moves, nothing else does
             offset = np.zeros(3) if self.stage is None else np.asarray(self.stage.offset_m, dtype=np.float64)
             key = (tuple(offset), width)
             with self._lock:
@@ -138,7 +139,7 @@ class PoseGeometry:
         # the sample's window (pose-independent here), at least erode pixels beyond the sample's image, so that
         # the erosion inside it is the whole frame's
         y0, y1, x0, x1 = win = model.sample_window(full_pose, self.cam, offset=offset, margin=max(2, self.erode + 1))
-        hit, p, tx, ty, nrm, wo, _, _ = model._camera_side(self.cam, offset, win)
+        hit, p, tx, ty, nrm, wo, _, _ = model.camera_side(self.cam, offset, win)
         ys, xs = np.nonzero(self._inside(hit))
         pix, site = fused.pixels(ys + y0, xs + x0, width)
         self._sphere = (key, pix, site, fused.light_geometry(p, tx, ty, nrm, wo, ys * hit.shape[1] + xs))
@@ -164,7 +165,7 @@ class PoseGeometry:
         went through, in its order (the simulator's truth is evaluated there)."""
         model = self.rig.model
         full_pose = {**model.home_pose(), **pose}
-        if self._sphere is not None and hasattr(model, "_camera_side"):
+        if self._sphere is not None and isinstance(model, Sphere):
             G = self._sphere[3]
             lp = model.light_position(full_pose if self.stage is None else self.stage.true_pose(full_pose),
                                       None if self.stage is None else getattr(self.stage, "light_offset_m", None))

@@ -625,7 +625,7 @@ class Sphere(RigModel):
         (``rotation`` is not used). ``window`` as Gonio4.pixel_geometry takes it.
         """
         win = self._window(pose, camera, rotation, offset, window)
-        hit, p, tx, ty, nrm, wo, solid, footprint = self._camera_side(camera, offset, win)
+        hit, p, tx, ty, nrm, wo, solid, footprint = self.camera_side(camera, offset, win)
         lp = self.light_position(pose, light_offset)
         to_l = lp - p
         r_l = np.sqrt(dot(to_l, to_l))
@@ -633,8 +633,9 @@ class Sphere(RigModel):
         wi = np.stack((dot(li, tx), dot(li, ty), dot(li, nrm)), axis=-1)
         return PixelGeometry(hit, p, wi, wo, r_l, solid, footprint, win)
 
-    def _camera_side(self, camera: CameraModel, offset, window=None):
-        """What does not depend on the pose: the sphere and the camera are
+    def camera_side(self, camera: CameraModel, offset, window=None):
+        """(hit, point, tx, ty, normal, wo, solid angle, footprint) per pixel of ``window``: what does not
+        depend on the pose: the sphere and the camera are
         fixed, only the light arm moves. Computed once per (camera, offset,
         window) and returned read-only (every pose of a run shares it)."""
         key = (tuple(float(x) for x in np.asarray(offset, dtype=np.float64).reshape(3)), window)

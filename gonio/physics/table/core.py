@@ -730,12 +730,11 @@ class BRDFTable:
         cur = _Stats(*(getattr(self, f).reshape(-1)[uniq] for f in _FIELDS))
         self._set_stats(uniq, _merge(cur, batch))
 
-    def add_unit(self, flat, values, variances, parallel: bool = True) -> int:
+    def add_unit(self, flat, values, variances) -> int:
         """Accumulate samples of unit weight, one channel each: ``flat`` indexes the flattened shape + (3,)
         arrays ((bin index) · 3 + channel; entries < 0 are skipped), ``values`` and ``variances`` (n,).
         The same as :meth:`add` of those samples with a one-hot weight on their channel, bit for bit, in
-        parallel where numba is installed (``parallel`` False: on the calling thread, while other threads keep
-        the cores busy). Returns the number of samples added."""
+        parallel where numba is installed. Returns the number of samples added."""
         flat = np.asarray(flat, dtype=np.int64).reshape(-1)
         values = np.asarray(values, dtype=np.float64).reshape(-1)
         variances = np.asarray(variances, dtype=np.float64).reshape(-1)
@@ -761,8 +760,7 @@ class BRDFTable:
             a = getattr(self, f)
             if not (a.flags.c_contiguous and a.flags.writeable and a.dtype == dt):
                 setattr(self, f, np.array(a, dtype=dt, order="C"))  # so that the flat views below write through
-        n = _accumulate_unit(flat, values, variances, *(getattr(self, f).reshape(-1) for f in _FIELDS),
-                             threads() if parallel else 1)
+        n = _accumulate_unit(flat, values, variances, *(getattr(self, f).reshape(-1) for f in _FIELDS), threads())
         if n < 0:
             raise ValueError(_BAD_UNIT.format(shape=self.shape))
         return int(n)
