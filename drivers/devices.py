@@ -201,6 +201,28 @@ class Axis(Device):
                 self.wait(timeout)
             return float(self._do_position())
 
+    def sweep_to(self, target: float, speed: float) -> float:
+        """Start a move to ``target`` whose constant-speed part runs at ``speed`` deg/s (at most
+        :attr:`max_speed`; the ramps at the axis's acceleration), and return at once with the read-back
+        position: a fly scan's sweep, during which frames are taken. :meth:`wait` waits for its end.
+        A back end that cannot command a speed raises ConfigurationError."""
+        with self._lock:
+            self._require_connected()
+            t = self.check_target(target)
+            v = float(speed)
+            if not (math.isfinite(v) and 0 < v <= self.max_speed * (1 + 1e-12)):
+                raise ValueError(f"{self.name}: sweep speed must be in (0, {self.max_speed:g}] deg/s, got {speed!r}")
+            if self.requires_homing and not self.is_homed:
+                raise NotHomed(self.name, "needs homing before a move; call home()", self._state())
+            self._do_start_sweep(t, min(v, self.max_speed))
+            return float(self._do_position())
+
+    def sweep_timeout(self, target: float, speed: float) -> float:
+        """A finite timeout for a sweep to ``target`` at ``speed`` (twice its duration, settling and margin)."""
+        d = target - float(self._do_position())
+        return 2.0 * (move_time_bound(d, min(speed, self.max_speed), self.acceleration) + self.settle_s) \
+            + self.timeout_margin_s
+
     def wait(self, timeout: float) -> None:
         """Block until the axis stops and settles, or raise DeviceTimeout (and stop it)."""
         with self._lock:
@@ -260,6 +282,11 @@ class Axis(Device):
     @abstractmethod
     def _do_is_moving(self) -> bool:
         """True while the axis moves."""
+
+    def _do_start_sweep(self, target: float, speed: float) -> None:
+        """Back-end hook: start a move to ``target`` at ``speed`` (validated); return without waiting."""
+        raise ConfigurationError(self.name, "this axis's back end cannot move at a commanded speed, so it cannot "
+                                 "fly-scan; plan stop-and-go (without --fly)")
 
     @abstractmethod
     def _do_stop(self) -> None:

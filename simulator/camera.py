@@ -88,7 +88,7 @@ class SimCamera(Camera):
         self._count += 1
         if self._count == self.error_at_capture:
             raise CaptureError(self.name, "the camera did not deliver the frame (injected fault)", "idle, no frame")
-        L = world.radiance(self._channels, t0, shot=pose_index)
+        L = world.radiance_over(self._channels, t0, exposure_s, shot=pose_index)
         if self.lamp_fails_at_capture and self._count >= self.lamp_fails_at_capture:
             L = np.zeros_like(L)  # the lamp has burnt out: only what the effects add remains
         ctx = RenderContext(scene.seed, exposure_s, gain, t0, self._channels, world)

@@ -19,6 +19,9 @@
     [effects.read_noise]
     sigma_e = 3.0
 
+    [motion]                          # optional: frames exposed while the stage moves (fly scans)
+    substep_deg = 0.05                # largest axis step between the sub-exposures a frame is rendered at
+
     [board]                           # optional: a ChArUco board on the sample holder
     squares_x = 5                     # (simulator.board); rendered instead of the material
 
@@ -62,6 +65,7 @@ _SECTIONS = {
     "effects": None,
     "material": None,
     "board": None,
+    "motion": {"substep_deg"},
     "faults": {"stall_axis", "stall_at_move", "readback_axis", "readback_offset_deg", "readback_at_move",
                "camera_error_at_capture", "lamp_fails_at_capture", "grbl_hard_limit_at_move"},
 }
@@ -84,6 +88,8 @@ class Scene:
     rig: str | None = None
     material: object = field(default=None, compare=False)
     board: object = None
+    #: a moving frame's sub-exposures are at most this far apart on any axis (deg; simulator.world.radiance_over)
+    substep_deg: float = 0.05
 
     def effect(self, name):
         for e in self.effects:
@@ -104,6 +110,8 @@ MAX_SENSITIVITY = 1e12
 MAX_ELECTRONS_PER_DN = 1e4
 #: the lamp's warm-up time constant, s: a day (real lamps: minutes)
 MAX_WARMUP_S = 86400.0
+#: a moving frame's sub-step, deg: at least a micro-degree (a 0.5 deg blur is then 500,000 renders); at most 10 deg
+MIN_SUBSTEP_DEG, MAX_SUBSTEP_DEG = 1e-6, 10.0
 #: the run's seed: numpy's seed sequence takes any integer >= 0; 2**63 - 1
 #: keeps it an int64 in every file that records it
 MAX_SEED = 2**63 - 1
@@ -216,4 +224,6 @@ def load_scene(source: str | Path | Mapping, name: str | None = None) -> Scene:
         rig=rig,
         material=material,
         board=board_from_table(name, doc["board"]) if "board" in doc else None,
+        substep_deg=_num(name, "motion", "substep_deg", doc.get("motion", {}).get("substep_deg", 0.05),
+                         MIN_SUBSTEP_DEG, hi=MAX_SUBSTEP_DEG),
     )

@@ -142,7 +142,21 @@ class SimAxis(Axis):
         self._check_alive()
         return self.clock.now() < self._profile.end
 
-    def _do_start_move(self, target: float) -> None:
+    def true_position_at(self, t: float) -> float:
+        """:meth:`true_position` at rig time ``t`` on the current move's profile (the camera integrates a
+        frame's exposure over it)."""
+        self._check_alive()
+        return self._profile.state(t)[0] + self._error + self.zero_offset
+
+    def moving_between(self, t0: float, t1: float) -> bool:
+        """Whether the axis moves at some time in [t0, t1)."""
+        return self._profile.duration > 0 and t0 < self._profile.end and t1 > self._profile.t0
+
+    def _do_start_sweep(self, target: float, speed: float) -> None:
+        self._do_start_move(target, speed)
+
+    def _do_start_move(self, target: float, speed: float | None = None) -> None:
+        vmax = self.max_speed if speed is None else float(speed)
         self._check_alive()
         now = self.clock.now()
         p, v = self._profile.state(now)
@@ -171,7 +185,7 @@ class SimAxis(Axis):
                 f"hit the hard limit switch at {switch:.4f} deg moving to {target:.4f} deg; motion stopped",
                 "stopped at the limit switch, position lost, not homed",
             )
-        self._profile = Profile(now, p, 0.0, target, self.max_speed, self.acceleration)
+        self._profile = Profile(now, p, 0.0, target, vmax, self.acceleration)
         self._settled_at = self._profile.end + (self.settle_s if self._profile.duration > 0 else 0.0)
         if self.stall_at_move and self.moves == self.stall_at_move:
             self._settled_at = math.inf  # fault injection: this move never arrives
@@ -227,3 +241,11 @@ class SimStage(Stage):
     def true_positions(self) -> dict[str, float]:
         self._require_connected()
         return {n: a.true_position() for n, a in self.axes.items()}
+
+    def true_positions_at(self, t: float) -> dict[str, float]:
+        self._require_connected()
+        return {n: a.true_position_at(t) for n, a in self.axes.items()}
+
+    def moving_between(self, t0: float, t1: float) -> bool:
+        """Whether any axis moves at some time in [t0, t1) (a frame exposed then is blurred)."""
+        return any(a.moving_between(t0, t1) for a in self.axes.values())

@@ -15,6 +15,7 @@ sensor's.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 
@@ -64,6 +65,10 @@ class World:
         #: None: the whole frame
         self.lit_window: tuple | None = None
         self._cache: tuple | None = None
+        #: the largest step (deg, of any axis) between the sub-exposures a moving frame is rendered at
+        #: (:meth:`radiance_over`); the scene's ``[motion] substep_deg``
+        self.substep_deg = float(getattr(scene, "substep_deg", 0.05))
+        self.last_substeps = 1
         self.board = scene.board
         if self.board is not None:
             if not self.board.poses and not hasattr(model, "sample_rotation"):
@@ -106,10 +111,42 @@ class World:
             self._cache = (key, g, rotation)
         return self._cache[1], self._cache[2]
 
-    def radiance(self, channels: np.ndarray, t: float, shot: int = 0) -> np.ndarray:
+    def radiance_over(self, channels: np.ndarray, t0: float, exposure_s: float, shot: int = 0) -> np.ndarray:
+        """Radiance per pixel averaged over an exposure [t0, t0 + exposure_s] on the rig clock: at rest, the
+        radiance at t0 (exactly :meth:`radiance`); while the stage moves (a fly scan), the mean of the
+        radiance at the true pose at the midpoints of n equal parts of the exposure — the midpoint rule,
+        n = ⌈travel / :attr:`substep_deg`⌉ for the farthest any axis travels in the exposure, so that the blur,
+        not a constant, sets the work (an error O((travel/n)²) of the BRDF's second derivative along the
+        path). The sub-step poses are rounded to 1e-6 deg (the mechanics' step, far below any encoder's), so
+        that a sweep restarted from another run-up renders the same frames bit for bit."""
+        t1 = t0 + exposure_s
+        # a firmware emulator's stage (sim-grbl, sim-smc100) reports where it stands, not its trajectory: its
+        # frames are rendered at the exposure's start (those back ends do not fly-scan yet)
+        moving = getattr(self.stage, "moving_between", None)
+        if moving is None or not moving(t0, t1):
+            return self.radiance(channels, t0, shot)
+        a, b = self.stage.true_positions_at(t0), self.stage.true_positions_at(t1)
+        # the farthest an axis travels (a sweep's axis at constant speed; a ramp's travel is less than this)
+        travel = max(abs(b[k] - a[k]) for k in a)
+        n = max(1, math.ceil(travel / self.substep_deg - 1e-9))
+        total, lit = None, None
+        for j in range(n):
+            tj = t0 + (j + 0.5) * exposure_s / n
+            pose = {k: round(v, 6) for k, v in self.stage.true_positions_at(tj).items()}
+            L = self.radiance(channels, tj, shot, pose=pose)
+            w = self.lit_window
+            total = L if total is None else total + L
+            lit = w if j == 0 else None if w is None or lit is None else (
+                min(w[0], lit[0]), max(w[1], lit[1]), min(w[2], lit[2]), max(w[3], lit[3]))
+        self.lit_window = lit
+        self.last_substeps = n
+        return total / n
+
+    def radiance(self, channels: np.ndarray, t: float, shot: int = 0, pose=None) -> np.ndarray:
         """Radiance per pixel for its CFA colour, at rig time t (no effects);
-        ``shot``: the capture's index, which held board pose is in view."""
-        g, rotation = self._geometry()
+        ``shot``: the capture's index, which held board pose is in view; ``pose``: the true pose
+        (default: the stage's now)."""
+        g, rotation = self._geometry(pose)
         hit = g.hit
         out = np.zeros(channels.shape)
         y0, y1, x0, x1 = g.window or (0, channels.shape[0], 0, channels.shape[1])
