@@ -13,7 +13,7 @@ import numpy as np
 
 from gonio.rigs.kinematics import trapezoid_time
 
-__all__ = ["estimate", "move_time_bound", "order_poses"]
+__all__ = ["estimate", "move_and_settle", "move_time_bound", "order_poses"]
 
 
 class _MoveCost:
@@ -97,18 +97,25 @@ def order_poses(model, poses: list[dict], start: dict, window: int = 40, passes:
 
 
 # -------------------------------------------------------------------- estimate
+def move_and_settle(model, here: dict, there: dict) -> tuple[float, float]:
+    """(moving, settling) seconds of the rest-to-rest move from ``here`` to ``there``: the slowest axis's
+    trapezoid and its settling (the axes move together)."""
+    move = settle = 0.0
+    for name, spec in model.axes.items():
+        if name in there and there[name] != here.get(name, there[name]):
+            t = trapezoid_time(there[name] - here[name], spec.max_speed, spec.acceleration)
+            if t + spec.settle_s > move + settle:
+                move, settle = t, spec.settle_s
+    return move, settle
+
+
 def estimate(model, poses: list[dict], order: list[int], start: dict, readout_s: float) -> dict:
     """Rig time of a plan, split into moving, settling, exposing and read-out."""
     moving = settling = 0.0
     here = start
     for idx in order:
         there = poses[idx]["axes"]
-        move = settle = 0.0
-        for name, spec in model.axes.items():
-            if name in there and there[name] != here.get(name, there[name]):
-                t = trapezoid_time(there[name] - here[name], spec.max_speed, spec.acceleration)
-                if t + spec.settle_s > move + settle:
-                    move, settle = t, spec.settle_s
+        move, settle = move_and_settle(model, here, there)
         moving += move
         settling += settle
         here = {**here, **there}

@@ -14,6 +14,7 @@ import json
 import math
 from pathlib import Path
 
+from gonio.acquisition.fly import check_sweep
 from gonio.base.errors import InputError
 from gonio.base.files import atomic_write
 from gonio.rigs.kinematics import Unreachable
@@ -84,6 +85,15 @@ def read_plan(path) -> tuple[dict, bytes]:
         if not ok:
             raise InputError(name, "each pose needs axes (name → degrees) and a bracket of exposures > 0",
                              field=f"poses[{i}]")
+        if p.get("kind") == "sweep":
+            _check_sweep_fields(name, p, f"poses[{i}]")
+        elif "kind" in p:
+            raise InputError(name, f"unknown kind {p['kind']!r}; a plan holds poses and sweeps", field=f"poses[{i}].kind")
+    if any(p.get("kind") == "sweep" for p in plan["poses"]):
+        b = plan["scheme"].get("max_blur_deg")
+        if not (_finite(b) and b > 0):
+            raise InputError(name, f"a plan with sweeps states its blur limit (degrees > 0), got {b!r}",
+                             field="scheme.max_blur_deg")
     for key in ("spec", "name"):
         if not isinstance(plan["rig"].get(key), str):
             raise InputError(name, f"expected a string, got {plan['rig'].get(key)!r}", field=f"rig.{key}")
@@ -116,6 +126,27 @@ def _finite(v) -> bool:
         return math.isfinite(v)
     except OverflowError:  # an integer too large for a float (JSON allows any digits): not a usable number
         return False
+
+
+def _check_sweep_fields(name: str, p: dict, where: str) -> None:
+    """A sweep group's fields (gonio.acquisition.fly): each of the right kind, one speed per exposure."""
+    if not isinstance(p.get("axis"), str) or p["axis"] not in p["axes"]:
+        raise InputError(name, "a sweep names its axis, which its axes hold", field=f"{where}.axis")
+    for key in ("first", "step"):
+        if not _finite(p.get(key)):
+            raise InputError(name, f"expected a finite number, got {p.get(key)!r}", field=f"{where}.{key}")
+    if not (_count(p.get("frames")) and p["frames"] >= 1):
+        raise InputError(name, f"expected an integer >= 1, got {p.get('frames')!r}", field=f"{where}.frames")
+    sp = p.get("speeds")
+    if not (isinstance(sp, list) and len(sp) == len(p["bracket"]) and all(_finite(v) and v > 0 for v in sp)):
+        raise InputError(name, "expected one speed > 0 (deg/s) per exposure of the bracket", field=f"{where}.speeds")
+    r = p.get("rate")
+    if not (isinstance(r, list) and len(r) == 3 and all(_finite(v) and v >= 0 for v in r)):
+        raise InputError(name, "expected three rates >= 0 (deg of θh, θd, φd per deg of the axis)", field=f"{where}.rate")
+    bl = p.get("blur_deg")
+    if not (isinstance(bl, dict) and all(_finite(bl.get(k)) and bl[k] >= 0 for k in ("theta_h", "theta_d", "phi_d"))):
+        raise InputError(name, "expected {theta_h, theta_d, phi_d}, each a number of degrees >= 0",
+                         field=f"{where}.blur_deg")
 
 
 def _count(v) -> bool:
@@ -160,6 +191,8 @@ def check_plan_against_rig(plan: dict, rig: RigFile, source: str) -> None:
             if not lo <= t <= hi:
                 raise InputError(source, f"exposure {t:g} s outside the camera's [{lo:g}, {hi:g}] s",
                                  field=f"poses[{i}].bracket")
+        if p.get("kind") == "sweep":
+            check_sweep(rig.model, p, rig.readout_s, plan["scheme"]["max_blur_deg"], f"poses[{i}]", source)
 
 
 def _hms(s: float) -> str:
@@ -182,6 +215,12 @@ def summary(plan: dict) -> list[str]:
         f"{u['total_s'] - e['total_s']:.1f} s of {u['total_s']:.1f} s "
         f"({u['moving_s'] + u['settling_s']:.1f} s → {e['moving_s'] + e['settling_s']:.1f} s of motion)",
     ]
+    if e.get("sweeps"):
+        b = e["blur_deg"]
+        lines.append(f"fly scan: {e['sweeps']:,} sweeps of {len(plan['poses']):,} groups; blur per frame at most "
+                     f"{b['theta_h']:.3f} deg in θh, {b['theta_d']:.3f} in θd, {b['phi_d']:.3f} in φd (the limit: "
+                     f"{plan['scheme'].get('max_blur_deg', 0):g} deg); {e.get('cruise_s', 0):.1f} s of the moving "
+                     "at constant speed between frames")
     if "exposure_fraction_bound" in e:
         lines.append(f"no order can move and settle in less than {e['moving_settling_bound_s']:.1f} s on this rig: "
                      f"exposure fraction at most {100 * e['exposure_fraction_bound']:.1f} %")

@@ -28,13 +28,15 @@ Order and rig time: :mod:`gonio.acquisition.ordering`; the plan file:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from datetime import UTC, datetime
 
 import numpy as np
 from scipy.stats import qmc
 
 from gonio import __version__
+from gonio.acquisition.brackets import _coarse_camera, _dn_for_snr, bracket_for, max_snr, predicted_radiance  # noqa: F401
+from gonio.acquisition.fly import MAX_BLUR_DEG, MIN_BLUR_DEG, estimate_fly, fly_groups
 from gonio.acquisition.ordering import estimate, move_time_bound, order_poses
 from gonio.acquisition.planfile import GENERIC_PRIOR, PLAN_FORMAT, PLAN_VERSION
 from gonio.base.errors import InputError
@@ -95,6 +97,10 @@ class PlanOptions:
     prior: str | dict | None = None
     optimise: bool = True
     repeats: int = 1  # frames per planned exposure (averaged by the HDR merge: √repeats more SNR)
+    #: a fly scan (gonio.acquisition.fly): sweeps of the light arm, frames taken while it moves, each blurred by
+    #: at most ``max_blur`` deg in θh, θd and φd (φd as the arc Δφd · sin θh)
+    fly: bool = False
+    max_blur: float = 0.5
 
     def __post_init__(self):
         """Refuse settings no plan can be made of (one InputError naming the option and its bound);
@@ -123,6 +129,9 @@ class PlanOptions:
             raise InputError("dynamic_range", f"expected a fraction of the brightest pixel in (0, 1], got {self.dynamic_range!r}")
         if not (real(self.gain) and 0 < self.gain <= MAX_GAIN):
             raise InputError("gain", f"expected a number > 0 and <= {MAX_GAIN:g}, got {self.gain!r}")
+        if not (real(self.max_blur) and MIN_BLUR_DEG <= self.max_blur <= MAX_BLUR_DEG):
+            raise InputError("--max-blur", f"expected a number of degrees from {MIN_BLUR_DEG:g} to {MAX_BLUR_DEG:g}, got "
+                             f"{self.max_blur!r} (a frame's blur in θh, θd and φd)")
         if not (integer(self.repeats) and 1 <= self.repeats <= MAX_REPEATS):
             raise InputError("repeats", f"expected an integer from 1 to {MAX_REPEATS}, got {self.repeats!r}")
 
@@ -192,86 +201,6 @@ def _poses_sphere(model: Sphere, targets, opt: PlanOptions):
     return poses, unreachable
 
 
-# -------------------------------------------------------------------- brackets
-def _coarse_camera(camera, step: int = 8):
-    w, h = max(2, camera.width // step), max(2, camera.height // step)
-    sx, sy = w / camera.width, h / camera.height
-    return replace(camera, width=w, height=h, fx=camera.fx * sx, fy=camera.fy * sy,
-                   cx=(camera.cx + 0.5) * sx - 0.5, cy=(camera.cy + 0.5) * sy - 0.5)
-
-
-def predicted_radiance(rig: RigFile, prior, pose) -> np.ndarray:
-    """Predicted radiance (per channel) of the lit sample pixels on a coarse
-    pixel grid, (n, 3): f · I · cos θi / r² with the rig's nominal light."""
-    cam = _coarse_camera(rig.camera)
-    # the sample's window only: the same pixels in the same order as the whole frame's (decision 0027)
-    g = rig.model.pixel_geometry(pose, cam, window=True)
-    ok = g.hit & (g.wi[..., 2] > 0) & (g.wo[..., 2] > 0)
-    f = prior.eval(g.wi[ok], g.wo[ok])
-    I = np.asarray(rig.radiometry.light_intensity)
-    return f * I * (g.wi[ok][:, 2] / g.light_distance[ok] ** 2)[:, None]
-
-
-def _dn_for_snr(snr: float, k: float, read_e: float) -> float:
-    """Signal (DN) at which e/sqrt(e + σr²) = snr, e = DN · k electrons."""
-    s2 = snr * snr
-    e = 0.5 * (s2 + math.sqrt(s2 * s2 + 4.0 * s2 * read_e * read_e))
-    return e / k
-
-
-def max_snr(rig: RigFile, gain: float = 1.0, headroom: float = 0.2) -> float:
-    """The highest SNR one frame of ``rig`` gives a pixel: e/√(e + σr²) at full
-    scale less the headroom (e = DN · electrons per DN at ``gain``)."""
-    e = (rig.white_level - rig.black_level) * (1.0 - headroom) * rig.radiometry.electrons_per_dn / gain
-    return e / math.sqrt(e + rig.radiometry.read_noise_e ** 2)
-
-
-def bracket_for(rig: RigFile, radiance: np.ndarray, opt: PlanOptions) -> tuple[list[float], int]:
-    """The fewest exposures (seconds, longest first) that give every predicted
-    pixel one unsaturated frame at the SNR; and the number of pixels no
-    exposure in the camera's range can serve. A camera with discrete shutter
-    speeds (the rig file's ``shutter_speeds_s``) gets only those: the greedy
-    stabbing then takes the longest speed inside each interval, which is
-    still the fewest."""
-    rad = rig.radiometry
-    S = np.asarray(rad.sensitivity)
-    k = rad.electrons_per_dn / opt.gain
-    full = (rig.white_level - rig.black_level) * (1.0 - opt.headroom)
-    lo_dn = min(_dn_for_snr(opt.snr, k, rad.read_noise_e), full)
-    rate = (radiance * S * opt.gain).reshape(-1)  # DN per second
-    rate = rate[rate > 0]
-    emin, emax = rig.exposure_range
-    speeds = None if rig.shutter_speeds is None else np.asarray(rig.shutter_speeds, dtype=np.float64)
-    if rate.size == 0:  # the prior predicts nothing lit: one frame at 10 ms (or the nearest the camera allows)
-        t = min(max(0.01, emin), emax)
-        return [float(speeds[np.argmin(np.abs(np.log(speeds / t)))]) if speeds is not None else t], 0
-    rate = rate[rate >= rate.max() * opt.dynamic_range]
-    t_lo, t_hi = lo_dn / rate, full / rate  # each pixel is served by t in [t_lo, t_hi]
-    order = np.argsort(t_hi)
-    t_lo, t_hi = t_lo[order], t_hi[order]
-    chosen, unserved = [], 0
-    covered = np.zeros(len(t_hi), dtype=bool)
-    for n in range(len(t_hi)):
-        if covered[n]:
-            continue
-        t = min(t_hi[n], emax)
-        if speeds is not None:
-            inside = speeds[(speeds <= t * (1 + 1e-12)) & (speeds >= t_lo[n] * (1 - 1e-12))]
-            if inside.size:
-                t = float(inside.max())
-            else:  # no speed serves this pixel: the nearest one (in stops), counted as unserved
-                t = float(speeds[np.argmin(np.abs(np.log(speeds / min(max(t_lo[n], emin), emax))))])
-                unserved += 1
-        elif t < emin or t < t_lo[n]:
-            # too bright for the shortest exposure, or too dark for the longest
-            t = min(max(t_lo[n], emin), emax)
-            unserved += 1
-        chosen.append(float(t))
-        covered |= (t_lo <= t * (1 + 1e-12)) & (t <= t_hi * (1 + 1e-12))
-        covered[n] = True
-    return sorted(set(chosen), reverse=True), unserved
-
-
 # ------------------------------------------------------------------------ plan
 def _prior(opt: PlanOptions):
     if opt.prior is None:
@@ -296,6 +225,8 @@ def make_plan(rig: RigFile, opt: PlanOptions, progress=None) -> dict:
                          "ask for at most that")
     targets = targets_for(opt)
     prior, prior_doc = _prior(opt)
+    if opt.fly:
+        return _fly_plan(rig, opt, targets, prior, prior_doc)
     if isinstance(rig.model, Gonio4):
         poses, unreachable = _poses_gonio4(rig.model, targets)
     else:
@@ -319,13 +250,20 @@ def make_plan(rig: RigFile, opt: PlanOptions, progress=None) -> dict:
     busy = est["exposing_s"] + est["readout_s"]
     est["moving_settling_bound_s"] = floor
     est["exposure_fraction_bound"] = est["exposing_s"] / (floor + busy) if floor + busy > 0 else 0.0
+    return _plan_doc(rig, opt, targets, prior_doc, unserved, unreachable, poses, order, est, est_given)
+
+
+def _plan_doc(rig, opt, targets, prior_doc, unserved, unreachable, poses, order, est, est_given) -> dict:
+    scheme = {"name": opt.scheme, "stride": list(opt.stride), "samples": opt.samples, "seed": opt.seed}
+    if opt.fly:
+        scheme.update(fly=True, max_blur_deg=opt.max_blur)
     return {
         "format": PLAN_FORMAT,
         "version": PLAN_VERSION,
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "gonio_version": __version__,
         "rig": {"spec": rig.spec, "name": rig.name, "sha256": rig.sha256},
-        "scheme": {"name": opt.scheme, "stride": list(opt.stride), "samples": opt.samples, "seed": opt.seed},
+        "scheme": scheme,
         "exposure": {"snr": opt.snr, "headroom": opt.headroom, "dynamic_range": opt.dynamic_range, "gain": opt.gain,
                      "repeats": opt.repeats,
                      "prior": prior_doc, "pixels_out_of_range": unserved},
@@ -336,6 +274,22 @@ def make_plan(rig: RigFile, opt: PlanOptions, progress=None) -> dict:
         "estimate": est,
         "estimate_unordered": est_given,
     }
+
+
+def _fly_plan(rig: RigFile, opt: PlanOptions, targets, prior, prior_doc) -> dict:
+    """A fly plan (gonio.acquisition.fly): sweep groups in place of poses, ordered by their start poses."""
+    groups, unreachable, unserved = fly_groups(rig, targets, prior, opt, opt.max_blur, _poses_gonio4, _poses_sphere)
+    home = rig.model.home_pose()
+    given = list(range(len(groups)))
+    starts = [{**home, **g["axes"]} for g in groups]
+    est_given = estimate_fly(rig.model, groups, given, home, rig.readout_s)
+    order, est = given, est_given
+    if opt.optimise:  # the tour is planned on the groups' start poses; kept only where it is the faster
+        tour = order_poses(rig.model, starts, home)
+        est_tour = estimate_fly(rig.model, groups, tour, home, rig.readout_s)
+        if est_tour["total_s"] < est["total_s"]:
+            order, est = tour, est_tour
+    return _plan_doc(rig, opt, targets, prior_doc, unserved, unreachable, groups, order, est, est_given)
 
 
 def _category(reason: str) -> str:

@@ -41,6 +41,10 @@ def register(sub) -> None:
                    "name; default: a generic grey plastic, and the summary says so); on a simulated rig, the scene's "
                    "own material predicts its run (sim:gonio4's scene: gold-ggx, sim:sphere's: plastic-beckmann)")
     p.add_argument("--no-optimise", action="store_true", help="keep the scheme's order (to measure what ordering saves)")
+    p.add_argument("--fly", action="store_true", help="a fly scan: sweep the light arm at constant speed and take "
+                   "frames while it moves (far less rig time moving and settling, for a bounded angular blur)")
+    p.add_argument("--max-blur", type=float, default=0.5, metavar="DEG", help="with --fly: the most a frame's "
+                   "(θh, θd, φd) may move within its exposure, degrees (default 0.5; φd as the arc Δφd · sin θh)")
     p.add_argument("-o", "--output", metavar="PLAN.json", help="where to write the plan")
     p.add_argument("--show", metavar="PLAN.json", help="print the summary of an existing plan and exit")
     p.set_defaults(func=cmd_plan)
@@ -84,8 +88,10 @@ def cmd_plan(args) -> int:
     out = Path(args.output)
     if str(out.parent) and not out.parent.is_dir():
         raise InputError(args.output, f"the folder {str(out.parent)!r} does not exist")
+    if args.max_blur != 0.5 and not args.fly:
+        raise InputError("--max-blur", "applies to fly scans only; add --fly")
     opt = PlanOptions(args.scheme, tuple(args.stride), args.samples, args.seed, args.snr, prior=args.prior,
-                      optimise=not args.no_optimise)
+                      optimise=not args.no_optimise, fly=args.fly, max_blur=args.max_blur)
     rig = load_rig(args.rig)
     # a bar on a terminal only (no closing line: the summary printed below is this command's record in a log)
     with Phase("plan", unit="pose") as ph:
