@@ -36,6 +36,7 @@ from pathlib import Path
 from drivers.errors import ConfigurationError, DeviceError
 from drivers.raw import write_dng
 from gonio import __version__
+from gonio.acquisition.fly import frame_exposure_index, sweep_schedule
 from gonio.acquisition.planfile import check_plan_against_rig, plan_hash, read_plan, summary
 from gonio.acquisition.rundir import (
     RUN_FORMAT,
@@ -345,7 +346,9 @@ def acquire(opt: AcquireOptions) -> list[str]:
         est_total = plan["estimate"]["total_s"]
         for step, idx in enumerate(plan["order"]):
             pose = plan["poses"][idx]
-            planned = list(pose["bracket"])
+            sweep = pose.get("kind") == "sweep"
+            # a sweep group's frames: every exposure's sweep over its frames (gonio.acquisition.fly)
+            planned = [t for t in pose["bracket"] for _ in range(pose["frames"])] if sweep else list(pose["bracket"])
             have = {k: e for (p, k), e in verified.items() if p == idx}
             journalled = {k: e for (p, k), e in frames.items() if p == idx}
             # done when closed and every frame the journal has for it still verifies, the adaptive extras
@@ -357,6 +360,16 @@ def acquire(opt: AcquireOptions) -> list[str]:
                     status = opt.on_pose(out, idx, [have[k] for k in sorted(have)])
                     if status:
                         bar.postfix(status)
+                bar.update(1)
+                continue
+            if sweep:
+                got, n_new = _run_sweeps(rig, out, idx, pose, have, journal, crash, plan, opt, interrupted)
+                written += n_new
+                journal.append({"type": "pose_done", "pose": idx, "exposures": planned, **_now(rig)})
+                crash("pose-done")
+                status = opt.on_pose(out, idx, [got[k] for k in sorted(got)]) if opt.on_pose is not None else None
+                bar.postfix(f"frames {written}, rig ETA {max(0.0, est_total * (1 - (step + 1) / max(1, n_poses))):.0f} s"
+                            + (f", {status}" if status else ""))
                 bar.update(1)
                 continue
             _move_verified(rig, pose["axes"], opt)
@@ -453,9 +466,61 @@ def _move_verified(rig, axes: dict, opt: AcquireOptions) -> None:
                       f"after {opt.retries + 1} attempts (tolerance {opt.tolerance_deg:g} deg)", "stopped")
 
 
-def _capture_and_write(rig, out: Path, pose: int, k: int, exposure: float, journal: Journal, crash, plan) -> dict:
+def _runs(ks: list[int]) -> list[list[int]]:
+    """``ks`` (frame indices in a sweep's direction) cut where they stop being consecutive."""
+    out: list[list[int]] = []
+    for k in ks:
+        if out and abs(k - out[-1][-1]) == 1:
+            out[-1].append(k)
+        else:
+            out.append([k])
+    return out
+
+
+def _run_sweeps(rig, out: Path, idx: int, group: dict, have: dict, journal: Journal, crash, plan, opt,
+                interrupted) -> tuple[dict, int]:
+    """A sweep group: per exposure, a sweep of the light arm over the frames not yet verified (all of them on a
+    first run; on a resume, from the first missing frame on, each run of missing frames with its own run-up
+    outside the measured range), a frame triggered when the arm passes each frame's start on its trapezoid,
+    stamped with the positions at the exposure's start and end. Returns (frames by exposure index, frames
+    written)."""
+    axis = group["axis"]
+    spec = rig.model.axes[axis]
+    n = int(group["frames"])
+    got, written = dict(have), 0
+    for e, t in enumerate(group["bracket"]):
+        order = list(range(n)) if e % 2 == 0 else list(range(n - 1, -1, -1))
+        missing = [k for k in order if frame_exposure_index(group, e, k) not in got]
+        for run in _runs(missing):
+            sch = sweep_schedule(group, e, run, spec, rig.file.readout_s)
+            _move_verified(rig, {**group["axes"], axis: sch["start"]}, opt)
+            rig.model.check_pose({**rig.stage.positions(), axis: sch["end"]})
+            ax = rig.stage.axis(axis)
+            t0 = rig.time()
+            ax.sweep_to(sch["end"], sch["speed"])
+            try:
+                for k, offset in zip(run, sch["offsets"]):
+                    if interrupted["flag"]:
+                        raise KeyboardInterrupt
+                    wait = t0 + offset - rig.time()
+                    if wait > 0:
+                        rig.clock.sleep(wait)
+                    x = frame_exposure_index(group, e, k)
+                    got[x] = _capture_and_write(rig, out, idx, x, t, journal, crash, plan, sweep=(e, k),
+                                                late_s=max(0.0, -wait))
+                    written += 1
+            except BaseException:
+                rig.stage.stop()
+                raise
+            ax.wait(ax.sweep_timeout(sch["end"], sch["speed"]))
+    return got, written
+
+
+def _capture_and_write(rig, out: Path, pose: int, k: int, exposure: float, journal: Journal, crash, plan,
+                       sweep=None, late_s: float = 0.0) -> dict:
     gain = float(plan.get("exposure", {}).get("gain", 1.0))
-    frame = rig.capture(exposure, gain, info={"pose_index": pose, "exposure_index": k})
+    info = {"pose_index": pose, "exposure_index": k}
+    frame = rig.capture(exposure, gain, info=info) if sweep is None else rig.capture_moving(exposure, gain, info=info)
     rel = frame_file(pose, k)
     path = write_dng(frame, out / rel)
     crash("frame-written")
@@ -467,6 +532,9 @@ def _capture_and_write(rig, out: Path, pose: int, k: int, exposure: float, journ
         "rig_time_s": frame.rig_time_s, "positions": frame.positions,
         "saturated_fraction": max(s["saturated_fraction"] for s in stats.values()), "max_signal_dn": signal_max,
     }
+    if sweep is not None:  # a fly frame: where the exposure ended too, and which frame of which sweep it is
+        entry.update(positions_end=frame.info["positions_end"], rig_time_end_s=frame.info["rig_time_end_s"],
+                     sweep={"exposure": sweep[0], "frame": sweep[1]}, late_s=late_s)
     journal.append(entry)
     crash("journal-appended")
     return entry

@@ -52,7 +52,7 @@ from gonio.rigs.caldocs import Calibration
 from gonio.rigs.kinematics import Sphere
 from gonio.rigs.rigfile import RigFile
 
-__all__ = ["PoseGeometry", "add_counts", "add_samples", "chunks_of", "finish", "merge_chunks", "new_counts", "pose_samples", "reduce_chunk", "reduce_run",
+__all__ = ["PoseGeometry", "add_counts", "add_samples", "chunks_of", "finish", "frame_units", "unit_pose", "merge_chunks", "new_counts", "pose_samples", "reduce_chunk", "reduce_run",
            "run_incomplete"]
 
 
@@ -211,9 +211,10 @@ def reduce_chunk(run, rig: RigFile, cal: Calibration, noise: NoiseModel, entries
     # the compiled pass per pose (gonio.reduction.fused) where numba is, pose_samples' numpy path otherwise
     geometry = PoseGeometry(rig, camera, stage, erode=1) if fused.AVAILABLE else None
 
-    def read(p):
+    def read(unit):
+        _, es, _ = unit
         frames, problems = [], []
-        for e in entries[p]:
+        for e in es:
             try:
                 frames.append(read_raw(run / e["file"]))
             except ValueError as err:
@@ -223,20 +224,52 @@ def reduce_chunk(run, rig: RigFile, cal: Calibration, noise: NoiseModel, entries
 
     # the next pose read and decoded on a thread while the compiled pass (on every core, without the GIL)
     # reduces this one; the samples added in pose order
-    for p, (frames, problems, bracket) in _ordered(read, sorted(entries), 1):
+    units = frame_units(entries)
+    last = {u[0]: i for i, u in enumerate(units)}  # a pose's last unit: its step of the progress
+    for i, (unit, (frames, problems, bracket)) in enumerate(_ordered(read, units, 1)):
         counts["problems"] += problems
+        pose = unit[2] if unit[2] is not None else dict(frames[0].positions) if frames else None
         if bracket is not None:
-            flat, f, var = geometry.samples(frames, dict(frames[0].positions), cal, shape, bracket)
+            flat, f, var = geometry.samples(frames, pose, cal, shape, bracket)
             counts["samples"] += table.add_unit(flat, f, var)
         elif frames:
-            s = pose_samples(rig, frames, cal, noise, camera=camera, stage=stage, shape=shape)
+            s = pose_samples(rig, frames, cal, noise, pose=pose, camera=camera, stage=stage, shape=shape)
             counts["samples"] += add_samples(table, s)
         if frames:
             counts["frames"] += len(frames)
             counts["pixels"] += sum(f.raw.size for f in frames)
-        if step is not None:
+        if step is not None and last[unit[0]] == i:
             step(1)
     return table, counts
+
+
+def frame_units(entries: dict) -> list[tuple]:
+    """The units a chunk reduces, in order: (pose, its journal frame entries, None) for a pose's bracket (its
+    geometry the frames' read-back positions), and for a fly scan's sweep group, one (pose, the frames of one
+    frame index across the bracket's sweeps, mid-exposure pose) per frame index: those frames are centred on
+    one position (gonio.acquisition.fly), so they merge as a bracket, and their pixels are binned with the
+    geometry at mid-exposure — the mean of the positions stamped at each exposure's start and end (decision
+    0030: the blur the plan bounds is under a fraction of a bin)."""
+    units = []
+    for p in sorted(entries):
+        es = entries[p]
+        fly = [e for e in es if isinstance(e.get("sweep"), dict)]
+        if not fly:
+            units.append((p, es, None))
+            continue
+        by_k: dict[int, list[dict]] = {}
+        for e in fly:
+            by_k.setdefault(int(e["sweep"]["frame"]), []).append(e)
+        for k in sorted(by_k):
+            units.append((p, by_k[k], unit_pose(by_k[k])))
+    return units
+
+
+def unit_pose(entries: list[dict], at: float = 0.5) -> dict:
+    """The pose of a fly unit's frames at fraction ``at`` of their exposures (0: the start, 0.5: mid-exposure,
+    1: the end), from the positions stamped at both, averaged over the bracket's frames."""
+    return {a: float(np.mean([(1.0 - at) * e["positions"][a] + at * e["positions_end"][a] for e in entries]))
+            for a in entries[0]["positions"]}
 
 
 def _ordered(fn, keys, workers: int):

@@ -82,6 +82,21 @@ class Rig:
         frame = self.camera.capture(exposure_s, gain, info=info)
         return replace(frame, positions=self.stage.positions(), rig_time_s=t0)
 
+    def capture_moving(self, exposure_s: float, gain: float = 1.0, info: dict | None = None):
+        """One frame taken while the stage moves (a fly scan): stamped with the positions read back and the rig
+        time at the exposure's start, and in ``info`` (``positions_end``, ``rig_time_end_s``) at its end — the
+        stage's positions read after the frame is delivered, taken back along the straight line from the
+        start to the exposure's end, which is exact at the constant speed a sweep exposes at."""
+        from dataclasses import replace
+
+        t0, p0 = self.time(), self.stage.positions()
+        frame = self.camera.capture(exposure_s, gain, info=info)
+        t1, p1 = self.time(), self.stage.positions()
+        f = min(1.0, exposure_s / (t1 - t0)) if t1 > t0 else 1.0
+        end = {k: p0[k] + (p1[k] - p0[k]) * f for k in p0}
+        return replace(frame, positions=p0, rig_time_s=t0,
+                       info={**frame.info, "positions_end": end, "rig_time_end_s": t0 + exposure_s})
+
     def move(self, pose: dict[str, float]) -> dict[str, float]:
         """Validate a pose against the model (limits, light–camera separation),
         then move the stage; returns the positions read back."""

@@ -24,7 +24,7 @@ from gonio.physics.brdf.material import read_material_file, resolve_material
 from gonio.physics.table import MERL_SHAPE, bin_index, write_table
 from gonio.reduction import fused
 from gonio.reduction.hdr import NoiseModel
-from gonio.reduction.reducer import PoseGeometry, pose_samples, reduce_run
+from gonio.reduction.reducer import PoseGeometry, frame_units, pose_samples, reduce_run, unit_pose
 from gonio.rigs.kinematics import Sphere
 from gonio.rigs.rigfile import RigFile
 from gonio.rigs.scenes import scene_material
@@ -142,20 +142,27 @@ def _slices_png(curves, path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def truth_as_measured(run: Path, rig, material, cal, noise, progress=None) -> tuple[np.ndarray, np.ndarray]:
+def truth_as_measured(run: Path, rig, material, cal, noise, progress=None, at=None) -> tuple[np.ndarray, np.ndarray]:
     """The true material averaged over exactly the pixels the reducer put in
     each bin (the simulator's ground truth for a run): (values, bins present).
-    ``progress``: as :func:`gonio.reduction.reducer.reduce_run` takes it (per pose)."""
+    ``progress``: as :func:`gonio.reduction.reducer.reduce_run` takes it (per pose). ``at``: for a fly
+    scan's frames, the truth at that fraction of each exposure (0: its start, 1: its end) at the pixels and
+    bins the reducer took at mid-exposure; None: at mid-exposure."""
     sums = np.zeros(MERL_SHAPE + (3,))
     counts = np.zeros(MERL_SHAPE + (3,))
     by_pose, _ = run_frames(run)
     step = progress(len(by_pose)) if progress is not None else None
     geometry = PoseGeometry(rig, None, None, erode=1) if fused.AVAILABLE else None
-    for p in sorted(by_pose):
-        frames = [read_raw(run / e["file"]) for e in by_pose[p]]
+    units = frame_units(by_pose)
+    last = {u[0]: i for i, u in enumerate(units)}
+    for n, (p, es, mid) in enumerate(units):
+        frames = [read_raw(run / e["file"]) for e in es]
         if geometry is not None:  # the reducer's compiled pass: its pixels, bins and channels
-            pose = dict(frames[0].positions)
+            pose = dict(frames[0].positions) if mid is None else mid
             flat, _, _ = geometry.samples(frames, pose, cal, MERL_SHAPE, fused.bracket_params(frames, noise))
+            if mid is not None and at is not None:  # the same pixels, at another instant of the exposure
+                geometry.samples(frames, unit_pose(es, at), cal, MERL_SHAPE, fused.bracket_params(frames, noise))
+                pose = unit_pose(es, at)
             wi, wo = geometry.directions(pose)
             keep = flat >= 0
             flat = flat[keep]
@@ -163,13 +170,16 @@ def truth_as_measured(run: Path, rig, material, cal, noise, progress=None) -> tu
             sums.reshape(-1)[:] += np.bincount(flat, f, sums.size)
             counts.reshape(-1)[:] += np.bincount(flat, None, counts.size)
         else:
-            s = pose_samples(rig, frames, cal, noise)
+            s = pose_samples(rig, frames, cal, noise, pose=mid)
+            if mid is not None and at is not None:
+                s2 = pose_samples(rig, frames, cal, noise, pose=unit_pose(es, at))
+                s = {**s, "geometry": s2["geometry"]}
             g, mask = s["geometry"], s["mask"]
             f = material.eval(g.wi[mask], g.wo[mask])[np.arange(s["channel"].size), s["channel"]]
             i, j, k = s["index"]
             np.add.at(sums, (i, j, k, s["channel"]), f)
             np.add.at(counts, (i, j, k, s["channel"]), 1)
-        if step is not None:
+        if step is not None and last[p] == n:
             step(1)
     has = counts > 0
     return np.where(has, sums / np.where(has, counts, 1), 0.0), has
