@@ -1,7 +1,8 @@
 """What accuracy costs in time: a sweep of plans measured on the simulated rig.
 
-For each setting — a scheme at a density level, or the densest level with
-more exposures per bracket or another SNR target — the study plans, acquires
+For each setting — a scheme at a density level, the densest level with
+more exposures per bracket or another SNR target, or a fly scan of the
+densest grid at several blur limits — the study plans, acquires
 on the simulated rig with the scene's noise (shot and read noise at least),
 reduces with a white-reference calibration measured once, and compares with
 the true material. Each row records the scheme and settings, poses, frames,
@@ -76,6 +77,12 @@ def settings_for(sphere: bool, quick: bool) -> list[tuple[str, PlanOptions]]:
         out.append((f"stride {name}, {r} frames per exposure", replace(base, repeats=r)))
     for snr in (10.0, 40.0):
         out.append((f"stride {name}, SNR {snr:g}", replace(base, snr=snr)))
+    # The fly axis (gonio.acquisition.fly): the densest grid's targets swept at several blur limits; the
+    # blur sets the frames' spacing, so it is the density knob of a fly scan
+    fly_st = strides[-1]
+    for blur in ((4.0, 2.0) if quick else (4.0, 2.0, 1.0, 0.5)):
+        out.append((f"fly, stride {','.join(map(str, fly_st))}, blur {blur:g} deg",
+                    PlanOptions("merl-grid", stride=fly_st, fly=True, max_blur=blur)))
     return out
 
 
@@ -147,7 +154,7 @@ def run_tradeoff(rig: RigFile, material: str, out: Path, quick: bool = False, ke
             e = plan["estimate"]
             extra = rig_time - e["total_s"]  # adaptive exposures: their exposure and read-out
             rows.append({
-                "id": rid, "scheme": opt.scheme, "settings": label, "poses": e["poses"], "frames": rep["frames"],
+                "id": rid, "scheme": f"{opt.scheme} fly" if opt.fly else opt.scheme, "settings": label, "poses": e["poses"], "frames": rep["frames"],
                 "rig_time_s": rig_time, "moving_s": e["moving_s"], "settling_s": e["settling_s"],
                 "exposing_s": e["exposing_s"] + max(0.0, extra - (rep["frames"] - e["frames"]) * rig.readout_s),
                 "readout_s": rep["frames"] * rig.readout_s, "simulation_s": t_sim, "reduction_s": t_red,
@@ -211,7 +218,8 @@ def _plots(rows, out: Path, title: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    colours = {"merl-grid": "tab:blue", "uniform": "tab:orange", "specular-dense": "tab:green"}
+    colours = {"merl-grid": "tab:blue", "uniform": "tab:orange", "specular-dense": "tab:green",
+               "merl-grid fly": "tab:red"}
     for key, ylabel, name, log in (("filled_log_rms", "log error of the filled table (Löw 2012)",
                                     "error_vs_rig_time.png", True),
                                    ("coverage_green", "coverage of bins above the horizon (green)",

@@ -32,19 +32,25 @@ def test_settings_cover_six_levels_per_scheme_and_the_exposure_sweeps():
                 levels = [o for label, o in s if o.scheme == scheme and o.repeats == 1 and o.snr == 20.0]
                 assert len(levels) >= 6
             assert {o.repeats for _, o in s} == {1, 2, 3} and {o.snr for _, o in s} == {10.0, 20.0, 40.0}
+            fly = [o for _, o in s if o.fly]
+            assert len(fly) >= 2 and len({o.max_blur for o in fly}) == len(fly)
 
 
 @pytest.mark.slow
 def test_a_small_sweep_writes_csv_markdown_and_plots(tmp_path, monkeypatch):
     small = [("stride 1,30,1", PlanOptions("merl-grid", stride=(1, 30, 1))),
              ("stride 1,15,1", PlanOptions("merl-grid", stride=(1, 15, 1))),
-             ("samples 4", PlanOptions("uniform", samples=4))]
+             ("samples 4", PlanOptions("uniform", samples=4)),
+             ("fly, blur 4 deg", PlanOptions("merl-grid", stride=(1, 30, 1), fly=True, max_blur=4.0))]
     monkeypatch.setattr(tr, "settings_for", lambda sphere, quick: small)
     rows = tr.run_tradeoff(load_rig(SPHERE_256), "plastic-beckmann", tmp_path / "t", quick=True, progress=False)
-    assert len(rows) == 3
+    assert len(rows) == 4
     with open(tmp_path / "t" / "tradeoff.csv") as f:
         got = list(csv.DictReader(f))
-    assert [r["settings"] for r in got] == ["stride 1,30,1", "stride 1,15,1", "samples 4"]
+    assert [r["settings"] for r in got] == ["stride 1,30,1", "stride 1,15,1", "samples 4", "fly, blur 4 deg"]
+    # the fly row: its own series, and its sweeps cover every θd slice between the targets' (the engine's rig
+    # clock agreeing with the plan's estimate is checked with the others below)
+    assert rows[3]["scheme"] == "merl-grid fly" and rows[3]["coverage"] > rows[1]["coverage"]
     assert set(tr.COLUMNS) == set(got[0])
     for r in rows:
         parts = r["moving_s"] + r["settling_s"] + r["exposing_s"] + r["readout_s"]

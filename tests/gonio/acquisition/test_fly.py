@@ -1,0 +1,231 @@
+"""Fly scans (issue 17): sweeps planned within the blur limit, the simulated camera integrating over the motion,
+an ideal scene measured by fly scan against the truth over each exposure, resume after kill -9 mid-sweep."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from drivers.clock import VirtualClock
+from gonio.acquisition.engine import AcquireOptions, acquire
+from gonio.acquisition.fly import sweep_schedule
+from gonio.acquisition.planfile import check_plan_against_rig, read_plan, write_plan
+from gonio.acquisition.planner import PlanOptions, make_plan
+from gonio.acquisition.rundir import Journal, run_digest, run_frames
+from gonio.base.errors import InputError
+from gonio.physics.geometry import from_half_diff
+from gonio.physics.table import MERL_SHAPE
+from gonio.reduction.hdr import NoiseModel
+from gonio.reduction.reducer import frame_units, reduce_run
+from gonio.rigs.caldocs import Calibration
+from gonio.rigs.rigfile import load_rig
+from gonio.studies.demo import truth_as_measured
+from simulator.scene import load_scene
+from simulator.world import build
+from tests.helpers import GONIO4_320, SPHERE_256
+
+SENS = (3.0e5, 3.5e5, 2.5e5)
+EXACT = Calibration(SENS)  # K = sensitivity × intensity (1 W/sr): the ideal scene's truth
+IDEAL = """
+[scene]
+seed = 3
+material = "plastic-beckmann"
+[sensor]
+sensitivity = [3.0e5, 3.5e5, 2.5e5]
+[motion]
+substep_deg = 0.25
+"""
+NOISY = IDEAL + "[effects.shot_noise]\n[effects.read_noise]\n"
+SPHERE_OPT = PlanOptions("merl-grid", stride=(1, 30, 1), fly=True, max_blur=2.0, prior="plastic-beckmann")
+
+
+@pytest.fixture(scope="module")
+def sphere_run(tmp_path_factory):
+    """A fly plan on the small sphere rig and its run in an ideal scene."""
+    d = tmp_path_factory.mktemp("fly")
+    rig = load_rig(SPHERE_256)
+    plan = make_plan(rig, SPHERE_OPT)
+    write_plan(plan, d / "plan.json")
+    (d / "ideal.toml").write_text(IDEAL)
+    (d / "noisy.toml").write_text(NOISY)
+    acquire(AcquireOptions(rig, str(d / "plan.json"), str(d / "run"), scene=str(d / "ideal.toml"), quiet=True))
+    return d, rig, plan
+
+
+@pytest.mark.parametrize("rig_path, opt", [
+    (SPHERE_256, SPHERE_OPT),
+    (GONIO4_320, PlanOptions("merl-grid", stride=(30, 30, 60), fly=True, max_blur=1.0, prior="gold-ggx"))])
+def test_a_fly_plan_keeps_every_frame_within_the_blur_limit(rig_path, opt):
+    """Every sweep's speed blurs a frame by at most the limit, recomputed here from the rig's own pixel geometry
+    at frame centres (not the plan's stated rates): a spacing taken from θd alone (θh and φd move too), or the
+    frame spacing stretched to reach the path's end, passed a planner that wrote blur above the limit."""
+    rig = load_rig(rig_path)
+    plan = make_plan(rig, opt)
+    assert plan["poses"] and all(p["kind"] == "sweep" for p in plan["poses"])
+    from gonio.acquisition.fly import blur_rates
+
+    home = rig.model.home_pose()
+    for g in plan["poses"][:6]:
+        for k in (0, g["frames"] // 2, g["frames"] - 1):
+            pose = {**home, **g["axes"], g["axis"]: g["first"] + k * g["step"]}
+            rate = blur_rates(rig, pose, g["axis"])
+            for t, v in zip(g["bracket"], g["speeds"]):
+                assert np.all(rate * v * t <= opt.max_blur * 1.05), (g, k, rate * v * t)
+        # frames back to back at most: an exposure and its read-out fit between two frame starts
+        for t, v in zip(g["bracket"], g["speeds"]):
+            assert g["step"] / v >= t + rig.readout_s - 1e-9 or g["frames"] == 1
+    e = plan["estimate"]
+    assert e["blur_deg"]["theta_d"] <= opt.max_blur and e["sweeps"] >= len(plan["poses"])
+    assert abs(e["total_s"] - (e["moving_s"] + e["settling_s"] + e["exposing_s"] + e["readout_s"])) < 1e-6
+
+
+def test_a_plan_whose_sweep_blurs_beyond_its_limit_is_refused(sphere_run, tmp_path):
+    """A sweep sped up (or its limit lowered) after planning: the check before anything moves refuses it and says
+    why — a plan file is data a person may edit."""
+    d, rig, plan = sphere_run
+    bad = json.loads(json.dumps(plan))
+    bad["poses"][0]["speeds"] = [2 * v for v in bad["poses"][0]["speeds"]]
+    write_plan(bad, tmp_path / "bad.json")
+    p, _ = read_plan(tmp_path / "bad.json")
+    with pytest.raises(InputError, match="blurs a frame by|cannot hold an exposure"):
+        check_plan_against_rig(p, rig, "bad.json")
+    low = json.loads(json.dumps(plan))
+    low["scheme"]["max_blur_deg"] = 0.1
+    with pytest.raises(InputError, match="beyond the plan's limit of 0.1 deg"):
+        check_plan_against_rig(low, rig, "low.json")
+    with pytest.raises(InputError, match="--max-blur"):
+        PlanOptions(fly=True, max_blur=0.0)
+
+
+def test_the_simulated_camera_integrates_a_frame_over_the_motion(tmp_path):
+    """A frame exposed while the arm sweeps is the mean of the frames at rest at the sub-exposures' midpoints
+    (an independent sum of stationary renders): rendering at the exposure's start — a camera that ignores the
+    motion — is far from it, and so is the mid-exposure frame alone on the specular highlight's edge."""
+    (tmp_path / "s.toml").write_text(IDEAL)
+    rig = load_rig(SPHERE_256)
+    scene = load_scene(tmp_path / "s.toml")
+    dev = build(rig, scene, VirtualClock())
+    dev.stage.connect()
+    dev.camera.connect()
+    dev.light.connect()
+    dev.light.on()
+    arm = dev.stage.axis("light")
+    arm.move_to(30.0)
+    arm.sweep_to(60.0, 5.0)
+    clock = dev.clock
+    clock.sleep(8.0 / 30.0 + 1.5)  # past the ramp (5/30 s), at constant speed
+    t0, exposure = clock.now(), 0.3  # 1.5 deg of travel: n = 6 sub-steps of 0.25 deg
+    p0 = arm.true_position_at(t0)
+    moving = dev.camera.expected_signal(exposure, rig_time_s=t0)
+    L = dev.world.radiance_over(dev.camera._channels, t0, exposure)
+    assert dev.world.last_substeps == 6
+    # the reference: at rest at each sub-step's position
+    dev2 = build(rig, scene, VirtualClock())
+    for d_ in (dev2.stage, dev2.camera, dev2.light):
+        d_.connect()
+    dev2.light.on()
+    ref = np.zeros_like(L)
+    for j in range(6):
+        dev2.stage.axis("light").move_to(round(p0 + (j + 0.5) * 0.25, 6))
+        ref += dev2.world.radiance(dev2.camera._channels, dev2.clock.now())
+    ref /= 6
+    lit = ref > 0
+    assert np.allclose(L[lit], ref[lit], rtol=1e-9, atol=0)
+    dev2.stage.axis("light").move_to(p0)
+    start = dev2.world.radiance(dev2.camera._channels, dev2.clock.now())
+    assert np.max(np.abs(start[lit] - ref[lit]) / ref[lit]) > 1e-2
+    assert moving.shape == L.shape
+
+
+def test_frames_are_centred_where_the_plan_puts_them(sphere_run):
+    """The reducer's mid-exposure pose of frame k is the plan's centre first + k·step for every exposure of
+    the bracket (from the positions stamped at both ends, not from the plan): a stamp at the read-out's end
+    (the position read after the frame is delivered) or an engine that triggers at the wrong point of the
+    ramp puts it elsewhere."""
+    d, rig, plan = sphere_run
+    by_pose, problems = run_frames(d / "run")
+    assert not problems
+    units = frame_units(by_pose)
+    n = 0
+    for p, es, mid in units:
+        g = plan["poses"][p]
+        k = es[0]["sweep"]["frame"]
+        assert len(es) == len(g["bracket"])
+        for e in es:  # each exposure's frame on its own is centred there too
+            c = 0.5 * (e["positions"]["light"] + e["positions_end"]["light"])
+            assert c == pytest.approx(g["first"] + k * g["step"], abs=1e-6)
+            assert e["positions_end"]["light"] - e["positions"]["light"] == pytest.approx(
+                sweep_schedule(g, e["sweep"]["exposure"], [k], rig.model.axes["light"], rig.readout_s)["direction"]
+                * g["speeds"][e["sweep"]["exposure"]] * e["exposure_s"], rel=1e-6)
+        n += 1
+    assert n == sum(g["frames"] for g in plan["poses"])
+
+
+@pytest.mark.slow
+def test_an_ideal_scene_measured_by_fly_scan_matches_the_truth_over_its_exposures(sphere_run):
+    """Every measured bin lies within the truth's range over its frames' exposures (the truth at the start,
+    quarter, middle, three quarters and end of each exposure, at the very pixels and bins the reducer took):
+    the blur bound the plan states. And the measurement is the exposure's mean, not its start: it is much
+    nearer the mid-exposure truth than the start's truth is — a camera that renders at the exposure's start,
+    or a reducer that bins at the start's geometry, fails that."""
+    d, rig, plan = sphere_run
+    noise = NoiseModel(2.0, 3.0)
+    table, rep = reduce_run(d / "run", rig, EXACT, noise)
+    from gonio.physics.brdf import load_material
+    from gonio.physics.brdf.material import read_material_file, resolve_material
+
+    truth = load_material(read_material_file(resolve_material("plastic-beckmann")))
+    at = {a: truth_as_measured(d / "run", rig, truth, EXACT, noise, at=a) for a in (0.0, 0.25, 0.5, 0.75, 1.0)}
+    mid, has = at[0.5]
+    meas = table.mean
+    # Bins whose centre has light and camera 6 deg or more above the horizon: the reducer divides each pixel's
+    # rate by cos θi / r² at mid-exposure too, and where cos θi is small its change over the exposure (about
+    # blur · tan θi, relative) exceeds the BRDF's own (decision 0030 names it)
+    nh, nd, npd = MERL_SHAPE
+    i, j, k = np.meshgrid(np.arange(nh), np.arange(nd), np.arange(npd), indexing="ij")
+    wi, wo = from_half_diff(((i + 0.5) / nh) ** 2 * np.pi / 2, (j + 0.5) * np.pi / 2 / nd, (k + 0.5) * np.pi / npd,
+                            np.zeros(i.shape))
+    above = (np.asarray(wi)[..., 2] > 0.1) & (np.asarray(wo)[..., 2] > 0.1)
+    ok = has & (table.count > 0) & (mid > 0) & above[..., None]
+    assert ok.sum() > 5000
+    lo = np.minimum.reduce([v for v, _ in at.values()])
+    hi = np.maximum.reduce([v for v, _ in at.values()])
+    # a 12-bit frame's rounding (half a DN of a few hundred) and the radiometric factor's change over the
+    # exposure (under 1 % at 2 deg of blur above 6 deg of elevation)
+    tol = 2e-2 * mid + 1e-6
+    assert np.all(meas[ok] >= lo[ok] - tol[ok]) and np.all(meas[ok] <= hi[ok] + tol[ok])
+    inside = (meas[ok] >= lo[ok] - 2e-3 * mid[ok]) & (meas[ok] <= hi[ok] + 2e-3 * mid[ok])
+    assert inside.mean() > 0.99  # and nearly all to 0.2 %
+    start = at[0.0][0]
+    moved = ok & (np.abs(start - mid) > 1e-2 * mid)  # bins where the exposure's start differs from its middle
+    assert moved.sum() > 500
+    ratio = np.abs(meas[moved] - mid[moved]) / np.abs(start[moved] - mid[moved])
+    assert np.median(ratio) < 0.2, np.median(ratio)
+    assert rep["complete"] and table.shape == MERL_SHAPE
+
+
+def _cli(d, out, *extra, env=None):
+    cmd = [sys.executable, "-P", "-m", "gonio", "acquire", "--rig", SPHERE_256, "--plan", str(d / "plan.json"),
+           "--out", str(out), "--scene", str(d / "noisy.toml"), "--quiet", *extra]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=240, env={**os.environ, **(env or {})})
+
+
+@pytest.mark.slow
+def test_kill_mid_sweep_then_resume_repeats_the_uninterrupted_run(sphere_run, tmp_path):
+    """kill -9 in the middle of a sweep (frames 9 and 40 of the run: inside the first group's first and second
+    exposures), then --resume: the sweep restarts from the first missing frame with its own run-up, and every
+    frame's raw pixels equal an uninterrupted run's (noise seeded per frame; positions on the mechanics' step)."""
+    d, rig, plan = sphere_run
+    ref, out = tmp_path / "ref", tmp_path / "run"
+    assert _cli(d, ref).returncode == 0
+    assert _cli(d, out, env={"GONIO_CRASH_AT": "journal-appended:9"}).returncode == -9
+    assert _cli(d, out, "--resume", env={"GONIO_CRASH_AT": "frame-written:31"}).returncode == -9
+    r = _cli(d, out, "--resume")
+    assert r.returncode == 0, r.stderr
+    assert run_digest(out) == run_digest(ref)
+    # the resumed sweeps started elsewhere than the uninterrupted ones: each frame still journals where it was
+    sessions = [e for e in Journal(out / "journal.jsonl").read() if e.get("type") == "session"]
+    assert len(sessions) == 3
