@@ -26,6 +26,7 @@ repeated capture of the same pose and exposure is bit-identical.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -60,10 +61,16 @@ class SimCamera(Camera):
     """A camera rendering a :class:`~simulator.world.World` (the rig's stage, light and scene)."""
 
     def __init__(self, world, name: str = "camera", clock: Clock | None = None, readout_s: float = 0.05,
-                 error_at_capture: int = 0, lamp_fails_at_capture: int = 0, **camera_kw):
+                 error_at_capture: int = 0, lamp_fails_at_capture: int = 0, overlapped_readout: bool = False,
+                 **camera_kw):
         super().__init__(name, clock=clock, **camera_kw)
         self.world = world
         self.readout_s = float(readout_s)
+        #: the sensor exposes the next frame while the last is read out: a capture returns when its exposure
+        #: ends (the frame is the simulator's at once), and the next exposure may end no earlier than this
+        #: one's read-out, so frames come every max(exposure, read-out)
+        self.overlapped_readout = bool(overlapped_readout)
+        self._readout_until = -math.inf
         self.error_at_capture = int(error_at_capture)  # fault injection: the N-th capture fails
         self.lamp_fails_at_capture = int(lamp_fails_at_capture)  # fault injection: the lamp burns out
         self._count = 0
@@ -81,7 +88,13 @@ class SimCamera(Camera):
     def _do_capture(self, exposure_s: float, gain: float, info: dict) -> Frame:
         world = self.world
         scene = world.scene
+        waited = 0.0
+        if self.overlapped_readout:  # the exposure ends once the last frame's read-out has
+            waited = max(0.0, self._readout_until - exposure_s - self.clock.now())
+            if waited:
+                self.clock.sleep(waited)
         t0 = self.clock.now()
+        self._waited = waited
         wall = time.time()
         pose_index = int(info.get("pose_index", self._count))
         exposure_index = int(info.get("exposure_index", 0))
@@ -119,12 +132,17 @@ class SimCamera(Camera):
 
     def _frame(self, dn, exposure_s, gain, t0, wall, info, pose_index, exposure_index) -> Frame:
         world, scene = self.world, self.world.scene
-        self.clock.sleep(exposure_s + self.readout_s)
+        if self.overlapped_readout:
+            self.clock.sleep(exposure_s)
+            self._readout_until = t0 + exposure_s + self.readout_s
+        else:
+            self.clock.sleep(exposure_s + self.readout_s)
         positions = world.stage.positions() if world.stage.connected else {}
         return Frame(
             raw=dn, exposure_s=exposure_s, gain=gain, cfa_pattern=self.cfa_pattern,
             black_level=self.black_level, white_level=self.white_level, rig_time_s=t0, wall_time=wall,
             positions=positions, camera=self.name,
             info={**info, "pose_index": pose_index, "exposure_index": exposure_index, "scene_seed": scene.seed,
-                  "simulated": True, "effects": [e.name for e in scene.effects]},
+                  "simulated": True, "effects": [e.name for e in scene.effects],
+                  **({"waited_s": self._waited} if self._waited else {})},
         )

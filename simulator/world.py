@@ -252,6 +252,6 @@ def build(rig, scene: Scene, clock: VirtualClock | None = None) -> SimDevices:
         world, name="camera", clock=clock, resolution=(rig.camera.width, rig.camera.height), cfa_pattern=rig.cfa,
         black_level=rig.black_level, white_level=rig.white_level, exposure_range=rig.exposure_range,
         gain_range=rig.gain_range, readout_s=rig.readout_s, error_at_capture=faults.get("camera_error_at_capture", 0),
-        lamp_fails_at_capture=faults.get("lamp_fails_at_capture", 0),
+        lamp_fails_at_capture=faults.get("lamp_fails_at_capture", 0), overlapped_readout=rig.overlapped_readout,
     )
     return SimDevices(stage, camera, light, clock, world)

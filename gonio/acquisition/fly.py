@@ -36,7 +36,8 @@ Where the paths go:
   separation γ = 2θd. The targets are grouped into cells of (θo, ψ) of about
   90° / n^⅓ (n targets, so a cell is as wide as their spacing); each cell's
   sweep is at its targets' mean (θo, ψ), its pose from the inverse kinematics,
-  and covers their γ.
+  and covers their γ — or, with ``fly_range="full"``, every γ the arm reaches
+  with the light above the sample's horizon (on the sphere: every separation).
 
 Blur in φd is measured as the arc Δφd · sin θh: at θh = 0 an isotropic BRDF
 does not depend on φd, so a change of φd there blurs nothing (and φd itself is
@@ -51,7 +52,7 @@ from dataclasses import replace
 import numpy as np
 
 from gonio.acquisition.brackets import _coarse_camera, bracket_for, predicted_radiance
-from gonio.acquisition.ordering import move_and_settle
+from gonio.acquisition.ordering import estimate, move_and_settle
 from gonio.base.errors import InputError
 from gonio.physics.geometry import from_half_diff, to_half_diff
 from gonio.rigs.kinematics import Gonio4, Sphere, Unreachable, trapezoid_time
@@ -188,11 +189,14 @@ def _bracket_groups(rig, prior, opt, fixed, axis, lo, hi, step, rate, targets_no
     n_at = np.bincount(nearest, minlength=m)
     overhead = 2.0 * spec.max_speed / spec.acceleration + 2.0 * spec.settle_s  # ramps and settling of one sweep
 
+    def period(t):
+        return frame_period(t, rig.readout_s, rig.overlapped_readout)
+
     def plan(i0, i1):
         b, u = bracket_for(r2, np.concatenate(rads[i0:i1 + 1]), opt)
         b = [t for t in b for _ in range(max(1, opt.repeats))]
         frames = int(n_at[i0:i1 + 1].sum())
-        return b, u, sum(frames * (t + rig.readout_s) + overhead for t in b) if frames else 0.0
+        return b, u, sum(frames * period(t) + overhead for t in b) if frames else 0.0
 
     spans = []
     i0, (b0, u0, c0) = 0, plan(0, 0)
@@ -214,13 +218,13 @@ def _bracket_groups(rig, prior, opt, fixed, axis, lo, hi, step, rate, targets_no
             continue
         # the frames too near an end of the arm's travel for the ramp at the bracket's fastest speed form groups of
         # their own (swept slower, so their ramps fit): the rest of the stretch keeps its speed
-        v_need = max(min(spec.max_speed, max(step_used, 1e-9) / (t + rig.readout_s)) for t in bracket)
+        v_need = max(min(spec.max_speed, max(step_used, 1e-9) / period(t)) for t in bracket)
         need = ramp_length(v_need, spec) + 0.5 * v_need * max(bracket)
         c = centres[sel]
         for part in (c[c < bottom + need], c[(c >= bottom + need) & (c <= top - need)], c[c > top - need]):
             if part.size == 0:
                 continue
-            g = _group(model, spec, axis, fixed, part, step_used, bracket, rate, rig.readout_s, opt)
+            g = _group(model, spec, axis, fixed, part, step_used, bracket, rate, period, opt)
             if g is not None:
                 g.update(targets_note)
                 groups.append(g)
@@ -228,7 +232,7 @@ def _bracket_groups(rig, prior, opt, fixed, axis, lo, hi, step, rate, targets_no
     return groups, unserved
 
 
-def _group(model, spec, axis, fixed, centres, step, bracket, rate, readout, opt):
+def _group(model, spec, axis, fixed, centres, step, bracket, rate, period, opt):
     lo, hi = float(centres.min()), float(centres.max())
     room_lo, room_hi = _room(model, axis, lo, hi)
     speeds, blur = [], np.zeros(3)
@@ -236,7 +240,7 @@ def _group(model, spec, axis, fixed, centres, step, bracket, rate, readout, opt)
         room = min(room_lo, room_hi) - 1e-6  # a micro-degree inside: the run-up lands within the limit, not on it
         # the fastest v with ramp(v) + v t / 2 (the half frame beyond the last centre) within the room
         v_fit = _fit_speed(room, replace(spec, settle_s=spec.settle_s + 0.5 * t))
-        v = min(spec.max_speed, abs(step) / (t + readout), v_fit)
+        v = min(spec.max_speed, abs(step) / period(t), v_fit)
         if not v > 0:
             return None
         speeds.append(v)
@@ -264,6 +268,8 @@ def fly_groups(rig, targets, prior, opt, max_blur: float, poses_gonio4, poses_sp
         half_slice = 1.0  # a θd slice of MERL's is 1 deg of θd, 2 deg of separation: cover the end slices whole
         amin, amax, sep = _axis_room(model, axis)
         lo, hi = max(lo - half_slice, sep + _EDGE_DEG), min(hi + half_slice, amax - _EDGE_DEG)
+        if opt.fly_range == "full":  # every separation the arm reaches, not only the targets' slices
+            lo, hi = sep + _EDGE_DEG, amax - _EDGE_DEG
         rate = np.max([blur_rates(rig, {**home, axis: float(a)}, axis, cam) for a in np.linspace(lo, hi, 9)], axis=0)
         step = max_blur / max(float(rate.max()), 1e-9)
         groups, unserved = _bracket_groups(rig, prior, opt, {}, axis, lo, hi, step, rate,
@@ -314,8 +320,13 @@ def fly_groups(rig, targets, prior, opt, max_blur: float, poses_gonio4, poses_sp
         g_top = math.atan2(u_c[2], wo_c[2]) + 0.5 * math.pi
         amin, amax, sep = _axis_room(model, axis)
         top = (amax if sign > 0 else -amin) - _EDGE_DEG
-        lo_d = max(math.degrees(g_lo), sep + _EDGE_DEG)
-        hi_d = min(math.degrees(g_hi), math.degrees(g_top) - 0.5, top)
+        if opt.fly_range == "full":
+            # the whole circle the arm reaches with wi above the horizon: a frame on a sweep costs its exposure
+            # only, the ramps and the move to the cell are paid once
+            lo_d, hi_d = sep + _EDGE_DEG, min(math.degrees(g_top) - 0.5, top)
+        else:  # the cell's targets' γ
+            lo_d = max(math.degrees(g_lo), sep + _EDGE_DEG)
+            hi_d = min(math.degrees(g_hi), math.degrees(g_top) - 0.5, top)
         if hi_d < lo_d:
             hi_d = lo_d
         fixed = {k: v for k, v in pose.items() if k != axis}
@@ -334,7 +345,14 @@ def fly_groups(rig, targets, prior, opt, max_blur: float, poses_gonio4, poses_sp
     return groups, unreachable, unserved
 
 
-def check_sweep(model, group: dict, readout_s: float, max_blur: float, where: str, source: str) -> None:
+def frame_period(t: float, readout_s: float, overlapped: bool) -> float:
+    """The shortest time from one frame's start to the next's: exposure + read-out, or with an overlapped
+    read-out (the next frame exposes while the last is read) the longer of the two."""
+    return max(t, readout_s) if overlapped else t + readout_s
+
+
+def check_sweep(model, group: dict, readout_s: float, max_blur: float, where: str, source: str,
+                overlapped: bool = False) -> None:
     """A sweep group against the rig: its run-ups and run-outs within the axis's limits and separation, its
     speeds within the axis's, its frames back to back at most, and each exposure's blur within the plan's
     limit (rate · speed · exposure). InputError names the field."""
@@ -354,9 +372,10 @@ def check_sweep(model, group: dict, readout_s: float, max_blur: float, where: st
             raise InputError(source, f"exposure {t:g} s at {v:g} deg/s blurs a frame by {blur:.4g} deg, beyond the "
                              f"plan's limit of {max_blur:g} deg; plan again (gonio plan --fly --max-blur)",
                              field=f"{where}.speeds[{e}]")
-        if group["frames"] > 1 and abs(step) / v < t + readout_s - 1e-9:
+        if group["frames"] > 1 and abs(step) / v < frame_period(t, readout_s, overlapped) - 1e-9:
             raise InputError(source, f"frames every {abs(step) / v:.4g} s cannot hold an exposure of {t:g} s and "
-                             f"the read-out of {readout_s:g} s", field=f"{where}.speeds[{e}]")
+                             f"the read-out of {readout_s:g} s" + (" (overlapped)" if overlapped else ""),
+                             field=f"{where}.speeds[{e}]")
         sch = sweep_schedule(group, e, range(group["frames"]) if e % 2 == 0 else
                              range(group["frames"] - 1, -1, -1), spec, readout_s)
         for end in (sch["start"], sch["end"]):
@@ -366,7 +385,8 @@ def check_sweep(model, group: dict, readout_s: float, max_blur: float, where: st
                 raise InputError(source, f"the sweep's run-up or run-out: {err}", field=where) from None
 
 
-def estimate_fly(model, entries: list[dict], order: list[int], start: dict, readout_s: float) -> dict:
+def estimate_fly(model, entries: list[dict], order: list[int], start: dict, readout_s: float,
+                 overlapped: bool = False) -> dict:
     """Rig time of a plan that holds sweep groups (and poses): the estimate's keys of
     :func:`gonio.acquisition.ordering.estimate` plus ``sweeps``, ``blur_deg`` (the largest per frame) and
     ``cruise_s`` (constant speed neither exposing nor reading out, inside ``moving_s``)."""
@@ -385,10 +405,11 @@ def estimate_fly(model, entries: list[dict], order: list[int], start: dict, read
     for idx in order:
         p = entries[idx]
         if p.get("kind") != "sweep":
+            e1 = estimate(model, [p], [0], here, readout_s, overlapped)
             go(p["axes"])
             frames += len(p["bracket"])
             exposing += sum(p["bracket"])
-            readout += len(p["bracket"]) * readout_s
+            readout += e1["readout_s"]
             continue
         spec = model.axes[p["axis"]]
         n = int(p["frames"])
@@ -396,11 +417,15 @@ def estimate_fly(model, entries: list[dict], order: list[int], start: dict, read
             ks = range(n) if e % 2 == 0 else range(n - 1, -1, -1)
             sch = sweep_schedule(p, e, ks, spec, readout_s)
             go({**p["axes"], p["axis"]: sch["start"]})
-            moving += sch["duration"] - n * (t + readout_s)
-            cruise += sch["duration"] - n * (t + readout_s) - 2 * sch["speed"] / spec.acceleration
+            # between two frames' exposures the camera reads out for at most the read-out time (all of it
+            # when it cannot expose meanwhile: the period then holds it); the rest of the gap is cruising
+            gap = abs(float(p["step"])) / sch["speed"] - t if n > 1 else readout_s
+            read = n * (min(readout_s, gap) if overlapped else readout_s)
+            moving += sch["duration"] - n * t - read
+            cruise += sch["duration"] - n * t - read - 2 * sch["speed"] / spec.acceleration
             settling += spec.settle_s
             exposing += n * t
-            readout += n * readout_s
+            readout += read
             frames += n
             sweeps += 1
             here = {**here, p["axis"]: sch["end"]}

@@ -109,9 +109,12 @@ def move_and_settle(model, here: dict, there: dict) -> tuple[float, float]:
     return move, settle
 
 
-def estimate(model, poses: list[dict], order: list[int], start: dict, readout_s: float) -> dict:
-    """Rig time of a plan, split into moving, settling, exposing and read-out."""
-    moving = settling = 0.0
+def estimate(model, poses: list[dict], order: list[int], start: dict, readout_s: float,
+             overlapped: bool = False) -> dict:
+    """Rig time of a plan, split into moving, settling, exposing and read-out. ``overlapped``: the camera
+    exposes while it reads out the last frame, so a frame waits only for what of that read-out its own
+    exposure (or the move before it) does not cover."""
+    moving = settling = readout = 0.0
     here = start
     for idx in order:
         there = poses[idx]["axes"]
@@ -119,9 +122,15 @@ def estimate(model, poses: list[dict], order: list[int], start: dict, readout_s:
         moving += move
         settling += settle
         here = {**here, **there}
+        if overlapped:
+            gap = move + settle  # the last pose's last read-out runs during the move
+            for t in poses[idx]["bracket"]:
+                readout += max(0.0, readout_s - t - gap)
+                gap = 0.0
     frames = sum(len(p["bracket"]) for p in poses)
     exposing = float(sum(sum(p["bracket"]) for p in poses))
-    readout = frames * readout_s
+    if not overlapped:
+        readout = frames * readout_s
     total = moving + settling + exposing + readout
     return {"moving_s": moving, "settling_s": settling, "exposing_s": exposing, "readout_s": readout,
             "total_s": total, "frames": frames, "poses": len(poses),

@@ -192,7 +192,8 @@ def check_plan_against_rig(plan: dict, rig: RigFile, source: str) -> None:
                 raise InputError(source, f"exposure {t:g} s outside the camera's [{lo:g}, {hi:g}] s",
                                  field=f"poses[{i}].bracket")
         if p.get("kind") == "sweep":
-            check_sweep(rig.model, p, rig.readout_s, plan["scheme"]["max_blur_deg"], f"poses[{i}]", source)
+            check_sweep(rig.model, p, rig.readout_s, plan["scheme"]["max_blur_deg"], f"poses[{i}]", source,
+                        rig.overlapped_readout)
 
 
 def _hms(s: float) -> str:

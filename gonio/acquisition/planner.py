@@ -101,6 +101,8 @@ class PlanOptions:
     #: at most ``max_blur`` deg in θh, θd and φd (φd as the arc Δφd · sin θh)
     fly: bool = False
     max_blur: float = 0.5
+    #: what a sweep covers: "targets" (the arm's range over its targets) or "full" (all the arm reaches there)
+    fly_range: str = "targets"
 
     def __post_init__(self):
         """Refuse settings no plan can be made of (one InputError naming the option and its bound);
@@ -132,6 +134,8 @@ class PlanOptions:
         if not (real(self.max_blur) and MIN_BLUR_DEG <= self.max_blur <= MAX_BLUR_DEG):
             raise InputError("--max-blur", f"expected a number of degrees from {MIN_BLUR_DEG:g} to {MAX_BLUR_DEG:g}, got "
                              f"{self.max_blur!r} (a frame's blur in θh, θd and φd)")
+        if self.fly_range not in ("targets", "full"):
+            raise InputError("--fly-range", f"expected targets or full, got {self.fly_range!r}")
         if not (integer(self.repeats) and 1 <= self.repeats <= MAX_REPEATS):
             raise InputError("repeats", f"expected an integer from 1 to {MAX_REPEATS}, got {self.repeats!r}")
 
@@ -243,8 +247,8 @@ def make_plan(rig: RigFile, opt: PlanOptions, progress=None) -> dict:
             step(1)
     given = list(range(len(poses)))
     order = order_poses(rig.model, [{**home, **p["axes"]} for p in poses], home) if opt.optimise else given
-    est = estimate(rig.model, poses, order, home, rig.readout_s)
-    est_given = estimate(rig.model, poses, given, home, rig.readout_s)
+    est = estimate(rig.model, poses, order, home, rig.readout_s, rig.overlapped_readout)
+    est_given = estimate(rig.model, poses, given, home, rig.readout_s, rig.overlapped_readout)
     # the highest exposure fraction any order could reach on this rig
     floor = move_time_bound(rig.model, [{**home, **p["axes"]} for p in poses], home)
     busy = est["exposing_s"] + est["readout_s"]
@@ -256,7 +260,7 @@ def make_plan(rig: RigFile, opt: PlanOptions, progress=None) -> dict:
 def _plan_doc(rig, opt, targets, prior_doc, unserved, unreachable, poses, order, est, est_given) -> dict:
     scheme = {"name": opt.scheme, "stride": list(opt.stride), "samples": opt.samples, "seed": opt.seed}
     if opt.fly:
-        scheme.update(fly=True, max_blur_deg=opt.max_blur)
+        scheme.update(fly=True, max_blur_deg=opt.max_blur, fly_range=opt.fly_range)
     return {
         "format": PLAN_FORMAT,
         "version": PLAN_VERSION,
@@ -282,11 +286,11 @@ def _fly_plan(rig: RigFile, opt: PlanOptions, targets, prior, prior_doc) -> dict
     home = rig.model.home_pose()
     given = list(range(len(groups)))
     starts = [{**home, **g["axes"]} for g in groups]
-    est_given = estimate_fly(rig.model, groups, given, home, rig.readout_s)
+    est_given = estimate_fly(rig.model, groups, given, home, rig.readout_s, rig.overlapped_readout)
     order, est = given, est_given
     if opt.optimise:  # the tour is planned on the groups' start poses; kept only where it is the faster
         tour = order_poses(rig.model, starts, home)
-        est_tour = estimate_fly(rig.model, groups, tour, home, rig.readout_s)
+        est_tour = estimate_fly(rig.model, groups, tour, home, rig.readout_s, rig.overlapped_readout)
         if est_tour["total_s"] < est["total_s"]:
             order, est = tour, est_tour
     return _plan_doc(rig, opt, targets, prior_doc, unserved, unreachable, groups, order, est, est_given)

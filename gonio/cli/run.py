@@ -45,6 +45,9 @@ def register(sub) -> None:
                    "frames while it moves (far less rig time moving and settling, for a bounded angular blur)")
     p.add_argument("--max-blur", type=float, default=0.5, metavar="DEG", help="with --fly: the most a frame's "
                    "(θh, θd, φd) may move within its exposure, degrees (default 0.5; φd as the arc Δφd · sin θh)")
+    p.add_argument("--fly-range", choices=("targets", "full"), default="targets", help="with --fly: sweep over "
+                   "the targets' range of the arm (default), or over all it reaches at each sweep's sample pose (the "
+                   "whole circle: more coverage, more rig time)")
     p.add_argument("-o", "--output", metavar="PLAN.json", help="where to write the plan")
     p.add_argument("--show", metavar="PLAN.json", help="print the summary of an existing plan and exit")
     p.set_defaults(func=cmd_plan)
@@ -88,10 +91,11 @@ def cmd_plan(args) -> int:
     out = Path(args.output)
     if str(out.parent) and not out.parent.is_dir():
         raise InputError(args.output, f"the folder {str(out.parent)!r} does not exist")
-    if args.max_blur != 0.5 and not args.fly:
-        raise InputError("--max-blur", "applies to fly scans only; add --fly")
+    if (args.max_blur != 0.5 or args.fly_range != "targets") and not args.fly:
+        raise InputError("--max-blur" if args.max_blur != 0.5 else "--fly-range", "applies to fly scans only; add --fly")
     opt = PlanOptions(args.scheme, tuple(args.stride), args.samples, args.seed, args.snr, prior=args.prior,
-                      optimise=not args.no_optimise, fly=args.fly, max_blur=args.max_blur)
+                      optimise=not args.no_optimise, fly=args.fly, max_blur=args.max_blur,
+                      fly_range=args.fly_range)
     rig = load_rig(args.rig)
     # a bar on a terminal only (no closing line: the summary printed below is this command's record in a log)
     with Phase("plan", unit="pose") as ph:

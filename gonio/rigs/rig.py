@@ -80,6 +80,8 @@ class Rig:
 
         t0 = self.time()
         frame = self.camera.capture(exposure_s, gain, info=info)
+        # a camera with an overlapped read-out may hold the exposure until the last frame is read out
+        t0 += float(frame.info.get("waited_s", 0.0))
         return replace(frame, positions=self.stage.positions(), rig_time_s=t0)
 
     def capture_moving(self, exposure_s: float, gain: float = 1.0, info: dict | None = None):
@@ -91,6 +93,9 @@ class Rig:
 
         t0, p0 = self.time(), self.stage.positions()
         frame = self.camera.capture(exposure_s, gain, info=info)
+        if frame.info.get("waited_s"):  # held for the last frame's read-out: the planner's period forbids it
+            raise DeviceError(self.camera.name, f"the frame started {frame.info['waited_s']:.4g} s late, waiting for "
+                              "the last read-out: the sweep is faster than the camera's frame rate", "idle")
         t1, p1 = self.time(), self.stage.positions()
         f = min(1.0, exposure_s / (t1 - t0)) if t1 > t0 else 1.0
         end = {k: p0[k] + (p1[k] - p0[k]) * f for k in p0}

@@ -80,7 +80,7 @@ _GEOM_KEYS = {
     "sphere": {"camera_distance_m", "light_distance_m", "min_separation_deg", "sphere_radius_m"},
 }
 _CAM_KEYS = {"width", "height", "fx", "fy", "cx", "cy", "cfa", "black_level", "white_level", "shutter_speeds_s",
-             "exposure_range_s", "gain_range", "readout_s"}
+             "exposure_range_s", "gain_range", "readout_s", "overlapped_readout"}
 _RAD_KEYS = {"sensitivity", "light_intensity", "electrons_per_dn", "read_noise_e"}
 _AXIS_KEYS = {"role", "min", "max", "max_speed", "acceleration", "settle_s", "home"}
 
@@ -102,6 +102,9 @@ class RigFile:
     scene: Path | None
     readout_s: float = 0.05
     radiometry: Radiometry = Radiometry()
+    #: the camera exposes the next frame while it reads out the last (interline CCDs, global-shutter CMOS):
+    #: frames then come every max(exposure, read-out), not exposure + read-out (:meth:`frame_period`)
+    overlapped_readout: bool = False
     description: str = ""
     #: the back end's own table (a controller's port, axis letters, …), validated by the back end
     controller: dict = field(default_factory=dict)
@@ -111,6 +114,11 @@ class RigFile:
     #: sha256 of the file read: plans and run manifests record both
     spec: str = ""
     sha256: str = ""
+
+    def readout_seen(self, exposure_s: float) -> float:
+        """The read-out time a frame of ``exposure_s`` adds between it and the next frame: all of it, or with an
+        overlapped read-out only what the next exposure does not hide, max(0, read-out − exposure)."""
+        return max(0.0, self.readout_s - exposure_s) if self.overlapped_readout else self.readout_s
 
 
 # A camera's size: the largest sensors made (medium format, 150 MP, 14,204 ×
@@ -190,6 +198,12 @@ class _T:
         if not isinstance(v, str) or (choices and v not in choices):
             want = f"one of: {', '.join(choices)}" if choices else "a string"
             raise InputError(self.source, f"expected {want}, got {v!r}", field=self.field(key))
+        return v
+
+    def flag(self, key, default: bool) -> bool:
+        v = self.t.get(key, default)
+        if not isinstance(v, bool):
+            raise InputError(self.source, f"expected true or false, got {v!r}", field=self.field(key))
         return v
 
     def pair(self, key, default):
@@ -301,6 +315,7 @@ def load_rig(spec: str | Path) -> RigFile:
         white_level=white, exposure_range=cam.pair("exposure_range_s", (1e-5, 30.0)),
         gain_range=cam.pair("gain_range", (1.0, 16.0)), scene=(path.parent / scene) if scene else None,
         readout_s=cam.num("readout_s", default=0.05, lo=0.0), radiometry=radiometry,
+        overlapped_readout=cam.flag("overlapped_readout", False),
         description=str(rig.t.get("description", "")), controller=dict(controller), shutter_speeds=speeds,
         spec=str(spec), sha256=sha256_file(path),
     )

@@ -229,3 +229,54 @@ def test_kill_mid_sweep_then_resume_repeats_the_uninterrupted_run(sphere_run, tm
     # the resumed sweeps started elsewhere than the uninterrupted ones: each frame still journals where it was
     sessions = [e for e in Journal(out / "journal.jsonl").read() if e.get("type") == "session"]
     assert len(sessions) == 3
+
+
+def _overlapped_rig(tmp_path):
+    """The small sphere rig with a camera that exposes while it reads out (as the bundled rigs' sensors do)."""
+    from pathlib import Path
+
+    text = Path(SPHERE_256).read_text()
+    scene = (Path(SPHERE_256).parent / "../../../gonio/data/rigs/sphere-scene.toml").resolve()
+    text = text.replace('scene = "../../../gonio/data/rigs/sphere-scene.toml"', f'scene = "{scene}"')
+    text = text.replace("readout_s = 0.05\n", "readout_s = 0.05\noverlapped_readout = true\n")
+    (tmp_path / "rig.toml").write_text(text)
+    return load_rig(str(tmp_path / "rig.toml"))
+
+
+@pytest.mark.parametrize("exposure, period", [(0.01, 0.05), (0.2, 0.2)])
+def test_an_overlapped_read_out_gives_frames_every_max_of_exposure_and_read_out(tmp_path, exposure, period):
+    """Frames taken back to back start every max(exposure, read-out) on a camera with an overlapped read-out,
+    every exposure + read-out on one without: a camera that ignores the flag, or hides the read-out
+    altogether (frames every exposure), fails."""
+    from gonio.rigs.rig import open_rig
+
+    for overlapped in (True, False):
+        rig = _overlapped_rig(tmp_path) if overlapped else load_rig(SPHERE_256)
+        (tmp_path / "s.toml").write_text(IDEAL)
+        with open_rig(rig, tmp_path / "s.toml") as r:
+            starts = [r.capture(exposure).rig_time_s for _ in range(4)]
+        want = period if overlapped else exposure + 0.05
+        assert np.diff(starts) == pytest.approx([want] * 3, rel=1e-9), (overlapped, starts)
+
+
+def test_the_estimate_of_an_overlapped_camera_matches_the_engines_clock(tmp_path):
+    """A stop-and-go and a fly plan on a rig whose camera overlaps its read-out: the plan's rig time is the
+    engine's, to 0.3 % (the read-out counted where it is hidden, as a camera without the overlap
+    has it, misses by 1.3 % here)."""
+    rig = _overlapped_rig(tmp_path)
+    (tmp_path / "s.toml").write_text(IDEAL)
+    for n, opt in enumerate((PlanOptions("merl-grid", stride=(1, 15, 1), prior="plastic-beckmann"),
+                             replace_opt(SPHERE_OPT))):
+        plan = make_plan(rig, opt)
+        write_plan(plan, tmp_path / f"p{n}.json")
+        acquire(AcquireOptions(rig, str(tmp_path / f"p{n}.json"), str(tmp_path / f"r{n}"), scene=str(tmp_path / "s.toml"),
+                               quiet=True, max_extra_exposures=0))
+        m = json.loads((tmp_path / f"r{n}" / "manifest.json").read_text())
+        took = m["ended"]["rig_time_s"] - m["sessions"][0]["started"]["rig_time_s"]
+        assert took == pytest.approx(plan["estimate"]["total_s"], rel=3e-3), (n, took, plan["estimate"])
+
+
+def replace_opt(opt):
+    from dataclasses import replace
+
+    return replace(opt, max_blur=4.0)
