@@ -20,7 +20,7 @@
     sigma_e = 3.0
 
     [motion]                          # optional: frames exposed while the stage moves (fly scans)
-    substep_deg = 0.05                # largest axis step between the sub-exposures a frame is rendered at
+    substep_deg = 0.25                # largest axis step between the sub-exposures a frame is rendered at
 
     [board]                           # optional: a ChArUco board on the sample holder
     squares_x = 5                     # (simulator.board); rendered instead of the material
@@ -89,7 +89,7 @@ class Scene:
     material: object = field(default=None, compare=False)
     board: object = None
     #: a moving frame's sub-exposures are at most this far apart on any axis (deg; simulator.world.radiance_over)
-    substep_deg: float = 0.05
+    substep_deg: float = 0.25
 
     def effect(self, name):
         for e in self.effects:
@@ -224,6 +224,6 @@ def load_scene(source: str | Path | Mapping, name: str | None = None) -> Scene:
         rig=rig,
         material=material,
         board=board_from_table(name, doc["board"]) if "board" in doc else None,
-        substep_deg=_num(name, "motion", "substep_deg", doc.get("motion", {}).get("substep_deg", 0.05),
+        substep_deg=_num(name, "motion", "substep_deg", doc.get("motion", {}).get("substep_deg", 0.25),
                          MIN_SUBSTEP_DEG, hi=MAX_SUBSTEP_DEG),
     )

@@ -67,7 +67,7 @@ class World:
         self._cache: tuple | None = None
         #: the largest step (deg, of any axis) between the sub-exposures a moving frame is rendered at
         #: (:meth:`radiance_over`); the scene's ``[motion] substep_deg``
-        self.substep_deg = float(getattr(scene, "substep_deg", 0.05))
+        self.substep_deg = float(getattr(scene, "substep_deg", 0.25))
         self.last_substeps = 1
         self.board = scene.board
         if self.board is not None:
