@@ -189,6 +189,21 @@ class StagePositioningError(Effect):
 
 
 @dataclass(frozen=True)
+class VelocityRipple(Effect):
+    """A sweep's speed ripples: at constant commanded speed the mechanics run at v (1 + ``fraction`` sin(2π τ /
+    ``period_s``)), τ from the start of the constant-speed part — a stepper's resonance or a servo loop's — so the
+    true position runs ahead of and behind the read-back by up to fraction · v · period / 2π. Only moves at a
+    commanded speed below the axis's maximum (a fly scan's sweeps) ripple; moves between poses do not."""
+
+    name = "velocity_ripple"
+    fraction: float = 0.02
+    period_s: float = 0.5
+
+    def configure(self, build) -> None:
+        build.ripple = (self.fraction, self.period_s)
+
+
+@dataclass(frozen=True)
 class SampleMisalignment(Effect):
     """The sample sits tilted by ``tilt_deg`` about an axis in its plane at
     azimuth ``tilt_azimuth_deg``, and offset by ``offset_m`` (x, y, z, world),
@@ -235,7 +250,7 @@ class MultipleScattering(Effect):
 EFFECTS = {
     cls.name: cls
     for cls in (
-        StageBacklash, StagePositioningError, AxisZeroOffsets, SampleMisalignment, LightOffset, CameraIntrinsics, LensDistortion, MultipleScattering,
+        StageBacklash, StagePositioningError, VelocityRipple, AxisZeroOffsets, SampleMisalignment, LightOffset, CameraIntrinsics, LensDistortion, MultipleScattering,
         LightDrift, AmbientLight, Vignetting, DarkCurrent, HotPixels, ShotNoise, ReadNoise,
     )
 }
@@ -247,7 +262,7 @@ ORDER = list(EFFECTS)
 #: Lengths in metres (the rigs are under a metre across), angles in degrees, pixels; LIMIT_DEFAULT elsewhere.
 LIMITS = {"offset_m": 1.0, "radial_m": 1.0, "along_m": 1.0, "up_m": 1.0,
           "yaw": 360.0, "tilt": 360.0, "spin": 360.0, "light": 360.0, "degrees": 360.0, "sigma_deg": 360.0,
-          "tilt_deg": 360.0, "tilt_azimuth_deg": 360.0, "cx_shift_px": 1e5, "cy_shift_px": 1e5,
+          "tilt_deg": 360.0, "tilt_azimuth_deg": 360.0, "period_s": 3600.0, "cx_shift_px": 1e5, "cy_shift_px": 1e5,
           "fx_scale": 100.0, "fy_scale": 100.0, "k1": 1e6, "k2": 1e6, "per_hour": 100.0, "strength": 100.0,
           "radiance_rgb": 1e6}  # W sr⁻¹ m⁻², as the lamp's MAX_INTENSITY
 #: e.g. read noise in electrons, dark current in e⁻/s, ambient radiance: 1e12 is beyond any sensor or room
@@ -286,6 +301,8 @@ def make_effect(name: str, params: dict):
             limit = LIMITS.get(k, LIMIT_DEFAULT)
             if abs(v) > limit:
                 raise ValueError(f"effect {name!r}: {k} must be within ±{limit:g}, got {v!r}")
+            if k == "period_s" and v <= 0:
+                raise ValueError(f"effect {name!r}: period_s must be > 0, got {v!r}")
             if k == "fraction" and v > 1:
                 raise ValueError(f"effect {name!r}: fraction must be in [0, 1], got {v!r}")
             kw[k] = float(v)

@@ -94,6 +94,7 @@ class SimAxis(Axis):
         readback_offset: float = 0.0,
         readback_at_move: int = 0,
         zero_offset: float = 0.0,
+        ripple: tuple = (0.0, 1.0),
     ):
         super().__init__(name, limits, max_speed, acceleration, settle_s, requires_homing, clock or VirtualClock())
         self.home_position = float(home)
@@ -111,6 +112,7 @@ class SimAxis(Axis):
         self.readback_offset = readback_offset
         self.readback_at_move = readback_at_move
         self.zero_offset = float(zero_offset)
+        self.ripple = (float(ripple[0]), float(ripple[1]))  # (fraction, period s) of a sweep's speed
 
     # the device may be "unplugged" by a test (fault injection)
     def unplug(self) -> None:
@@ -144,9 +146,25 @@ class SimAxis(Axis):
 
     def true_position_at(self, t: float) -> float:
         """:meth:`true_position` at rig time ``t`` on the current move's profile (the camera integrates a
-        frame's exposure over it)."""
+        frame's exposure over it), with the velocity ripple of a sweep where the scene has one."""
         self._check_alive()
-        return self._profile.state(t)[0] + self._error + self.zero_offset
+        return self._profile.state(t)[0] + self._error + self.zero_offset + self._ripple_at(t)
+
+    def _ripple_at(self, t: float) -> float:
+        """The velocity ripple's position offset at t: ∫ fraction v sin(2π τ/T) dτ over the constant-speed part
+        of a sweep (a move below the axis's maximum speed), zero outside it."""
+        if not self.ripple[0]:
+            return 0.0
+        prof = self._profile
+        if prof.target is None or len(prof.phases) != 3 or prof.vmax >= self.max_speed:
+            return 0.0
+        c0 = prof.t0 + prof.phases[0][0]
+        c1 = c0 + prof.phases[1][0]
+        if not c0 <= t <= c1:
+            return 0.0
+        frac, period = self.ripple
+        w = 2.0 * math.pi / period
+        return prof.sign * frac * prof.vmax * (1.0 - math.cos(w * (t - c0))) / w
 
     def moving_between(self, t0: float, t1: float) -> bool:
         """Whether the axis moves at some time in [t0, t1)."""

@@ -44,6 +44,7 @@ class _Build:
     light_offset: tuple | None = None  # (radial, along, up) m on the arm
     misalignment: np.ndarray = field(default_factory=lambda: np.eye(3))
     offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    ripple: tuple = (0.0, 1.0)  # a sweep's velocity ripple: (fraction, period s)
 
 
 class World:
@@ -236,7 +237,7 @@ def build(rig, scene: Scene, clock: VirtualClock | None = None) -> SimDevices:
             stall_at_move=faults.get("stall_at_move", 0) if faults.get("stall_axis") == name else 0,
             readback_offset=faults.get("readback_offset_deg", 0.0) if faults.get("readback_axis") == name else 0.0,
             readback_at_move=faults.get("readback_at_move", 0) if faults.get("readback_axis") == name else 0,
-            zero_offset=b.zero_offsets.get(name, 0.0),
+            zero_offset=b.zero_offsets.get(name, 0.0), ripple=b.ripple,
         )
     stage = SimStage("stage", axes, clock=clock)
     light = SimLight("light", clock=clock, warmup_s=scene.warmup_s)

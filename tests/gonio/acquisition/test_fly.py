@@ -280,3 +280,46 @@ def replace_opt(opt):
     from dataclasses import replace
 
     return replace(opt, max_blur=4.0)
+
+
+def test_a_velocity_ripple_moves_the_mechanics_against_the_read_back_during_sweeps_only(tmp_path):
+    """[effects.velocity_ripple]: during a sweep's constant speed the true position is the read-back plus
+    fraction · v · (1 − cos 2πτ/T) / (2π/T) (the integral of the speed's ripple; written out here); at rest,
+    during the ramps and on a full-speed move between poses it is the read-back. A fly frame is rendered where
+    the mechanics are, so it differs from the unrippled scene's while its stamps (read back) do not."""
+    import math
+
+    (tmp_path / "r.toml").write_text(IDEAL + "[effects.velocity_ripple]\nfraction = 0.05\nperiod_s = 0.4\n")
+    rig = load_rig(SPHERE_256)
+    dev = build(rig, load_scene(tmp_path / "r.toml"), VirtualClock())
+    for d_ in (dev.stage, dev.camera, dev.light):
+        d_.connect()
+    dev.light.on()
+    arm = dev.stage.axis("light")
+    clock = dev.clock
+    arm.move_to(60.0)  # full speed: no ripple on the way
+    assert arm.true_position_at(clock.now()) == pytest.approx(arm.position(), abs=1e-12)
+    arm.move_to(30.0)
+    arm.sweep_to(60.0, 5.0)
+    t_c = clock.now() + 5.0 / 30.0  # the ramp's end
+    clock.sleep(0.05)
+    assert arm.true_position_at(clock.now()) == pytest.approx(arm.position(), abs=1e-12)  # in the ramp
+    for tau in (0.1, 0.2, 0.33):
+        clock.sleep(t_c + tau - clock.now())
+        w = 2 * math.pi / 0.4
+        want = 0.05 * 5.0 * (1 - math.cos(w * tau)) / w
+        assert arm.true_position_at(clock.now()) - arm.position() == pytest.approx(want, rel=1e-9, abs=1e-12)
+    L = dev.world.radiance_over(dev.camera._channels, clock.now(), 0.1)
+    (tmp_path / "i.toml").write_text(IDEAL)
+    dev2 = build(rig, load_scene(tmp_path / "i.toml"), VirtualClock())
+    for d_ in (dev2.stage, dev2.camera, dev2.light):
+        d_.connect()
+    dev2.light.on()
+    a2 = dev2.stage.axis("light")
+    a2.move_to(60.0)
+    a2.move_to(30.0)
+    a2.sweep_to(60.0, 5.0)
+    dev2.clock.sleep(clock.now() - dev2.clock.now())
+    assert a2.position() == pytest.approx(arm.position(), abs=1e-9)
+    L2 = dev2.world.radiance_over(dev2.camera._channels, dev2.clock.now(), 0.1)
+    assert np.max(np.abs(L - L2)) > 1e-6 * np.max(L2)  # 0.03 deg of ripple: 1e-4 of the peak here
