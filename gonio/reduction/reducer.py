@@ -52,7 +52,7 @@ from gonio.rigs.caldocs import Calibration
 from gonio.rigs.kinematics import Sphere
 from gonio.rigs.rigfile import RigFile
 
-__all__ = ["PoseGeometry", "add_counts", "add_samples", "chunks_of", "finish", "frame_units", "unit_pose", "merge_chunks", "new_counts", "pose_samples", "reduce_chunk", "reduce_run",
+__all__ = ["PoseGeometry", "add_counts", "add_samples", "chunks_of", "exposure_average_correction", "finish", "frame_units", "unit_pose", "merge_chunks", "new_counts", "pose_samples", "reduce_chunk", "reduce_run",
            "run_incomplete"]
 
 
@@ -144,18 +144,20 @@ class PoseGeometry:
         pix, site = fused.pixels(ys + y0, xs + x0, width)
         self._sphere = (key, pix, site, fused.light_geometry(p, tx, ty, nrm, wo, ys * hit.shape[1] + xs))
 
+    def _placed(self, model, full_pose):
+        """(pose, rotation, offset, light offset) of the geometry at ``full_pose``: nominal, or calibrated."""
+        if self.stage is None:
+            return full_pose, None, np.zeros(3), None
+        return (self.stage.true_pose(full_pose), self.stage.rotation(model, full_pose),
+                np.asarray(self.stage.offset_m, dtype=np.float64), getattr(self.stage, "light_offset_m", None))
+
     def _per_pose(self, model, full_pose, cfa, width, K, shape, bracket):
         margin = max(2, self.erode + 1)
-        if self.stage is None:
-            pose_g, rotation, offset, light = full_pose, None, np.zeros(3), None
-        else:
-            pose_g, rotation = self.stage.true_pose(full_pose), self.stage.rotation(model, full_pose)
-            offset = np.asarray(self.stage.offset_m, dtype=np.float64)
-            light = getattr(self.stage, "light_offset_m", None)
+        pose_g, rotation, offset, light = self._placed(model, full_pose)
         win = model.sample_window(pose_g, self.cam, rotation=rotation, offset=offset, margin=margin)
         g = model.pixel_geometry(pose_g, self.cam, rotation=rotation, offset=offset, light_offset=light, window=win)
         ys, xs = np.nonzero(self._inside(g.hit))
-        self._last = (full_pose, g, ys, xs)
+        self._last = (full_pose, g, ys, xs, win)
         pix, site = fused.pixels(ys + win[0], xs + win[2], width)
         return fused.samples_from_directions(bracket, pix, site, cfa, g.wi[ys, xs], g.wo[ys, xs],
                                              g.light_distance[ys, xs], K, shape)
@@ -175,8 +177,37 @@ class PoseGeometry:
             return wi, G[12:15].T.copy()
         if self._last is None or self._last[0] != full_pose:
             raise ValueError("PoseGeometry.directions: call samples() at this pose first")
-        _, g, ys, xs = self._last
+        _, g, ys, xs, _ = self._last
         return g.wi[ys, xs], g.wo[ys, xs]
+
+    def irradiance_factor(self, pose) -> np.ndarray:
+        """max(cos θi, 0) / r² at ``pose`` for the pixels of the last :meth:`samples` call, in its order: the
+        light moved to another instant of a fly frame's exposure (only the light moves during a sweep)."""
+        model = self.rig.model
+        full_pose = {**model.home_pose(), **pose}
+        if self._sphere is not None and isinstance(model, Sphere):
+            G = self._sphere[3]
+            pose_g, _, _, light = self._placed(model, full_pose)
+            to_l = model.light_position(pose_g, light)[:, None] - G[0:3]
+            r2 = np.einsum("ij,ij->j", to_l, to_l)
+            return np.maximum(np.einsum("ij,ij->j", to_l, G[9:12]), 0.0) / (r2 * np.sqrt(r2))
+        _, _, ys, xs, win = self._last
+        pose_g, rotation, offset, light = self._placed(model, full_pose)
+        g = model.pixel_geometry(pose_g, self.cam, rotation=rotation, offset=offset, light_offset=light, window=win)
+        return np.maximum(g.wi[ys, xs, 2], 0.0) / g.light_distance[ys, xs] ** 2
+
+
+def exposure_average_correction(factor, entries: list[dict]) -> np.ndarray:
+    """The factor that turns a fly frame's f, divided by the irradiance factor E = cos θi / r² at mid-exposure,
+    into one divided by E averaged over the exposure (Simpson's rule over its start, middle and end, the
+    longest exposure's: it carries the merge's weight): the rate is K ⟨f E⟩, so f = rate / (K ⟨E⟩) is a
+    positively weighted mean of f over the exposure — within its range even where grazing light makes E
+    change faster than f (decision 0030). ``factor``: pose → E per pixel. 1 where E vanishes throughout."""
+    e = max(entries, key=lambda x: x["exposure_s"])
+    E0, Em, E1 = (factor(unit_pose([e], a)) for a in (0.0, 0.5, 1.0))
+    mean = (E0 + 4.0 * Em + E1) / 6.0
+    # where the light is below the horizon all exposure long nothing was measured (the kernel marks those)
+    return np.where(mean > 0, Em / np.where(mean > 0, mean, 1.0), 1.0)
 
 
 def add_samples(table: BRDFTable, s) -> int:
@@ -231,9 +262,28 @@ def reduce_chunk(run, rig: RigFile, cal: Calibration, noise: NoiseModel, entries
         pose = unit[2] if unit[2] is not None else dict(frames[0].positions) if frames else None
         if bracket is not None:
             flat, f, var = geometry.samples(frames, pose, cal, shape, bracket)
+            if unit[2] is not None:  # a fly frame: the irradiance averaged over its exposure
+                c = exposure_average_correction(geometry.irradiance_factor, unit[1])
+                f, var = f * c, var * (c * c)
             counts["samples"] += table.add_unit(flat, f, var)
         elif frames:
             s = pose_samples(rig, frames, cal, noise, pose=pose, camera=camera, stage=stage, shape=shape)
+            if unit[2] is not None:
+                m = s["mask"]
+
+                def factor(p, m=m):
+                    fp = {**rig.model.home_pose(), **p}
+                    if stage is not None:
+                        g = rig.model.pixel_geometry(stage.true_pose(fp), camera or rig.camera,
+                                                     rotation=stage.rotation(rig.model, fp),
+                                                     offset=np.asarray(stage.offset_m, dtype=np.float64),
+                                                     light_offset=getattr(stage, "light_offset_m", None))
+                    else:
+                        g = rig.model.pixel_geometry(fp, camera or rig.camera)
+                    return np.maximum(g.wi[..., 2][m], 0.0) / g.light_distance[m] ** 2
+
+                c = exposure_average_correction(factor, unit[1])
+                s = {**s, "f": s["f"] * c, "var": s["var"] * c * c}
             counts["samples"] += add_samples(table, s)
         if frames:
             counts["frames"] += len(frames)

@@ -39,6 +39,8 @@ sensitivity = [3.0e5, 3.5e5, 2.5e5]
 substep_deg = 0.25
 """
 NOISY = IDEAL + "[effects.shot_noise]\n[effects.read_noise]\n"
+#: bins whose centre has light and camera above this cosine (6 deg of elevation) hold the truth's range to 2 %
+ELEVATION = 0.1
 SPHERE_OPT = PlanOptions("merl-grid", stride=(1, 30, 1), fly=True, max_blur=2.0, prior="plastic-beckmann")
 
 
@@ -181,14 +183,14 @@ def test_an_ideal_scene_measured_by_fly_scan_matches_the_truth_over_its_exposure
     at = {a: truth_as_measured(d / "run", rig, truth, EXACT, noise, at=a) for a in (0.0, 0.25, 0.5, 0.75, 1.0)}
     mid, has = at[0.5]
     meas = table.mean
-    # Bins whose centre has light and camera 6 deg or more above the horizon: the reducer divides each pixel's
-    # rate by cos θi / r² at mid-exposure too, and where cos θi is small its change over the exposure (about
-    # blur · tan θi, relative) exceeds the BRDF's own (decision 0030 names it)
+    # Bins whose centre has light and camera 6 deg or more above the horizon to 2 %; nearer the horizon the
+    # irradiance factor cos θi / r², averaged over the exposure by Simpson's rule from three instants, has a kink
+    # where the light crosses it, which the rule does not follow (held apart below)
     nh, nd, npd = MERL_SHAPE
     i, j, k = np.meshgrid(np.arange(nh), np.arange(nd), np.arange(npd), indexing="ij")
     wi, wo = from_half_diff(((i + 0.5) / nh) ** 2 * np.pi / 2, (j + 0.5) * np.pi / 2 / nd, (k + 0.5) * np.pi / npd,
                             np.zeros(i.shape))
-    above = (np.asarray(wi)[..., 2] > 0.1) & (np.asarray(wo)[..., 2] > 0.1)
+    above = (np.asarray(wi)[..., 2] > ELEVATION) & (np.asarray(wo)[..., 2] > ELEVATION)
     ok = has & (table.count > 0) & (mid > 0) & above[..., None]
     assert ok.sum() > 5000
     lo = np.minimum.reduce([v for v, _ in at.values()])
@@ -199,6 +201,12 @@ def test_an_ideal_scene_measured_by_fly_scan_matches_the_truth_over_its_exposure
     assert np.all(meas[ok] >= lo[ok] - tol[ok]) and np.all(meas[ok] <= hi[ok] + tol[ok])
     inside = (meas[ok] >= lo[ok] - 2e-3 * mid[ok]) & (meas[ok] <= hi[ok] + 2e-3 * mid[ok])
     assert inside.mean() > 0.99  # and nearly all to 0.2 %
+    # 1 to 6 deg above the horizon: the irradiance averaged over the exposure keeps the estimate a weighted mean
+    # of f (the mid-exposure factor alone put the 99th percentile at 27 % outside the range, the worst at 6.5×)
+    low = np.minimum(np.asarray(wi)[..., 2], np.asarray(wo)[..., 2])
+    near = has & (table.count > 0) & (mid > 0) & ((low > 0.02) & (low <= ELEVATION))[..., None]
+    out = np.maximum(lo[near] - meas[near], meas[near] - hi[near]) / mid[near]
+    assert near.sum() > 1000 and np.percentile(out, 99) < 0.1 and out.max() < 0.5
     start = at[0.0][0]
     moved = ok & (np.abs(start - mid) > 1e-2 * mid)  # bins where the exposure's start differs from its middle
     assert moved.sum() > 500
@@ -323,3 +331,5 @@ def test_a_velocity_ripple_moves_the_mechanics_against_the_read_back_during_swee
     assert a2.position() == pytest.approx(arm.position(), abs=1e-9)
     L2 = dev2.world.radiance_over(dev2.camera._channels, dev2.clock.now(), 0.1)
     assert np.max(np.abs(L - L2)) > 1e-6 * np.max(L2)  # 0.03 deg of ripple: 1e-4 of the peak here
+
+
