@@ -90,7 +90,8 @@ class SimCamera(Camera):
         scene = world.scene
         waited = 0.0
         if self.overlapped_readout:  # the exposure ends once the last frame's read-out has
-            waited = max(0.0, self._readout_until - exposure_s - self.clock.now())
+            waited = self._readout_until - exposure_s - self.clock.now()
+            waited = waited if waited > 1e-9 else 0.0  # a rounding error of the clock's sums is no wait
             if waited:
                 self.clock.sleep(waited)
         t0 = self.clock.now()

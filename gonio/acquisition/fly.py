@@ -173,7 +173,8 @@ def _bracket_groups(rig, prior, opt, fixed, axis, lo, hi, step, rate, targets_no
     # frame centres at most ``step`` apart, the ends kept
     n = max(1, int(math.ceil((hi - lo) / step - 1e-9)) + 1) if hi > lo else 1
     centres = np.linspace(lo, hi, n) if n > 1 else np.array([0.5 * (lo + hi)])
-    step_used = float(centres[1] - centres[0]) if n > 1 else 0.0
+    # the spacing (a single frame: the nominal one, which still bounds its speed by the blur limit)
+    step_used = float(centres[1] - centres[0]) if n > 1 else step
     speeds = rig.shutter_speeds or third_stops(*rig.exposure_range)
     r2 = replace(rig, shutter_speeds=tuple(speeds))
     m = max(2, int(math.ceil((hi - lo) / _BRACKET_STEP_DEG)) + 1)
@@ -240,7 +241,9 @@ def _group(model, spec, axis, fixed, centres, step, bracket, rate, period, opt):
         room = min(room_lo, room_hi) - 1e-6  # a micro-degree inside: the run-up lands within the limit, not on it
         # the fastest v with ramp(v) + v t / 2 (the half frame beyond the last centre) within the room
         v_fit = _fit_speed(room, replace(spec, settle_s=spec.settle_s + 0.5 * t))
-        v = min(spec.max_speed, abs(step) / period(t), v_fit)
+        # a part in a billion under the frame period: frames spaced exactly one read-out apart would otherwise
+        # ask the camera for a frame a rounding error before its read-out ends
+        v = min(spec.max_speed, abs(step) / (period(t) * (1.0 + 1e-9)), v_fit)
         if not v > 0:
             return None
         speeds.append(v)
@@ -378,6 +381,10 @@ def check_sweep(model, group: dict, readout_s: float, max_blur: float, where: st
                              field=f"{where}.speeds[{e}]")
         sch = sweep_schedule(group, e, range(group["frames"]) if e % 2 == 0 else
                              range(group["frames"] - 1, -1, -1), spec, readout_s)
+        if spec.role == "light_arm" and (sch["start"] > 0) != (sch["end"] > 0):
+            raise InputError(source, f"the sweep runs the light arm from {sch['start']:.4f} to {sch['end']:.4f} deg, "
+                             "through the camera (the arm cannot pass it); a sweep stays on one side",
+                             field=where)
         for end in (sch["start"], sch["end"]):
             try:
                 model.check_pose({**home, **group["axes"], axis: end})
@@ -424,6 +431,8 @@ def estimate_fly(model, entries: list[dict], order: list[int], start: dict, read
             moving += sch["duration"] - n * t - read
             cruise += sch["duration"] - n * t - read - 2 * sch["speed"] / spec.acceleration
             settling += spec.settle_s
+            if not overlapped:  # the last frame's read-out, where it outlasts the run-out and its settling
+                settling += max(0.0, readout_s - (2.0 * spec.settle_s + sch["speed"] / spec.acceleration))
             exposing += n * t
             readout += read
             frames += n

@@ -93,7 +93,7 @@ class Rig:
 
         t0, p0 = self.time(), self.stage.positions()
         frame = self.camera.capture(exposure_s, gain, info=info)
-        if frame.info.get("waited_s"):  # held for the last frame's read-out: the planner's period forbids it
+        if frame.info.get("waited_s", 0.0) > 1e-6:  # held for the last read-out: the planner's period forbids it
             raise DeviceError(self.camera.name, f"the frame started {frame.info['waited_s']:.4g} s late, waiting for "
                               "the last read-out: the sweep is faster than the camera's frame rate", "idle")
         t1, p1 = self.time(), self.stage.positions()

@@ -100,6 +100,12 @@ def test_a_plan_whose_sweep_blurs_beyond_its_limit_is_refused(sphere_run, tmp_pa
         check_plan_against_rig(low, rig, "low.json")
     with pytest.raises(InputError, match="--max-blur"):
         PlanOptions(fly=True, max_blur=0.0)
+    # a sweep edited to run the arm through the camera (both ends legal, the path between them not)
+    cross = json.loads(json.dumps(plan))
+    g = cross["poses"][0]
+    g["first"], g["frames"], g["axes"]["light"] = -60.0, int(120 / g["step"]) + 1, -60.0
+    with pytest.raises(InputError, match="through the camera"):
+        check_plan_against_rig(cross, rig, "cross.json")
 
 
 def test_the_simulated_camera_integrates_a_frame_over_the_motion(tmp_path):
@@ -274,7 +280,7 @@ def test_the_estimate_of_an_overlapped_camera_matches_the_engines_clock(tmp_path
     rig = _overlapped_rig(tmp_path)
     (tmp_path / "s.toml").write_text(IDEAL)
     for n, opt in enumerate((PlanOptions("merl-grid", stride=(1, 15, 1), prior="plastic-beckmann"),
-                             replace_opt(SPHERE_OPT))):
+                             replace_opt(SPHERE_OPT, 4.0))):
         plan = make_plan(rig, opt)
         write_plan(plan, tmp_path / f"p{n}.json")
         acquire(AcquireOptions(rig, str(tmp_path / f"p{n}.json"), str(tmp_path / f"r{n}"), scene=str(tmp_path / "s.toml"),
@@ -284,10 +290,10 @@ def test_the_estimate_of_an_overlapped_camera_matches_the_engines_clock(tmp_path
         assert took == pytest.approx(plan["estimate"]["total_s"], rel=3e-3), (n, took, plan["estimate"])
 
 
-def replace_opt(opt):
+def replace_opt(opt, max_blur):
     from dataclasses import replace
 
-    return replace(opt, max_blur=4.0)
+    return replace(opt, max_blur=max_blur)
 
 
 def test_a_velocity_ripple_moves_the_mechanics_against_the_read_back_during_sweeps_only(tmp_path):
@@ -333,3 +339,27 @@ def test_a_velocity_ripple_moves_the_mechanics_against_the_read_back_during_swee
     assert np.max(np.abs(L - L2)) > 1e-6 * np.max(L2)  # 0.03 deg of ripple: 1e-4 of the peak here
 
 
+
+
+def test_a_read_out_bound_sweep_runs_to_its_end(tmp_path):
+    """Exposures shorter than the read-out on an overlapped camera sweep with frames one read-out apart: the
+    camera compared the next exposure's end with the last read-out's by the clock's sums and found frames
+    late by 1e-16 s, which stopped half such runs (a review found 9 of 18). The planner keeps a part in a
+    billion of margin and the camera and rig ignore sub-nanosecond holds; this group (0.5 deg, its short
+    exposures alone) was one that stopped."""
+    import copy
+
+    rig = _overlapped_rig(tmp_path)
+    plan = make_plan(rig, replace_opt(SPHERE_OPT, 0.5))
+    g = copy.deepcopy(plan["poses"][3])
+    keep = [i for i, t in enumerate(g["bracket"]) if t < rig.readout_s]
+    assert keep and g["frames"] > 1
+    g["bracket"], g["speeds"] = [g["bracket"][i] for i in keep], [g["speeds"][i] for i in keep]
+    assert all(abs(g["step"] / v - rig.readout_s) < 1e-6 for v in g["speeds"])  # read-out-bound indeed
+    plan["poses"], plan["order"] = [g], [0]
+    write_plan(plan, tmp_path / "p.json")
+    (tmp_path / "s.toml").write_text(IDEAL)
+    acquire(AcquireOptions(rig, str(tmp_path / "p.json"), str(tmp_path / "r"), scene=str(tmp_path / "s.toml"),
+                           quiet=True, max_extra_exposures=0))
+    frames = [e for e in Journal(tmp_path / "r" / "journal.jsonl").read() if e.get("type") == "frame"]
+    assert len(frames) == g["frames"] * len(keep)
