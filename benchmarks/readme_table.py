@@ -18,7 +18,7 @@ def _rate(rows, case, dtype, pairs):
 
 
 def targets(results: dict) -> list[str]:
-    """The performance targets (issues 6 and 16) beside the measured figures."""
+    """The performance targets (issues 6, 16 and 17) beside the measured figures."""
     rows = ["| target | measured | met |", "|---|---|---|"]
     b = results.get("brdf")
     if b:
@@ -79,12 +79,24 @@ def targets(results: dict) -> list[str]:
                                   "forbid 80 %" if bound is not None and bound < 0.8 else ""))
                 rows.append(f"| exposure fraction ≥ 80 % ({row['rig']} {row['args']}) | "
                             f"{100 * e['exposure_fraction']:.1f} %{why} | {'yes' if e['exposure_fraction'] >= 0.8 else 'no'} |")
+    f = results.get("fly")
+    if f:  # issue 17: a fly plan's exposure fraction (the best of the benchmark's fly plans on each rig)
+        for rig, need in (("sim:gonio4", 0.5), ("sim:sphere", 0.9)):
+            fly = [r for r in f["rows"] if r["rig"] == rig and r["plan"].startswith("fly")]
+            if not fly:
+                continue
+            best = max(fly, key=lambda r: r["exposure_fraction"])
+            rows.append(f"| fly plan ≥ {100 * need:.0f} % of rig time exposing ({rig}; issue 17) | "
+                        f"{100 * best['exposure_fraction']:.1f} % ({best['plan']}, {best['rig_time_s']:,.0f} s of rig "
+                        f"time; benchmarks/bench_fly.py) | {'yes' if best['exposure_fraction'] >= need else 'no'} |")
+        rows.append("| fly: ≥ 5 × less rig time than the best stop-and-go plan at equal filled-table log error "
+                    "(sim:gonio4; issue 17) | fly costs more: the trade-off sweeps under *What accuracy costs* | no |")
     return rows
 
 
 def render(results: dict) -> str:
     b = results["brdf"]
-    lines = ["Targets (issues 6 and 16) beside the measured figures:", "", *targets(results), "",
+    lines = ["Targets (issues 6, 16 and 17) beside the measured figures:", "", *targets(results), "",
         f"BRDF evaluation (RGB per pair), best of {b['repeat']}, {b['cores']} cores, numpy {b['numpy']}:",
         "",
         "| model | pairs | float64, M pairs/s | float32, M pairs/s |",

@@ -133,7 +133,7 @@ def dry_run(opt: AcquireOptions) -> list[str]:
     _calibration_records(opt, rigfile)
     frames = plan["estimate"]["frames"]
     # the adaptive exposures may add up to max_extra_exposures a pose (the engine stops there)
-    most = frames + len(plan["poses"]) * opt.max_extra_exposures
+    most = frames + sum(p.get("kind") != "sweep" for p in plan["poses"]) * opt.max_extra_exposures  # sweeps: none
     need, need_most = frames * _frame_bytes(rigfile), most * _frame_bytes(rigfile)
     out = Path(opt.out)
     probe = out if out.exists() else next((p for p in out.absolute().parents if p.exists()), Path("."))
@@ -145,7 +145,8 @@ def dry_run(opt: AcquireOptions) -> list[str]:
     if need > free:
         raise InputError(opt.out, f"the run needs about {need / 1e9:.2f} GB for {frames:,} frames; {free / 1e9:.2f} GB free")
     lines = [(f"disk: about {need / 1e6:.1f} MB for {frames:,} frames, up to {need_most / 1e6:.1f} MB for {most:,} if "
-              f"every pose takes {opt.max_extra_exposures} adaptive exposures ({free / 1e9:.1f} GB free)")]
+              f"every pose takes {opt.max_extra_exposures} adaptive exposures ({free / 1e9:.1f} GB free)") if most > frames
+             else f"disk: about {need / 1e6:.1f} MB for {frames:,} frames ({free / 1e9:.1f} GB free)"]
     if need_most > free:
         lines.append(f"  note: {free / 1e9:.2f} GB free may not hold every adaptive exposure; a full disk stops the "
                      "run cleanly (resume it after freeing space)")
