@@ -16,10 +16,11 @@ def register(sub) -> None:
     t.add_argument("--rig", required=True, choices=["sim:sphere", "sim:gonio4"], help="the simulated rig")
     t.add_argument("--material", required=True, metavar="M", help="the true material (file or bundled name)")
     t.add_argument("--out", required=True, metavar="DIR", help="output folder (new or empty)")
-    # measured with `time gonio tradeoff --rig RIG --material M --out DIR --quick` on a 2-core Xeon shared with
-    # other work: 64 s (sim:sphere, plastic-beckmann), 130 s (sim:gonio4, gold-ggx)
-    t.add_argument("--quick", action="store_true", help="coarse levels: about 1 min on sim:sphere and 2 min on "
-                   "sim:gonio4 of wall time on 2 CPU cores (the full sweeps: minutes to most of an hour)")
+    # measured with `time gonio tradeoff --rig RIG --material M --out DIR --quick` on 2 cores: 6 min 4 s (sim:sphere,
+    # plastic-beckmann, its 1.4 MP camera and the fly rows, issue 17); sim:gonio4 with its 5 MP camera is slower
+    # (its last measure, 130 s, was at 320 × 240)
+    t.add_argument("--quick", action="store_true", help="coarse levels: about 6 min on sim:sphere of wall time on 2 "
+                   "CPU cores, longer on sim:gonio4's 5 MP camera (the full sweeps: up to hours)")
     t.add_argument("--keep-runs", action="store_true", help="keep every run's frames (they are deleted after reducing)")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=cmd_tradeoff)
