@@ -90,7 +90,9 @@ def targets(results: dict) -> list[str]:
                         f"{100 * best['exposure_fraction']:.1f} % ({best['plan']}, {best['rig_time_s']:,.0f} s of rig "
                         f"time; benchmarks/bench_fly.py) | {'yes' if best['exposure_fraction'] >= need else 'no'} |")
         rows.append("| fly: ≥ 5 × less rig time than the best stop-and-go plan at equal filled-table log error "
-                    "(sim:gonio4; issue 17) | fly costs more: the trade-off sweeps under *What accuracy costs* | no |")
+                    "(sim:gonio4; issue 17) | fly costs more on gonio4's geometry (the trade-off runs under *What accuracy "
+                    "costs*); on sim:sphere fly fills a better table in 3.6 × less rig time than its densest "
+                    "stop-and-go plan | no |")
     return rows
 
 
