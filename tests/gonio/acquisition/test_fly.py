@@ -363,3 +363,22 @@ def test_a_read_out_bound_sweep_runs_to_its_end(tmp_path):
                            quiet=True, max_extra_exposures=0))
     frames = [e for e in Journal(tmp_path / "r" / "journal.jsonl").read() if e.get("type") == "frame"]
     assert len(frames) == g["frames"] * len(keep)
+
+
+def test_a_path_of_one_frame_keeps_a_speed_within_the_blur(tmp_path):
+    """A path whose range collapses to one point (targets at one separation, clipped at an end) is one frame:
+    its spacing is 0, and a speed taken from it was 0, so the group — and its targets — vanished from the plan
+    without a word. It keeps the nominal spacing's speed, within the blur limit, and passes the plan check."""
+    from gonio.acquisition import fly
+    from gonio.acquisition.planner import _prior
+
+    rig = load_rig(SPHERE_256)
+    opt = PlanOptions(fly=True, max_blur=1.0, prior="plastic-beckmann")
+    prior, _ = _prior(opt)
+    rate = np.array([0.5, 0.5, 0.5])
+    groups, _ = fly._bracket_groups(rig, prior, opt, {}, "light", 90.0, 90.0, 2.0, rate, {"n_targets": 1})
+    assert len(groups) == 1 and groups[0]["frames"] == 1
+    g = groups[0]
+    assert all(v > 0 for v in g["speeds"])
+    assert max(g["blur_deg"].values()) <= 1.0
+    fly.check_sweep(rig.model, g, rig.readout_s, 1.0, "poses[0]", "test")
