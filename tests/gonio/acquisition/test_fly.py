@@ -3,6 +3,7 @@ an ideal scene measured by fly scan against the truth over each exposure, resume
 
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -382,3 +383,62 @@ def test_a_path_of_one_frame_keeps_a_speed_within_the_blur(tmp_path):
     assert all(v > 0 for v in g["speeds"])
     assert max(g["blur_deg"].values()) <= 1.0
     fly.check_sweep(rig.model, g, rig.readout_s, 1.0, "poses[0]", "test")
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda p: p["poses"][0].update(speeds=[1.0]), "poses[0].speeds: expected one speed > 0"),
+    (lambda p: p["poses"][0].update(kind="wobble"), "poses[0].kind: unknown kind 'wobble'"),
+    (lambda p: p["poses"][0].update(frames=0), "poses[0].frames: expected an integer >= 1"),
+    (lambda p: p["poses"][0].update(rate=[0.5, -1.0, 0.5]), "poses[0].rate: expected three rates >= 0"),
+    (lambda p: p["poses"][0].update(axis="yaw"), "poses[0].axis: a sweep names its axis"),
+    (lambda p: p["scheme"].pop("max_blur_deg"), "scheme.max_blur_deg: a plan with sweeps states its blur limit"),
+])
+def test_a_malformed_sweep_is_refused_in_one_line_and_nothing_is_written(sphere_run, tmp_path, capsys, edit, message):
+    """Each sweep field the engine reads, broken in a plan file: exit 2, the file and the field named, no run
+    directory made (a check that let a wrong count or a missing blur limit through would start the run)."""
+    from gonio.cli.main import main
+
+    d, rig, plan = sphere_run
+    bad = json.loads(json.dumps(plan))
+    edit(bad)
+    (tmp_path / "bad.json").write_text(json.dumps(bad))
+    out = tmp_path / "run"
+    assert main(["acquire", "--rig", SPHERE_256, "--plan", str(tmp_path / "bad.json"), "--out", str(out),
+                 "--scene", str(d / "ideal.toml"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "bad.json" in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--max-blur", "1"], "--max-blur: applies to fly scans only"),
+    (["--fly-range", "full"], "--fly-range: applies to fly scans only"),
+    (["--fly", "--max-blur", "20"], "--max-blur: expected a number of degrees from 0.01 to 10"),
+])
+def test_fly_options_out_of_place_or_range_are_refused(tmp_path, capsys, args, message):
+    from gonio.cli.main import main
+
+    assert main(["plan", "--rig", SPHERE_256, *args, "-o", str(tmp_path / "p.json")]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "p.json").exists()
+
+
+@pytest.mark.parametrize("table, message", [
+    ("[motion]\nsubstep_deg = 0\n", "[motion].substep_deg: expected a finite number >= 1e-06"),
+    ("[motion]\nstep = 1\n", "[motion].step: unknown key"),
+    ("[effects.velocity_ripple]\nperiod_s = 0\n", "period_s must be > 0"),
+    ("[effects.velocity_ripple]\nfraction = 2\n", "fraction must be in [0, 1]"),
+])
+def test_bad_motion_settings_in_a_scene_are_refused(tmp_path, table, message):
+    (tmp_path / "s.toml").write_text(IDEAL.replace("[motion]\nsubstep_deg = 0.25\n", "") + table)
+    with pytest.raises(InputError, match=re.escape(message)):
+        load_scene(tmp_path / "s.toml")
+
+
+def test_an_overlapped_read_out_that_is_not_a_boolean_is_refused(tmp_path):
+    rig = _overlapped_rig(tmp_path)  # writes rig.toml with the flag
+    text = (tmp_path / "rig.toml").read_text().replace("overlapped_readout = true", 'overlapped_readout = "yes"')
+    (tmp_path / "rig.toml").write_text(text)
+    assert rig.overlapped_readout
+    with pytest.raises(InputError, match=re.escape("[camera].overlapped_readout: expected true or false")):
+        load_rig(str(tmp_path / "rig.toml"))
