@@ -225,7 +225,7 @@ def _bracket_groups(rig, prior, opt, fixed, axis, lo, hi, step, rate, targets_no
         for part in (c[c < bottom + need], c[(c >= bottom + need) & (c <= top - need)], c[c > top - need]):
             if part.size == 0:
                 continue
-            g = _group(model, spec, axis, fixed, part, step_used, bracket, rate, period, opt)
+            g = _group(model, spec, axis, fixed, part, step_used, bracket, rate, period)
             if g is not None:
                 g.update(targets_note)
                 groups.append(g)
@@ -233,7 +233,7 @@ def _bracket_groups(rig, prior, opt, fixed, axis, lo, hi, step, rate, targets_no
     return groups, unserved
 
 
-def _group(model, spec, axis, fixed, centres, step, bracket, rate, period, opt):
+def _group(model, spec, axis, fixed, centres, step, bracket, rate, period):
     lo, hi = float(centres.min()), float(centres.max())
     room_lo, room_hi = _room(model, axis, lo, hi)
     speeds, blur = [], np.zeros(3)
@@ -411,12 +411,11 @@ def estimate_fly(model, entries: list[dict], order: list[int], start: dict, read
 
     for idx in order:
         p = entries[idx]
-        if p.get("kind") != "sweep":
+        if p.get("kind") != "sweep":  # a pose at rest: the stop-and-go estimate's own accounting
             e1 = estimate(model, [p], [0], here, readout_s, overlapped)
-            go(p["axes"])
-            frames += len(p["bracket"])
-            exposing += sum(p["bracket"])
-            readout += e1["readout_s"]
+            moving, settling = moving + e1["moving_s"], settling + e1["settling_s"]
+            exposing, readout, frames = exposing + e1["exposing_s"], readout + e1["readout_s"], frames + e1["frames"]
+            here = {**here, **p["axes"]}
             continue
         spec = model.axes[p["axis"]]
         n = int(p["frames"])

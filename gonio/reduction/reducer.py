@@ -52,7 +52,7 @@ from gonio.rigs.caldocs import Calibration
 from gonio.rigs.kinematics import Sphere
 from gonio.rigs.rigfile import RigFile
 
-__all__ = ["PoseGeometry", "add_counts", "add_samples", "chunks_of", "exposure_average_correction", "finish", "frame_units", "unit_pose", "merge_chunks", "new_counts", "pose_samples", "reduce_chunk", "reduce_run",
+__all__ = ["PoseGeometry", "add_counts", "add_samples", "chunks_of", "exposure_average_correction", "finish", "frame_units", "placed_geometry", "placement", "unit_pose", "merge_chunks", "new_counts", "pose_samples", "reduce_chunk", "reduce_run",
            "run_incomplete"]
 
 
@@ -74,13 +74,7 @@ def pose_samples(rig: RigFile, frames: list[Frame], cal: Calibration, noise: Noi
     """
     pose = dict(frames[0].positions) if pose is None else pose
     full_pose = {**rig.model.home_pose(), **pose}
-    cam = rig.camera if camera is None else camera
-    if stage is None:
-        g = rig.model.pixel_geometry(full_pose, cam)
-    else:
-        g = rig.model.pixel_geometry(stage.true_pose(full_pose), cam, rotation=stage.rotation(rig.model, full_pose),
-                                     offset=np.asarray(stage.offset_m, dtype=np.float64),
-                                     light_offset=getattr(stage, "light_offset_m", None))
+    g = placed_geometry(rig.model, rig.camera if camera is None else camera, stage, full_pose)
     rate, var, valid = merge_bracket(frames, noise)
     inside = g.hit
     if erode:
@@ -94,6 +88,21 @@ def pose_samples(rig: RigFile, frames: list[Frame], cal: Calibration, noise: Noi
     th, _, td, pd = to_half_diff(g.wi[mask], g.wo[mask])
     return {"mask": mask, "index": bin_index(th, td, pd, shape), "channel": ch, "f": f, "var": v, "geometry": g,
             "rate": rate[mask]}
+
+
+def placement(model, stage, full_pose):
+    """(pose, rotation, offset, light offset) that place the sample and the lamp at ``full_pose``: the nominal
+    geometry (``stage`` None), or a geometric calibration's (gonio.rigs.caldocs.StageGeometry)."""
+    if stage is None:
+        return full_pose, None, np.zeros(3), None
+    return (stage.true_pose(full_pose), stage.rotation(model, full_pose),
+            np.asarray(stage.offset_m, dtype=np.float64), getattr(stage, "light_offset_m", None))
+
+
+def placed_geometry(model, camera, stage, full_pose, window=None):
+    """The rig's pixel geometry at ``full_pose``, placed by :func:`placement`."""
+    pose_g, rotation, offset, light = placement(model, stage, full_pose)
+    return model.pixel_geometry(pose_g, camera, rotation=rotation, offset=offset, light_offset=light, window=window)
 
 
 class PoseGeometry:
@@ -125,11 +134,8 @@ class PoseGeometry:
             with self._lock:
                 self._sphere_side(model, full_pose, offset, key, width)
             _, pix, site, G = self._sphere
-            if self.stage is None:
-                lp = model.light_position(full_pose)
-            else:
-                lp = model.light_position(self.stage.true_pose(full_pose), getattr(self.stage, "light_offset_m", None))
-            return fused.samples_from_light(bracket, pix, site, cfa, G, lp, K, shape)
+            pose_g, _, _, light = placement(model, self.stage, full_pose)
+            return fused.samples_from_light(bracket, pix, site, cfa, G, model.light_position(pose_g, light), K, shape)
         return self._per_pose(model, full_pose, cfa, width, K, shape, bracket)
 
     def _sphere_side(self, model, full_pose, offset, key, width):
@@ -144,16 +150,9 @@ class PoseGeometry:
         pix, site = fused.pixels(ys + y0, xs + x0, width)
         self._sphere = (key, pix, site, fused.light_geometry(p, tx, ty, nrm, wo, ys * hit.shape[1] + xs))
 
-    def _placed(self, model, full_pose):
-        """(pose, rotation, offset, light offset) of the geometry at ``full_pose``: nominal, or calibrated."""
-        if self.stage is None:
-            return full_pose, None, np.zeros(3), None
-        return (self.stage.true_pose(full_pose), self.stage.rotation(model, full_pose),
-                np.asarray(self.stage.offset_m, dtype=np.float64), getattr(self.stage, "light_offset_m", None))
-
     def _per_pose(self, model, full_pose, cfa, width, K, shape, bracket):
         margin = max(2, self.erode + 1)
-        pose_g, rotation, offset, light = self._placed(model, full_pose)
+        pose_g, rotation, offset, light = placement(model, self.stage, full_pose)
         win = model.sample_window(pose_g, self.cam, rotation=rotation, offset=offset, margin=margin)
         g = model.pixel_geometry(pose_g, self.cam, rotation=rotation, offset=offset, light_offset=light, window=win)
         ys, xs = np.nonzero(self._inside(g.hit))
@@ -162,38 +161,46 @@ class PoseGeometry:
         return fused.samples_from_directions(bracket, pix, site, cfa, g.wi[ys, xs], g.wo[ys, xs],
                                              g.light_distance[ys, xs], K, shape)
 
+    def _to_light(self, full_pose):
+        """The sphere's pixels' vectors to the lamp at ``full_pose``, (3, n)."""
+        pose_g, _, _, light = placement(self.rig.model, self.stage, full_pose)
+        return self.rig.model.light_position(pose_g, light)[:, None] - self._sphere[3][0:3]
+
+    def _at(self, full_pose):
+        """A per-pose rig's geometry at ``full_pose`` over the last :meth:`samples` call's window, and that call's
+        pixels (the light moved: the same pixels see the sample)."""
+        if self._last is None:
+            raise ValueError("PoseGeometry: call samples() first")
+        last_pose, g, ys, xs, win = self._last
+        if full_pose != last_pose:
+            g = placed_geometry(self.rig.model, self.cam, self.stage, full_pose, win)
+        return g, ys, xs
+
+    def _spherical(self):
+        return self._sphere is not None and isinstance(self.rig.model, Sphere)
+
     def directions(self, pose):
-        """(wi, wo), (n, 3) in the sample's frame, of the pixels the last :meth:`samples` call at ``pose``
+        """(wi, wo), (n, 3) in the sample's frame at ``pose``, of the pixels the last :meth:`samples` call
         went through, in its order (the simulator's truth is evaluated there)."""
-        model = self.rig.model
-        full_pose = {**model.home_pose(), **pose}
-        if self._sphere is not None and isinstance(model, Sphere):
+        full_pose = {**self.rig.model.home_pose(), **pose}
+        if self._spherical():
             G = self._sphere[3]
-            lp = model.light_position(full_pose if self.stage is None else self.stage.true_pose(full_pose),
-                                      None if self.stage is None else getattr(self.stage, "light_offset_m", None))
-            to_l = lp[:, None] - G[0:3]
+            to_l = self._to_light(full_pose)
             to_l /= np.sqrt(np.einsum("ij,ij->j", to_l, to_l))
             wi = np.stack([np.einsum("ij,ij->j", to_l, G[r:r + 3]) for r in (3, 6, 9)], axis=-1)
             return wi, G[12:15].T.copy()
-        if self._last is None or self._last[0] != full_pose:
-            raise ValueError("PoseGeometry.directions: call samples() at this pose first")
-        _, g, ys, xs, _ = self._last
+        g, ys, xs = self._at(full_pose)
         return g.wi[ys, xs], g.wo[ys, xs]
 
     def irradiance_factor(self, pose) -> np.ndarray:
         """max(cos θi, 0) / r² at ``pose`` for the pixels of the last :meth:`samples` call, in its order: the
         light moved to another instant of a fly frame's exposure (only the light moves during a sweep)."""
-        model = self.rig.model
-        full_pose = {**model.home_pose(), **pose}
-        if self._sphere is not None and isinstance(model, Sphere):
-            G = self._sphere[3]
-            pose_g, _, _, light = self._placed(model, full_pose)
-            to_l = model.light_position(pose_g, light)[:, None] - G[0:3]
+        full_pose = {**self.rig.model.home_pose(), **pose}
+        if self._spherical():
+            to_l = self._to_light(full_pose)
             r2 = np.einsum("ij,ij->j", to_l, to_l)
-            return np.maximum(np.einsum("ij,ij->j", to_l, G[9:12]), 0.0) / (r2 * np.sqrt(r2))
-        _, _, ys, xs, win = self._last
-        pose_g, rotation, offset, light = self._placed(model, full_pose)
-        g = model.pixel_geometry(pose_g, self.cam, rotation=rotation, offset=offset, light_offset=light, window=win)
+            return np.maximum(np.einsum("ij,ij->j", to_l, self._sphere[3][9:12]), 0.0) / (r2 * np.sqrt(r2))
+        g, ys, xs = self._at(full_pose)
         return np.maximum(g.wi[ys, xs, 2], 0.0) / g.light_distance[ys, xs] ** 2
 
 
@@ -272,14 +279,7 @@ def reduce_chunk(run, rig: RigFile, cal: Calibration, noise: NoiseModel, entries
                 m = s["mask"]
 
                 def factor(p, m=m):
-                    fp = {**rig.model.home_pose(), **p}
-                    if stage is not None:
-                        g = rig.model.pixel_geometry(stage.true_pose(fp), camera or rig.camera,
-                                                     rotation=stage.rotation(rig.model, fp),
-                                                     offset=np.asarray(stage.offset_m, dtype=np.float64),
-                                                     light_offset=getattr(stage, "light_offset_m", None))
-                    else:
-                        g = rig.model.pixel_geometry(fp, camera or rig.camera)
+                    g = placed_geometry(rig.model, camera or rig.camera, stage, {**rig.model.home_pose(), **p})
                     return np.maximum(g.wi[..., 2][m], 0.0) / g.light_distance[m] ** 2
 
                 c = exposure_average_correction(factor, unit[1])

@@ -161,7 +161,6 @@ def truth_as_measured(run: Path, rig, material, cal, noise, progress=None, at=No
             pose = dict(frames[0].positions) if mid is None else mid
             flat, _, _ = geometry.samples(frames, pose, cal, MERL_SHAPE, fused.bracket_params(frames, noise))
             if mid is not None and at is not None:  # the same pixels, at another instant of the exposure
-                geometry.samples(frames, unit_pose(es, at), cal, MERL_SHAPE, fused.bracket_params(frames, noise))
                 pose = unit_pose(es, at)
             wi, wo = geometry.directions(pose)
             keep = flat >= 0
@@ -171,9 +170,9 @@ def truth_as_measured(run: Path, rig, material, cal, noise, progress=None, at=No
             counts.reshape(-1)[:] += np.bincount(flat, None, counts.size)
         else:
             s = pose_samples(rig, frames, cal, noise, pose=mid)
-            if mid is not None and at is not None:
-                s2 = pose_samples(rig, frames, cal, noise, pose=unit_pose(es, at))
-                s = {**s, "geometry": s2["geometry"]}
+            if mid is not None and at is not None:  # the same pixels, at another instant of the exposure
+                s = {**s, "geometry": rig.model.pixel_geometry({**rig.model.home_pose(), **unit_pose(es, at)},
+                                                               rig.camera)}
             g, mask = s["geometry"], s["mask"]
             f = material.eval(g.wi[mask], g.wo[mask])[np.arange(s["channel"].size), s["channel"]]
             i, j, k = s["index"]
