@@ -40,9 +40,16 @@ limits.c, motion_control.c of github.com/gnea/grbl):
   ``G53`` for machine coordinates, and a work offset (:attr:`work_offset`,
   what a G54 or G92 left by another program does) on targets without it.
 
-Time: motion and homing advance by ``step_s`` of machine time at each status
-poll, so a driver that polls moves the machine and a test never waits on the
-wall clock. One deliberate difference from the firmware: GRBL answers no
+Motion: a line from rest to rest runs GRBL's trapezoid (planner.c): the
+block accelerates at $12x and cruises at its feed rate, each capped so that
+no axis exceeds its own $12x or $11x (``limit_value_by_axis_maximum``), and
+decelerates to stop at its target; a line too short to reach the rate is a
+triangle. Machine time: the rig's ``clock`` when one is given (the sim-grbl
+back end shares its virtual clock, so that the board moves in rig time
+whether it is polled or not, and :meth:`physical_at` gives the trajectory the
+simulated camera integrates a fly-scan frame over); without one, ``step_s`` of
+machine time passes at each status poll, so a driver that polls moves the
+machine and a test never waits on the wall clock. One deliberate difference from the firmware: GRBL answers no
 ``?`` during a homing cycle (it sends one deferred report at its end); the
 emulator answers each with ``<Home|…>`` so that the polls that pace the rig's
 virtual clock get a reply — ``silent_homing=True`` restores the firmware's
@@ -76,6 +83,54 @@ _LETTERS = "XYZABC"
 _VERSION_BUILD = "20190830"  # GRBL 1.1h's build date (grbl.h, GRBL_VERSION_BUILD)
 
 
+class _Move:
+    """One block from rest to rest along a straight line (GRBL's planner.c with no block after it): accelerate
+    at ``accel`` (units/s²) to ``rate`` (units/s), cruise, decelerate to stop at the target; a triangle where the
+    block is too short to reach the rate. Positions in units from the switches; ``stopped``: a hold froze it."""
+
+    def __init__(self, t0: float, start: dict, target: dict, rate: float, accel: float):
+        self.t0, self.start, self.target = float(t0), dict(start), dict(target)
+        self.length = sum((target[a] - start[a]) ** 2 for a in start) ** 0.5
+        v, a = float(rate), float(accel)
+        if v * v / a > self.length:  # no room to reach the rate: a triangle
+            v = (a * self.length) ** 0.5
+        self.v, self.a = v, a
+        self.ramp = v / a if v > 0 else 0.0
+        self.cruise = (self.length - v * self.ramp) / v if v > 0 else 0.0
+        self.end = self.t0 + 2.0 * self.ramp + self.cruise
+        self.stopped = float("inf")
+
+    def distance(self, t: float) -> float:
+        tau = min(t, self.stopped) - self.t0
+        total = self.end - self.t0
+        if tau <= 0 or self.length == 0:
+            return 0.0
+        if tau >= total:
+            return self.length
+        if tau < self.ramp:
+            return 0.5 * self.a * tau * tau
+        if tau < self.ramp + self.cruise:
+            return 0.5 * self.v * self.ramp + self.v * (tau - self.ramp)
+        r = total - tau
+        return self.length - 0.5 * self.a * r * r
+
+    def speed(self, t: float) -> float:
+        tau = min(t, self.stopped) - self.t0
+        total = self.end - self.t0
+        if tau <= 0 or tau >= total or t >= self.stopped:
+            return 0.0
+        return min(self.v, self.a * tau, self.a * (total - tau))
+
+    def at(self, t: float) -> dict:
+        if self.length == 0:
+            return dict(self.target)
+        s = self.distance(t)
+        if s >= self.length:
+            return dict(self.target)
+        f = s / self.length
+        return {k: self.start[k] + (self.target[k] - self.start[k]) * f for k in self.start}
+
+
 class GrblEmulator(PtyDevice):
     """``axes``: the board's axis letters (stock GRBL: X, Y, Z; forks add A,
     B, C). ``start_at``: where the axes physically stand at power-up, in
@@ -85,8 +140,12 @@ class GrblEmulator(PtyDevice):
 
     def __init__(self, settings: dict | None = None, axes: str = "XYZ", step_s: float = 0.2,
                  version: str = "1.1h", hard_limit_at_move: int = 0, start_at: dict | None = None,
-                 build_info: str = "", silent_homing: bool = False):
+                 build_info: str = "", silent_homing: bool = False, clock=None):
         super().__init__()
+        self.clock = clock  # machine time: the rig's clock, or (None) step_s per status poll
+        self._t = 0.0  # machine time without a clock
+        self.run: _Move | None = None  # the block being executed
+        self._past: list[_Move] = []  # the last few blocks run (the camera's truth over an exposure)
         self.settings = dict(DEFAULT_SETTINGS if settings is None else settings)
         self.axes = axes
         self.step_s = float(step_s)
@@ -106,12 +165,14 @@ class GrblEmulator(PtyDevice):
         self.critical = False  # after ALARM:1/2: deaf to all but a reset
         self.queued = False  # a motion line answered ok, its cycle not started yet
         self.homing_left = None  # machine seconds left in a homing cycle
+        self._homing_at = 0.0  # machine time when homing_left was last counted
         self.switch_missing = set()
         self.work_offset = {a: 0.0 for a in axes}  # G54 (+G92) left from another program: work = machine − offset
         self._line_pending = False  # a line whose ok comes after the reset that ends a critical alarm
         self._reboot_armed = False
         self.spindle = 0.0
         self.lines: list[str] = []  # every line received (for the tests' byte-exact checks)
+        self.polled: list[float] = []  # the machine time of every status poll (the tests count their rate)
         self.resets = 0
         self._buf = b""
         self.moves = 0
@@ -127,7 +188,9 @@ class GrblEmulator(PtyDevice):
 
     def physical(self, letter: str) -> float:
         """Where the axis really stands, in units from its switch (the truth
-        behind the board's report)."""
+        behind the board's report): at the clock's now when the board runs on one."""
+        if self.clock is not None and self.run is not None:
+            return self.run.at(self.clock.now())[letter]
         return self.phys[letter]
 
     def _on_start(self) -> None:
@@ -151,6 +214,7 @@ class GrblEmulator(PtyDevice):
 
     def _boot(self) -> None:
         """Power-up (the caller holds the lock)."""
+        self._halt(self._now())
         self.origin = dict(self.phys)
         self.target = dict(self.mpos)
         self.homed = self.critical = self.held = self.queued = self._line_pending = False
@@ -181,6 +245,7 @@ class GrblEmulator(PtyDevice):
     def _critical_alarm(self, code: int) -> None:
         """ALARM:1 (position lost) or ALARM:2 (kept): the board stops, reports,
         and waits for a reset."""
+        self._halt(self._now())
         self.state, self.target, self.queued, self.held = "Alarm", dict(self.mpos), False, False
         self.homing_left = None
         if code == 1:
@@ -192,6 +257,7 @@ class GrblEmulator(PtyDevice):
 
     def _reset(self) -> None:
         self.resets += 1
+        self._halt(self._now())
         if self.critical:
             self.critical = False  # out of the critical loop: still in the alarm state
             if self._line_pending:
@@ -235,6 +301,7 @@ class GrblEmulator(PtyDevice):
     def _home_done(self) -> None:
         missing = [a for a in self.axes if a in self.switch_missing]
         if missing:
+            self._past = []
             for a in missing:  # searched 1.5 × the travel towards the switch and found nothing
                 self.phys[a] = min(0.0, self.phys[a] + 1.5 * self._s(130 + _LETTERS.index(a)))
             self.state, self.homed, self.homing_left = "Alarm", False, None
@@ -243,6 +310,7 @@ class GrblEmulator(PtyDevice):
             self._reset_after_alarm()
             return
         pull = self._s(27)
+        self._past = []  # the axes stand at the pull-off now, not where the last block left them
         for a in self.axes:
             self.phys[a] = -pull
             self.origin[a] = 0.0  # the switch is machine 0
@@ -259,16 +327,70 @@ class GrblEmulator(PtyDevice):
         self.feed, self.absolute, self.spindle = None, True, 0.0
         self._banner()
 
+    # ------------------------------------------------------------ machine time and motion
+    def _now(self) -> float:
+        return self.clock.now() if self.clock is not None else self._t
+
+    def _begin(self, now: float) -> None:
+        """Start the block to :attr:`target` from where the axes stand (at rest: a cycle start, a resume)."""
+        start = dict(self.phys)
+        target = {a: self.target[a] + self.origin[a] for a in self.axes}
+        d = {a: abs(target[a] - start[a]) for a in self.axes}
+        norm = sum(v * v for v in d.values()) ** 0.5
+        # limit_value_by_axis_maximum: the block's acceleration is the largest at which no axis exceeds its $12x
+        accel = min((self._s(120 + _LETTERS.index(a), 1e9) * norm / d[a] for a in self.axes if d[a] > 0),
+                    default=1e9)
+        self.run = _Move(now, start, target, self.rate / 60.0, accel)
+        self._past = (self._past + [self.run])[-4:]
+
+    def _halt(self, now: float) -> None:
+        """The block stops where it is now (a hold, an alarm, a reset); one that has ended by now leaves the
+        machine idle, as the polls it was not given would have found it."""
+        self._sync(now)
+        if self.run is not None:
+            self.run.stopped = now
+            self.run = None
+
+    def _sync(self, now: float) -> None:
+        """The axes where the running block has them at ``now``; at its end the machine is idle."""
+        if self.run is None:
+            return
+        self.phys.update(self.run.at(now))
+        if now >= self.run.end:
+            self.phys.update(self.run.target)
+            self.run = None
+            self.state = "Idle"
+
+    def position_at(self, t: float) -> dict:
+        """The physical position (units from the switches) at machine time ``t`` on the blocks run lately: the
+        trajectory behind the status reports (for the simulated camera's exposure; meaningful with a clock)."""
+        with self._lock:
+            for move in reversed(self._past):
+                if t >= move.t0:
+                    return move.at(t)
+            return dict(self._past[0].start) if self._past else dict(self.phys)
+
+    def moving_between(self, t0: float, t1: float) -> bool:
+        """Whether a block ran at some time in [t0, t1)."""
+        with self._lock:
+            return any(m.end > m.t0 and t0 < min(m.end, m.stopped) and t1 > m.t0 for m in self._past)
+
     def _advance(self) -> None:
-        """One status poll's worth of motion or homing."""
+        """One status poll: machine time passes (step_s of it without a clock), motion or homing follows it."""
+        if self.clock is None:
+            self._t += self.step_s
+        now = self._now()
         if self.state == "Home":
-            self.homing_left -= self.step_s
+            self.homing_left -= now - self._homing_at
+            self._homing_at = now
             if self.homing_left <= 0:
                 self._home_done()
             return
         if self.queued:
             self.queued = False  # the cycle starts after this poll: this report still says Idle
             self.state = "Run"
+            if not self.held:
+                self._begin(now)
             return
         if self.state != "Run" or self.held:
             return
@@ -276,22 +398,13 @@ class GrblEmulator(PtyDevice):
             self.hard_limit_at_move = 0
             self._critical_alarm(1)
             return
-        rate = self.rate / 60.0  # units/min → units/s
-        mpos = self.mpos
-        dist = {a: self.target[a] - mpos[a] for a in self.axes}
-        far = sum(d * d for d in dist.values()) ** 0.5  # the rate is along the path (GRBL's vector feed)
-        step = rate * self.step_s
-        if far == 0 or step >= far:
-            for a in self.axes:
-                self.phys[a] = self.target[a] + self.origin[a]
-            self.state = "Idle"
-        else:
-            for a in self.axes:
-                self.phys[a] += dist[a] * step / far
+        self._sync(now)
 
     def _report(self, state: str) -> str:
         pos = ",".join(f"{v:.3f}" for v in self.mpos.values())
-        return f"<{state}|MPos:{pos}|FS:{0 if state != 'Run' else self.rate:.0f},{self.spindle:.0f}>"
+        # FS: the real-time feed rate (st_get_realtime_rate), on the ramps too
+        feed = self.run.speed(self._now()) * 60.0 if state == "Run" and self.run is not None else 0.0
+        return f"<{state}|MPos:{pos}|FS:{feed:.0f},{self.spindle:.0f}>"
 
     def _status(self) -> str | None:
         shown = "Idle" if self.queued else None
@@ -337,6 +450,7 @@ class GrblEmulator(PtyDevice):
             self.homed = False
             self.state = "Home"
             self.homing_left = self.homing_duration()
+            self._homing_at = self._now()
             return None  # ok when the cycle ends
         if s.startswith("$") and "=" in s:
             k, _, v = s[1:].partition("=")
@@ -412,6 +526,10 @@ class GrblEmulator(PtyDevice):
                       default=1e9)
             self.rate = min(self.feed, cap) if motion == 1.0 else cap
             self.target = new
+            if self.state == "Run" and not self.held and self.run is not None:
+                self._halt(self._now())  # a new target while running: the emulator replans from rest
+                if self.state == "Run":
+                    self._begin(self._now())
             if self.state == "Idle":
                 self.queued = True
             self.moves += 1
@@ -431,13 +549,18 @@ class GrblEmulator(PtyDevice):
             elif self.critical:
                 continue  # the critical loop: nothing but a reset is heard
             elif c == b"?":
+                self.polled.append(self._now())
                 out = self._status()
                 if out is not None:
                     self._send(out)
             elif c == b"!":
+                self._sync(self._now())
                 if self.state == "Run" or self.queued:
+                    self._halt(self._now())  # the emulator holds at once (GRBL decelerates to Hold:0)
                     self.held = True
             elif c == b"~":
+                if self.held and self.state == "Run" and not self.queued:
+                    self._begin(self._now())  # the rest of the block, from rest
                 self.held = False
             elif c == b"\x85":
                 if self.state == "Jog":

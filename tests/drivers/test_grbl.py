@@ -83,7 +83,9 @@ def test_home_then_a_coordinated_move_in_one_line(rig):
     assert emu.lines[-1].startswith("G90 G53 G1 X-160.000 Y-60.000 F")
     feed = float(emu.lines[-1].split("F")[1])
     assert feed == pytest.approx(30.0 * 60 * (159**2 + 59**2) ** 0.5 / 159, rel=1e-3)
-    assert clock.now() - t0 == pytest.approx(159 / 30.0, abs=0.65)  # polled at 5 Hz on the rig clock
+    # the cruise and GRBL's two half-ramps (v/a: yaw's 30 deg/s at $120 = 50, the default), polled at 5 Hz on
+    # the rig clock
+    assert clock.now() - t0 == pytest.approx(159 / 30.0 + 30.0 / 50.0, abs=0.21)
 
 
 def test_a_move_has_arrived_only_at_its_target_not_at_the_idle_before_its_cycle(rig):

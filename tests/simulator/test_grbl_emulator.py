@@ -129,8 +129,13 @@ def test_a_move_is_idle_until_its_cycle_starts_then_runs(board):
     assert link.exchange("G90 G1 X-12.000 Y-5.000 F600.0", 2.0) == "ok"
     link.write(b"?")  # answered before the planner starts the cycle: still idle, where it was
     assert link.read_line(2.0).startswith("<Idle|MPos:-1.000,-1.000,-1.000")
+    # then GRBL's trapezoid: the path accelerates at the most no axis's $12x (50) allows, up to 600/min, for
+    # the 0.2 s of machine time one poll stands for
+    norm = (11**2 + 4**2) ** 0.5
+    a, v = 50.0 * norm / 11, 10.0
+    s = v * v / (2 * a) + v * (0.2 - v / a)  # the ramp (v/a = 0.188 s), then 0.012 s at the rate
     link.write(b"?")
-    assert link.read_line(2.0).startswith("<Run|MPos:-2.880,-1.683,-1.000")  # 600/min for 0.2 s along the path
+    assert link.read_line(2.0).startswith(f"<Run|MPos:{-1 - 11 / norm * s:.3f},{-1 - 4 / norm * s:.3f},-1.000|FS:600")
     for _ in range(10):
         link.write(b"?")
         last = link.read_line(2.0)
@@ -215,3 +220,39 @@ def test_a_stock_board_has_three_axes_a_fork_more(board):
         other.write(b"?")
         assert other.read_line(2.0).startswith("<Alarm|MPos:0.000,0.000,0.000,0.000|")
         other.close()
+
+
+def test_on_the_rigs_clock_the_board_moves_in_rig_time_polled_or_not():
+    """With the rig's clock (the sim-grbl back end) a block runs in rig time: 3 s after its cycle started the
+    axis is where GRBL's trapezoid has it after 3 s, however few polls came between (without a clock one poll
+    is step_s), and the trajectory between reports is there for the camera; a feed hold stops it at that
+    instant."""
+    from drivers.clock import VirtualClock
+
+    clock = VirtualClock()
+    with GrblEmulator(settings={0: 10, 20: 0, 22: 0, 110: 600.0, 120: 20.0, 130: 360.0}, clock=clock) as emu:
+        link = SerialLink(emu.port, name="grbl")
+        link.open()
+        link.write(b"\x18")
+        try:
+            assert [link.read_line(2.0) for _ in range(2)] == ["", BANNER]
+            assert link.exchange("G90 G1 X-100.000 F600.0", 2.0) == "ok"
+            link.write(b"?")
+            assert link.read_line(2.0).startswith("<Idle|MPos:0.000")  # the cycle starts after this poll
+            t0 = clock.now()
+            clock.sleep(3.0)
+            link.write(b"?")
+            # 10 units/s at 20 units/s²: 0.5 s of ramp (2.5 units), then 2.5 s at the rate
+            assert link.read_line(2.0).startswith("<Run|MPos:-27.500,0.000,0.000|FS:600,")
+            assert emu.position_at(t0 + 0.25)["X"] == pytest.approx(-0.625)  # on the ramp: a t²/2
+            assert emu.moving_between(t0 + 1.0, t0 + 1.1) and not emu.moving_between(t0 - 1.0, t0)
+            clock.sleep(1.0)
+            link.write(b"!")
+            link.write(b"?")
+            assert link.read_line(2.0).startswith("<Hold:0|MPos:-37.500")
+            clock.sleep(5.0)
+            link.write(b"?")
+            assert link.read_line(2.0).startswith("<Hold:0|MPos:-37.500")  # held where the hold came
+            assert emu.position_at(clock.now())["X"] == pytest.approx(-37.5)
+        finally:
+            link.close()
