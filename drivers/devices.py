@@ -217,6 +217,11 @@ class Axis(Device):
             self._do_start_sweep(t, min(v, self.max_speed))
             return float(self._do_position())
 
+    def sweep_passes(self, position: float) -> float | None:
+        """The rig time at which the sweep running now passes ``position``, from the trajectory the back end
+        reports; None where it reports none (the engine then triggers on the planned schedule)."""
+        return None
+
     def sweep_timeout(self, target: float, speed: float) -> float:
         """A finite timeout for a sweep to ``target`` at ``speed`` (twice its duration, settling and margin)."""
         d = target - float(self._do_position())

@@ -26,6 +26,18 @@ line's ``ok`` and the start of its cycle is not arrival). Homing polls on the
 rig clock with a deadline from the board's own rates (``$25`` as the axes'
 ``$11x`` cap it) and, past it, resets the board so that it answers again.
 
+Fly scans (issue 17): :meth:`GrblAxis.sweep_to` sends one G1 line at the
+sweep's feed rate. GRBL runs a line from rest to rest as a trapezoid at the
+board's own $12x and the line's F (capped by $11x), so the driver knows the
+trajectory once it knows when the cycle started: the first status report
+after the line anchors it on the rig clock (idle at the start: it starts now;
+already running: the ramp's time back), and later reports check it (one that
+strays by more than two of the report's thousandths re-anchors it, counted in
+:attr:`GrblSweep.reanchored`). Frames come faster than GRBL's 5 Hz of status
+polls, so between polls the stage's positions are the trajectory's, and
+:meth:`GrblAxis.sweep_passes` tells the engine when the arm passes a frame's
+start.
+
 Between commands a :class:`GrblStage` keeps what a soft reset does not lose
 and the board cannot say — that it was homed or zeroed, and the angles of its
 machine zero — in a state file (``state_file``) with the board's identity
@@ -63,7 +75,7 @@ from drivers.grbl_protocol import (
 from drivers.serialio import SerialLink
 from drivers.statefile import read_state, write_state
 
-__all__ = ["GrblAxisSpec", "GrblController", "GrblAxis", "GrblStage", "GrblLight", "ControllerError",
+__all__ = ["GrblAxisSpec", "GrblController", "GrblAxis", "GrblStage", "GrblLight", "GrblSweep", "ControllerError",
            "ControllerAlarm"]
 
 #: the state file's format (a newer driver may read an older file, never the reverse)
@@ -99,6 +111,74 @@ class GrblAxisSpec:
         return self.max if self.home_deg is None else float(self.home_deg)
 
 
+class GrblSweep:
+    """The trajectory of one sweep line, as GRBL runs it (planner.c, a block from rest to rest): accelerate at
+    ``accel`` (units/s²) to ``rate`` (units/s), cruise, decelerate to stop at ``target`` (a triangle when too
+    short to reach the rate); machine units, rig time. ``t_start`` is None until a status report anchors it."""
+
+    def __init__(self, letter: str, start: float, target: float, rate: float, accel: float, tolerance: float):
+        self.letter, self.start, self.target = letter, float(start), float(target)
+        self.length = abs(self.target - self.start)
+        self.sign = 1.0 if self.target >= self.start else -1.0
+        v, a = float(rate), float(accel)
+        if v * v / a > self.length:  # no room to reach the rate: a triangle
+            v = math.sqrt(a * self.length)
+        self.v, self.a = v, a
+        self.ramp = v / a if v > 0 else 0.0
+        self.cruise = (self.length - v * self.ramp) / v if v > 0 else 0.0
+        self.duration = 2.0 * self.ramp + self.cruise
+        self.tolerance = float(tolerance)  # how far a report may stray before the anchor moves
+        self.t_start: float | None = None
+        self.reanchored = 0
+
+    def _distance(self, tau: float) -> float:
+        if tau <= 0:
+            return 0.0
+        if tau >= self.duration:
+            return self.length
+        if tau < self.ramp:
+            return 0.5 * self.a * tau * tau
+        if tau < self.ramp + self.cruise:
+            return 0.5 * self.v * self.ramp + self.v * (tau - self.ramp)
+        r = self.duration - tau
+        return self.length - 0.5 * self.a * r * r
+
+    def _tau(self, s: float) -> float:
+        """The time from the cycle's start at which the axis has travelled ``s`` (the trapezoid's inverse)."""
+        s = min(max(s, 0.0), self.length)
+        head = 0.5 * self.v * self.ramp
+        if s <= head:
+            return math.sqrt(2.0 * s / self.a)
+        if s <= self.length - head:
+            return self.ramp + (s - head) / self.v
+        return self.duration - math.sqrt(2.0 * (self.length - s) / self.a)
+
+    def at(self, t: float) -> float:
+        """The machine position at rig time t (at the start until anchored)."""
+        if self.t_start is None:
+            return self.start
+        return self.start + self.sign * self._distance(t - self.t_start)
+
+    def passes(self, x: float) -> float | None:
+        """The rig time at which the axis passes machine position x (None until anchored)."""
+        if self.t_start is None:
+            return None
+        return self.t_start + self._tau(self.sign * (x - self.start))
+
+    def observe(self, t: float, x: float, state: str) -> None:
+        """A status report at rig time t with the axis at x (machine units, three decimals)."""
+        s = self.sign * (x - self.start)
+        if self.t_start is None:
+            if state == "Idle" and abs(s) <= self.tolerance:
+                self.t_start = t  # the cycle starts after this report (the window after the line's ok)
+            elif state in ("Run", "Idle") and s > 0:
+                self.t_start = t - self._tau(s)  # already moving: the ramp's time back
+            return
+        if state == "Run" and abs(self.at(t) - x) > self.tolerance:
+            self.t_start = t - self._tau(s)  # the board is not where its trapezoid says: follow the reports
+            self.reanchored += 1
+
+
 class GrblController:
     """The board behind one serial port."""
 
@@ -120,6 +200,8 @@ class GrblController:
         self.booted = False  # the last connect found the board rebooted by the port's opening
         self._wco = None
         self._resetting = False
+        self.sweep: GrblSweep | None = None  # the sweep line running, if any
+        self.polled_at = -math.inf  # rig time of the last status report
 
     # ------------------------------------------------------------ lines
     def _write(self, data: bytes) -> None:
@@ -192,6 +274,7 @@ class GrblController:
     def reset(self, why: str = "a soft reset") -> None:
         """Soft reset (0x18) and wait for the banner. An idle board, or one in
         a completed hold, keeps its position; one in motion loses it (ALARM:3)."""
+        self.sweep = None
         self._write(REALTIME["reset"])
         self._until_banner(why)
 
@@ -250,13 +333,28 @@ class GrblController:
                 out.append(line)
 
     def poll(self) -> Status:
-        """One status report (``?``)."""
+        """One status report (``?``), timestamped on the rig clock; during a sweep it anchors or checks the
+        sweep's trajectory."""
         self._write(REALTIME["status"])
         while True:
             line, kind, value = self._read()
             self._handle_pushed(kind, value, line)
             if kind == "status":
+                self.polled_at = self.clock.now()
+                self._follow_sweep(self.status)
                 return self.status
+
+    def _follow_sweep(self, st: Status) -> None:
+        sw = self.sweep
+        if sw is None:
+            return
+        if st.state not in ("Run", "Idle") or st.mpos is None:
+            self.sweep = None  # held, in alarm, reset: the trajectory is no longer the line's
+            return
+        x = st.mpos[AXIS_LETTERS.index(sw.letter)]
+        sw.observe(self.polled_at, x, st.state)
+        if st.state == "Idle" and abs(x - sw.target) <= sw.tolerance:
+            self.sweep = None  # arrived
 
     # ------------------------------------------------------------ life
     def connect(self, expected: Mapping[int, float] | None = None, strict: bool = False) -> list[str]:
@@ -457,6 +555,7 @@ class GrblController:
         """Stop now, keeping the position: feed hold, wait until the hold is
         complete (Hold:0), then a soft reset to drop the rest of the move
         (GRBL keeps its position through a reset in a completed hold)."""
+        self.sweep = None
         self.hold()
         for _ in range(50):
             st = self.poll()
@@ -503,6 +602,47 @@ class GrblAxis(Axis):
         machine = self._machine(target)
         self.ctl.move({self.spec.letter: machine}, self.max_speed * 60.0)
         self._pending = machine  # arrival is this position, not the Idle before the cycle starts
+
+    def _do_start_sweep(self, target: float, speed: float) -> None:
+        """One G1 line at ``speed``: GRBL runs it at the board's own $12x and the line's F, which the planner's
+        run-ups assume are the rig file's acceleration and at most its speed — a board set otherwise is refused
+        before it moves, naming the setting."""
+        i = AXIS_LETTERS.index(self.spec.letter)
+        accel = self.ctl.settings.get(120 + i)
+        if accel is None or accel < self.acceleration * (1 - 1e-9):
+            raise ConfigurationError(self.name, f"the board's ${120 + i} (acceleration) is {accel!r} units/s² but the "
+                                     f"rig file's acceleration is {self.acceleration:g} deg/s²: the sweep's run-up "
+                                     f"would be too short; set ${120 + i}={self.acceleration:g} (or lower the rig "
+                                     "file's acceleration and plan again)")
+        cap = self.ctl.settings.get(110 + i, math.inf) / 60.0
+        if speed > cap * (1 + 1e-9):
+            raise ConfigurationError(self.name, f"the sweep's {speed:g} deg/s exceeds the board's ${110 + i} "
+                                     f"({cap * 60:g} units/min): raise it or lower the rig file's max_speed")
+        here = self._mpos(self.ctl.poll())
+        machine = self._machine(target)
+        # what the line carries (move_line prints one decimal), rounded down: never faster than planned, so
+        # that the blur stays within its limit and the frames no closer than the camera's period
+        feed = math.floor(speed * 600.0 * (1 + 1e-12)) / 10.0
+        if feed <= 0:
+            raise ConfigurationError(self.name, f"a sweep at {speed:g} deg/s is below the 0.1 units/min a G1 line "
+                                     "can carry")
+        # the board's acceleration, not the rig file's: the trajectory is the board's
+        self.ctl.sweep = GrblSweep(self.spec.letter, here, machine, feed / 60.0, accel,
+                                   tolerance=2e-3 + self.ctl.step(self.spec.letter))
+        try:
+            self.ctl.move({self.spec.letter: machine}, feed)
+        except BaseException:
+            self.ctl.sweep = None
+            raise
+        self._pending = machine
+
+    def sweep_passes(self, position: float) -> float | None:
+        """The rig time at which the running sweep passes ``position`` (deg), from its trajectory: the engine
+        triggers a frame then. None when no sweep runs or no status report has anchored it yet."""
+        sw = self.ctl.sweep
+        if sw is None or sw.letter != self.spec.letter:
+            return None
+        return sw.passes(self._machine(position))
 
     def _do_is_moving(self) -> bool:
         st = self.ctl.poll()
@@ -679,10 +819,22 @@ class GrblStage(Stage):
 
     # ------------------------------------------------------------ the stage
     def positions(self) -> dict[str, float]:
-        """Every axis from one status report (the base Stage would poll once per axis)."""
+        """Every axis from one status report (the base Stage would poll once per axis). During a sweep, less
+        than ``poll_s`` after the last report (frames come faster than GRBL's 5 Hz of polls): that report's
+        positions, with the sweeping axis on the trajectory the reports anchor."""
         with self._lock:
             self._require_connected()
+            sw, st = self.ctl.sweep, self.ctl.status
+            now = self.clock.now()
+            if sw is not None and sw.t_start is not None and st is not None and st.mpos is not None \
+                    and now - self.ctl.polled_at < self.ctl.poll_s:
+                return {n: (sw.at(now) if a.spec.letter == sw.letter else a._mpos(st)) + a.zero
+                        for n, a in self.axes.items()}
             st = self.ctl.poll()
+            if sw is not None and self.ctl.sweep is sw and sw.t_start is not None:
+                # the report's three decimals: the trajectory it checked is the finer position
+                return {n: (sw.at(now) if a.spec.letter == sw.letter else a._mpos(st)) + a.zero
+                        for n, a in self.axes.items()}
             return {n: a._mpos(st) + a.zero for n, a in self.axes.items()}
 
     def home(self) -> None:

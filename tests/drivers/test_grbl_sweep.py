@@ -1,0 +1,120 @@
+"""Fly-scan sweeps through the GRBL driver (issue 17): one G1 line at the sweep's feed, its trajectory known
+from GRBL's trapezoid and anchored on the status reports, positions between GRBL's 5 Hz of polls taken from
+it, and the time the arm passes a frame's start."""
+
+import math
+
+import pytest
+
+from drivers.clock import VirtualClock
+from drivers.errors import ConfigurationError
+from drivers.grbl import GrblAxisSpec, GrblController, GrblStage, GrblSweep
+from simulator.grbl_emulator import GrblEmulator
+
+# the light arm on Y: 20 deg/s, 40 deg/s² in the rig file; the board's $121 accelerates faster (50), which
+# the planner's run-ups allow, and the trajectory is the board's
+SPECS = [GrblAxisSpec("yaw", "X", -180.0, 180.0, 30.0, 60.0, 0.0),
+         GrblAxisSpec("light", "Y", -170.0, 170.0, 20.0, 40.0, 0.0)]
+SETTINGS = {0: 10, 20: 1, 22: 1, 100: 88.889, 101: 88.889, 102: 88.889, 110: 1800.0, 111: 1200.0, 112: 1200.0,
+            120: 60.0, 121: 50.0, 122: 40.0, 130: 360.0, 131: 340.0, 132: 10.0}
+
+
+@pytest.fixture
+def board():
+    """A homed stage on an emulated board that moves in rig time (the clock the driver polls on)."""
+    clock = VirtualClock()
+    with GrblEmulator(settings=SETTINGS, clock=clock) as emu:
+        stage = GrblStage(GrblController(emu.port, clock=clock, timeout_s=2.0), SPECS)
+        stage.connect()
+        stage.home()
+        stage.move({"light": -60.0})
+        yield emu, stage, clock
+        stage.close()
+
+
+def _truth(emu, stage, t):
+    """The light arm's physical angle at rig time t on the emulator's trajectory."""
+    return emu.position_at(t)["Y"] + stage.axes["light"].zero
+
+
+def test_a_sweep_is_one_line_whose_positions_follow_the_boards_trapezoid_between_5_hz_polls(board):
+    """Frames every 20 ms: the stage's positions equal where the board physically is (GRBL's trapezoid at its
+    $121 and the line's F, anchored on the first report after the line), while the board is polled at most
+    every poll_s. A driver that returned the last report between polls would be up to 0.2 s × 10 deg/s off;
+    one that polled at every frame would poll at 50 Hz; one that took the rig file's acceleration (40) for the
+    board's (50) would stray on the ramps."""
+    emu, stage, clock = board
+    arm = stage.axis("light")
+    n_lines = len(emu.lines)
+    arm.sweep_to(60.0, 10.0)
+    assert emu.lines[n_lines:] == ["G90 G53 G1 Y-110.000 F600.0"]  # one line, at the sweep's feed
+    t0, polls0 = clock.now(), len(emu.polled)
+    worst, samples = 0.0, 0
+    end = t0 + 120.0 / 10.0 + 10.0 / 50.0  # the cruise and the two half-ramps
+    while clock.now() < end:
+        p = stage.positions()["light"]
+        worst = max(worst, abs(p - _truth(emu, stage, clock.now())))
+        samples += 1
+        clock.sleep(0.02)
+    during = [t for t in emu.polled[polls0:] if t < end]
+    assert samples > 500 and worst < 1e-9
+    assert len(during) <= (end - t0) / 0.2 + 2
+    assert all(b - a >= 0.2 - 1e-9 for a, b in zip(during, during[1:]))
+    arm.wait(arm.sweep_timeout(60.0, 10.0))
+    assert stage.positions()["light"] == pytest.approx(60.0, abs=2e-3) and stage.ctl.sweep is None
+
+
+@pytest.mark.parametrize("x", [-59.5, -55.0, 0.0, 42.0, 59.9])
+def test_the_time_a_sweep_passes_a_position_is_when_the_board_is_there(board, x):
+    """On the ramp, the cruise and the run-out: the board's physical position at sweep_passes(x) is x (the
+    engine triggers each frame then; on the planned schedule a resumed sweep, which runs up from elsewhere at
+    the feed the line rounded, would expose its frames elsewhere)."""
+    emu, stage, clock = board
+    arm = stage.axis("light")
+    assert arm.sweep_passes(x) is None  # no sweep yet
+    arm.sweep_to(60.0, 10.0)
+    t = arm.sweep_passes(x)
+    assert t is not None and t >= clock.now()
+    assert _truth(emu, stage, t) == pytest.approx(x, abs=1e-9)
+
+
+def test_a_sweep_feed_is_rounded_down_to_what_a_line_carries(board):
+    """F has one decimal (units/min): 7.77777 deg/s is 466.6/min, never 466.7 — a faster arm than planned
+    would blur more than the plan's limit and bring frames closer than the camera's period."""
+    emu, stage, clock = board
+    stage.axis("light").sweep_to(0.0, 7.77777)
+    assert emu.lines[-1] == "G90 G53 G1 Y-170.000 F466.6"
+
+
+@pytest.mark.parametrize("setting, message", [
+    ({121: 20.0}, r"\$121 \(acceleration\) is 20.0 units/s² but the rig file's acceleration is 40 deg/s².*set "
+                  r"\$121=40"),
+    ({111: 300.0}, r"sweep's 10 deg/s exceeds the board's \$111 \(300 units/min\)"),
+])
+def test_a_board_set_slower_than_the_rig_file_is_refused_before_it_moves(setting, message):
+    clock = VirtualClock()
+    with GrblEmulator(settings={**SETTINGS, **setting}, clock=clock) as emu:
+        stage = GrblStage(GrblController(emu.port, clock=clock, timeout_s=2.0), SPECS)
+        stage.connect()
+        stage.home()
+        n = len(emu.lines)
+        with pytest.raises(ConfigurationError, match=message):
+            stage.axis("light").sweep_to(60.0, 10.0)
+        assert emu.lines[n:] == [] and stage.ctl.sweep is None
+        stage.close()
+
+
+def test_a_sweep_anchors_on_a_running_report_and_follows_a_board_that_strays():
+    """A board already moving at its first report (a real one starts its cycle within milliseconds of the
+    line): the anchor is the ramp's time back; a later report off the trajectory by more than the tolerance
+    moves the anchor, one within it does not."""
+    sw = GrblSweep("Y", 0.0, 100.0, rate=10.0, accel=40.0, tolerance=2e-3)
+    assert sw.ramp == pytest.approx(0.25) and sw.duration == pytest.approx(10.25)
+    sw.observe(5.0, 0.2, "Run")  # 0.2 units on the ramp: 0.1 s after the start
+    assert sw.t_start == pytest.approx(5.0 - math.sqrt(2 * 0.2 / 40.0))
+    start = sw.t_start
+    sw.observe(7.0, sw.at(7.0) + 1e-3, "Run")  # the report's rounding: kept
+    assert sw.t_start == start and sw.reanchored == 0
+    sw.observe(8.0, sw.at(8.0) - 0.05, "Run")  # 5 ms behind its trapezoid: followed
+    assert sw.t_start == pytest.approx(start + 0.005) and sw.reanchored == 1
+    assert sw.passes(50.0) == pytest.approx(sw.t_start + 0.25 + (50.0 - 1.25) / 10.0)
