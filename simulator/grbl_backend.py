@@ -54,7 +54,8 @@ def axis_specs(rigfile) -> list[GrblAxisSpec]:
 
 
 class _Truth:
-    """What the simulated camera sees: the emulator's machine position, in degrees."""
+    """What the simulated camera sees: the emulator's physical position, in degrees — where the axes stand now
+    and, over an exposure, the trajectory the board runs in rig time (its blocks' trapezoids)."""
 
     def __init__(self, emulator: GrblEmulator, specs: list[GrblAxisSpec]):
         self.emulator, self.specs = emulator, specs
@@ -66,6 +67,13 @@ class _Truth:
             return {s.name: self.emulator.physical(s.letter) + s.zero for s in self.specs}
 
     positions = true_positions
+
+    def true_positions_at(self, t: float) -> dict[str, float]:
+        p = self.emulator.position_at(t)
+        return {s.name: p[s.letter] + s.zero for s in self.specs}
+
+    def moving_between(self, t0: float, t1: float) -> bool:
+        return self.emulator.moving_between(t0, t1)
 
 
 def create(rigfile, scene=None):
@@ -89,9 +97,10 @@ def create(rigfile, scene=None):
         settings[110 + i] = s.max_speed * 60.0
         settings[120 + i] = s.acceleration
         settings[130 + i] = s.max - s.min
-    emulator = GrblEmulator(settings=settings, axes=axes,
-                            hard_limit_at_move=sc.faults.get("grbl_hard_limit_at_move", 0)).start()
     clock = VirtualClock()
+    # the board moves in rig time: its trapezoids run on the clock the camera exposes on
+    emulator = GrblEmulator(settings=settings, axes=axes, clock=clock,
+                            hard_limit_at_move=sc.faults.get("grbl_hard_limit_at_move", 0)).start()
     poll_s = rigfile.controller.get("poll_s", 0.2)
     stage = GrblStage(GrblController(emulator.port, clock=clock, poll_s=float(poll_s)), specs,
                       after_close=emulator.close)

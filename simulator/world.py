@@ -121,8 +121,8 @@ class World:
         path). The sub-step poses are rounded to 1e-6 deg (the mechanics' step, far below any encoder's), so
         that a sweep restarted from another run-up renders the same frames bit for bit."""
         t1 = t0 + exposure_s
-        # a firmware emulator's stage (sim-grbl, sim-smc100) reports where it stands, not its trajectory: its
-        # frames are rendered at the exposure's start (those back ends do not fly-scan yet)
+        # the SMC100 emulator's stage reports where it stands, not its trajectory: its frames are rendered at the
+        # exposure's start (that back end does not fly-scan); sim and sim-grbl give the trajectory
         moving = getattr(self.stage, "moving_between", None)
         if moving is None or not moving(t0, t1):
             return self.radiance(channels, t0, shot)

@@ -500,10 +500,13 @@ def _run_sweeps(rig, out: Path, idx: int, group: dict, have: dict, journal: Jour
             t0 = rig.time()
             ax.sweep_to(sch["end"], sch["speed"])
             try:
-                for k, offset in zip(run, sch["offsets"]):
+                for k, offset, at in zip(run, sch["offsets"], sch["starts"]):
                     if interrupted["flag"]:
                         raise KeyboardInterrupt
-                    wait = t0 + offset - rig.time()
+                    # when the arm passes the frame's start: on the trajectory the stage reports (GRBL's, anchored
+                    # on its status reports), else on the planned trapezoid from the sweep's start
+                    due = ax.sweep_passes(at)
+                    wait = (t0 + offset if due is None else due) - rig.time()
                     if wait > 0:
                         rig.clock.sleep(wait)
                     x = frame_exposure_index(group, e, k)

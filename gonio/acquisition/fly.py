@@ -114,7 +114,8 @@ def frame_exposure_index(group: dict, e: int, k: int) -> int:
 def sweep_schedule(group: dict, e: int, ks, axis_spec, readout_s: float) -> dict:
     """How exposure e of a group sweeps over frames ``ks`` (consecutive indices, in that exposure's direction):
     ``start`` (run-up position, at rest), ``end`` (run-out position), ``speed``, ``direction`` (±1), and per
-    frame ``offsets`` (s from the sweep's start to the exposure's start: the ramp, then the constant speed)."""
+    frame ``offsets`` (s from the sweep's start to the exposure's start: the ramp, then the constant speed) and
+    ``starts`` (the arm's position there)."""
     t = float(group["bracket"][e])
     v = float(group["speeds"][e])
     a = axis_spec.acceleration
@@ -127,8 +128,9 @@ def sweep_schedule(group: dict, e: int, ks, axis_spec, readout_s: float) -> dict
     s1 = c[-1] + d * 0.5 * v * t  # the last one's ends here
     start, end = s0 - d * ramp, s1 + d * ramp
     acc_len = v * v / (2 * a)
-    offsets = [v / a + (abs(ci - d * 0.5 * v * t - start) - acc_len) / v for ci in c]
-    return {"start": start, "end": end, "speed": v, "direction": d, "offsets": offsets,
+    starts = [ci - d * 0.5 * v * t for ci in c]  # where each frame's exposure starts
+    offsets = [v / a + (abs(si - start) - acc_len) / v for si in starts]
+    return {"start": start, "end": end, "speed": v, "direction": d, "offsets": offsets, "starts": starts,
             "duration": trapezoid_time(end - start, v, a)}
 
 

@@ -19,14 +19,18 @@ from tests.helpers import GONIO4_320
 LETTERS = {"yaw": "X", "tilt": "Y", "spin": "Z", "light": "A"}
 
 
-def _rig(tmp_path, faults=None, backend="sim-grbl"):
-    """The bundled gonio4 on the sim-grbl (or sim-smc100) back end (its scene, with faults)."""
+def _rig(tmp_path, faults=None, backend="sim-grbl", ideal=False):
+    """The bundled gonio4 on the sim-grbl (or sim-smc100) back end (its scene, with faults; ``ideal``: without
+    its noise, the 0.25 deg sub-steps of a moving frame stated)."""
     base = load_rig(GONIO4_320)
     scene = tmp_path / "scene.toml"
     doc = read_toml(base.scene, "scene")
     doc["scene"]["rig"] = str(tmp_path / "rig.toml")
     if faults:
         doc["faults"] = faults
+    if ideal:
+        doc.pop("effects", None)
+        doc["motion"] = {"substep_deg": 0.25}
     scene.write_text(dumps_toml(doc))
     text = resolve_rig(GONIO4_320).read_text()
     text = text.replace('backend = "sim"', f'backend = "{backend}"').replace('scene = "../../../gonio/data/rigs/gonio4-scene.toml"',
@@ -116,3 +120,76 @@ def test_an_emulated_rig_without_axis_letters_or_addresses_is_refused(tmp_path, 
     rig.write_text(rig.read_text().replace("address = 2", "address = 40"))
     assert main(["rig", "status", "--rig", str(rig)]) == 2
     assert "[controller.axes.tilt].address" in capsys.readouterr().err
+
+
+FLY = PlanOptions("merl-grid", stride=(30, 30, 60), fly=True, max_blur=2.0)
+
+
+@pytest.mark.slow
+def test_a_fly_plan_through_the_grbl_driver_matches_the_truth_over_its_exposures(tmp_path):
+    """Sweeps on the emulated board (one G1 line each, in rig time, on GRBL's trapezoid): every frame triggered
+    on time where the arm passes its start, its stamps from the trajectory the status reports anchor, and the
+    reduced table of an ideal scene within the truth's range over each frame's exposure (at the very pixels the
+    reducer took). Stamps taken from the last 5 Hz report instead put the truth up to 0.2 s of sweep away."""
+    import numpy as np
+
+    from gonio.physics.brdf import load_material
+    from gonio.physics.brdf.material import read_material_file, resolve_material
+    from gonio.reduction.hdr import NoiseModel
+    from gonio.studies.demo import truth_as_measured
+
+    rig = load_rig(_rig(tmp_path, ideal=True))
+    plan = make_plan(rig, FLY)
+    write_plan(plan, tmp_path / "plan.json")
+    acquire(AcquireOptions(rig, str(tmp_path / "plan.json"), str(tmp_path / "run"), quiet=True))
+    frames = [e for e in Journal(tmp_path / "run" / "journal.jsonl").read() if e["type"] == "frame"]
+    groups = {i: g for i, g in enumerate(plan["poses"])}
+    assert len(frames) == sum(g["frames"] * len(g["bracket"]) for g in plan["poses"])
+    for e in frames:
+        g = groups[e["pose"]]
+        assert e["late_s"] == 0.0
+        # centred where the plan puts it, but for the feed a G1 line carries (0.1 units/min, rounded down)
+        mid = 0.5 * (e["positions"]["light"] + e["positions_end"]["light"])
+        assert mid == pytest.approx(g["first"] + e["sweep"]["frame"] * g["step"], abs=0.02)
+    cal = Calibration(tuple(rig.radiometry.sensitivity))
+    noise = NoiseModel(2.0, 3.0)
+    table, rep = reduce_run(tmp_path / "run", rig, cal, noise)
+    assert rep["problems"] == [] and rep["frames"] == len(frames)
+    truth = load_material(read_material_file(resolve_material("gold-ggx")))
+    mid, has = truth_as_measured(tmp_path / "run", rig, truth, cal, noise, at=0.5)
+    at = [truth_as_measured(tmp_path / "run", rig, truth, cal, noise, at=a)[0] for a in (0.0, 1.0)] + [mid]
+    lo, hi = np.minimum.reduce(at), np.maximum.reduce(at)
+    ok = has & (table.count > 0) & (mid > 0)
+    assert ok.sum() > 500
+    tol = 2e-2 * mid + 1e-6
+    inside = (table.mean >= lo - tol) & (table.mean <= hi + tol)
+    assert inside[ok].mean() > 0.99, inside[ok].mean()
+
+
+def _cli(rig, plan, out, env=None):
+    import os
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-P", "-m", "gonio", "acquire", "--rig", rig, "--plan", str(plan), "--out", str(out),
+           "--quiet", *(["--resume"] if (out / "journal.jsonl").exists() else [])]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=240, env={**os.environ, **(env or {})})
+
+
+@pytest.mark.slow
+def test_kill_mid_sweep_through_the_grbl_driver_then_resume_repeats_the_uninterrupted_run(tmp_path):
+    """kill -9 in the middle of sweeps on the emulated board (the new process homes it again), then --resume:
+    every frame's raw pixels equal an uninterrupted run's. A resumed sweep runs up from another place; frames
+    triggered on the planned schedule rather than where the arm passes their start would expose elsewhere
+    (the line's feed is rounded down to 0.1 units/min), and their pixels would differ."""
+    from gonio.acquisition.rundir import run_digest
+
+    rig_path = _rig(tmp_path)
+    write_plan(make_plan(load_rig(rig_path), FLY), tmp_path / "plan.json")
+    ref, out = tmp_path / "ref", tmp_path / "run"
+    assert _cli(rig_path, tmp_path / "plan.json", ref).returncode == 0
+    assert _cli(rig_path, tmp_path / "plan.json", out, env={"GONIO_CRASH_AT": "journal-appended:9"}).returncode == -9
+    assert _cli(rig_path, tmp_path / "plan.json", out, env={"GONIO_CRASH_AT": "frame-written:40"}).returncode == -9
+    r = _cli(rig_path, tmp_path / "plan.json", out)
+    assert r.returncode == 0, r.stderr
+    assert run_digest(out) == run_digest(ref)
