@@ -130,6 +130,7 @@ class GrblSweep:
         self.tolerance = float(tolerance)  # how far a report may stray before the anchor moves
         self.t_start: float | None = None
         self.reanchored = 0
+        self._coarse = False  # anchored on the ramp, where a report's quantum is amplified (τ = √(2s/a))
 
     def _distance(self, tau: float) -> float:
         if tau <= 0:
@@ -171,8 +172,18 @@ class GrblSweep:
         if self.t_start is None:
             if state == "Idle" and abs(s) <= self.tolerance:
                 self.t_start = t  # the cycle starts after this report (the window after the line's ok)
-            elif state in ("Run", "Idle") and s > 0:
-                self.t_start = t - self._tau(s)  # already moving: the ramp's time back
+            elif state == "Run" or (state == "Idle" and s > 0):
+                # already moving (a real board starts its cycle within milliseconds of the ok, and its first
+                # steps may not show yet): the ramp's time back
+                self.t_start = t - self._tau(max(s, 0.0))
+                self._coarse = True
+            return
+        tau = t - self.t_start
+        if state == "Run" and self._coarse and self.ramp < tau < self.ramp + self.cruise \
+                and self.ramp < self._tau(s) < self.ramp + self.cruise:
+            # the first report at constant speed: its quantum costs 0.0005/v s there, not √(2 · 0.0005/a)
+            self.t_start = t - self._tau(s)
+            self._coarse = False
             return
         if state == "Run" and abs(self.at(t) - x) > self.tolerance:
             self.t_start = t - self._tau(s)  # the board is not where its trapezoid says: follow the reports
@@ -209,6 +220,7 @@ class GrblController:
             self.link.write(data)
         except Disconnected:
             self.homed = False
+            self.sweep = None
             raise
 
     def _handle_pushed(self, kind, value, line) -> None:
@@ -225,6 +237,7 @@ class GrblController:
             self.messages.append(value)
         elif kind == "banner":
             self.version = value
+            self.sweep = None  # a reset, asked for or not: no line runs
             if not self._resetting:
                 # a reset no one asked for: power, a USB drop, a DTR pulse, a brown-out — the
                 # machine position restarts at 0 wherever the axes stand, and a move in flight is gone
@@ -469,6 +482,7 @@ class GrblController:
         DeviceTimeout says so."""
         limit = self.homing_timeout() if timeout is None else float(timeout)
         self.homed = False
+        self.sweep = None
         self._write(b"$H\n")
         deadline = self.clock.now() + limit
         while True:
@@ -608,18 +622,22 @@ class GrblAxis(Axis):
         run-ups assume are the rig file's acceleration and at most its speed — a board set otherwise is refused
         before it moves, naming the setting."""
         i = AXIS_LETTERS.index(self.spec.letter)
-        accel = self.ctl.settings.get(120 + i)
-        if accel is None or accel < self.acceleration * (1 - 1e-9):
+        accel, rate = self.ctl.settings.get(120 + i), self.ctl.settings.get(110 + i)
+        if accel is None or rate is None:
+            raise ConfigurationError(self.name, f"the board did not report ${110 + i} and ${120 + i} (its rate and "
+                                     "acceleration) in $$: a sweep's trajectory is GRBL's trapezoid at them, so it "
+                                     "cannot fly-scan; check the firmware (GRBL 1.1 lists them)")
+        if accel < self.acceleration * (1 - 1e-9):
             raise ConfigurationError(self.name, f"the board's ${120 + i} (acceleration) is {accel!r} units/s² but the "
                                      f"rig file's acceleration is {self.acceleration:g} deg/s²: the sweep's run-up "
                                      f"would be too short; set ${120 + i}={self.acceleration:g} (or lower the rig "
                                      "file's acceleration and plan again)")
-        cap = self.ctl.settings.get(110 + i, math.inf) / 60.0
+        cap = rate / 60.0
         if speed > cap * (1 + 1e-9):
             raise ConfigurationError(self.name, f"the sweep's {speed:g} deg/s exceeds the board's ${110 + i} "
                                      f"({cap * 60:g} units/min): raise it or lower the rig file's max_speed")
         here = self._mpos(self.ctl.poll())
-        machine = self._machine(target)
+        machine = round(self._machine(target), 3)  # as the line carries it (three decimals)
         # what the line carries (move_line prints one decimal), rounded down: never faster than planned, so
         # that the blur stays within its limit and the frames no closer than the camera's period
         feed = math.floor(speed * 600.0 * (1 + 1e-12)) / 10.0
@@ -726,6 +744,7 @@ class GrblStage(Stage):
                 except DeviceError:
                     self._save(None)  # the position cannot be read: whatever was kept is not trusted
         finally:
+            self.ctl.sweep = None
             self.ctl.close()
             if self._after_close is not None:
                 self._after_close()
@@ -832,8 +851,8 @@ class GrblStage(Stage):
                         for n, a in self.axes.items()}
             st = self.ctl.poll()
             if sw is not None and self.ctl.sweep is sw and sw.t_start is not None:
-                # the report's three decimals: the trajectory it checked is the finer position
-                return {n: (sw.at(now) if a.spec.letter == sw.letter else a._mpos(st)) + a.zero
+                # the report's three decimals: the trajectory it checked, at the report's time, is the finer position
+                return {n: (sw.at(self.ctl.polled_at) if a.spec.letter == sw.letter else a._mpos(st)) + a.zero
                         for n, a in self.axes.items()}
             return {n: a._mpos(st) + a.zero for n, a in self.axes.items()}
 

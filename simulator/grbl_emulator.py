@@ -422,6 +422,7 @@ class GrblEmulator(PtyDevice):
         """The reply to one line (an ok, an error, or lines ending in ok; None:
         no reply now)."""
         self.lines.append(line)
+        self._sync(self._now())  # a block that ended since the last poll has ended for this line too
         s = line.strip().upper().replace(" ", "")
         if len(line) > 80:
             return "error:11"

@@ -112,9 +112,74 @@ def test_a_sweep_anchors_on_a_running_report_and_follows_a_board_that_strays():
     assert sw.ramp == pytest.approx(0.25) and sw.duration == pytest.approx(10.25)
     sw.observe(5.0, 0.2, "Run")  # 0.2 units on the ramp: 0.1 s after the start
     assert sw.t_start == pytest.approx(5.0 - math.sqrt(2 * 0.2 / 40.0))
+    sw.observe(7.0, sw.at(7.0) + 1e-3, "Run")  # the first report at constant speed refines a ramp's anchor
+    assert sw.t_start == pytest.approx(5.0 - math.sqrt(2 * 0.2 / 40.0) - 1e-4) and sw.reanchored == 0
     start = sw.t_start
-    sw.observe(7.0, sw.at(7.0) + 1e-3, "Run")  # the report's rounding: kept
+    sw.observe(7.5, sw.at(7.5) + 1e-3, "Run")  # from then on the report's rounding is kept out
     assert sw.t_start == start and sw.reanchored == 0
     sw.observe(8.0, sw.at(8.0) - 0.05, "Run")  # 5 ms behind its trapezoid: followed
     assert sw.t_start == pytest.approx(start + 0.005) and sw.reanchored == 1
     assert sw.passes(50.0) == pytest.approx(sw.t_start + 0.25 + (50.0 - 1.25) / 10.0)
+
+
+def test_a_board_already_running_at_the_start_anchors_and_a_ramp_anchor_is_refined_at_constant_speed():
+    """A real board starts its cycle within milliseconds of the line's ok, and its first steps may not show: a
+    first report of Run at the start still anchors the sweep (else the first frames fall back on the planned
+    schedule and the polls go uncapped). An anchor taken on the ramp, where a report's last digit is worth
+    √(2 · 0.0005 / a) s, is replaced by the first report at constant speed (0.0005 / v s), once."""
+    sw = GrblSweep("Y", 0.0, 100.0, rate=10.0, accel=40.0, tolerance=2e-3)
+    sw.observe(3.0, 0.0, "Run")
+    assert sw.t_start == 3.0
+    truth = 2.99  # the cycle really started 10 ms before that report
+    x = 0.25 * 10.0 / 2 + 10.0 * (4.0 - truth - 0.25)  # at constant speed 4 s later
+    sw.observe(4.0, round(x, 3), "Run")
+    assert sw.t_start == pytest.approx(truth, abs=1e-4) and sw.reanchored == 0
+    x = 0.25 * 10.0 / 2 + 10.0 * (5.0 - truth - 0.25)
+    sw.observe(5.0, round(x, 3) + 1e-3, "Run")  # rounding from then on: kept
+    assert sw.t_start == pytest.approx(truth, abs=1e-4) and sw.reanchored == 0
+
+
+@pytest.mark.parametrize("how", ["stop", "reset", "alarm", "hold"])
+def test_a_sweep_ended_early_leaves_no_trajectory_behind(board, how):
+    """Stopped by the engine, reset, ended by an alarm, or held (GRBL's feed-hold pin, a button on the rig): the
+    stage's positions are the board's again (a trajectory kept after the line stopped would report an arm
+    that goes on moving)."""
+    emu, stage, clock = board
+    arm = stage.axis("light")
+    arm.sweep_to(60.0, 10.0)
+    clock.sleep(2.0)
+    stage.positions()
+    assert stage.ctl.sweep is not None
+    if how == "stop":
+        stage.stop()
+    elif how == "reset":
+        stage.ctl.reset()
+    elif how == "hold":
+        with emu._lock:  # not from the driver: the board's own hold input
+            emu._feed(b"!")
+        clock.sleep(0.3)
+        stage.positions()
+    else:
+        emu.trip_hard_limit()
+        with pytest.raises(Exception):
+            stage.ctl.poll()
+    assert stage.ctl.sweep is None
+    if how != "alarm":
+        clock.sleep(0.05)
+        assert stage.positions()["light"] == pytest.approx(_truth(emu, stage, clock.now()), abs=1e-3)
+        clock.sleep(1.0)
+        assert stage.positions()["light"] == pytest.approx(_truth(emu, stage, clock.now()), abs=1e-3)
+
+
+def test_after_homing_the_cameras_truth_is_the_pull_off_not_the_last_blocks_end():
+    """The emulator's trajectory for the camera after a homing cycle: the axes at the pull-off, not where the
+    last block before the homing left them."""
+    clock = VirtualClock()
+    with GrblEmulator(settings=SETTINGS, clock=clock) as emu:
+        stage = GrblStage(GrblController(emu.port, clock=clock, timeout_s=2.0), SPECS)
+        stage.connect()
+        stage.home()
+        stage.move({"light": -60.0})
+        stage.home()
+        assert emu.position_at(clock.now())["Y"] == pytest.approx(-1.0)  # -$27, GRBL's default pull-off
+        stage.close()
