@@ -293,7 +293,50 @@ def _fly_plan(rig: RigFile, opt: PlanOptions, targets, prior, prior_doc) -> dict
         est_tour = estimate_fly(rig.model, groups, tour, home, rig.readout_s, rig.overlapped_readout)
         if est_tour["total_s"] < est["total_s"]:
             order, est = tour, est_tour
+        turned = _turn_groups(rig, groups, order, home)
+        est_turned = estimate_fly(rig.model, turned, order, home, rig.readout_s, rig.overlapped_readout)
+        if est_turned["total_s"] < est["total_s"]:
+            groups, est = turned, est_turned
     return _plan_doc(rig, opt, targets, prior_doc, unserved, unreachable, groups, order, est, est_given)
+
+
+def _turn_groups(rig: RigFile, groups: list[dict], order: list[int], home: dict) -> list[dict]:
+    """The groups, each swept from the end nearer where the last one left the arm (in the visiting order):
+    frames first + k · step become last − k · step, the same centres. A group of an even number of exposures
+    ends where it started, of an odd number at its far end; walking the order, each group takes the direction
+    whose first run-up is the quicker to reach, so a tour does not run the arm back across every path."""
+    from gonio.acquisition.fly import sweep_schedule
+    from gonio.acquisition.ordering import move_and_settle
+
+    out = [dict(g) for g in groups]
+    here = dict(home)
+    for i in order:
+        g = out[i]
+        if g.get("kind") != "sweep":
+            here = {**here, **g["axes"]}
+            continue
+        spec = rig.model.axes[g["axis"]]
+        n = int(g["frames"])
+        best = None
+        for cand in (g, _reversed(g)):
+            sch = sweep_schedule(cand, 0, range(n), spec, rig.readout_s)
+            there = {**here, **cand["axes"], cand["axis"]: sch["start"]}
+            cost = sum(move_and_settle(rig.model, here, there))
+            if best is None or cost < best[0] - 1e-9:
+                best = (cost, cand)
+        g = out[i] = best[1]
+        last = len(g["bracket"]) - 1
+        ks = range(n) if last % 2 == 0 else range(n - 1, -1, -1)
+        here = {**here, **g["axes"], g["axis"]: sweep_schedule(g, last, ks, spec, rig.readout_s)["end"]}
+    return out
+
+
+def _reversed(g: dict) -> dict:
+    """A sweep group run the other way: its last frame centre first, the step negated."""
+    if int(g["frames"]) < 2:
+        return g
+    last = float(g["first"]) + (int(g["frames"]) - 1) * float(g["step"])
+    return {**g, "first": last, "step": -float(g["step"]), "axes": {**g["axes"], g["axis"]: last}}
 
 
 def _category(reason: str) -> str:

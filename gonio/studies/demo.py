@@ -146,8 +146,8 @@ def truth_as_measured(run: Path, rig, material, cal, noise, progress=None, at=No
     """The true material averaged over exactly the pixels the reducer put in
     each bin (the simulator's ground truth for a run): (values, bins present).
     ``progress``: as :func:`gonio.reduction.reducer.reduce_run` takes it (per pose). ``at``: for a fly
-    scan's frames, the truth at that fraction of each exposure (0: its start, 1: its end) at the pixels and
-    bins the reducer took at mid-exposure; None: at mid-exposure."""
+    scan's frames, the truth at that fraction of each unit's longest exposure (0: its start, 1: its end) at the
+    pixels and bins the reducer took at mid-exposure; None: at mid-exposure."""
     sums = np.zeros(MERL_SHAPE + (3,))
     counts = np.zeros(MERL_SHAPE + (3,))
     by_pose, _ = run_frames(run)
@@ -161,7 +161,7 @@ def truth_as_measured(run: Path, rig, material, cal, noise, progress=None, at=No
             pose = dict(frames[0].positions) if mid is None else mid
             flat, _, _ = geometry.samples(frames, pose, cal, MERL_SHAPE, fused.bracket_params(frames, noise))
             if mid is not None and at is not None:  # the same pixels, at another instant of the exposure
-                pose = unit_pose(es, at)
+                pose = _instant(es, at)
             wi, wo = geometry.directions(pose)
             keep = flat >= 0
             flat = flat[keep]
@@ -171,7 +171,7 @@ def truth_as_measured(run: Path, rig, material, cal, noise, progress=None, at=No
         else:
             s = pose_samples(rig, frames, cal, noise, pose=mid)
             if mid is not None and at is not None:  # the same pixels, at another instant of the exposure
-                s = {**s, "geometry": rig.model.pixel_geometry({**rig.model.home_pose(), **unit_pose(es, at)},
+                s = {**s, "geometry": rig.model.pixel_geometry({**rig.model.home_pose(), **_instant(es, at)},
                                                                rig.camera)}
             g, mask = s["geometry"], s["mask"]
             f = material.eval(g.wi[mask], g.wo[mask])[np.arange(s["channel"].size), s["channel"]]
@@ -182,6 +182,13 @@ def truth_as_measured(run: Path, rig, material, cal, noise, progress=None, at=No
             step(1)
     has = counts > 0
     return np.where(has, sums / np.where(has, counts, 1), 0.0), has
+
+
+def _instant(entries: list[dict], at: float) -> dict:
+    """The pose at fraction ``at`` of a fly unit's longest exposure, which spans the widest travel (it is swept
+    the slowest, a frame spacing per frame) and carries the merge's weight. Not the bracket's poses averaged
+    at ``at``: its sweeps alternate direction, and their starts averaged sit near mid-exposure."""
+    return unit_pose([max(entries, key=lambda e: e["exposure_s"])], at)
 
 
 def scene_prior(scene: Path) -> dict:

@@ -79,7 +79,7 @@ def test_a_fly_plan_keeps_every_frame_within_the_blur_limit(rig_path, opt):
                 assert np.all(rate * v * t <= opt.max_blur * 1.05), (g, k, rate * v * t)
         # frames back to back at most: an exposure and its read-out fit between two frame starts
         for t, v in zip(g["bracket"], g["speeds"]):
-            assert g["step"] / v >= t + rig.readout_s - 1e-9 or g["frames"] == 1
+            assert abs(g["step"]) / v >= t + rig.readout_s - 1e-9 or g["frames"] == 1
     e = plan["estimate"]
     assert e["blur_deg"]["theta_d"] <= opt.max_blur and e["sweeps"] >= len(plan["poses"])
     assert abs(e["total_s"] - (e["moving_s"] + e["settling_s"] + e["exposing_s"] + e["readout_s"])) < 1e-6
@@ -104,7 +104,8 @@ def test_a_plan_whose_sweep_blurs_beyond_its_limit_is_refused(sphere_run, tmp_pa
     # a sweep edited to run the arm through the camera (both ends legal, the path between them not)
     cross = json.loads(json.dumps(plan))
     g = cross["poses"][0]
-    g["first"], g["frames"], g["axes"]["light"] = -60.0, int(120 / g["step"]) + 1, -60.0
+    g["first"], g["step"] = -60.0, abs(g["step"])
+    g["frames"], g["axes"]["light"] = int(120 / g["step"]) + 1, -60.0
     with pytest.raises(InputError, match="through the camera"):
         check_plan_against_rig(cross, rig, "cross.json")
 
@@ -442,3 +443,36 @@ def test_an_overlapped_read_out_that_is_not_a_boolean_is_refused(tmp_path):
     assert rig.overlapped_readout
     with pytest.raises(InputError, match=re.escape("[camera].overlapped_readout: expected true or false")):
         load_rig(str(tmp_path / "rig.toml"))
+
+
+@pytest.mark.parametrize("rig_path, opt", [
+    (SPHERE_256, SPHERE_OPT),
+    (GONIO4_320, PlanOptions("merl-grid", stride=(30, 30, 60), fly=True, max_blur=1.0, prior="gold-ggx"))])
+def test_each_group_is_swept_from_the_end_nearer_where_the_last_left_the_arm(rig_path, opt):
+    """Walking the tour, a group of an even number of sweeps ends where it began and of an odd number at its far
+    end; the next one starts from whichever end is the quicker to reach (its frames the same centres). A
+    planner that swept every group the same way ran the arm back across each path: 13 % more rig time on
+    sim:gonio4's 8,8,16 fly plan at 0.5 deg."""
+    from gonio.acquisition.ordering import move_and_settle
+
+    rig = load_rig(rig_path)
+    plan = make_plan(rig, opt)
+    home = rig.model.home_pose()
+    here, turned = dict(home), 0
+    for i in plan["order"]:
+        g = plan["poses"][i]
+        spec = rig.model.axes[g["axis"]]
+        n = g["frames"]
+        other = dict(g, first=g["first"] + (n - 1) * g["step"], step=-g["step"])
+        costs = [sum(move_and_settle(rig.model, here, {**here, **c["axes"], c["axis"]:
+                                                       sweep_schedule(c, 0, range(n), spec, rig.readout_s)["start"]}))
+                 for c in (g, other)]
+        assert costs[0] <= costs[1] + 1e-9 or n == 1  # one frame: a step of 0, swept forward
+        turned += g["step"] < 0
+        last = len(g["bracket"]) - 1
+        ks = range(n) if last % 2 == 0 else range(n - 1, -1, -1)
+        here = {**here, **g["axes"], g["axis"]: sweep_schedule(g, last, ks, spec, rig.readout_s)["end"]}
+        # the same frame centres either way
+        assert sorted(g["first"] + k * g["step"] for k in range(n)) == pytest.approx(
+            sorted(other["first"] + k * other["step"] for k in range(n)))
+    assert turned > 0
