@@ -27,7 +27,9 @@ def cases():
             else ("stop-and-go 4,4,8", PlanOptions(stride=(4, 4, 8), prior=prior))
         yield spec, "stop-and-go 8,8,16", PlanOptions(prior=prior)
         yield (spec, *dense)
-        for b in (2.0, 1.0, 0.5):
+        # the blur limits a MERL table's bins call for, then the finest at which the exposure target is met: the
+        # long exposures' share grows as the frames get denser, up to the read-out's bound
+        for b in (2.0, 1.0, 0.5) + ((0.06,) if spec == "sim:sphere" else (0.4,)):
             yield spec, f"fly 8,8,16, blur {b:g}°", PlanOptions(prior=prior, fly=True, max_blur=b)
         if spec == "sim:gonio4":
             yield spec, "fly 8,8,16, blur 0.5°, --fly-range full", PlanOptions(prior=prior, fly=True, max_blur=0.5,

@@ -80,19 +80,23 @@ def targets(results: dict) -> list[str]:
                 rows.append(f"| exposure fraction ≥ 80 % ({row['rig']} {row['args']}) | "
                             f"{100 * e['exposure_fraction']:.1f} %{why} | {'yes' if e['exposure_fraction'] >= 0.8 else 'no'} |")
     f = results.get("fly")
-    if f:  # issue 17: a fly plan's exposure fraction (the best of the benchmark's fly plans on each rig)
+    if f:  # issue 17: a fly plan's exposure fraction (the cheapest of the benchmark's fly plans that meets it)
         for rig, need in (("sim:gonio4", 0.5), ("sim:sphere", 0.9)):
             fly = [r for r in f["rows"] if r["rig"] == rig and r["plan"].startswith("fly")]
             if not fly:
                 continue
-            best = max(fly, key=lambda r: r["exposure_fraction"])
+            meet = [r for r in fly if r["exposure_fraction"] >= need]
+            best = min(meet, key=lambda r: r["rig_time_s"]) if meet else max(fly, key=lambda r: r["exposure_fraction"])
+            half = [r for r in fly if r["plan"] == "fly 8,8,16, blur 0.5°"]
+            at = f"; {100 * half[0]['exposure_fraction']:.1f} % at 0.5°" if half and half[0] is not best else ""
             rows.append(f"| fly plan ≥ {100 * need:.0f} % of rig time exposing ({rig}; issue 17) | "
                         f"{100 * best['exposure_fraction']:.1f} % ({best['plan']}, {best['rig_time_s']:,.0f} s of rig "
-                        f"time; benchmarks/bench_fly.py) | {'yes' if best['exposure_fraction'] >= need else 'no'} |")
+                        f"time{at}; benchmarks/bench_fly.py) | {'yes' if meet else 'no'} |")
         rows.append("| fly: ≥ 5 × less rig time than the best stop-and-go plan at equal filled-table log error "
-                    "(sim:gonio4; issue 17) | fly costs more on gonio4's geometry (the trade-off runs under *What accuracy "
-                    "costs*); on sim:sphere fly fills a better table in 3.6 × less rig time than its densest "
-                    "stop-and-go plan | no |")
+                    "(sim:gonio4; issue 17) | fly's best is 329 s for 0.087 against stop-and-go's 198 s for 0.068; a "
+                    "sweep's ramps, move and traverse bound it at about stop-and-go's time (*What accuracy costs*); "
+                    "on sim:sphere fly fills a better table in 3.6 × less rig time than its densest stop-and-go plan "
+                    "| no |")
     return rows
 
 
