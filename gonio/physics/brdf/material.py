@@ -13,6 +13,8 @@ A material file holds one table, ``[material]``::
     diffuse = [0.0, 0.0, 0.0]      # Lambertian albedo per channel (default 0)
     masking = "height-correlated"  # or "separable"          (default)
     multiple_scattering = false    # Kulla–Conty compensation (default false)
+    second_alpha = 0.05            # optional second specular lobe (same ndf, Fresnel, masking),
+    second_weight = 0.3            #   mixed in as (1 − w) f_s(alpha) + w f_s(second_alpha)
 
 For ``fresnel = "schlick"`` give either ``f0`` (normal-incidence reflectance
 per channel) or ``eta`` (and, for a metal, ``k``), from which F0 is computed.
@@ -46,7 +48,8 @@ ALPHA_MAX = 10.0
 _COMMON = {"name", "description", "model"}
 _KEYS = {
     "microfacet": _COMMON
-    | {"ndf", "alpha", "alpha_x", "alpha_y", "fresnel", "eta", "k", "f0", "diffuse", "masking", "multiple_scattering"},
+    | {"ndf", "alpha", "alpha_x", "alpha_y", "fresnel", "eta", "k", "f0", "diffuse", "masking", "multiple_scattering",
+       "second_alpha", "second_weight"},
     "lambert": _COMMON | {"diffuse"},
 }
 _FRESNEL_KINDS = ["conductor", "dielectric", "schlick"]
@@ -224,10 +227,22 @@ def load_material(source: str | Path | Mapping, name: str | None = None):
         fres = Fresnel("schlick", f0=f0)
 
     masking = r.string("masking", choices=["height-correlated", "separable"], default="height-correlated")
+    ms = r.boolean("multiple_scattering", False)
+    second, weight = None, 0.0
+    if ("second_alpha" in table) != ("second_weight" in table):
+        r.fail("second_weight" if "second_alpha" in table else "second_alpha",
+               "a second lobe needs both second_alpha and second_weight")
+    if "second_alpha" in table:
+        if ms:
+            r.fail("second_alpha", "multiple_scattering is for one lobe; give no second lobe with it")
+        second = distribution(ndf, *(2 * (r.number("second_alpha", ALPHA_MIN, ALPHA_MAX),)))
+        weight = r.number("second_weight", 0.0, 1.0)
     return Microfacet(
         distribution(ndf, ax, ay),
         fres,
         diffuse=r.rgb("diffuse", 0.0, 1.0, default=[0.0] * 3),
         correlated=masking == "height-correlated",
-        multiple_scattering=r.boolean("multiple_scattering", False),
+        multiple_scattering=ms,
+        second=second,
+        second_weight=weight,
     )

@@ -4,7 +4,10 @@
 * :class:`Microfacet` — the Cook–Torrance microfacet reflection term
   f_s = D(h) F(wi·h) G2(wi, wo) / (4 cos θi cos θo) (Walter 2007 eq. 20;
   Cook & Torrance 1982) plus an optional Lambertian term ρ/π and an optional
-  Kulla–Conty multiple-scattering lobe.
+  Kulla–Conty multiple-scattering lobe; optionally two specular lobes
+  (1 − w) f_s(α) + w f_s(α₂) of the same distribution, Fresnel and masking,
+  as Ngan et al. 2005 fitted (a mixture of two normalised NDFs is a normalised
+  NDF, so the mix keeps f_s's energy bound).
 
 ``eval(wi, wo)`` takes unit vectors of shape (..., 3) in the local frame and
 returns (..., 3); the value is 0 unless both directions are strictly above the
@@ -15,6 +18,7 @@ every channel, on the compiled and the numpy path alike, without a warning
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -92,6 +96,8 @@ class Microfacet:
     correlated : height-correlated G2 (True) or separable (False)
     multiple_scattering : add the Kulla–Conty lobe; its albedo table is
         computed here, once, and only when this is True.
+    second : a second specular lobe's distribution (same kind), mixed in with
+        weight ``second_weight`` w ∈ [0, 1]: (1 − w) f_s + w f_s,2.
     """
 
     distribution: MicrofacetDistribution
@@ -99,10 +105,19 @@ class Microfacet:
     diffuse: np.ndarray = field(default_factory=lambda: np.zeros(3))
     correlated: bool = True
     multiple_scattering: bool = False
+    second: MicrofacetDistribution | None = None
+    second_weight: float = 0.0
     _ms: KullaConty | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self):
         object.__setattr__(self, "diffuse", _rgb(self.diffuse, "diffuse"))
+        w = float(self.second_weight)
+        if not (math.isfinite(w) and 0.0 <= w <= 1.0):
+            raise ValueError(f"second_weight must be in [0, 1], got {self.second_weight!r}")
+        if self.second is not None and type(self.second) is not type(self.distribution):
+            raise ValueError("the second lobe's distribution is of the first one's kind")
+        if self.second is not None and self.multiple_scattering:
+            raise ValueError("multiple scattering is for one lobe (Kulla-Conty's albedo tables are a single lobe's)")
         if self.multiple_scattering:
             ms = KullaConty.build(self.distribution, self.fresnel.average(), self.correlated)
             object.__setattr__(self, "_ms", ms)
@@ -113,7 +128,30 @@ class Microfacet:
             return None
         return {GGX: "ggx", Beckmann: "beckmann"}.get(type(self.distribution))
 
+    def _lobes(self):
+        """The specular lobes: (single-lobe model, weight) pairs."""
+        if self.second is None:
+            return [(self, 1.0)]
+        w = float(self.second_weight)
+        first = Microfacet(self.distribution, self.fresnel, correlated=self.correlated)
+        return [(first, 1.0 - w), (Microfacet(self.second, self.fresnel, correlated=self.correlated), w)]
+
+    def _mixed(self, wi, wo, term, diffuse=None) -> np.ndarray:
+        """(1 − w) term(lobe 1) + w term(lobe 2), plus ``diffuse``/π where both directions are above."""
+        wi, wo = np.asarray(wi), np.asarray(wo)
+        dt = float_dtype(wi, wo)
+        out = None
+        for lobe, w in self._lobes():
+            part = term(lobe) * dt.type(w)
+            out = part if out is None else out + part
+        if diffuse is not None and np.any(diffuse):
+            up = (as_float(wi, dt)[..., 2] > 0) & (as_float(wo, dt)[..., 2] > 0)
+            out = out + np.where(up[..., None], (diffuse / np.pi).astype(dt), dt.type(0))
+        return np.minimum(out, huge(dt)).astype(dt, copy=False)
+
     def _compiled(self, wi, wo, ndf, diffuse=None) -> np.ndarray:
+        if self.second is not None:
+            return self._mixed(wi, wo, lambda lobe: lobe._compiled(wi, wo, ndf), diffuse)
         wi = np.asarray(wi)
         wo = np.asarray(wo)
         dt = float_dtype(wi, wo)
@@ -136,6 +174,8 @@ class Microfacet:
 
     def specular_numpy(self, wi, wo) -> np.ndarray:
         """:meth:`specular` in numpy array expressions (any distribution)."""
+        if self.second is not None:
+            return self._mixed(wi, wo, lambda lobe: lobe.specular_numpy(wi, wo))
         wi = np.asarray(wi)
         wo = np.asarray(wo)
         dt = float_dtype(wi, wo)

@@ -134,3 +134,42 @@ def test_albedo_table_interpolates_its_integrand():
     w = hemisphere(40, 9)
     np.testing.assert_allclose(t(w), single_scatter_albedo(d, w), atol=2e-3)
     assert 0 < t.average < 1
+
+
+def test_two_lobes_are_the_weighted_sum_of_each_lobe_alone():
+    """(1 − w) f_s(α) + w f_s(α₂) + ρ/π, against the two single-lobe materials evaluated on their own, on the
+    compiled and the numpy path, at random and grazing pairs; reciprocity holds; a non-finite pair is NaN. A
+    mix weighted (1, w), or a diffuse term added per lobe, fails."""
+    from gonio.physics.brdf import load_material
+    from tests.helpers import hemisphere
+
+    base = {"model": "microfacet", "ndf": "ggx", "fresnel": "conductor", "eta": [0.18, 0.42, 1.37],
+            "k": [3.42, 2.35, 1.77]}
+    two = load_material({"material": {**base, "alpha": 0.3, "second_alpha": 0.05, "second_weight": 0.3,
+                                      "diffuse": [0.1, 0.2, 0.3]}})
+    a = load_material({"material": {**base, "alpha": 0.3}})
+    b = load_material({"material": {**base, "alpha": 0.05}})
+    wi, wo = hemisphere(4000, seed=3), hemisphere(4000, seed=4)
+    wi[:200, 2] = 1e-4  # grazing
+    wi /= np.linalg.norm(wi, axis=-1, keepdims=True)
+    want = 0.7 * a.eval(wi, wo) + 0.3 * b.eval(wi, wo) + np.array([0.1, 0.2, 0.3]) / np.pi
+    got = two.eval(wi, wo)
+    assert np.allclose(got, want, rtol=1e-12, atol=0)
+    assert np.allclose(two.specular_numpy(wi, wo) + np.array([0.1, 0.2, 0.3]) / np.pi, want, rtol=1e-9, atol=0)
+    assert np.allclose(two.eval(wo, wi), got, rtol=1e-12, atol=0)
+    bad = wi.copy()
+    bad[0, 0] = np.nan
+    assert np.all(np.isnan(two.eval(bad, wo)[0])) and np.all(np.isfinite(two.eval(bad, wo)[1:]))
+
+
+def test_a_second_lobe_is_refused_with_multiple_scattering_or_half_given():
+    from gonio.base.errors import InputError
+    from gonio.physics.brdf import load_material
+
+    base = {"model": "microfacet", "ndf": "ggx", "fresnel": "dielectric", "eta": 1.5, "alpha": 0.2}
+    with pytest.raises(InputError, match="needs both second_alpha and second_weight"):
+        load_material({"material": {**base, "second_alpha": 0.05}})
+    with pytest.raises(InputError, match="multiple_scattering is for one lobe"):
+        load_material({"material": {**base, "second_alpha": 0.05, "second_weight": 0.2, "multiple_scattering": True}})
+    with pytest.raises(InputError, match=r"second_weight.*\[0, 1\]"):
+        load_material({"material": {**base, "second_alpha": 0.05, "second_weight": 1.5}})
