@@ -18,7 +18,7 @@ def _rate(rows, case, dtype, pairs):
 
 
 def targets(results: dict) -> list[str]:
-    """The performance targets (issues 6, 16 and 17) beside the measured figures."""
+    """The performance targets (issues 6, 16, 17 and 18) beside the measured figures."""
     rows = ["| target | measured | met |", "|---|---|---|"]
     b = results.get("brdf")
     if b:
@@ -97,6 +97,15 @@ def targets(results: dict) -> list[str]:
                     "sweep's ramps, move and traverse bound it at about stop-and-go's time (*What accuracy costs*); "
                     "on sim:sphere fly fills a better table in 3.6 × less rig time than its densest stop-and-go plan "
                     "| no |")
+    fit = results.get("fit")
+    if fit:  # issue 18: a fit of a MERL-resolution table with one lobe in under 10 s
+        one = [r for r in fit["rows"] if r["lobes"] == 1]
+        two = [r for r in fit["rows"] if r["lobes"] == 2]
+        worst = max(r["wall_s"] for r in one)
+        rows.append("| gonio fit of a MERL-resolution table, one lobe, < 10 s on two cores (issue 18) | "
+                    + ", ".join(f"{r['wall_s']:.1f} s ({r['material']}, {r['model']}, {r['bins']:,} bins)" for r in one)
+                    + ("; two lobes " + ", ".join(f"{r['wall_s']:.1f} s" for r in two) if two else "")
+                    + f" (benchmarks/bench_fit.py) | {'yes' if worst < 10 else 'no'} |")
     return rows
 
 

@@ -15,6 +15,7 @@ from gonio import __version__
 from gonio.base.errors import GonioError
 from gonio.cli import capture as capture_cmd
 from gonio.cli import demo as demo_cmd
+from gonio.cli import fit as fit_cmd
 from gonio.cli import measure as measure_cmd
 from gonio.cli import rigcmd as rig_cmd
 from gonio.cli import run as run_cmd
@@ -37,6 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
     rig_cmd.register(sub)
     run_cmd.register(sub)
     measure_cmd.register(sub)
+    fit_cmd.register(sub)
     demo_cmd.register(sub)
     tradeoff_cmd.register(sub)
     return p

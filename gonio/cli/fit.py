@@ -1,0 +1,131 @@
+"""``gonio fit``: fit analytic models to a measured table, with parameter uncertainties (issue 18)."""
+
+from __future__ import annotations
+
+import math
+from datetime import UTC, datetime
+from pathlib import Path
+
+from gonio import __version__
+from gonio.base.errors import InputError
+from gonio.base.files import atomic_write, sha256_file
+from gonio.base.tomlfile import dumps_toml
+from gonio.physics.table import read_table
+from gonio.studies.fit import (
+    CUTOFF_DEG,
+    FAMILIES,
+    METRICS,
+    compare_families,
+    fit_table,
+    material_doc,
+    parse_bounds,
+    parse_model,
+)
+
+_KEY = {"cosine": "cosine_rms", "log": "log_rms", "chi2": "chi2_dof"}
+
+
+def register(sub) -> None:
+    models = ", ".join(sorted({f.name for f in FAMILIES} | {"ggx-dielectric", "ggx-schlick"}))
+    p = sub.add_parser(
+        "fit", help="fit an analytic model to a measured table, with parameter uncertainties",
+        description="Fit a microfacet model (GGX or Beckmann; an exact conductor, exact dielectric or Schlick "
+        "Fresnel; optional Lambertian diffuse; one or two specular lobes) to a table's measured bins (a filled "
+        "layer never counts), by bounded least squares from a grid of starts. Prints the parameters with their "
+        "standard errors and correlations, and writes a material file gonio's other commands take "
+        "(gonio table analytic --material, gonio compare, a scene's material). --compare fits every family "
+        "and prints them side by side.",
+    )
+    p.add_argument("table", metavar="TABLE", help="a table gonio reads: .npz, MERL .binary or .csv")
+    p.add_argument("--model", metavar="MODEL",
+                   help=f"NDF-FRESNEL[+diffuse], e.g. {models}")
+    p.add_argument("--lobes", type=int, choices=(1, 2), default=1, help="specular lobes (default 1)")
+    p.add_argument("--metric", choices=METRICS, default="log",
+                   help="cosine: Ngan 2005's cosine-weighted RMS (pairs beyond --cutoff-deg left out); log: Löw "
+                   "2012's log error (default); chi2: with the table's own standard errors")
+    p.add_argument("--channels", choices=("rgb", "luminance"), default="rgb",
+                   help="fit the three channels (default), or the luminance with grey parameters")
+    p.add_argument("--masking", choices=("height-correlated", "separable"), default="height-correlated")
+    p.add_argument("--cutoff-deg", type=float, default=CUTOFF_DEG, metavar="DEG",
+                   help=f"the cosine metric's grazing cut-off on θi and θo (default {CUTOFF_DEG:g}, Ngan 2005)")
+    p.add_argument("--bound", action="append", default=[], metavar="NAME=LO:HI",
+                   help="narrow a parameter's range (alpha, eta, k, f0, diffuse, second_alpha, second_weight); "
+                   "repeatable")
+    p.add_argument("--compare", action="store_true", help="fit every model family and print them side by side")
+    p.add_argument("-o", "--output", metavar="FITTED.toml", help="the fitted material file (with --model)")
+    p.set_defaults(func=cmd_fit)
+
+
+def cmd_fit(args) -> int:
+    if not math.isfinite(args.cutoff_deg) or not 0 < args.cutoff_deg <= 90:
+        raise InputError("--cutoff-deg", f"an angle in (0, 90] degrees, got {args.cutoff_deg!r}")
+    bounds = parse_bounds(args.bound)
+    if args.compare:
+        if args.model or args.output:
+            raise InputError("--compare", "fits every family and writes no material: give it without --model and -o")
+        table = read_table(args.table)
+        rows = compare_families(table, args.metric, args.channels, args.lobes, cutoff_deg=args.cutoff_deg,
+                                source=args.table)
+        for line in compare_lines(rows, args.metric):
+            print(line)
+        return 0
+    if not args.model:
+        raise InputError("--model", "name the model to fit (e.g. ggx-conductor), or give --compare")
+    if not args.output:
+        raise InputError("--output", "name the material file to write (-o FITTED.toml)")
+    if Path(args.output).suffix != ".toml":
+        raise InputError(args.output, "a material file ends in .toml")
+    family = parse_model(args.model, args.lobes, args.masking)
+    table = read_table(args.table)
+    r = fit_table(table, family, args.metric, args.channels, bounds, args.cutoff_deg, source=args.table)
+    lines = result_lines(r)
+    doc = material_doc(r, Path(args.output).stem)
+    head = [f"fitted by gonio {__version__} fit on {datetime.now(UTC).date().isoformat()}",
+            f"table: {args.table} (sha256 {sha256_file(args.table)})",
+            f"command: gonio fit {Path(args.table).name} --model {args.model} --lobes {args.lobes} --metric "
+            f"{args.metric} --channels {args.channels} --masking {args.masking}"] + lines
+    text = "".join(f"# {ln}\n" if ln else "#\n" for ln in head) + "\n" + dumps_toml(doc)
+    atomic_write(Path(args.output), text.encode())
+    for line in lines:
+        print(line)
+    print(f"wrote {args.output}")
+    return 0
+
+
+def _fmt(v: float) -> str:
+    return "—" if v is None or not math.isfinite(v) else f"{v:.6g}"
+
+
+def result_lines(r) -> list[str]:
+    """A fit's report: the model, its parameters with standard errors, the strongest correlations, the metrics."""
+    out = [f"model {r.family.label}, masking {r.family.masking}; metric {r.metric}, channels {r.channels}; "
+           f"{r.n_bins:,} measured bins, {r.starts} starts, {r.nfev} evaluations, {r.wall_s:.2f} s"]
+    out.append("parameter        value   standard error")
+    for name, x, se in zip(r.names, r.x, r.se):
+        note = "  (at its bound: no standard error)" if name in r.at_bound else ""
+        out.append(f"  {name:<14} {x:.6g}   {_fmt(se)}{note}")
+    n = len(r.names)
+    pairs = sorted(((abs(r.corr[a, b]), a, b) for a in range(n) for b in range(a + 1, n)), reverse=True)[:3]
+    if pairs:
+        out.append("largest correlations: " + ", ".join(f"{r.names[a]}–{r.names[b]} {r.corr[a, b]:+.3f}"
+                                                        for _, a, b in pairs))
+    m = r.metrics
+    out.append(f"cosine-weighted RMS {_fmt(m['cosine_rms'])}, log RMS {_fmt(m['log_rms'])}, χ²/dof "
+               f"{_fmt(m['chi2_dof'])}")
+    return out
+
+
+def compare_lines(rows, metric: str) -> list[str]:
+    """The --compare table, best first by the chosen metric (Ngan et al. 2005's Table 2 layout)."""
+    out = ["| model | parameters | cosine RMS | log RMS | χ²/dof | evaluations | s |",
+           "|---|---|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        ps = ", ".join(f"{n} {x:.4g}" for n, x in zip(r.names, r.x))
+        m = r.metrics
+        out.append(f"| {r.family.label} | {ps} | {_fmt(m['cosine_rms'])} | {_fmt(m['log_rms'])} | "
+                   f"{_fmt(m['chi2_dof'])} | {r.nfev} | {r.wall_s:.1f} |")
+    out.append(f"sorted by {metric} ({_KEY[metric]}); {rows[0].n_bins:,} measured bins" if rows else "no fit")
+    return out
+
+
+__all__ = ["register", "cmd_fit", "result_lines", "compare_lines"]

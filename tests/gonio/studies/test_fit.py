@@ -1,0 +1,179 @@
+"""gonio fit (issue 18): analytic tables fitted back to their materials, Schlick's flaw at an index near 1,
+the material file gonio's other commands read, uncertainties that are honest, bad input refused."""
+
+import math
+
+import numpy as np
+import pytest
+
+from gonio.cli.main import main
+from gonio.physics.brdf import load_material
+from gonio.physics.brdf.material import read_material_file
+from gonio.physics.table import BRDFTable, read_table, write_table
+from gonio.studies.fit import fit_data, fit_table, parse_model
+
+SHAPE = (30, 30, 60)
+
+
+def _mat(**t):
+    return {"material": {"model": "microfacet", "masking": "height-correlated", **t}}
+
+
+#: (family, lobes, material, the material's parameters by the fit's names)
+CASES = [
+    ("ggx-conductor", 1, _mat(ndf="ggx", alpha=0.2, fresnel="conductor", eta=[0.18, 0.42, 1.37], k=[3.42, 2.35, 1.77]),
+     {"alpha": 0.2, "eta_r": 0.18, "eta_g": 0.42, "eta_b": 1.37, "k_r": 3.42, "k_g": 2.35, "k_b": 1.77}),
+    ("beckmann-conductor", 1, _mat(ndf="beckmann", alpha=0.07, fresnel="conductor", eta=[1.2, 1.0, 0.8],
+                                   k=[7.0, 6.5, 5.5]),
+     {"alpha": 0.07, "eta_r": 1.2, "eta_g": 1.0, "eta_b": 0.8, "k_r": 7.0, "k_g": 6.5, "k_b": 5.5}),
+    ("beckmann-dielectric+diffuse", 1, _mat(ndf="beckmann", alpha=0.1, fresnel="dielectric", eta=1.5,
+                                            diffuse=[0.6, 0.08, 0.05]),
+     {"alpha": 0.1, "eta": 1.5, "diffuse_r": 0.6, "diffuse_g": 0.08, "diffuse_b": 0.05}),
+    ("ggx-schlick+diffuse", 1, _mat(ndf="ggx", alpha=0.3, fresnel="schlick", f0=[0.9, 0.6, 0.3],
+                                    diffuse=[0.1, 0.2, 0.3]),
+     {"alpha": 0.3, "f0_r": 0.9, "f0_g": 0.6, "f0_b": 0.3, "diffuse_r": 0.1, "diffuse_g": 0.2, "diffuse_b": 0.3}),
+    ("ggx-conductor", 2, _mat(ndf="ggx", alpha=0.3, fresnel="conductor", eta=[0.18, 0.42, 1.37], k=[3.42, 2.35, 1.77],
+                              second_alpha=0.05, second_weight=0.3),
+     {"alpha": 0.3, "eta_r": 0.18, "eta_g": 0.42, "eta_b": 1.37, "k_r": 3.42, "k_g": 2.35, "k_b": 1.77,
+      "second_alpha": 0.05, "second_weight": 0.3}),
+    ("ggx-dielectric+diffuse", 2, _mat(ndf="ggx", alpha=0.25, fresnel="dielectric", eta=1.45, diffuse=[0.3, 0.3, 0.5],
+                                       second_alpha=0.04, second_weight=0.4),
+     {"alpha": 0.25, "eta": 1.45, "diffuse_r": 0.3, "diffuse_g": 0.3, "diffuse_b": 0.5, "second_alpha": 0.04,
+      "second_weight": 0.4}),
+]
+
+
+@pytest.mark.parametrize("family, lobes, doc, want", CASES, ids=[f"{c[0]}-{c[1]}" for c in CASES])
+def test_a_table_made_from_a_model_is_fitted_back_to_its_parameters(family, lobes, doc, want):
+    """Each family, conductor and dielectric, one and two lobes, from the grid's starts (none of which is the
+    answer): the material's own numbers to 1e-6 relative. A fit that took the model elsewhere than the bin
+    centre a table holds, swapped a channel's η and k, or mixed the second lobe in other than (1 − w, w)
+    would land elsewhere."""
+    table = BRDFTable.from_material(load_material(doc), SHAPE)
+    r = fit_table(table, parse_model(family, lobes), "log")
+    got = dict(zip(r.names, r.x))
+    assert set(got) == set(want)
+    for name, v in want.items():
+        assert got[name] == pytest.approx(v, rel=1e-6), (name, got[name], v)
+    assert r.metrics["log_rms"] < 1e-9 and r.metrics["chi2_dof"] is None  # an analytic table has no errors
+
+
+def test_schlicks_flaw_at_an_index_near_one():
+    """A dielectric of η = 1.05 (F0 = 5.9e-4): the exact Fresnel fits it to rounding, Schlick's cannot. Its
+    F0 goes to 0 (the bound) while its (1 − cos)^5 term still rises to 1 at grazing, so it misses the whole
+    lobe: the median relative error is about 100 %, and up to 8× above the data at moderate angles, 17× near
+    grazing."""
+    m = load_material(_mat(ndf="ggx", alpha=0.2, fresnel="dielectric", eta=1.05))
+    table = BRDFTable.from_material(m, SHAPE)
+    exact = fit_table(table, parse_model("ggx-dielectric"), "log")
+    schlick = fit_table(table, parse_model("ggx-schlick"), "log")
+    assert dict(zip(exact.names, exact.x))["eta"] == pytest.approx(1.05, rel=1e-6)
+    assert exact.metrics["log_rms"] < 1e-9
+    f0 = dict(zip(schlick.names, schlick.x))
+    assert all(f0[f"f0_{c}"] < 1e-4 for c in "rgb") and set(schlick.at_bound) >= {"f0_r", "f0_g", "f0_b"}
+    assert schlick.metrics["log_rms"] > 1e8 * exact.metrics["log_rms"] and schlick.metrics["log_rms"] > 0.01
+    d = fit_data(table)
+    p, f = schlick.model.eval(d.wi, d.wo)[:, 1], d.f[:, 1]
+    rel = np.abs(p - f)[f > 0] / f[f > 0]
+    assert np.median(rel) > 0.9 and rel.max() > 10
+
+
+def _noisy(material, seed, shape=SHAPE, rel=0.03):
+    """A table of ``material`` with Gaussian noise of standard deviation ``rel`` of each value (at least 1e-4),
+    whose bins carry that as their propagated variance: errors that are honest by construction."""
+    truth = BRDFTable.from_material(material, shape)
+    rng = np.random.default_rng(seed)
+    f = truth.mean
+    sd = np.maximum(rel * f, 1e-4)
+    has = truth.measured.all(axis=-1)
+    t = BRDFTable(shape)
+    idx = np.nonzero(has)
+    t.add(idx, f[idx] + rng.normal(0.0, 1.0, f[idx].shape) * sd[idx], variances=sd[idx] ** 2)
+    return t
+
+
+@pytest.mark.slow
+def test_the_reported_standard_errors_are_honest():
+    """Over 24 noise seeds, each parameter's z-score (fit − truth) / its standard error has standard deviation
+    within 1 ± 0.2 (χ² with the table's own errors), and χ²/dof is near 1. Standard errors from the coarse
+    subsample's Jacobian (1.6× too large at this size), or residuals not divided by the table's errors, put the
+    spread far from 1."""
+    m = load_material("plastic-beckmann")
+    want = {"alpha": 0.1, "eta": 1.5, "diffuse_r": 0.6, "diffuse_g": 0.08, "diffuse_b": 0.05}
+    z = {k: [] for k in want}
+    for seed in range(24):
+        r = fit_table(_noisy(m, seed, shape=(20, 20, 40)), parse_model("beckmann-dielectric+diffuse"), "chi2")
+        assert r.metrics["chi2_dof"] == pytest.approx(1.0, abs=0.05)
+        for name, x, se in zip(r.names, r.x, r.se):
+            z[name].append((x - want[name]) / se)
+    for name, zs in z.items():
+        zs = np.asarray(zs)
+        assert 0.8 <= zs.std(ddof=1) <= 1.2, (name, zs.std(ddof=1))
+        assert abs(zs.mean()) < 3 * 1.0 / math.sqrt(len(zs)) + 0.3, (name, zs.mean())
+
+
+def test_the_log_metric_scales_its_covariance_by_the_residual():
+    """Under log (no errors used), the standard errors come from the residual variance: the same noisy
+    table gives standard errors of the same order as χ²'s, not the (JᵀJ)⁻¹ of unit residuals."""
+    m = load_material("plastic-beckmann")
+    t = _noisy(m, 5)
+    a = fit_table(t, parse_model("beckmann-dielectric+diffuse"), "chi2")
+    b = fit_table(t, parse_model("beckmann-dielectric+diffuse"), "log")
+    ratio = b.se[0] / a.se[0]
+    assert 0.1 < ratio < 10, ratio
+
+
+def test_the_fitted_material_is_a_material_file_gonio_reads(tmp_path, capsys):
+    """gonio fit writes a material file: load_material takes it, gonio table analytic makes the fitted table
+    from it, and its comment block carries the table's checksum, the metric and the uncertainties."""
+    src = tmp_path / "gold.npz"
+    write_table(BRDFTable.from_material(load_material("gold-ggx"), SHAPE), src)
+    out = tmp_path / "fitted.toml"
+    assert main(["fit", str(src), "--model", "ggx-conductor", "-o", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "alpha" in printed and "standard error" in printed and "wrote" in printed
+    text = out.read_text()
+    assert text.startswith("# fitted by gonio") and "sha256" in text and "metric log" in text
+    doc = read_material_file(out)
+    assert doc["material"]["alpha"] == pytest.approx(0.2, rel=1e-6)
+    assert doc["material"]["k"] == pytest.approx([3.42, 2.35, 1.77], rel=1e-6)
+    tab = tmp_path / "again.npz"
+    assert main(["table", "analytic", "--material", str(out), "--resolution", "30,30,60", "-o", str(tab)]) == 0
+    again, src_t = read_table(tab), read_table(src)
+    ok = src_t.measured
+    assert np.allclose(again.mean[ok], src_t.mean[ok], rtol=1e-5, atol=1e-9)
+
+
+def test_compare_prints_every_family_best_first(tmp_path, capsys):
+    src = tmp_path / "plastic.npz"
+    write_table(BRDFTable.from_material(load_material("plastic-beckmann"), (20, 20, 40)), src)
+    assert main(["fit", str(src), "--compare"]) == 0
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("| ") and "model" not in ln]
+    assert len(lines) == 8
+    assert lines[0].startswith("| beckmann-dielectric+diffuse |")  # the family it was made from, exact, first
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--model", "ggx-velvet"], "unknown model 'ggx-velvet'; known: beckmann-conductor"),
+    (["--model", "ggx-conductor", "--bound", "alpha=0.5:0.6"], "exclude every start of the grid"),
+    (["--model", "ggx-conductor", "--bound", "alpah=0.1:0.2"], "expected NAME=LO:HI"),
+    (["--model", "ggx-conductor", "--metric", "chi2"], "carries no standard errors"),
+    (["--model", "ggx-conductor", "--cutoff-deg", "95"], "an angle in (0, 90]"),
+])
+def test_bad_input_is_one_line_exit_2_and_nothing_written(tmp_path, capsys, args, message):
+    src = tmp_path / "gold.npz"
+    write_table(BRDFTable.from_material(load_material("gold-ggx"), (20, 20, 40)), src)
+    out = tmp_path / "fitted.toml"
+    assert main(["fit", str(src), *args, "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+    assert not out.exists()
+
+
+def test_a_table_with_no_measured_bins_is_refused(tmp_path, capsys):
+    src = tmp_path / "empty.npz"
+    write_table(BRDFTable((20, 20, 40)), src)
+    out = tmp_path / "fitted.toml"
+    assert main(["fit", str(src), "--model", "ggx-conductor", "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no measured bins" in err[0] and not out.exists()
