@@ -53,6 +53,11 @@ def register(sub) -> None:
                    "repeatable")
     p.add_argument("--compare", action="store_true", help="fit every model family and print them side by side")
     p.add_argument("-o", "--output", metavar="FITTED.toml", help="the fitted material file (with --model)")
+    p.add_argument("--out", metavar="DIR", help="write the fit's pictures there: slices.png (measured against "
+                   "fitted), residuals.png (over θh, θd), spheres.png (rendered one-bounce under a point light and "
+                   "an environment; with --compare, of the best fit)")
+    p.add_argument("--truth", metavar="MATERIAL", help="a known material (a file or a bundled name) drawn beside "
+                   "the measurement and the fit in spheres.png")
     p.set_defaults(func=cmd_fit)
 
 
@@ -68,6 +73,8 @@ def cmd_fit(args) -> int:
                                 source=args.table)
         for line in compare_lines(rows, args.metric):
             print(line)
+        if args.out:
+            _plots(table, rows[0], args)
         return 0
     if not args.model:
         raise InputError("--model", "name the model to fit (e.g. ggx-conductor), or give --compare")
@@ -76,6 +83,10 @@ def cmd_fit(args) -> int:
     if Path(args.output).suffix != ".toml":
         raise InputError(args.output, "a material file ends in .toml")
     family = parse_model(args.model, args.lobes, args.masking)
+    if args.truth:
+        from gonio.physics.brdf import load_material
+
+        load_material(args.truth)  # a bad --truth is refused before the fit runs
     table = read_table(args.table)
     r = fit_table(table, family, args.metric, args.channels, bounds, args.cutoff_deg, source=args.table)
     lines = result_lines(r)
@@ -89,7 +100,18 @@ def cmd_fit(args) -> int:
     for line in lines:
         print(line)
     print(f"wrote {args.output}")
+    if args.out:
+        _plots(table, r, args)
     return 0
+
+
+def _plots(table, result, args) -> None:
+    from gonio.physics.brdf import load_material
+    from gonio.studies.fitplots import write_fit_plots
+
+    truth = load_material(args.truth) if args.truth else None
+    paths = write_fit_plots(table, result, Path(args.out), Path(args.table).name, truth)
+    print(f"wrote {', '.join(str(p) for p in paths)}")
 
 
 def _fmt(v: float) -> str:

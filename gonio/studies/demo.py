@@ -5,6 +5,7 @@ rig time and the compute time each step cost, and each phase's progress."""
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 
@@ -191,6 +192,28 @@ def _instant(entries: list[dict], at: float) -> dict:
     return unit_pose([max(entries, key=lambda e: e["exposure_s"])], at)
 
 
+def _fit_lines(table, doc: dict, out: Path) -> list[str]:
+    """gonio fit of the measured table with the scene's own model family (log metric): the parameters with
+    their standard errors beside the truth, and fitted.toml."""
+    from gonio.base.tomlfile import dumps_toml
+    from gonio.studies.fit import family_of, fit_table, material_doc, truth_of
+
+    family = family_of(doc)
+    if family is None:
+        return ["fit: the scene's material is Lambertian; gonio fit's families are microfacet models"]
+    r = fit_table(table, family, "log")
+    truth = truth_of(doc, r.names)
+    lines = [f"fit of the scene's family ({r.family.label}, log metric, {r.n_bins:,} bins, {r.wall_s:.1f} s): "
+             "parameter, fitted ± standard error, truth"]
+    for name, x, se in zip(r.names, r.x, r.se):
+        t = truth.get(name)
+        err = f" ± {se:.2g}" if math.isfinite(se) else " (at its bound)"
+        lines.append(f"  {name:<14} {x:.5g}{err}   truth {'—' if t is None else f'{t:g}'}")
+    atomic_write(out / "fitted.toml", ("# gonio demo: the measured table fitted with the scene's family\n\n"
+                                       + dumps_toml(material_doc(r, "fitted"))).encode())
+    return lines
+
+
 def scene_prior(scene: Path) -> dict:
     """The material document of a simulated scene's own material — its
     ``[material]`` table, or the file its ``[scene].material`` names (beside
@@ -289,6 +312,8 @@ def run_demo(out: Path, rig: RigFile, quick: bool = False, quiet: bool = False) 
     lines += ["  " + x for x in report_lines(m)]
     lines.append("against the truth averaged over each bin's own pixels (the measurement's accuracy):")
     lines += ["  " + x for x in report_lines(m_gt, coverage=False)]
-    lines.append(f"wrote {out}: plan.json, calibration.json, run/, table.npz, table.binary, report.json, slices.png")
+    lines += _fit_lines(table, prior, out)
+    lines.append(f"wrote {out}: plan.json, calibration.json, run/, table.npz, table.binary, report.json, slices.png"
+                 + (", fitted.toml" if (out / "fitted.toml").exists() else ""))
     (out / "report.md").write_text("# gonio demo\n\n" + "\n".join(f"- {x}" for x in lines) + "\n")
     return lines

@@ -51,7 +51,7 @@ from gonio.physics.geometry import from_half_diff
 from gonio.physics.table import BRDFTable, above_horizon, bin_angles, bin_measure
 
 __all__ = ["FAMILIES", "Family", "FitResult", "fit_table", "fit_data", "parse_model", "parse_bounds", "METRICS",
-           "model_of", "material_doc", "compare_families", "LUMA"]
+           "model_of", "material_doc", "compare_families", "LUMA", "family_of", "truth_of"]
 
 #: Rec. 709 / sRGB luminance weights of R, G, B
 LUMA = np.array([0.2126, 0.7152, 0.0722])
@@ -515,3 +515,30 @@ def material_doc(result: FitResult, name: str) -> dict:
         t["second_alpha"] = float(v["second_alpha"])
         t["second_weight"] = float(v["second_weight"])
     return {"material": t}
+
+
+def family_of(doc: dict) -> Family | None:
+    """The family of a material document (``{"material": {...}}``), None for a Lambertian one."""
+    t = doc["material"]
+    if t.get("model") != "microfacet":
+        return None
+    d = t.get("diffuse", 0.0)
+    has_diffuse = bool(np.any(np.asarray(d, dtype=np.float64) > 0))
+    return Family(t.get("ndf", "ggx"), t["fresnel"], has_diffuse, 2 if "second_alpha" in t else 1,
+                  t.get("masking", "height-correlated"))
+
+
+def truth_of(doc: dict, names) -> dict:
+    """A material document's parameters under a fit's names (eta_r, …); None where it has none (an
+    anisotropic α, Schlick's F0 given as η)."""
+    t = doc["material"]
+    out = {}
+    for name in names:
+        base, _, ch = name.rpartition("_") if name[-2:] in ("_r", "_g", "_b") else (name, "", "")
+        v = t.get(base)
+        if v is None:
+            out[name] = None
+            continue
+        a = np.broadcast_to(np.asarray(v, dtype=np.float64), (3,))
+        out[name] = float(a["rgb".index(ch)]) if ch else float(a[0])
+    return out

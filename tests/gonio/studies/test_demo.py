@@ -74,3 +74,19 @@ def test_quiet_prints_no_progress(tmp_path, capsys, monkeypatch):
     with pytest.raises(Stop):
         run_demo(tmp_path / "v", load_rig(SPHERE_256), quick=True)
     assert [x.split(":")[0] for x in capsys.readouterr().err.splitlines()] == ["white reference", "plan"]
+
+
+def test_the_demo_ends_by_fitting_the_scenes_family_beside_the_truth(demo):
+    """The measured table fitted with the scene's own family (plastic: Beckmann dielectric + diffuse): every
+    parameter printed with its standard error beside the truth, near it, and fitted.toml loads."""
+    from gonio.physics.brdf import load_material
+
+    out, lines, _ = demo
+    i = next(k for k, x in enumerate(lines) if x.startswith("fit of the scene's family (beckmann-dielectric+diffuse"))
+    rows = {x.split()[0]: x.split() for x in lines[i + 1 : i + 6]}
+    assert set(rows) == {"alpha", "eta", "diffuse_r", "diffuse_g", "diffuse_b"}
+    truth = {"alpha": 0.1, "eta": 1.5, "diffuse_r": 0.6, "diffuse_g": 0.08, "diffuse_b": 0.05}
+    for name, row in rows.items():
+        assert row[2] == "±" and row[-2] == "truth" and float(row[-1]) == truth[name]
+        assert float(row[1]) == pytest.approx(truth[name], rel=0.05)  # the binning's bias is a few per cent
+    load_material(out / "fitted.toml")

@@ -177,3 +177,30 @@ def test_a_table_with_no_measured_bins_is_refused(tmp_path, capsys):
     assert main(["fit", str(src), "--model", "ggx-conductor", "-o", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no measured bins" in err[0] and not out.exists()
+
+
+def test_a_rendered_lambertian_sphere_is_albedo_over_pi_times_the_cosine():
+    """One bounce under a point light of unit irradiance: a Lambertian sphere's radiance is ρ/π · cos(n, L),
+    at every pixel (a frame built wrong, or the cosine of the view instead of the light, fails)."""
+    from gonio.physics.brdf import Lambert
+    from gonio.studies.fitplots import SPHERE_LIGHT, render_sphere
+
+    size = 64
+    img = render_sphere(Lambert(np.array([0.5, 0.25, 0.125])).eval, size=size)
+    y, x = np.mgrid[1:-1:size * 1j, -1:1:size * 1j]
+    r2 = x * x + y * y
+    on = r2 < 1
+    n = np.stack([x, y, np.sqrt(np.clip(1 - r2, 0, None))], axis=-1)
+    ell = SPHERE_LIGHT / np.linalg.norm(SPHERE_LIGHT)
+    want = np.clip(n @ ell, 0, None)[..., None] * np.array([0.5, 0.25, 0.125]) / np.pi
+    assert np.allclose(img[on], want[on], atol=1e-12) and np.all(img[~on] == 0)
+
+
+def test_fit_out_writes_its_pictures(tmp_path, capsys):
+    src = tmp_path / "gold.npz"
+    write_table(BRDFTable.from_material(load_material("gold-ggx"), (20, 20, 40)), src)
+    assert main(["fit", str(src), "--model", "ggx-schlick", "-o", str(tmp_path / "f.toml"), "--out",
+                 str(tmp_path / "plots"), "--truth", "gold-ggx"]) == 0
+    for name in ("slices.png", "residuals.png", "spheres.png"):
+        p = tmp_path / "plots" / name
+        assert p.stat().st_size > 10_000 and p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
