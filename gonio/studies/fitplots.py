@@ -98,6 +98,16 @@ def residual_map(table: BRDFTable, fitted: np.ndarray) -> np.ndarray:
         return np.where(cnt > 0, num / np.maximum(cnt, 1), np.nan)
 
 
+def _save(fig, path: Path, tight: bool = True) -> Path:
+    import matplotlib.pyplot as plt
+
+    if tight:
+        fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def write_fit_plots(table: BRDFTable, result, out: Path, title: str, truth=None) -> list[Path]:
     """slices.png, residuals.png and spheres.png of a fit in ``out`` (made if missing); returns the paths."""
     import matplotlib
@@ -120,10 +130,7 @@ def write_fit_plots(table: BRDFTable, result, out: Path, title: str, truth=None)
                 line.set_label(line.get_label().replace("truth", "fitted"))
         if ax.get_legend() is not None:
             ax.legend(fontsize=6.5)
-    p = out / "slices.png"
-    fig.savefig(p)
-    plt.close(fig)
-    paths.append(p)
+    paths.append(_save(fig, out / "slices.png", tight=False))
     # residuals over (θh, θd)
     th, td, _ = bin_angles(table.shape)
     res = residual_map(table, fitted)
@@ -134,11 +141,7 @@ def write_fit_plots(table: BRDFTable, result, out: Path, title: str, truth=None)
     ax.set_xlabel("θd (degrees)")
     ax.set_ylabel("θh (degrees)")
     ax.set_title(f"{title}: residuals of the {result.family.label} fit", fontsize=9)
-    fig.tight_layout()
-    p = out / "residuals.png"
-    fig.savefig(p)
-    plt.close(fig)
-    paths.append(p)
+    paths.append(_save(fig, out / "residuals.png"))
     # spheres: point light and environment; measured, fitted (and truth)
     columns = [("measured table", _table_eval(table)), ("fitted model", model.eval)]
     if truth is not None:
@@ -154,9 +157,5 @@ def write_fit_plots(table: BRDFTable, result, out: Path, title: str, truth=None)
             axes[a, b].set_axis_off()
             axes[a, b].set_title(f"{c}, {r}", fontsize=8)
     fig.suptitle(f"{title}: one bounce, gonio's own BRDF evaluation (unmeasured bins black)", fontsize=9)
-    fig.tight_layout()
-    p = out / "spheres.png"
-    fig.savefig(p)
-    plt.close(fig)
-    paths.append(p)
+    paths.append(_save(fig, out / "spheres.png"))
     return paths
