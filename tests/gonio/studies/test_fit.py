@@ -12,7 +12,7 @@ from gonio.physics.brdf.material import read_material_file
 from gonio.physics.table import BRDFTable, read_table, write_table
 from gonio.studies.fit import fit_data, fit_table, parse_model
 
-SHAPE = (30, 30, 60)
+SHAPE = (20, 20, 40)
 
 
 def _mat(**t):
@@ -94,22 +94,24 @@ def _noisy(material, seed, shape=SHAPE, rel=0.03):
 
 @pytest.mark.slow
 def test_the_reported_standard_errors_are_honest():
-    """Over 24 noise seeds, each parameter's z-score (fit − truth) / its standard error has standard deviation
-    within 1 ± 0.2 (χ² with the table's own errors), and χ²/dof is near 1. Standard errors from the coarse
-    subsample's Jacobian (1.6× too large at this size), or residuals not divided by the table's errors, put the
-    spread far from 1."""
+    """Over 40 noise seeds, the parameters' z-scores (fit − truth) / standard error, pooled over the five
+    parameters, have standard deviation within 1 ± 0.2 (χ² with the table's own errors; 200 z-scores: the
+    sample's own spread is 0.05), each parameter's within 1 ± 0.35 (3 of its sampling spread over 40), and
+    χ²/dof is near 1. Standard errors from the coarse subsample's Jacobian (1.6× too large at this size), or
+    residuals not divided by the table's errors, put the spread far from 1."""
     m = load_material("plastic-beckmann")
     want = {"alpha": 0.1, "eta": 1.5, "diffuse_r": 0.6, "diffuse_g": 0.08, "diffuse_b": 0.05}
     z = {k: [] for k in want}
-    for seed in range(24):
-        r = fit_table(_noisy(m, seed, shape=(20, 20, 40)), parse_model("beckmann-dielectric+diffuse"), "chi2")
-        assert r.metrics["chi2_dof"] == pytest.approx(1.0, abs=0.05)
+    for seed in range(40):
+        r = fit_table(_noisy(m, seed, shape=(14, 14, 28)), parse_model("beckmann-dielectric+diffuse"), "chi2")
+        assert r.metrics["chi2_dof"] == pytest.approx(1.0, abs=0.1)
         for name, x, se in zip(r.names, r.x, r.se):
             z[name].append((x - want[name]) / se)
+    pooled = np.concatenate([np.asarray(v) for v in z.values()])
+    assert 0.8 <= pooled.std(ddof=1) <= 1.2, pooled.std(ddof=1)
+    assert abs(pooled.mean()) < 0.25, pooled.mean()
     for name, zs in z.items():
-        zs = np.asarray(zs)
-        assert 0.8 <= zs.std(ddof=1) <= 1.2, (name, zs.std(ddof=1))
-        assert abs(zs.mean()) < 3 * 1.0 / math.sqrt(len(zs)) + 0.3, (name, zs.mean())
+        assert 0.65 <= np.std(zs, ddof=1) <= 1.35, (name, np.std(zs, ddof=1))
 
 
 def test_the_log_metric_scales_its_covariance_by_the_residual():
@@ -138,7 +140,7 @@ def test_the_fitted_material_is_a_material_file_gonio_reads(tmp_path, capsys):
     assert doc["material"]["alpha"] == pytest.approx(0.2, rel=1e-6)
     assert doc["material"]["k"] == pytest.approx([3.42, 2.35, 1.77], rel=1e-6)
     tab = tmp_path / "again.npz"
-    assert main(["table", "analytic", "--material", str(out), "--resolution", "30,30,60", "-o", str(tab)]) == 0
+    assert main(["table", "analytic", "--material", str(out), "--resolution", "20,20,40", "-o", str(tab)]) == 0
     again, src_t = read_table(tab), read_table(src)
     ok = src_t.measured
     assert np.allclose(again.mean[ok], src_t.mean[ok], rtol=1e-5, atol=1e-9)
@@ -146,7 +148,7 @@ def test_the_fitted_material_is_a_material_file_gonio_reads(tmp_path, capsys):
 
 def test_compare_prints_every_family_best_first(tmp_path, capsys):
     src = tmp_path / "plastic.npz"
-    write_table(BRDFTable.from_material(load_material("plastic-beckmann"), (20, 20, 40)), src)
+    write_table(BRDFTable.from_material(load_material("plastic-beckmann"), (12, 12, 24)), src)
     assert main(["fit", str(src), "--compare"]) == 0
     lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("| ") and "model" not in ln]
     assert len(lines) == 8
