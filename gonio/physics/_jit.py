@@ -44,3 +44,20 @@ prange = _nb.prange if _nb is not None else range
 def threads() -> int:
     """How many threads numba's parallel loops use (1 without numba)."""
     return int(_nb.get_num_threads()) if AVAILABLE else 1
+
+
+class serial:
+    """A context in which numba's parallel loops run on one thread (restored after): for many small calls,
+    where waking the pool costs more than the loop (gonio fit's coarse starts; under pytest-xdist, where two
+    processes' pools share two cores, 5 to 8 times more)."""
+
+    def __enter__(self):
+        self._n = threads()
+        if AVAILABLE:
+            _nb.set_num_threads(1)
+        return self
+
+    def __exit__(self, *exc):
+        if AVAILABLE:
+            _nb.set_num_threads(self._n)
+        return False

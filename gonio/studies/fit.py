@@ -36,6 +36,7 @@ model does not hold there).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from dataclasses import dataclass, field
@@ -45,6 +46,7 @@ from scipy.optimize import least_squares
 from threadpoolctl import threadpool_limits
 
 from gonio.base.errors import InputError
+from gonio.physics._jit import serial
 from gonio.physics.brdf.microfacet import distribution
 from gonio.physics.brdf.models import Fresnel, Microfacet
 from gonio.physics.geometry import from_half_diff
@@ -63,6 +65,8 @@ CUTOFF_DEG = 80.0
 #: the subsamples the starts are tried on, and the best refined on before all the bins are
 COARSE_BINS = 4_000
 MEDIUM_BINS = 60_000
+#: below this many bins a fit's evaluations run on one thread
+SERIAL_BINS = 20_000
 _CH = "rgb"
 
 
@@ -406,7 +410,9 @@ def _fit(table, family, metric, channels, bounds, cutoff_deg, source, data) -> F
 
     def run(fam, lay, res, dat, x0, tight, most):
         nonlocal nfev
-        r = _lsq(lambda x: res(_predict(fam, lay, x, dat)), x0, lay.lo, lay.hi, tight, most)
+        # a small subsample's evaluations on one thread: waking numba's pool for each costs more than the loop
+        with serial() if dat.f.shape[0] < SERIAL_BINS else contextlib.nullcontext():
+            r = _lsq(lambda x: res(_predict(fam, lay, x, dat)), x0, lay.lo, lay.hi, tight, most)
         nfev += r.nfev
         return r
 
