@@ -51,6 +51,12 @@ def register(sub) -> None:
     p.add_argument("--bound", action="append", default=[], metavar="NAME=LO:HI",
                    help="narrow a parameter's range (alpha, eta, k, f0, diffuse, second_alpha, second_weight); "
                    "repeatable")
+    p.add_argument("--run", metavar="RUN", help="the run the table was reduced from: each bin's model value is then "
+                   "the model averaged over the bin's own pixels, not its value at the bin's centre (a few rounds; "
+                   "removes the bias a rig's uneven pixels within the bins leave, decision 0032)")
+    p.add_argument("--rig", metavar="RIG", help="with --run: the rig (default: the one its manifest names)")
+    p.add_argument("--calibration", action="append", metavar="FILE",
+                   help="with --run: calibration files, as gonio reduce takes them (default: the run's own)")
     p.add_argument("--compare", action="store_true", help="fit every model family and print them side by side")
     p.add_argument("-o", "--output", metavar="FITTED.toml", help="the fitted material file (with --model)")
     p.add_argument("--out", metavar="DIR", help="write the fit's pictures there: slices.png (measured against "
@@ -65,7 +71,11 @@ def cmd_fit(args) -> int:
     if not math.isfinite(args.cutoff_deg) or not 0 < args.cutoff_deg <= 90:
         raise InputError("--cutoff-deg", f"an angle in (0, 90] degrees, got {args.cutoff_deg!r}")
     bounds = parse_bounds(args.bound)
+    if (args.rig or args.calibration) and not args.run:
+        raise InputError("--rig" if args.rig else "--calibration", "is for --run: give the run the table came from")
     if args.compare:
+        if args.run:
+            raise InputError("--run", "is for one model's fit: give it with --model, not --compare")
         if args.model or args.output:
             raise InputError("--compare", "fits every family and writes no material: give it without --model and -o")
         table = read_table(args.table)
@@ -88,8 +98,21 @@ def cmd_fit(args) -> int:
 
         load_material(args.truth)  # a bad --truth is refused before the fit runs
     table = read_table(args.table)
-    r = fit_table(table, family, args.metric, args.channels, bounds, args.cutoff_deg, source=args.table)
+    if args.run:
+        from gonio.cli.measure import _reduce_inputs
+        from gonio.reduction.hdr import NoiseModel
+        from gonio.studies.fitrun import fit_with_run
+
+        run, rig, cs = _reduce_inputs(args.run, args)
+        noise = NoiseModel(rig.radiometry.electrons_per_dn, rig.radiometry.read_noise_e)
+        r, _ = fit_with_run(table, family, run, rig, cs.radiometric, noise, args.metric, args.channels, bounds,
+                            args.cutoff_deg, source=args.table)
+    else:
+        r = fit_table(table, family, args.metric, args.channels, bounds, args.cutoff_deg, source=args.table)
     lines = result_lines(r)
+    if args.run:
+        lines.insert(1, f"each bin's model value averaged over its own pixels in {args.run} "
+                        f"({r.metrics['rounds']} rounds)")
     doc = material_doc(r, Path(args.output).stem)
     head = [f"fitted by gonio {__version__} fit on {datetime.now(UTC).date().isoformat()}",
             f"table: {args.table} (sha256 {sha256_file(args.table)})",

@@ -192,18 +192,22 @@ def _instant(entries: list[dict], at: float) -> dict:
     return unit_pose([max(entries, key=lambda e: e["exposure_s"])], at)
 
 
-def _fit_lines(table, doc: dict, out: Path) -> list[str]:
-    """gonio fit of the measured table with the scene's own model family (log metric): the parameters with
-    their standard errors beside the truth, and fitted.toml."""
+def _fit_lines(table, doc: dict, out: Path, rig, cal, noise) -> list[str]:
+    """gonio fit of the measured table with the scene's own model family (χ² with the table's errors, each
+    bin's model value averaged over its own pixels in the run: gonio fit --run): the parameters with their
+    standard errors beside the truth, and fitted.toml."""
     from gonio.base.tomlfile import dumps_toml
-    from gonio.studies.fit import family_of, fit_table, material_doc, truth_of
+    from gonio.studies.fit import family_of, material_doc, truth_of
+    from gonio.studies.fitrun import fit_with_run
 
     family = family_of(doc)
     if family is None:
         return ["fit: the scene's material is Lambertian; gonio fit's families are microfacet models"]
-    r = fit_table(table, family, "log")
+    t0 = time.perf_counter()
+    r, _ = fit_with_run(table, family, out / "run", rig, cal, noise, "chi2")
     truth = truth_of(doc, r.names)
-    lines = [f"fit of the scene's family ({r.family.label}, log metric, {r.n_bins:,} bins, {r.wall_s:.1f} s): "
+    lines = [f"fit of the scene's family ({r.family.label}, χ², {r.n_bins:,} bins, {r.metrics['rounds']} rounds "
+             f"over the run's pixels, {time.perf_counter() - t0:.1f} s; χ²/dof {r.metrics['chi2_dof']:.3f}): "
              "parameter, fitted ± standard error, truth"]
     for name, x, se in zip(r.names, r.x, r.se):
         t = truth.get(name)
@@ -312,7 +316,7 @@ def run_demo(out: Path, rig: RigFile, quick: bool = False, quiet: bool = False) 
     lines += ["  " + x for x in report_lines(m)]
     lines.append("against the truth averaged over each bin's own pixels (the measurement's accuracy):")
     lines += ["  " + x for x in report_lines(m_gt, coverage=False)]
-    lines += _fit_lines(table, prior, out)
+    lines += _fit_lines(table, prior, out, rig, cal, noise)
     lines.append(f"wrote {out}: plan.json, calibration.json, run/, table.npz, table.binary, report.json, slices.png"
                  + (", fitted.toml" if (out / "fitted.toml").exists() else ""))
     (out / "report.md").write_text("# gonio demo\n\n" + "\n".join(f"- {x}" for x in lines) + "\n")

@@ -252,6 +252,7 @@ class FitData:
     valid: np.ndarray
     channels: str
     flat: np.ndarray  # the bins' flat indices in the table
+    corr: np.ndarray | None = None  # (rows, 3): what a bin holds over the model at its centre (fit_with_run)
 
     @property
     def n(self) -> int:
@@ -259,12 +260,15 @@ class FitData:
 
     def take(self, rows) -> FitData:
         return FitData(self.wi[rows], self.wo[rows], self.f[rows], self.se[rows], self.weight[rows],
-                       self.cos_i[rows], self.grazing[rows], self.valid[rows], self.channels, self.flat[rows])
+                       self.cos_i[rows], self.grazing[rows], self.valid[rows], self.channels, self.flat[rows],
+                       None if self.corr is None else self.corr[rows])
 
 
-def fit_data(table: BRDFTable, channels: str = "rgb", cutoff_deg: float = CUTOFF_DEG, source: str = "TABLE"
-             ) -> FitData:
-    """The measured bins of ``table`` a fit takes (see the module docstring); InputError when there are none."""
+def fit_data(table: BRDFTable, channels: str = "rgb", cutoff_deg: float = CUTOFF_DEG, source: str = "TABLE",
+             correction: np.ndarray | None = None) -> FitData:
+    """The measured bins of ``table`` a fit takes (see the module docstring); InputError when there are none.
+    ``correction`` (shape table.shape + (3,)): per bin and channel, what the bin holds over the model's value at
+    its centre (:func:`gonio.studies.fitrun.fit_with_run`); the model's centre values are multiplied by it."""
     if channels not in ("rgb", "luminance"):
         raise InputError("--channels", f"rgb or luminance, got {channels!r}")
     shape = tuple(table.shape)
@@ -291,8 +295,9 @@ def fit_data(table: BRDFTable, channels: str = "rgb", cutoff_deg: float = CUTOFF
         if i.size == 0:
             raise InputError(source, "no bin is measured in all three channels: fit --channels rgb")
     cut = math.cos(math.radians(cutoff_deg))
+    corr = None if correction is None else np.asarray(correction, dtype=np.float64)[i, j, k]
     return FitData(wi, wo, f, se, bin_measure(shape)[i, j, k], np.clip(wi[:, 2], 0.0, 1.0),
-                   (wi[:, 2] < cut) | (wo[:, 2] < cut), valid, channels, np.ravel_multi_index((i, j, k), shape))
+                   (wi[:, 2] < cut) | (wo[:, 2] < cut), valid, channels, np.ravel_multi_index((i, j, k), shape), corr)
 
 
 def _std_errors(table: BRDFTable, i, j, k, valid) -> np.ndarray:
@@ -308,6 +313,8 @@ def _std_errors(table: BRDFTable, i, j, k, valid) -> np.ndarray:
 # ------------------------------------------------------------------ residuals and the fit
 def _predict(family: Family, layout: _Layout, x, data: FitData) -> np.ndarray:
     f = model_of(family, layout.values(x)).eval(data.wi, data.wo)
+    if data.corr is not None:
+        f = f * data.corr
     return (f @ LUMA)[:, None] if data.channels == "luminance" else f
 
 
@@ -387,13 +394,15 @@ def _every(data: FitData, most: int) -> FitData:
 
 def fit_table(table: BRDFTable, family: Family, metric: str = "log", channels: str = "rgb",
               bounds: dict | None = None, cutoff_deg: float = CUTOFF_DEG, source: str = "TABLE",
-              data: FitData | None = None) -> FitResult:
+              data: FitData | None = None, correction: np.ndarray | None = None) -> FitResult:
     """Fit ``family`` to the measured bins of ``table`` by ``metric`` (see the module docstring)."""
     if metric not in METRICS:
         raise InputError("--metric", f"unknown metric {metric!r}; expected one of: {', '.join(METRICS)}")
     # one BLAS thread: the optimiser's small SVDs leave OpenBLAS's threads spinning, which starves the
     # model's parallel kernel — on two cores the fit ran 10 times slower (decision 0032)
     with threadpool_limits(1, user_api="blas"):
+        if data is None:
+            data = fit_data(table, channels, cutoff_deg, source, correction)
         return _fit(table, family, metric, channels, bounds, cutoff_deg, source, data)
 
 

@@ -77,8 +77,9 @@ def test_quiet_prints_no_progress(tmp_path, capsys, monkeypatch):
 
 
 def test_the_demo_ends_by_fitting_the_scenes_family_beside_the_truth(demo):
-    """The measured table fitted with the scene's own family (plastic: Beckmann dielectric + diffuse): every
-    parameter printed with its standard error beside the truth, near it, and fitted.toml loads."""
+    """The measured table fitted with the scene's own family (plastic: Beckmann dielectric + diffuse), each
+    bin's model averaged over the run's pixels: every parameter printed with its standard error beside the
+    truth, within 3 of them, and fitted.toml loads."""
     from gonio.physics.brdf import load_material
 
     out, lines, _ = demo
@@ -88,5 +89,6 @@ def test_the_demo_ends_by_fitting_the_scenes_family_beside_the_truth(demo):
     truth = {"alpha": 0.1, "eta": 1.5, "diffuse_r": 0.6, "diffuse_g": 0.08, "diffuse_b": 0.05}
     for name, row in rows.items():
         assert row[2] == "±" and row[-2] == "truth" and float(row[-1]) == truth[name]
-        assert float(row[1]) == pytest.approx(truth[name], rel=0.05)  # the binning's bias is a few per cent
+        # within 3 standard errors, or 0.2 % (the sphere's diffuse albedo sits a few 1e-4 low; decision 0032)
+        assert abs(float(row[1]) - truth[name]) < max(3 * float(row[3]), 2e-3 * truth[name]), row
     load_material(out / "fitted.toml")

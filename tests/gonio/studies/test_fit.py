@@ -1,7 +1,6 @@
 """gonio fit (issue 18): analytic tables fitted back to their materials, Schlick's flaw at an index near 1,
 the material file gonio's other commands read, uncertainties that are honest, bad input refused."""
 
-import math
 
 import numpy as np
 import pytest
@@ -206,3 +205,59 @@ def test_fit_out_writes_its_pictures(tmp_path, capsys):
     for name in ("slices.png", "residuals.png", "spheres.png"):
         p = tmp_path / "plots" / name
         assert p.stat().st_size > 10_000 and p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+_RIG_SCENE = """
+[scene]
+seed = {seed}
+material = "{material}"
+[sensor]
+sensitivity = [3.0e5, 3.5e5, 2.5e5]
+electrons_per_dn = 2.0
+[effects.shot_noise]
+[effects.read_noise]
+sigma_e = 3.0
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("rig_name, material, family, stride, truth", [
+    ("sphere", "plastic-beckmann", "beckmann-dielectric+diffuse", (1, 15, 1),
+     {"alpha": 0.1, "eta": 1.5, "diffuse_r": 0.6, "diffuse_g": 0.08, "diffuse_b": 0.05}),
+    ("gonio4", "gold-ggx", "ggx-conductor", (30, 30, 60),
+     {"alpha": 0.2, "eta_r": 0.18, "eta_g": 0.42, "eta_b": 1.37, "k_r": 3.42, "k_g": 2.35, "k_b": 1.77}),
+])
+def test_a_table_measured_on_the_simulated_rig_is_fitted_back_with_its_run(tmp_path, rig_name, material, family,
+                                                                           stride, truth):
+    """Measured with noise on each test rig and fitted by χ²: at the bins' centres the fit is off by more than
+    4 of its standard errors (the pixels within a bin do not spread evenly; on the demo's denser tables, 100); with the run, each bin's model
+    value the average over its own pixels, χ²/dof is 1 and the parameters are within 3 standard errors of the
+    scene's material — but for the sphere's diffuse albedo, a few 1e-4 low (5 standard errors or more, on
+    every seed and plan tried; not explained yet, decision 0032), held here to 2e-3."""
+    from gonio.acquisition.engine import AcquireOptions, acquire
+    from gonio.acquisition.planfile import write_plan
+    from gonio.acquisition.planner import PlanOptions, make_plan
+    from gonio.reduction.hdr import NoiseModel
+    from gonio.reduction.reducer import reduce_run
+    from gonio.rigs.caldocs import Calibration
+    from gonio.rigs.rigfile import load_rig
+    from gonio.studies.fitrun import fit_with_run
+    from tests.helpers import GONIO4_320, SPHERE_256
+
+    rig = load_rig(SPHERE_256 if rig_name == "sphere" else GONIO4_320)
+    write_plan(make_plan(rig, PlanOptions("merl-grid", stride=stride, prior=material)), tmp_path / "plan.json")
+    (tmp_path / "scene.toml").write_text(_RIG_SCENE.format(seed=1, material=material))
+    acquire(AcquireOptions(rig, str(tmp_path / "plan.json"), str(tmp_path / "run"), scene=str(tmp_path / "scene.toml"),
+                           quiet=True))
+    cal, noise = Calibration((3.0e5, 3.5e5, 2.5e5)), NoiseModel(2.0, 3.0)  # the scene's exact K
+    table, _ = reduce_run(tmp_path / "run", rig, cal, noise)
+    fam = parse_model(family)
+    plain = fit_table(table, fam, "chi2")
+    assert max(abs(x - truth[n]) / se for n, x, se in zip(plain.names, plain.x, plain.se)) > 4
+    r, rounds = fit_with_run(table, fam, tmp_path / "run", rig, cal, noise, "chi2")
+    assert r.metrics["chi2_dof"] == pytest.approx(1.0, abs=0.05) and 2 <= len(rounds) <= 5
+    for n, x, se in zip(r.names, r.x, r.se):
+        if n.startswith("diffuse"):
+            assert x == pytest.approx(truth[n], rel=2e-3), (n, x)
+        else:
+            assert abs(x - truth[n]) < 3 * se, (n, x, truth[n], se)

@@ -1,0 +1,46 @@
+"""A fit that knows where each bin's samples lay (``gonio fit TABLE --run RUN``; issue 18, decision 0032).
+
+A measured bin holds the BRDF averaged over its own pixels, which do not spread evenly within it; the fit of
+:mod:`gonio.studies.fit` takes the model at the bin's centre. On the simulated rigs that difference moves the
+fitted parameters by a few per cent, far beyond their standard errors. Given the run the table was reduced
+from, each bin's correction c = (the model averaged over the bin's own pixels) / (the model at its centre) is
+computed for the current fit — :func:`gonio.studies.demo.truth_as_measured`, the very pixels and bins the
+reducer took — and the model refitted with its centre values times c, until the parameters move by less than
+a hundredth of their standard errors. c depends on the model only through its curvature across a bin, so
+two or three rounds settle it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gonio.studies.compare import material_table
+from gonio.studies.demo import truth_as_measured
+from gonio.studies.fit import CUTOFF_DEG, fit_table
+
+__all__ = ["fit_with_run"]
+
+
+def fit_with_run(table, family, run, rig, cal, noise, metric: str = "log", channels: str = "rgb", bounds=None,
+                 cutoff_deg: float = CUTOFF_DEG, source: str = "TABLE", rounds: int = 4):
+    """The fit of ``table`` with each bin's pixel-average correction from ``run`` (see the module docstring).
+    Returns (result, the parameter vectors of each round, starting with the uncorrected fit's)."""
+    r = fit_table(table, family, metric, channels, bounds, cutoff_deg, source)
+    history = [r.x.copy()]
+    for _ in range(max(1, int(rounds))):
+        model = r.model
+        avg, has = truth_as_measured(run, rig, model, cal, noise)
+        centre = material_table(model, tuple(table.shape))
+        ok = has & (centre > 0) & (avg > 0)
+        corr = np.where(ok, avg / np.where(ok, centre, 1.0), 1.0)
+        new = fit_table(table, family, metric, channels, bounds, cutoff_deg, source, correction=corr)
+        history.append(new.x.copy())
+        step = np.abs(new.x - r.x)
+        scale = np.where(np.isfinite(new.se) & (new.se > 0), new.se, np.maximum(np.abs(new.x), 1e-12) * 1e-6)
+        r = new
+        if np.all(step <= 0.01 * scale):
+            break
+    r.metrics = {**r.metrics, "rounds": len(history) - 1}
+    return r, history
+
+
