@@ -4,7 +4,7 @@ A measured bin holds the BRDF averaged over its own pixels, which do not spread 
 :mod:`gonio.studies.fit` takes the model at the bin's centre. On the simulated rigs that difference moves the
 fitted parameters by a few per cent, far beyond their standard errors. Given the run the table was reduced
 from, each bin's correction c = (the model averaged over the bin's own pixels) / (the model at its centre) is
-computed for the current fit — :func:`gonio.studies.demo.truth_as_measured`, the very pixels and bins the
+computed for the current fit — :func:`gonio.studies.truth.truth_as_measured`, the very pixels and bins the
 reducer took — and the model refitted with its centre values times c, until the parameters move by less than
 a hundredth of their standard errors. c depends on the model only through its curvature across a bin, so
 two or three rounds settle it.
@@ -15,8 +15,8 @@ from __future__ import annotations
 import numpy as np
 
 from gonio.studies.compare import material_table
-from gonio.studies.demo import truth_as_measured
 from gonio.studies.fit import CUTOFF_DEG, fit_table
+from gonio.studies.truth import truth_as_measured
 
 __all__ = ["fit_with_run"]
 
