@@ -394,7 +394,7 @@ def _every(data: FitData, most: int) -> FitData:
 
 def fit_table(table: BRDFTable, family: Family, metric: str = "log", channels: str = "rgb",
               bounds: dict | None = None, cutoff_deg: float = CUTOFF_DEG, source: str = "TABLE",
-              data: FitData | None = None, correction: np.ndarray | None = None) -> FitResult:
+              data: FitData | None = None, correction: np.ndarray | None = None, x0=None) -> FitResult:
     """Fit ``family`` to the measured bins of ``table`` by ``metric`` (see the module docstring)."""
     if metric not in METRICS:
         raise InputError("--metric", f"unknown metric {metric!r}; expected one of: {', '.join(METRICS)}")
@@ -403,10 +403,10 @@ def fit_table(table: BRDFTable, family: Family, metric: str = "log", channels: s
     with threadpool_limits(1, user_api="blas"):
         if data is None:
             data = fit_data(table, channels, cutoff_deg, source, correction)
-        return _fit(table, family, metric, channels, bounds, cutoff_deg, source, data)
+        return _fit(table, family, metric, channels, bounds, cutoff_deg, source, data, x0)
 
 
-def _fit(table, family, metric, channels, bounds, cutoff_deg, source, data) -> FitResult:
+def _fit(table, family, metric, channels, bounds, cutoff_deg, source, data, x0=None) -> FitResult:
     t0 = time.perf_counter()
     data = data if data is not None else fit_data(table, channels, cutoff_deg, source)
     nc = data.f.shape[1]
@@ -433,21 +433,26 @@ def _fit(table, family, metric, channels, bounds, cutoff_deg, source, data) -> F
     def best_of(fam, lay, starts):
         return min((run(fam, lay, coarse, sub, x0, False, 30) for x0 in starts), key=lambda r: (r.cost, tuple(r.x)))
 
-    starts = lay1.starts()
-    best = best_of(one, lay1, starts)
-    n_starts = len(starts)
-    if family.lobes == 1:
+    if x0 is not None:  # a refit near a known optimum (fit_with_run's rounds): the refinement alone
+        lay = lay1 if family.lobes == 1 else _Layout(family, nc, bounds)
+        fam = one if family.lobes == 1 else family
+        r = refine(fam, lay, np.clip(np.asarray(x0, dtype=np.float64), lay.lo, lay.hi))
+        n_starts = 1
+    elif family.lobes == 1:
+        starts = lay1.starts()
+        n_starts = len(starts)
         lay, fam = lay1, one
-        r = refine(fam, lay, best.x)
+        r = refine(fam, lay, best_of(one, lay1, starts).x)
     else:
+        starts = lay1.starts()
         fam = family
         lay = _Layout(family, nc, bounds)
-        v1 = lay1.values(refine(one, lay1, best.x).x)
+        v1 = lay1.values(refine(one, lay1, best_of(one, lay1, starts).x).x)
         seeds = []
         for a2 in (0.25 * v1["alpha"], 4.0 * v1["alpha"]):
             for w in (0.25, 0.5):
                 seeds.append(lay.vector({**v1, "second_alpha": a2, "second_weight": w}))
-        n_starts += len(seeds)
+        n_starts = len(starts) + len(seeds)
         r = refine(fam, lay, best_of(fam, lay, seeds).x)
     x, J = r.x.copy(), np.array(r.jac, dtype=np.float64)
     if fam.lobes == 2:

@@ -5,9 +5,10 @@ A measured bin holds the BRDF averaged over its own pixels, which do not spread 
 fitted parameters by a few per cent, far beyond their standard errors. Given the run the table was reduced
 from, each bin's correction c = (the model averaged over the bin's own pixels) / (the model at its centre) is
 computed for the current fit — :func:`gonio.studies.truth.truth_as_measured`, the very pixels and bins the
-reducer took — and the model refitted with its centre values times c, until the parameters move by less than
-a hundredth of their standard errors. c depends on the model only through its curvature across a bin, so
-two or three rounds settle it.
+reducer took — and the model refitted with its centre values times c. c depends on the model only through its
+curvature across a bin, so each round shrinks the step by a factor of a few hundred (measured on both test
+rigs: 96, 0.24, 0.001 standard errors of α on the sphere); the rounds stop when one moves every parameter by
+under 0.3 of its standard error, which leaves the fit within a hundredth of one of where more rounds go.
 """
 
 from __future__ import annotations
@@ -33,12 +34,12 @@ def fit_with_run(table, family, run, rig, cal, noise, metric: str = "log", chann
         centre = material_table(model, tuple(table.shape))
         ok = has & (centre > 0) & (avg > 0)
         corr = np.where(ok, avg / np.where(ok, centre, 1.0), 1.0)
-        new = fit_table(table, family, metric, channels, bounds, cutoff_deg, source, correction=corr)
+        new = fit_table(table, family, metric, channels, bounds, cutoff_deg, source, correction=corr, x0=r.x)
         history.append(new.x.copy())
         step = np.abs(new.x - r.x)
         scale = np.where(np.isfinite(new.se) & (new.se > 0), new.se, np.maximum(np.abs(new.x), 1e-12) * 1e-6)
         r = new
-        if np.all(step <= 0.01 * scale):
+        if np.all(step <= 0.3 * scale):
             break
     r.metrics = {**r.metrics, "rounds": len(history) - 1}
     return r, history

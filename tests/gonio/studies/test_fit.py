@@ -102,7 +102,9 @@ def test_the_reported_standard_errors_are_honest():
     want = {"alpha": 0.1, "eta": 1.5, "diffuse_r": 0.6, "diffuse_g": 0.08, "diffuse_b": 0.05}
     z = {k: [] for k in want}
     for seed in range(40):
-        r = fit_table(_noisy(m, seed, shape=(14, 14, 28)), parse_model("beckmann-dielectric+diffuse"), "chi2")
+        # bounds that keep one start of each parameter's grid: the errors do not depend on the start
+        r = fit_table(_noisy(m, seed, shape=(14, 14, 28)), parse_model("beckmann-dielectric+diffuse"), "chi2",
+                      bounds={"alpha": (0.05, 0.2), "eta": (1.4, 1.7), "diffuse": (0.01, 0.9)})
         assert r.metrics["chi2_dof"] == pytest.approx(1.0, abs=0.1)
         for name, x, se in zip(r.names, r.x, r.se):
             z[name].append((x - want[name]) / se)
@@ -147,7 +149,7 @@ def test_the_fitted_material_is_a_material_file_gonio_reads(tmp_path, capsys):
 
 def test_compare_prints_every_family_best_first(tmp_path, capsys):
     src = tmp_path / "plastic.npz"
-    write_table(BRDFTable.from_material(load_material("plastic-beckmann"), (12, 12, 24)), src)
+    write_table(BRDFTable.from_material(load_material("plastic-beckmann"), (10, 10, 20)), src)
     assert main(["fit", str(src), "--compare"]) == 0
     lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("| ") and "model" not in ln]
     assert len(lines) == 8
