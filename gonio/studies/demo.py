@@ -142,7 +142,7 @@ def _slices_png(curves, path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def _fit_lines(table, doc: dict, out: Path, rig, cal, noise) -> list[str]:
+def _fit_lines(table, doc: dict, out: Path, rig, cal, noise, rounds: int = 4) -> list[str]:
     """gonio fit of the measured table with the scene's own model family (χ² with the table's errors, each
     bin's model value averaged over its own pixels in the run: gonio fit --run): the parameters with their
     standard errors beside the truth, and fitted.toml."""
@@ -154,15 +154,19 @@ def _fit_lines(table, doc: dict, out: Path, rig, cal, noise) -> list[str]:
     if family is None:
         return ["fit: the scene's material is Lambertian; gonio fit's families are microfacet models"]
     t0 = time.perf_counter()
-    r, _ = fit_with_run(table, family, out / "run", rig, cal, noise, "chi2")
+    # --quick: one round of the pixels' correction (the second moves the parameters by under 0.25 of their
+    # standard errors on the test rigs; gonio.studies.fitrun)
+    r, _ = fit_with_run(table, family, out / "run", rig, cal, noise, "chi2", rounds=rounds)
     truth = truth_of(doc, r.names)
     lines = [f"fit of the scene's family ({r.family.label}, χ², {r.n_bins:,} bins, {r.metrics['rounds']} rounds "
              f"over the run's pixels, {time.perf_counter() - t0:.1f} s; χ²/dof {r.metrics['chi2_dof']:.3f}): "
              "parameter, fitted ± standard error, truth"]
     for name, x, se in zip(r.names, r.x, r.se):
         t = truth.get(name)
+        # the value to the standard error's second digit, so that the z-score can be read off
+        d = max(0, math.ceil(-math.log10(se)) + 1) if math.isfinite(se) and se > 0 else 6
         err = f" ± {se:.2g}" if math.isfinite(se) else " (at its bound)"
-        lines.append(f"  {name:<14} {x:.5g}{err}   truth {'—' if t is None else f'{t:g}'}")
+        lines.append(f"  {name:<14} {x:.{d}f}{err}   truth {'—' if t is None else f'{t:g}'}")
     atomic_write(out / "fitted.toml", ("# gonio demo: the measured table fitted with the scene's family\n\n"
                                        + dumps_toml(material_doc(r, "fitted"))).encode())
     return lines
@@ -266,7 +270,7 @@ def run_demo(out: Path, rig: RigFile, quick: bool = False, quiet: bool = False) 
     lines += ["  " + x for x in report_lines(m)]
     lines.append("against the truth averaged over each bin's own pixels (the measurement's accuracy):")
     lines += ["  " + x for x in report_lines(m_gt, coverage=False)]
-    lines += _fit_lines(table, prior, out, rig, cal, noise)
+    lines += _fit_lines(table, prior, out, rig, cal, noise, rounds=1 if quick else 4)
     lines.append(f"wrote {out}: plan.json, calibration.json, run/, table.npz, table.binary, report.json, slices.png"
                  + (", fitted.toml" if (out / "fitted.toml").exists() else ""))
     (out / "report.md").write_text("# gonio demo\n\n" + "\n".join(f"- {x}" for x in lines) + "\n")
