@@ -92,6 +92,10 @@ def cmd_fit(args) -> int:
         raise InputError("--output", "name the material file to write (-o FITTED.toml)")
     if Path(args.output).suffix != ".toml":
         raise InputError(args.output, "a material file ends in .toml")
+    if not Path(args.output).resolve().parent.is_dir():
+        raise InputError(args.output, "its folder does not exist; make it first")
+    if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
+        raise InputError(args.out, "is a file; --out names a folder for the pictures")
     family = parse_model(args.model, args.lobes, args.masking)
     if args.truth:
         from gonio.physics.brdf import load_material

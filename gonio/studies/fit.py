@@ -148,9 +148,9 @@ def parse_bounds(items) -> dict[str, tuple[float, float]]:
             a, b = float(lo), float(hi)
         except ValueError:
             a = b = math.nan
-        if not eq or not colon or name not in names or not (math.isfinite(a) and math.isfinite(b)) or a > b:
+        if not eq or not colon or name not in names or not (math.isfinite(a) and math.isfinite(b)) or a >= b:
             raise InputError("--bound", f"expected NAME=LO:HI with NAME one of {', '.join(sorted(names))} and "
-                             f"LO <= HI, got {it!r}")
+                             f"LO < HI, got {it!r}")
         out[name] = (a, b)
     return out
 
@@ -172,9 +172,9 @@ class _Layout:
             a, b = p.lo, p.hi
             if p.name in bounds:
                 a, b = max(a, bounds[p.name][0]), min(b, bounds[p.name][1])
-                if a > b:
-                    raise InputError("--bound", f"{p.name} in [{bounds[p.name][0]:g}, {bounds[p.name][1]:g}] is "
-                                     f"outside its physical range [{p.lo:g}, {p.hi:g}]")
+                if a >= b:
+                    raise InputError("--bound", f"{p.name} in [{bounds[p.name][0]:g}, {bounds[p.name][1]:g}] leaves "
+                                     f"nothing of its physical range [{p.lo:g}, {p.hi:g}]")
             starts = tuple(s for s in p.starts if a <= s <= b)
             if p.starts and not starts:
                 raise InputError("--bound", f"the bounds of {p.name}, [{a:g}, {b:g}], exclude every start of the "
@@ -191,7 +191,8 @@ class _Layout:
     def vector(self, values: dict) -> np.ndarray:
         x = np.empty(len(self.names))
         for name, sl in self.slices.items():
-            x[sl] = values[name]
+            # a grey (luminance) parameter comes back from values() as three equal channels: one of them
+            x[sl] = np.ravel(np.asarray(values[name], dtype=np.float64))[: sl.stop - sl.start]
         return np.clip(x, self.lo, self.hi)
 
     def values(self, x) -> dict:
@@ -413,6 +414,8 @@ def _fit(table, family, metric, channels, bounds, cutoff_deg, source, data, x0=N
     full = _Residuals(data, metric, source)
     sub, mid = _every(data, COARSE_BINS), _every(data, MEDIUM_BINS)
     coarse, medium = _Residuals(sub, metric, source), _Residuals(mid, metric, source)
+    if family.lobes == 1 and any(k.startswith("second_") for k in (bounds or {})):
+        raise InputError("--bound", "second_alpha and second_weight are the second lobe's: give --lobes 2")
     one = Family(family.ndf, family.fresnel, family.diffuse, 1, family.masking)
     lay1 = _Layout(one, nc, {k: v for k, v in (bounds or {}).items() if not k.startswith("second_")})
     nfev = 0
@@ -459,7 +462,8 @@ def _fit(table, family, metric, channels, bounds, cutoff_deg, source, data, x0=N
         # a mixture is the same for (α, α₂, w) and (α₂, α, 1 − w): the second lobe is the sharper one, where the
         # bounds allow the swap (the columns of J follow the parameters, w's with its sign flipped)
         a, a2, w = lay.slices["alpha"].start, lay.slices["second_alpha"].start, lay.slices["second_weight"].start
-        if x[a2] > x[a] and lay.lo[a] == lay.lo[a2] and lay.hi[a] == lay.hi[a2]:
+        if (x[a2] > x[a] and lay.lo[a] == lay.lo[a2] and lay.hi[a] == lay.hi[a2]
+                and lay.lo[w] <= 1.0 - x[w] <= lay.hi[w]):
             x[[a, a2]] = x[[a2, a]]
             x[w] = 1.0 - x[w]
             J[:, [a, a2]] = J[:, [a2, a]]
@@ -484,6 +488,10 @@ def _fit(table, family, metric, channels, bounds, cutoff_deg, source, data, x0=N
         d = np.sqrt(np.maximum(var, 0.0))
         corr = cov / np.outer(d, d)
     corr = np.where(np.isfinite(corr), np.clip(corr, -1.0, 1.0), 0.0)
+    for q, nm in enumerate(lay.names):  # a parameter at a bound has no quadratic model there: no correlations
+        if nm in at_bound:
+            corr[q, :] = corr[:, q] = 0.0
+            corr[q, q] = 1.0
     values = lay.values(x)
     pred = _predict(fam, lay, x, data)
     metrics = {}

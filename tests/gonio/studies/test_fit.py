@@ -162,15 +162,31 @@ def test_compare_prints_every_family_best_first(tmp_path, capsys):
     (["--model", "ggx-conductor", "--bound", "alpah=0.1:0.2"], "expected NAME=LO:HI"),
     (["--model", "ggx-conductor", "--metric", "chi2"], "carries no standard errors"),
     (["--model", "ggx-conductor", "--cutoff-deg", "95"], "an angle in (0, 90]"),
+    (["--model", "ggx-conductor", "--bound", "alpha=0.1:0.1"], "LO < HI"),
+    (["--model", "ggx-conductor", "--bound", "second_alpha=0.01:0.1"], "give --lobes 2"),
+    (["--model", "ggx-conductor", "--out", "{tmp}/gold.npz"], "is a file; --out names a folder"),
 ])
 def test_bad_input_is_one_line_exit_2_and_nothing_written(tmp_path, capsys, args, message):
     src = tmp_path / "gold.npz"
     write_table(BRDFTable.from_material(load_material("gold-ggx"), (20, 20, 40)), src)
     out = tmp_path / "fitted.toml"
-    assert main(["fit", str(src), *args, "-o", str(out)]) == 2
+    assert main(["fit", str(src), *[a.format(tmp=tmp_path) for a in args], "-o", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0], err
     assert not out.exists()
+    assert main(["fit", str(src), "--model", "ggx-conductor", "-o", str(tmp_path / "nowhere" / "f.toml")]) == 2
+
+
+def test_a_luminance_fit_of_two_lobes_gives_grey_parameters():
+    """--channels luminance with a second lobe: the one-lobe optimum's grey parameters seed the second lobe
+    (they came back as three equal channels and did not fit the one-wide slots)."""
+    m = load_material(_mat(ndf="ggx", alpha=0.25, fresnel="dielectric", eta=1.45, diffuse=0.3, second_alpha=0.04,
+                           second_weight=0.4))
+    r = fit_table(BRDFTable.from_material(m, (12, 12, 24)), parse_model("ggx-dielectric+diffuse", 2), "log",
+                  "luminance")
+    got = dict(zip(r.names, r.x))
+    assert set(got) == {"alpha", "eta", "diffuse", "second_alpha", "second_weight"}
+    assert got["alpha"] == pytest.approx(0.25, rel=1e-4) and got["second_weight"] == pytest.approx(0.4, rel=1e-4)
 
 
 def test_a_table_with_no_measured_bins_is_refused(tmp_path, capsys):
