@@ -845,16 +845,20 @@ class GrblStage(Stage):
             self._require_connected()
             sw, st = self.ctl.sweep, self.ctl.status
             now = self.clock.now()
-            if sw is not None and sw.t_start is not None and st is not None and st.mpos is not None \
-                    and now - self.ctl.polled_at < self.ctl.poll_s:
-                return {n: (sw.at(now) if a.spec.letter == sw.letter else a._mpos(st)) + a.zero
-                        for n, a in self.axes.items()}
+            fresh = sw is not None and sw.t_start is not None and st is not None and st.mpos is not None \
+                and now - self.ctl.polled_at < self.ctl.poll_s
+            if fresh:
+                return self._with_sweep(st, sw, now)
             st = self.ctl.poll()
             if sw is not None and self.ctl.sweep is sw and sw.t_start is not None:
                 # the report's three decimals: the trajectory it checked, at the report's time, is the finer position
-                return {n: (sw.at(self.ctl.polled_at) if a.spec.letter == sw.letter else a._mpos(st)) + a.zero
-                        for n, a in self.axes.items()}
-            return {n: a._mpos(st) + a.zero for n, a in self.axes.items()}
+                return self._with_sweep(st, sw, self.ctl.polled_at)
+            return self._with_sweep(st, None, now)
+
+    def _with_sweep(self, st: Status, sw: GrblSweep | None, t: float) -> dict[str, float]:
+        """The report's positions in degrees, the sweeping axis (if any) on its trajectory at rig time t."""
+        return {n: (sw.at(t) if sw is not None and a.spec.letter == sw.letter else a._mpos(st)) + a.zero
+                for n, a in self.axes.items()}
 
     def home(self) -> None:
         with self._lock:

@@ -9,7 +9,6 @@ from pathlib import Path
 from gonio import __version__
 from gonio.base.errors import InputError
 from gonio.base.files import atomic_write, sha256_file
-from gonio.base.tomlfile import dumps_toml
 from gonio.physics.table import read_table
 from gonio.studies.fit import (
     CUTOFF_DEG,
@@ -17,7 +16,7 @@ from gonio.studies.fit import (
     METRICS,
     compare_families,
     fit_table,
-    material_doc,
+    material_text,
     parse_bounds,
     parse_model,
 )
@@ -117,13 +116,11 @@ def cmd_fit(args) -> int:
     if args.run:
         lines.insert(1, f"each bin's model value averaged over its own pixels in {args.run} "
                         f"({r.metrics['rounds']} rounds)")
-    doc = material_doc(r, Path(args.output).stem)
     head = [f"fitted by gonio {__version__} fit on {datetime.now(UTC).date().isoformat()}",
             f"table: {args.table} (sha256 {sha256_file(args.table)})",
             f"command: gonio fit {Path(args.table).name} --model {args.model} --lobes {args.lobes} --metric "
             f"{args.metric} --channels {args.channels} --masking {args.masking}"] + lines
-    text = "".join(f"# {ln}\n" if ln else "#\n" for ln in head) + "\n" + dumps_toml(doc)
-    atomic_write(Path(args.output), text.encode())
+    atomic_write(Path(args.output), material_text(r, Path(args.output).stem, head).encode())
     for line in lines:
         print(line)
     print(f"wrote {args.output}")

@@ -146,8 +146,7 @@ def _fit_lines(table, doc: dict, out: Path, rig, cal, noise, rounds: int = 4) ->
     """gonio fit of the measured table with the scene's own model family (χ² with the table's errors, each
     bin's model value averaged over its own pixels in the run: gonio fit --run): the parameters with their
     standard errors beside the truth, and fitted.toml."""
-    from gonio.base.tomlfile import dumps_toml
-    from gonio.studies.fit import family_of, material_doc, truth_of
+    from gonio.studies.fit import family_of, material_text, truth_of
     from gonio.studies.fitrun import fit_with_run
 
     family = family_of(doc)
@@ -167,8 +166,8 @@ def _fit_lines(table, doc: dict, out: Path, rig, cal, noise, rounds: int = 4) ->
         d = max(0, math.ceil(-math.log10(se)) + 1) if math.isfinite(se) and se > 0 else 6
         err = f" ± {se:.2g}" if math.isfinite(se) else " (at its bound)"
         lines.append(f"  {name:<14} {x:.{d}f}{err}   truth {'—' if t is None else f'{t:g}'}")
-    atomic_write(out / "fitted.toml", ("# gonio demo: the measured table fitted with the scene's family\n\n"
-                                       + dumps_toml(material_doc(r, "fitted"))).encode())
+    atomic_write(out / "fitted.toml",
+                 material_text(r, "fitted", ["gonio demo: the measured table fitted with the scene's family"]).encode())
     return lines
 
 

@@ -53,7 +53,7 @@ from gonio.physics.geometry import from_half_diff
 from gonio.physics.table import BRDFTable, above_horizon, bin_angles, bin_measure
 
 __all__ = ["FAMILIES", "Family", "FitResult", "fit_table", "fit_data", "parse_model", "parse_bounds", "METRICS",
-           "model_of", "material_doc", "compare_families", "LUMA", "family_of", "truth_of"]
+           "model_of", "material_doc", "material_text", "compare_families", "LUMA", "family_of", "truth_of"]
 
 #: Rec. 709 / sRGB luminance weights of R, G, B
 LUMA = np.array([0.2126, 0.7152, 0.0722])
@@ -570,3 +570,11 @@ def truth_of(doc: dict, names) -> dict:
         a = np.broadcast_to(np.asarray(v, dtype=np.float64), (3,))
         out[name] = float(a["rgb".index(ch)]) if ch else float(a[0])
     return out
+
+
+def material_text(result: FitResult, name: str, comments=()) -> str:
+    """The material file of a fit: ``comments`` as a ``#`` block, then the [material] table."""
+    from gonio.base.tomlfile import dumps_toml
+
+    head = "".join(f"# {ln}\n" if ln else "#\n" for ln in comments)
+    return head + ("\n" if head else "") + dumps_toml(material_doc(result, name))

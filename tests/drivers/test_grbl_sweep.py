@@ -171,15 +171,9 @@ def test_a_sweep_ended_early_leaves_no_trajectory_behind(board, how):
         assert stage.positions()["light"] == pytest.approx(_truth(emu, stage, clock.now()), abs=1e-3)
 
 
-def test_after_homing_the_cameras_truth_is_the_pull_off_not_the_last_blocks_end():
+def test_after_homing_the_cameras_truth_is_the_pull_off_not_the_last_blocks_end(board):
     """The emulator's trajectory for the camera after a homing cycle: the axes at the pull-off, not where the
-    last block before the homing left them."""
-    clock = VirtualClock()
-    with GrblEmulator(settings=SETTINGS, clock=clock) as emu:
-        stage = GrblStage(GrblController(emu.port, clock=clock, timeout_s=2.0), SPECS)
-        stage.connect()
-        stage.home()
-        stage.move({"light": -60.0})
-        stage.home()
-        assert emu.position_at(clock.now())["Y"] == pytest.approx(-1.0)  # -$27, GRBL's default pull-off
-        stage.close()
+    last block before the homing (the fixture's move) left them."""
+    emu, stage, clock = board
+    stage.home()
+    assert emu.position_at(clock.now())["Y"] == pytest.approx(-1.0)  # -$27, GRBL's default pull-off

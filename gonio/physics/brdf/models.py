@@ -108,6 +108,7 @@ class Microfacet:
     second: MicrofacetDistribution | None = None
     second_weight: float = 0.0
     _ms: KullaConty | None = field(default=None, init=False, repr=False, compare=False)
+    _two: list | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self):
         object.__setattr__(self, "diffuse", _rgb(self.diffuse, "diffuse"))
@@ -118,6 +119,10 @@ class Microfacet:
             raise ValueError("the second lobe's distribution is of the first one's kind")
         if self.second is not None and self.multiple_scattering:
             raise ValueError("multiple scattering is for one lobe (Kulla-Conty's albedo tables are a single lobe's)")
+        if self.second is not None:
+            first = Microfacet(self.distribution, self.fresnel, correlated=self.correlated)
+            object.__setattr__(self, "_two", [(first, 1.0 - w), (Microfacet(self.second, self.fresnel,
+                                                                             correlated=self.correlated), w)])
         if self.multiple_scattering:
             ms = KullaConty.build(self.distribution, self.fresnel.average(), self.correlated)
             object.__setattr__(self, "_ms", ms)
@@ -129,12 +134,8 @@ class Microfacet:
         return {GGX: "ggx", Beckmann: "beckmann"}.get(type(self.distribution))
 
     def _lobes(self):
-        """The specular lobes: (single-lobe model, weight) pairs."""
-        if self.second is None:
-            return [(self, 1.0)]
-        w = float(self.second_weight)
-        first = Microfacet(self.distribution, self.fresnel, correlated=self.correlated)
-        return [(first, 1.0 - w), (Microfacet(self.second, self.fresnel, correlated=self.correlated), w)]
+        """The specular lobes: (single-lobe model, weight) pairs (built once, in __post_init__)."""
+        return self._two if self._two is not None else [(self, 1.0)]
 
     def _mixed(self, wi, wo, term, diffuse=None) -> np.ndarray:
         """(1 − w) term(lobe 1) + w term(lobe 2), plus ``diffuse``/π where both directions are above."""
