@@ -6,6 +6,8 @@ import math
 from datetime import UTC, datetime
 from pathlib import Path
 
+import numpy as np
+
 from gonio import __version__
 from gonio.base.errors import InputError
 from gonio.base.files import atomic_write, sha256_file
@@ -112,7 +114,11 @@ def cmd_fit(args) -> int:
                             args.cutoff_deg, source=args.table)
     else:
         r = fit_table(table, family, args.metric, args.channels, bounds, args.cutoff_deg, source=args.table)
-    lines = result_lines(r)
+    rel = None
+    if args.run:
+        c = cs.radiometric
+        rel = np.asarray(c.k_stderr, dtype=np.float64) / np.asarray(c.k_rgb, dtype=np.float64)
+    lines = result_lines(r, rel)
     if args.run:
         lines.insert(1, f"each bin's model value averaged over its own pixels in {args.run} "
                         f"({r.metrics['rounds']} rounds)")
@@ -142,14 +148,20 @@ def _fmt(v: float) -> str:
     return "—" if v is None or not math.isfinite(v) else f"{v:.6g}"
 
 
-def result_lines(r) -> list[str]:
-    """A fit's report: the model, its parameters with standard errors, the strongest correlations, the metrics."""
+def result_lines(r, cal_rel=None) -> list[str]:
+    """A fit's report: the model, its parameters with standard errors, the strongest correlations, the metrics.
+    ``cal_rel``: the radiometric calibration's relative errors of K (R, G, B), whose share of each parameter's
+    error is a column of its own (it scales a whole channel: no bin's error holds it)."""
     out = [f"model {r.family.label}, masking {r.family.masking}; metric {r.metric}, channels {r.channels}; "
            f"{r.n_bins:,} measured bins, {r.starts} starts, {r.nfev} evaluations, {r.wall_s:.2f} s"]
-    out.append("parameter        value   standard error")
-    for name, x, se in zip(r.names, r.x, r.se):
+    cal = None if cal_rel is None else r.calibration_se(cal_rel)
+    out.append("parameter        value   standard error" + ("   of which the calibration's" if cal is not None else ""))
+    for q, (name, x, se) in enumerate(zip(r.names, r.x, r.se)):
         note = "  (at its bound: no standard error)" if name in r.at_bound else ""
-        out.append(f"  {name:<14} {x:.6g}   {_fmt(se)}{note}")
+        if cal is None:
+            out.append(f"  {name:<14} {x:.6g}   {_fmt(se)}{note}")
+        else:
+            out.append(f"  {name:<14} {x:.6g}   {_fmt(math.hypot(se, cal[q]))}   {_fmt(cal[q])}{note}")
     n = len(r.names)
     pairs = sorted(((abs(r.corr[a, b]), a, b) for a in range(n) for b in range(a + 1, n)), reverse=True)[:3]
     if pairs:

@@ -14,8 +14,9 @@ path's to rounding (the tests hold it to 1e-12 relative, bins identical).
 What each step is, with its source:
 
 * HDR merge (:mod:`gonio.reduction.hdr`, shared/reference/raw-and-hdr.md):
-  per exposure e of the bracket, shortest first, the rate (DN − black)/(t g);
-  the first estimate is the longest unsaturated exposure's rate, the weights
+  per exposure e of the bracket, shortest first, the rate (DN − black)/(t g),
+  where the frame is usable (:func:`gonio.reduction.hdr.usable`: its raw reads as
+  white elsewhere); the first estimate is the longest unsaturated exposure's rate, the weights
   are 1/var at that estimate, var(DN) = max(DN, 0)/k + (σr/k)², k = electrons
   per DN at the frame's gain; rate = Σ w r / Σ w, variance 1/Σ w.
 * Radiometry (:mod:`gonio.reduction.reducer`): f = rate r² / (K_c cos θi),
@@ -39,6 +40,7 @@ import math
 import numpy as np
 
 from gonio.physics._jit import AVAILABLE
+from gonio.reduction import hdr
 
 __all__ = ["AVAILABLE", "bracket_params", "light_geometry", "pixels", "samples_from_directions", "samples_from_light"]
 
@@ -71,6 +73,11 @@ def bracket_params(frames, noise):
     order = sorted(range(len(frames)), key=lambda i: frames[i].exposure_s * frames[i].gain)
     fr = [frames[i] for i in order]
     raws = np.stack([np.asarray(f.raw, dtype=np.uint16).reshape(-1) for f in fr])
+    for e, f in enumerate(fr):  # a frame unusable at a pixel (hdr.usable: a neighbour near white) reads white there
+        near = hdr.near_white_neighbours(f, noise)
+        if near is not None:
+            window, mask = near
+            raws[e].reshape(np.shape(f.raw))[window][mask] = f.white_level
     scale = np.array([1.0 / (f.exposure_s * f.gain) for f in fr])
     tg = np.array([f.exposure_s * f.gain for f in fr])
     k = np.array([noise.electrons_per_dn / f.gain for f in fr])

@@ -41,6 +41,8 @@ from gonio.physics.table import (
     MERL_SHAPE,
     REACHABLE_KEY,
     THETA_H_STEP_KEY,
+    VARIANCE_KEY,
+    VARIANCE_SHOT,
     BRDFTable,
     bin_index,
     coverage_counts,
@@ -232,6 +234,7 @@ def add_samples(table: BRDFTable, s) -> int:
 def _table(run: Path, rig: RigFile, cal: Calibration, shape, camera) -> BRDFTable:
     return BRDFTable(shape, {"source": f"run:{run.name}", "uncertainty": "propagated", "rig": rig.name,
                              "calibration": cal.source, "gonio_version": __version__,
+                             VARIANCE_KEY: VARIANCE_SHOT,  # each pixel's variance at its own merged rate (hdr)
                              # what the rig can reach and resolve, for every later coverage report
                              REACHABLE_KEY: list(rig.model.theta_d_range()),
                              THETA_H_STEP_KEY: rig.model.theta_h_step_deg(rig.camera if camera is None else camera)})

@@ -159,12 +159,15 @@ def _fit_lines(table, doc: dict, out: Path, rig, cal, noise, rounds: int = 4) ->
     truth = truth_of(doc, r.names)
     lines = [f"fit of the scene's family ({r.family.label}, χ², {r.n_bins:,} bins, {r.metrics['rounds']} rounds "
              f"over the run's pixels, {time.perf_counter() - t0:.1f} s; χ²/dof {r.metrics['chi2_dof']:.3f}): "
-             "parameter, fitted ± standard error, truth"]
-    for name, x, se in zip(r.names, r.x, r.se):
+             "parameter, fitted ± standard error (the white reference's share of it: its K's error scales a "
+             "whole channel, which no bin's error holds), truth"]
+    cal_se = r.calibration_se(np.asarray(cal.k_stderr) / np.asarray(cal.k_rgb))
+    for name, x, se, cse in zip(r.names, r.x, r.se, cal_se):
         t = truth.get(name)
+        total = math.hypot(se, cse)
         # the value to the standard error's second digit, so that the z-score can be read off
-        d = max(0, math.ceil(-math.log10(se)) + 1) if math.isfinite(se) and se > 0 else 6
-        err = f" ± {se:.2g}" if math.isfinite(se) else " (at its bound)"
+        d = max(0, math.ceil(-math.log10(total)) + 1) if math.isfinite(total) and total > 0 else 6
+        err = f" ± {total:.2g} (calibration {cse:.2g})" if math.isfinite(total) else " (at its bound)"
         lines.append(f"  {name:<14} {x:.{d}f}{err}   truth {'—' if t is None else f'{t:g}'}")
     atomic_write(out / "fitted.toml",
                  material_text(r, "fitted", ["gonio demo: the measured table fitted with the scene's family"]).encode())

@@ -28,10 +28,27 @@ seeds the second lobe at α/4 and 4α. The same input gives the same fit.
 Two lobes: the mixture is the same for (α, α₂, w) and (α₂, α, 1 − w); the fit reports the second lobe as the
 sharper one (α₂ ≤ α).
 
+χ² on a table whose variances follow its means (the reducer's: each pixel's shot-noise variance is the noise
+model's at its own measured signal, metadata ``variance_model``): weighting each bin by the variance of its
+own noisy value favours the bins whose noise went down, so the fit comes out low by about the bins' relative
+variance (Neyman's χ²; measured on the 256² sphere rig: 5e-4 low in every channel, 5 standard errors of the
+diffuse albedo). So the fit is iterated with each bin's variance taken at the fitted model's value instead, var
+× f_model / f, fixed within a least-squares solve (iteratively reweighted least squares, which solves the
+quasi-likelihood equations Σ (f − f_model) ∂f_model / V(f_model) = 0 whose expectation is zero at the truth;
+McCullagh and Nelder, *Generalized Linear Models*, 2nd ed., §9.2). A round moves the parameters by the bins'
+relative variance squared, so the rounds stop when one moves every parameter by under 0.3 standard errors.
+A table without that metadata (a CSV of someone else's errors) is fitted with its errors as they are.
+
 Uncertainties: the covariance (JᵀJ)⁻¹ at the optimum (Gauss–Newton), for ``chi2`` as it is (the residuals
 are in units of the table's errors; χ²/dof says whether those and the model are honest), for the others
 scaled by the residual variance RSS / (m − n). Parameters at a bound get no standard error (the quadratic
 model does not hold there).
+
+The calibration's share: a radiometric calibration's error in K scales a whole channel of the table, the same
+for every bin, so it is in no bin's error and no amount of data averages it away. Its effect on each parameter
+is the Gauss–Newton step a scale δ of the channel's data causes, Δx = −(JᵀJ)⁻¹ Jᵀ ∂r/∂δ (per channel, kept in
+the result); :meth:`FitResult.calibration_se` takes the calibration's relative errors to standard errors. In
+the full demo it is the larger share for the diffuse albedo (2.4e-6 against the fit's 4.4e-7 in green).
 """
 
 from __future__ import annotations
@@ -39,7 +56,7 @@ from __future__ import annotations
 import contextlib
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -50,10 +67,10 @@ from gonio.physics._jit import serial
 from gonio.physics.brdf.microfacet import distribution
 from gonio.physics.brdf.models import Fresnel, Microfacet
 from gonio.physics.geometry import from_half_diff
-from gonio.physics.table import BRDFTable, above_horizon, bin_angles, bin_measure
+from gonio.physics.table import VARIANCE_KEY, VARIANCE_SHOT, BRDFTable, above_horizon, bin_angles, bin_measure
 
 __all__ = ["FAMILIES", "Family", "FitResult", "fit_table", "fit_data", "parse_model", "parse_bounds", "METRICS",
-           "model_of", "material_doc", "material_text", "compare_families", "LUMA", "family_of", "truth_of"]
+           "model_of", "material_doc", "material_text", "compare_families", "LUMA", "family_of", "truth_of", "small_step"]
 
 #: Rec. 709 / sRGB luminance weights of R, G, B
 LUMA = np.array([0.2126, 0.7152, 0.0722])
@@ -67,6 +84,14 @@ COARSE_BINS = 4_000
 MEDIUM_BINS = 60_000
 #: below this many bins a fit's evaluations run on one thread
 SERIAL_BINS = 20_000
+#: the most reweighting rounds of a χ² fit whose variances follow the means (module docstring): two suffice
+#: on both test rigs, the second moving no parameter by 0.01 of its standard error
+REWEIGHT_ROUNDS = 4
+#: a bin's variance is moved to the model's value only where its mean is this many standard errors above 0 (a
+#: ratio of a value near zero to its model is noise), and by a ratio within [1/RATIO_CLIP, RATIO_CLIP]: the
+#: correction is first order in the model's misfit, which is a few per cent where the fit is any good
+RATIO_MIN_Z = 3.0
+RATIO_CLIP = 2.0
 _CH = "rgb"
 
 
@@ -254,6 +279,7 @@ class FitData:
     channels: str
     flat: np.ndarray  # the bins' flat indices in the table
     corr: np.ndarray | None = None  # (rows, 3): what a bin holds over the model at its centre (fit_with_run)
+    shot: bool = False  # the table's variances follow its means (VARIANCE_KEY): χ² is reweighted
 
     @property
     def n(self) -> int:
@@ -262,7 +288,7 @@ class FitData:
     def take(self, rows) -> FitData:
         return FitData(self.wi[rows], self.wo[rows], self.f[rows], self.se[rows], self.weight[rows],
                        self.cos_i[rows], self.grazing[rows], self.valid[rows], self.channels, self.flat[rows],
-                       None if self.corr is None else self.corr[rows])
+                       None if self.corr is None else self.corr[rows], self.shot)
 
 
 def fit_data(table: BRDFTable, channels: str = "rgb", cutoff_deg: float = CUTOFF_DEG, source: str = "TABLE",
@@ -298,7 +324,8 @@ def fit_data(table: BRDFTable, channels: str = "rgb", cutoff_deg: float = CUTOFF
     cut = math.cos(math.radians(cutoff_deg))
     corr = None if correction is None else np.asarray(correction, dtype=np.float64)[i, j, k]
     return FitData(wi, wo, f, se, bin_measure(shape)[i, j, k], np.clip(wi[:, 2], 0.0, 1.0),
-                   (wi[:, 2] < cut) | (wo[:, 2] < cut), valid, channels, np.ravel_multi_index((i, j, k), shape), corr)
+                   (wi[:, 2] < cut) | (wo[:, 2] < cut), valid, channels, np.ravel_multi_index((i, j, k), shape), corr,
+                   table.metadata.get(VARIANCE_KEY) == VARIANCE_SHOT)
 
 
 def _std_errors(table: BRDFTable, i, j, k, valid) -> np.ndarray:
@@ -313,7 +340,11 @@ def _std_errors(table: BRDFTable, i, j, k, valid) -> np.ndarray:
 
 # ------------------------------------------------------------------ residuals and the fit
 def _predict(family: Family, layout: _Layout, x, data: FitData) -> np.ndarray:
-    f = model_of(family, layout.values(x)).eval(data.wi, data.wo)
+    return _predict_model(model_of(family, layout.values(x)), data)
+
+
+def _predict_model(model, data: FitData) -> np.ndarray:
+    f = model.eval(data.wi, data.wo)
     if data.corr is not None:
         f = f * data.corr
     return (f @ LUMA)[:, None] if data.channels == "luminance" else f
@@ -347,6 +378,21 @@ class _Residuals:
     def m(self) -> int:
         return int(self.take.sum())
 
+    def scale_derivative(self) -> np.ndarray:
+        """(m, channels): ∂r/∂δ_c of each residual, the data of channel c scaled by (1 + δ_c)."""
+        nc = self.take.shape[1]
+        chan = np.broadcast_to(np.arange(nc), self.take.shape)[self.take]
+        if self.metric == "cosine":
+            d = -self.sw * self.f * self.cos
+        elif self.metric == "log":
+            fc = np.maximum(self.f, 0.0) * self.cos
+            d = -self.sw * fc / (1.0 + fc)
+        else:
+            d = -self.f * self.inv_se
+        out = np.zeros((d.size, nc))
+        out[np.arange(d.size), chan] = d
+        return out
+
     def __call__(self, pred: np.ndarray) -> np.ndarray:
         p = pred[self.take]
         if self.metric == "cosine":
@@ -374,10 +420,23 @@ class FitResult:
     nfev: int
     wall_s: float
     at_bound: list = field(default_factory=list)
+    #: (parameters, channels): each parameter's change per unit relative scale of a channel's data
+    scale_sensitivity: np.ndarray | None = None
 
     @property
     def model(self) -> Microfacet:
         return model_of(self.family, self.values)
+
+    def calibration_se(self, rel_se) -> np.ndarray:
+        """Each parameter's standard error from a radiometric calibration whose K has relative standard errors
+        ``rel_se`` (R, G, B; module docstring), NaN at a bound. A luminance fit takes the channels' errors
+        weighted by the luminance weights (exact for a grey table)."""
+        rel = np.asarray(rel_se, dtype=np.float64).reshape(3)
+        S = self.scale_sensitivity
+        if S.shape[1] == 1:
+            rel = np.array([math.sqrt(float(np.sum((LUMA * rel) ** 2)))])
+        se = np.sqrt(np.sum((S * rel[None, :]) ** 2, axis=1))
+        return np.where([n in self.at_bound for n in self.names], math.nan, se)
 
 
 def _lsq(fun, x0, lo, hi, tight: bool, max_nfev: int):
@@ -395,8 +454,12 @@ def _every(data: FitData, most: int) -> FitData:
 
 def fit_table(table: BRDFTable, family: Family, metric: str = "log", channels: str = "rgb",
               bounds: dict | None = None, cutoff_deg: float = CUTOFF_DEG, source: str = "TABLE",
-              data: FitData | None = None, correction: np.ndarray | None = None, x0=None) -> FitResult:
-    """Fit ``family`` to the measured bins of ``table`` by ``metric`` (see the module docstring)."""
+              data: FitData | None = None, correction: np.ndarray | None = None, x0=None,
+              variance_at=None, reweight: bool = True) -> FitResult:
+    """Fit ``family`` to the measured bins of ``table`` by ``metric`` (see the module docstring).
+    ``variance_at``: for χ² on a table whose variances follow its means, the model (a Microfacet) whose values
+    the variances are taken at, refined from ``x0`` in one solve (fit_with_run's rounds); None: the fit's own
+    reweighting rounds, unless ``reweight`` is False (a first fit whose caller reweights)."""
     if metric not in METRICS:
         raise InputError("--metric", f"unknown metric {metric!r}; expected one of: {', '.join(METRICS)}")
     # one BLAS thread: the optimiser's small SVDs leave OpenBLAS's threads spinning, which starves the
@@ -404,7 +467,43 @@ def fit_table(table: BRDFTable, family: Family, metric: str = "log", channels: s
     with threadpool_limits(1, user_api="blas"):
         if data is None:
             data = fit_data(table, channels, cutoff_deg, source, correction)
-        return _fit(table, family, metric, channels, bounds, cutoff_deg, source, data, x0)
+        if metric != "chi2" or not data.shot or (variance_at is None and not reweight):
+            return _fit(table, family, metric, channels, bounds, cutoff_deg, source, data, x0)
+        if variance_at is not None:
+            r = _fit(table, family, metric, channels, bounds, cutoff_deg, source, _at_model(data, variance_at), x0)
+            r.metrics = {**r.metrics, "reweighted": 1}
+            return r
+        r = _fit(table, family, metric, channels, bounds, cutoff_deg, source, data, x0)
+        rounds = 0
+        for rounds in range(1, REWEIGHT_ROUNDS + 1):
+            new = _fit(table, family, metric, channels, bounds, cutoff_deg, source, _at_model(data, r.model), r.x)
+            new.wall_s += r.wall_s
+            new.nfev += r.nfev
+            new.starts = r.starts
+            done = small_step(new, r.x)
+            r = new
+            if done:
+                break
+        r.metrics = {**r.metrics, "reweighted": rounds}
+        return r
+
+
+def small_step(r: FitResult, previous) -> bool:
+    """Whether ``r`` moved every parameter from ``previous`` by under 0.3 of its standard error (a parameter
+    without one, at a bound: by under 1e-6 relative)."""
+    scale = np.where(np.isfinite(r.se) & (r.se > 0), r.se, np.maximum(np.abs(r.x), 1e-12) * 1e-6)
+    return bool(np.all(np.abs(r.x - np.asarray(previous)) <= 0.3 * scale))
+
+
+def _at_model(data: FitData, model) -> FitData:
+    """``data`` with each bin's standard error moved to ``model``'s value (module docstring): se · √(f_model /
+    f), where f is RATIO_MIN_Z standard errors above zero, the ratio clipped to [1/RATIO_CLIP, RATIO_CLIP]."""
+    pred = _predict_model(model, data)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = pred / data.f
+        ok = np.isfinite(data.se) & (data.f > RATIO_MIN_Z * data.se) & np.isfinite(ratio)
+    ratio = np.where(ok, np.clip(np.where(ok, ratio, 1.0), 1.0 / RATIO_CLIP, RATIO_CLIP), 1.0)
+    return replace(data, se=data.se * np.sqrt(ratio))
 
 
 def _fit(table, family, metric, channels, bounds, cutoff_deg, source, data, x0=None) -> FitResult:
@@ -477,6 +576,7 @@ def _fit(table, family, metric, channels, bounds, cutoff_deg, source, data, x0=N
         cov = np.full((n, n), np.nan)
     if metric != "chi2":
         cov = cov * rss / dof
+    sens = -np.linalg.pinv(J.T @ J) @ (J.T @ full.scale_derivative())  # Gauss–Newton steps per channel scale
     span = lay.hi - lay.lo
     at_bound = [lay.names[q] for q in range(n) if min(x[q] - lay.lo[q], lay.hi[q] - x[q]) <= 1e-9 * max(span[q], 1)]
     var = np.diag(cov).copy()
@@ -508,7 +608,7 @@ def _fit(table, family, metric, channels, bounds, cutoff_deg, source, data, x0=N
             metrics[f"{mt}_rms"] = float(math.sqrt(np.sum(v**2)))
     cost = rss if metric == "chi2" else math.sqrt(rss)
     return FitResult(fam, metric, data.channels, list(lay.names), x, se, corr, values, cost, dof, metrics,
-                     int(data.f.shape[0]), n_starts, int(nfev), time.perf_counter() - t0, at_bound)
+                     int(data.f.shape[0]), n_starts, int(nfev), time.perf_counter() - t0, at_bound, sens)
 
 
 def compare_families(table: BRDFTable, metric: str = "log", channels: str = "rgb", lobes: int = 1,

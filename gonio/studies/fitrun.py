@@ -8,7 +8,9 @@ computed for the current fit — :func:`gonio.studies.truth.truth_as_measured`, 
 reducer took — and the model refitted with its centre values times c. c depends on the model only through its
 curvature across a bin, so each round shrinks the step by a factor of a few hundred (measured on both test
 rigs: 96, 0.24, 0.001 standard errors of α on the sphere); the rounds stop when one moves every parameter by
-under 0.3 of its standard error, which leaves the fit within a hundredth of one of where more rounds go.
+under 0.3 of its standard error, which leaves the fit within a hundredth of one of where more rounds go. For
+χ² on a reducer's table, each round also takes the bins' variances at its model (the reweighting of
+:mod:`gonio.studies.fit`), so one loop converges both.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from gonio.studies.compare import material_table
-from gonio.studies.fit import CUTOFF_DEG, fit_table
+from gonio.studies.fit import CUTOFF_DEG, fit_table, small_step
 from gonio.studies.truth import truth_as_measured
 
 __all__ = ["fit_with_run"]
@@ -26,7 +28,7 @@ def fit_with_run(table, family, run, rig, cal, noise, metric: str = "log", chann
                  cutoff_deg: float = CUTOFF_DEG, source: str = "TABLE", rounds: int = 4):
     """The fit of ``table`` with each bin's pixel-average correction from ``run`` (see the module docstring).
     Returns (result, the parameter vectors of each round, starting with the uncorrected fit's)."""
-    r = fit_table(table, family, metric, channels, bounds, cutoff_deg, source)
+    r = fit_table(table, family, metric, channels, bounds, cutoff_deg, source, reweight=False)  # the rounds do it
     history = [r.x.copy()]
     for _ in range(max(1, int(rounds))):
         model = r.model
@@ -34,12 +36,13 @@ def fit_with_run(table, family, run, rig, cal, noise, metric: str = "log", chann
         centre = material_table(model, tuple(table.shape))
         ok = has & (centre > 0) & (avg > 0)
         corr = np.where(ok, avg / np.where(ok, centre, 1.0), 1.0)
-        new = fit_table(table, family, metric, channels, bounds, cutoff_deg, source, correction=corr, x0=r.x)
+        # the χ² variances at this round's model too, where the table's follow its means (fit's docstring)
+        new = fit_table(table, family, metric, channels, bounds, cutoff_deg, source, correction=corr, x0=r.x,
+                        variance_at=model)
         history.append(new.x.copy())
-        step = np.abs(new.x - r.x)
-        scale = np.where(np.isfinite(new.se) & (new.se > 0), new.se, np.maximum(np.abs(new.x), 1e-12) * 1e-6)
+        done = small_step(new, r.x)
         r = new
-        if np.all(step <= 0.3 * scale):
+        if done:
             break
     r.metrics = {**r.metrics, "rounds": len(history) - 1}
     return r, history

@@ -293,6 +293,10 @@ def bin_measure(shape=MERL_SHAPE) -> np.ndarray:
 REACHABLE_KEY = "reachable_theta_d_deg"
 #: and for how far θh moves from one pixel to the next on it, degrees
 THETA_H_STEP_KEY = "theta_h_step_deg"
+#: a table's metadata key for how its samples' variances were formed; VARIANCE_SHOT: each sample's variance is
+#: the noise model's at its own measured signal (photon shot noise), so a bin's variance follows its mean
+VARIANCE_KEY = "variance_model"
+VARIANCE_SHOT = "shot-noise at the measured signal"
 
 
 def reachable_bins(shape, theta_d_deg) -> np.ndarray:

@@ -52,3 +52,49 @@ def test_merge_ignores_a_saturated_exposure():
     rate, _, valid = merge_bracket(frames, NoiseModel(2.0, 3.0))
     assert valid.all()
     np.testing.assert_allclose(rate, 100.0, rtol=1e-13)
+
+
+def _flat(raw, t=1.0, black=64, white=4095):
+    return Frame(raw=np.asarray(raw, dtype=np.uint16), exposure_s=t, gain=1.0, cfa_pattern="RGGB",
+                 black_level=np.full((2, 2), float(black)), white_level=white, rig_time_s=0.0, wall_time=0.0)
+
+
+def test_a_frame_is_left_out_where_a_same_colour_neighbour_reads_near_white():
+    """A pixel's own reading below white never leaves its frame out (that would keep only the frames whose
+    noise went down); a same-colour neighbour (two pixels away) at or above white − 5σ does. The threshold:
+    4095 − 5 √((4095 − 64)/2 + 1.5²) = 3870.4 DN. A rule on the pixel's own value, or on the adjacent
+    (other-colour) pixels, or a threshold off by a σ, fails."""
+    from gonio.reduction.hdr import usable
+
+    raw = np.full((7, 7), 1000)
+    raw[3, 3] = 4094  # near white, not saturated: its own frame stays in
+    raw[0, 6] = 3870  # below the threshold: nothing happens
+    raw[6, 0] = 3871  # at it: its neighbours (4, 0) and (6, 2) lose the frame
+    raw[6, 6] = 4095  # saturated: out itself, and its neighbours
+    ok = usable(_flat(raw), NoiseModel(2.0, 3.0))
+    out = {(1, 3), (5, 3), (3, 1), (3, 5), (4, 0), (6, 2), (6, 6), (4, 6), (6, 4)}
+    want = np.ones((7, 7), dtype=bool)
+    for p in out:
+        want[p] = False
+    np.testing.assert_array_equal(ok, want)
+
+
+def test_the_merge_is_unbiased_next_to_the_white_level():
+    """A flat field whose long exposure is expected within 2σ of white, merged 10 times with shot and read
+    noise: the mean rate is the true one within 4 of its standard errors. Dropping the long frame where the
+    pixel itself reads white keeps only its downward noise: 0.3 to 0.4 % low, 40 to 80 standard errors."""
+    noise = NoiseModel(2.0, 3.0)
+    rng = np.random.default_rng(0)
+    for above_black in (3800.0, 3839.0, 3880.0):  # full scale is 4095 − 256 = 3839 DN; σ there 44 DN
+        rate = above_black / 3.5
+        got = []
+        for _ in range(10):
+            frames = []
+            for t in (3.5, 0.2):
+                e = rng.poisson(rate * t * 2.0, (100, 100)) + rng.normal(0.0, 3.0, (100, 100))
+                frames.append(_flat(np.clip(np.rint(256 + e / 2.0), 0, 4095), t, black=256))
+            r, _, valid = merge_bracket(frames, noise)
+            assert valid.all()
+            got.append(r.ravel() / rate - 1.0)
+        got = np.concatenate(got)
+        assert abs(got.mean()) < 4 * got.std() / np.sqrt(got.size), (above_black, got.mean())

@@ -89,6 +89,28 @@ def test_the_demo_ends_by_fitting_the_scenes_family_beside_the_truth(demo):
     truth = {"alpha": 0.1, "eta": 1.5, "diffuse_r": 0.6, "diffuse_g": 0.08, "diffuse_b": 0.05}
     for name, row in rows.items():
         assert row[2] == "±" and row[-2] == "truth" and float(row[-1]) == truth[name]
-        # within 3 standard errors, or 0.2 % (the sphere's diffuse albedo sits a few 1e-4 low; decision 0032)
-        assert abs(float(row[1]) - truth[name]) < max(3 * float(row[3]), 2e-3 * truth[name]), row
+        assert row[4] == "(calibration" and 0 < float(row[5].rstrip(")")) <= float(row[3])
+        assert abs(float(row[1]) - truth[name]) < 3 * float(row[3]), row  # within 3 standard errors
     load_material(out / "fitted.toml")
+
+
+@pytest.mark.slow
+def test_gonio_fit_with_the_run_lists_the_calibrations_share(demo, tmp_path, capsys):
+    """gonio fit --run on the demo's table: each parameter's standard error with the white reference's share
+    (the run's own calibration, K's relative error) beside it, no larger than the whole; the material loads.
+    Every share 0 (the calibration not passed on) or above the total fails."""
+    from gonio.cli.main import main
+    from gonio.physics.brdf import load_material
+
+    out = demo[0]
+    rc = main(["fit", str(out / "table.npz"), "--model", "beckmann-dielectric+diffuse", "--metric", "chi2",
+               "--run", str(out / "run"), "-o", str(tmp_path / "f.toml")])
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    lines = text.splitlines()
+    i = next(k for k, x in enumerate(lines) if x.startswith("parameter "))
+    assert lines[i].endswith("of which the calibration's")
+    for row in (x.split() for x in lines[i + 1 : i + 6]):
+        total, cal = float(row[2]), float(row[3])
+        assert 0 < cal <= total, row
+    load_material(tmp_path / "f.toml")

@@ -115,6 +115,68 @@ def test_the_reported_standard_errors_are_honest():
         assert 0.65 <= np.std(zs, ddof=1) <= 1.35, (name, np.std(zs, ddof=1))
 
 
+def _shot_noisy(material, seed, shape=(20, 20, 40), c=2e-4):
+    """A table as the reducer makes one: noise of variance c · f (photon shot noise), and each bin's variance
+    recorded at its own measured value, c · f_measured, the table saying so (VARIANCE_KEY)."""
+    from gonio.physics.table import VARIANCE_KEY, VARIANCE_SHOT
+
+    truth = BRDFTable.from_material(material, shape)
+    rng = np.random.default_rng(seed)
+    idx = np.nonzero(truth.measured.all(axis=-1))
+    f = truth.mean[idx]
+    y = f + rng.normal(0.0, 1.0, f.shape) * np.sqrt(c * f)
+    t = BRDFTable(shape, {VARIANCE_KEY: VARIANCE_SHOT})
+    t.add(idx, y, variances=c * np.maximum(y, 1e-6))
+    return t
+
+
+def test_chi2_on_errors_that_follow_the_means_is_reweighted_at_the_model():
+    """Errors taken at each bin's own measured value favour the bins whose noise went down: χ² weighted by
+    them (Neyman's) fits the diffuse albedo low by about the bins' relative variance, here more than 3
+    standard errors in red. Reweighted at the model (what the table's VARIANCE_KEY asks for), every parameter
+    is within 3 standard errors and χ²/dof is 1."""
+    m = load_material("plastic-beckmann")
+    want = {"alpha": 0.1, "eta": 1.5, "diffuse_r": 0.6, "diffuse_g": 0.08, "diffuse_b": 0.05}
+    fam = parse_model("beckmann-dielectric+diffuse")
+    bounds = {"alpha": (0.05, 0.2), "eta": (1.4, 1.7), "diffuse": (0.01, 0.9)}
+    t = _shot_noisy(m, 3)
+    r = fit_table(t, fam, "chi2", bounds=bounds)
+    assert r.metrics["reweighted"] >= 1 and r.metrics["chi2_dof"] == pytest.approx(1.0, abs=0.05)
+    z = {n: (x - want[n]) / se for n, x, se in zip(r.names, r.x, r.se)}
+    assert max(abs(v) for v in z.values()) < 3, z
+    t.metadata = {}  # the same numbers, the errors taken as they are
+    plain = fit_table(t, fam, "chi2", bounds=bounds)
+    assert "reweighted" not in plain.metrics
+    q = plain.names.index("diffuse_r")
+    assert (plain.x[q] - 0.6) / plain.se[q] < -3, plain.x[q]
+
+
+@pytest.mark.parametrize("metric", ["chi2", "log"])
+def test_the_calibration_share_is_the_refit_of_a_scaled_channel(metric):
+    """A calibration's error scales a whole channel. The sensitivity the fit reports (a Gauss–Newton step per
+    unit scale) predicts what refitting the table with its red channel 0.1 % higher does, to 2 % of the change
+    or 1e-3 of a standard error; the diffuse red albedo takes most of it (0.6 · 1e-3 and the red specular's
+    share), green and blue next to none. A sign error, a
+    missing factor of f, or the wrong channel fails."""
+    m = load_material("plastic-beckmann")
+    fam = parse_model("beckmann-dielectric+diffuse")
+    t = _noisy(m, 2, shape=(14, 14, 28))
+    r = fit_table(t, fam, metric)
+    scaled = BRDFTable(t.shape, t.metadata)
+    idx = np.nonzero(t.measured.all(axis=-1))
+    s = np.array([1.001, 1.0, 1.0])
+    scaled.add(idx, t.mean[idx] * s, variances=(t.std_error()[idx] * s) ** 2)
+    moved = fit_table(scaled, fam, metric, x0=r.x).x - r.x
+    predicted = r.scale_sensitivity[:, 0] * 1e-3
+    np.testing.assert_allclose(predicted, moved, rtol=0.02, atol=1e-3 * np.nanmax(r.se))
+    q = r.names.index("diffuse_r")
+    assert moved[q] == pytest.approx(0.6e-3, rel=0.15)  # 0.6 · 1e-3, and the red specular's share
+    for other in ("diffuse_g", "diffuse_b"):
+        assert abs(moved[r.names.index(other)]) < 0.1 * moved[q]
+    se = r.calibration_se([1e-3, 0.0, 0.0])
+    np.testing.assert_allclose(se, np.abs(predicted), rtol=1e-12)
+
+
 def test_the_log_metric_scales_its_covariance_by_the_residual():
     """Under log (no errors used), the standard errors come from the residual variance: the same noisy
     table gives standard errors of the same order as χ²'s, not the (JᵀJ)⁻¹ of unit residuals."""
@@ -248,10 +310,11 @@ sigma_e = 3.0
 def test_a_table_measured_on_the_simulated_rig_is_fitted_back_with_its_run(tmp_path, rig_name, material, family,
                                                                            stride, truth):
     """Measured with noise on each test rig and fitted by χ²: at the bins' centres the fit is off by more than
-    4 of its standard errors (the pixels within a bin do not spread evenly; on the demo's denser tables, 100); with the run, each bin's model
-    value the average over its own pixels, χ²/dof is 1 and the parameters are within 3 standard errors of the
-    scene's material — but for the sphere's diffuse albedo, a few 1e-4 low (5 standard errors or more, on
-    every seed and plan tried; not explained yet, decision 0032), held here to 2e-3."""
+    3 of its standard errors and χ²/dof is over 1.2 (the pixels within a bin do not spread evenly; on the
+    demo's denser tables, 100 standard errors); with the run, each bin's model
+    value the average over its own pixels and the χ² reweighted at the model (the table's errors follow its
+    means), χ²/dof is 1 and every parameter is within 3 standard errors of the scene's material. Weighted by
+    the errors as they are, the sphere's red albedo is 5 standard errors low."""
     from gonio.acquisition.engine import AcquireOptions, acquire
     from gonio.acquisition.planfile import write_plan
     from gonio.acquisition.planner import PlanOptions, make_plan
@@ -271,11 +334,10 @@ def test_a_table_measured_on_the_simulated_rig_is_fitted_back_with_its_run(tmp_p
     table, _ = reduce_run(tmp_path / "run", rig, cal, noise)
     fam = parse_model(family)
     plain = fit_table(table, fam, "chi2")
-    assert max(abs(x - truth[n]) / se for n, x, se in zip(plain.names, plain.x, plain.se)) > 4
+    # at the centres: χ²/dof 1.43 on the sphere, 9.7 on gonio4; a parameter 3.6 and 9.5 standard errors off
+    assert plain.metrics["chi2_dof"] > 1.2
+    assert max(abs(x - truth[n]) / se for n, x, se in zip(plain.names, plain.x, plain.se)) > 3
     r, rounds = fit_with_run(table, fam, tmp_path / "run", rig, cal, noise, "chi2")
     assert r.metrics["chi2_dof"] == pytest.approx(1.0, abs=0.05) and 2 <= len(rounds) <= 5
     for n, x, se in zip(r.names, r.x, r.se):
-        if n.startswith("diffuse"):
-            assert x == pytest.approx(truth[n], rel=2e-3), (n, x)
-        else:
-            assert abs(x - truth[n]) < 3 * se, (n, x, truth[n], se)
+        assert abs(x - truth[n]) < 3 * se, (n, x, truth[n], se)
