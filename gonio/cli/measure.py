@@ -11,6 +11,7 @@ from pathlib import Path
 
 from gonio.base.errors import GonioError, InputError
 from gonio.base.files import atomic_write
+from gonio.cli import export as export_cmd
 from gonio.physics.brdf import load_material, resolve_material
 from gonio.physics.table import FilledLayer, fill_nearest, filled_side_file, read_table, write_table
 from gonio.physics.table.formats import format_of
@@ -59,16 +60,28 @@ def register(sub) -> None:
     r.set_defaults(func=cmd_reduce)
 
     e = sub.add_parser(
-        "export", help="write a table in another format, optionally with a flagged filled layer",
+        "export", help="write a table in another format (MERL, npz, CSV, RGL .bsdf) or a material as Mitsuba 3 BSDFs",
         description="Write a table as MERL .binary (unmeasured bins negative), .npz or .csv. --fill nearest adds a "
         "hole-filled layer (each unmeasured bin above the horizon takes its nearest measured bin's value), kept apart: "
         "in .npz as the arrays filled_mean and filled_mask, in .binary written into the holes with the mask beside "
-        "it in OUT.filled.npz.",
+        "it in OUT.filled.npz. For a renderer: --format rgl-bsdf writes a table (or a material, sampled) as an RGL "
+        "material-database .bsdf, which Mitsuba's and pbrt-v4's 'measured' BSDFs read; --format mitsuba (.xml, a "
+        "scene-file <bsdf>) or mitsuba-dict (.json, for mi.load_dict) writes a material (fitted by gonio fit, or "
+        "bundled) as Mitsuba 3 plugins, and says what does not map exactly.",
     )
-    e.add_argument("table", metavar="TABLE", help="input table: .binary, .npz or .csv")
-    e.add_argument("--format", choices=["merl", "npz", "csv"], help="output format (default: from OUT's extension)")
+    e.add_argument("table", metavar="INPUT", help="a table (.binary, .npz, .csv); for mitsuba and mitsuba-dict a "
+                   "material (.toml or a bundled name), which rgl-bsdf takes too")
+    e.add_argument("--format", choices=["merl", "npz", "csv", *sorted(export_cmd.SUFFIX)],
+                   help="output format (default: from OUT's extension)")
     e.add_argument("-o", "--output", required=True, metavar="OUT", help="output file")
-    e.add_argument("--fill", choices=["nearest"], help="add a flagged, hole-filled layer")
+    e.add_argument("--fill", choices=["nearest", "layer"], help="nearest: add a flagged, hole-filled layer (for "
+                   "rgl-bsdf: fill the holes so, since a .bsdf cannot flag them); layer: rgl-bsdf with the table's "
+                   "own filled layer. rgl-bsdf refuses a table with holes without it")
+    e.add_argument("--grid", type=export_cmd.grid, default=(16, 32), metavar="N_THETA_I,N",
+                   help="rgl-bsdf: incident elevations and the warped grid's size per elevation (default 16,32; the "
+                   "error between nodes falls about 4 times each time N doubles, and the file grows 4 times)")
+    e.add_argument("--rgb", action="store_true", help="rgl-bsdf: RGB values (the field Mitsuba's RGB variants read) "
+                   "in place of spectra (which its spectral variants and pbrt-v4 read)")
     e.set_defaults(func=cmd_export)
 
     c = sub.add_parser(
@@ -319,7 +332,11 @@ class IncompleteRun(GonioError):
 
 
 def cmd_export(args) -> int:
-    fmt = args.format or format_of(args.output)
+    fmt = args.format or export_cmd.FORMAT_OF_SUFFIX.get(Path(args.output).suffix.lower()) or format_of(args.output)
+    if fmt in export_cmd.SUFFIX:
+        return export_cmd.export_for_renderer(args, fmt)
+    if args.fill == "layer":
+        raise InputError("--fill", "layer is for --format rgl-bsdf; a table's filled layer is kept as it is")
     ext = {"merl": ".binary", "npz": ".npz", "csv": ".csv"}[fmt]
     if Path(args.output).suffix.lower() != ext:
         raise InputError(args.output, f"--format {fmt} writes {ext} files; give an output ending in {ext}")

@@ -1,0 +1,132 @@
+"""``gonio export`` for renderers: a material as Mitsuba 3 BSDFs, a table (or a material) as an RGL ``.bsdf``
+(issue 19; decision 0034). The parser is ``gonio export``'s (:mod:`gonio.cli.measure`), which hands these
+formats here."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from gonio import __version__
+from gonio.base.errors import InputError
+from gonio.base.files import atomic_write
+from gonio.physics.brdf.material import load_material, read_material_file, resolve_material
+from gonio.physics.brdf.mitsuba import NoEquivalent, mitsuba_dict, mitsuba_xml
+from gonio.physics.table import BRDFTable, above_horizon, fill_nearest, read_table
+from gonio.physics.table.formats import FORMATS
+from gonio.physics.table.rgl import write_bsdf
+
+#: format → the output's extension
+SUFFIX = {"mitsuba": ".xml", "mitsuba-dict": ".json", "rgl-bsdf": ".bsdf"}
+
+
+#: an output's extension → its format, where --format is not given
+FORMAT_OF_SUFFIX = {v: k for k, v in SUFFIX.items() if k != "mitsuba-dict"}
+
+
+def grid(text: str) -> tuple[int, int]:
+    """--grid N_THETA_I,N."""
+    import argparse
+
+    try:
+        a, b = (int(x) for x in text.split(","))
+    except ValueError:
+        a = b = 0
+    if not (2 <= a <= 256 and 2 <= b <= 512):
+        raise argparse.ArgumentTypeError(f"expected N_THETA_I,N: 2 to 256 incident elevations and a 2 to 512 grid, "
+                                         f"got {text!r}")
+    return a, b
+
+
+def _is_table(path: str) -> bool:
+    return Path(path).suffix.lower() in FORMATS
+
+
+def _material(spec: str):
+    path = resolve_material(spec)
+    return load_material(read_material_file(path), name=str(path)), path
+
+
+def complete_table(table: BRDFTable, fill: str | None, source: str) -> BRDFTable:
+    """``table`` with every bin above the horizon holding a value in every channel: measured, or from
+    ``fill`` (``nearest``: :func:`fill_nearest`; ``layer``: the table's own filled layer). InputError naming
+    the holes and the options where a bin is left without one."""
+    up = above_horizon(table.shape)[..., None] & np.ones(3, dtype=bool)
+    holes = up & ~table.measured
+    if not holes.any():
+        return table
+    n = int(np.count_nonzero(holes.any(axis=-1)))
+    if fill is None:
+        raise InputError(source, f"{n:,} bins above the horizon are not measured, and a .bsdf has no place to mark "
+                         "them: give --fill nearest (each takes its nearest measured bin) or --fill layer (the "
+                         "table's own filled layer)")
+    if fill == "layer":
+        if table.filled is None:
+            raise InputError(source, "has no filled layer for --fill layer: use --fill nearest, or fill it first "
+                             "(gonio measure … --fill)")
+        values, mask = table.filled.values, table.filled.mask
+    else:
+        values, mask = fill_nearest(table)
+    left = holes & ~mask
+    if left.any():
+        raise InputError(source, f"{int(np.count_nonzero(left.any(axis=-1))):,} bins above the horizon are neither "
+                         f"measured nor filled by --fill {fill}: use --fill nearest")
+    out = table.copy()
+    idx = np.nonzero(holes.any(axis=-1))
+    w = holes[idx].astype(np.float64)  # only the channels without a measured value
+    out.add(idx, values[idx], weights=w)
+    return out
+
+
+def export_for_renderer(args, fmt: str) -> int:
+    """gonio export INPUT --format mitsuba|mitsuba-dict|rgl-bsdf -o OUT (module docstring)."""
+    out = Path(args.output)
+    source = args.table
+    want = SUFFIX[fmt]
+    if out.suffix.lower() != want:
+        raise InputError(args.output, f"--format {fmt} writes a {want} file; give an output ending in {want}")
+    if not out.parent.is_dir():
+        raise InputError(args.output, "its folder does not exist; make it first")
+    if fmt != "rgl-bsdf":
+        if _is_table(source):
+            raise InputError(source, f"is a table; --format {fmt} exports a material (fit one with gonio fit, or "
+                             "export the table with --format rgl-bsdf)")
+        if args.fill:
+            raise InputError("--fill", f"is for tables; --format {fmt} exports a material")
+        model, path = _material(source)
+        name = Path(path).stem
+        try:
+            if fmt == "mitsuba":
+                text, notes = mitsuba_xml(model, name, [f"gonio {__version__} export of {path}"])
+            else:
+                d, notes = mitsuba_dict(model)
+                text = json.dumps(d, indent=2) + "\n"
+        except NoEquivalent as e:
+            raise InputError(source, f"has no Mitsuba equivalent: {e}") from None
+        atomic_write(out, text.encode())
+        for n in notes:
+            print(f"note: {n}")
+        print(f"wrote {out}")
+        return 0
+    n_theta, n = args.grid
+    t0 = time.perf_counter()
+    if _is_table(source):
+        table = complete_table(read_table(source), args.fill, source)
+
+        def f_eval(wi, wo):
+            return table.lookup(wi, wo, "trilinear")[0]
+
+        what = f"table {Path(source).name}" + (f", unmeasured bins filled ({args.fill})" if args.fill else "")
+    else:
+        if args.fill:
+            raise InputError("--fill", "is for a table; a material has a value everywhere")
+        model, path = _material(source)
+        f_eval = model.eval
+        what = f"material {Path(path).name}, sampled"
+    desc = f"gonio {__version__} export: {what}; {n_theta} incident elevations, {n}x{n} warped grid"
+    size = write_bsdf(out, f_eval, desc, n_theta_i=n_theta, n=n, rgb=args.rgb)
+    print(f"wrote {out}: {desc} ({size / 1e6:.2f} MB, {time.perf_counter() - t0:.1f} s)")
+    return 0

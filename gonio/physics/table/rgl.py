@@ -1,0 +1,276 @@
+"""Isotropic BRDFs in the RGL material database's ``.bsdf`` tensor format (issue 19; decision 0034).
+
+The format is Dupuy and Jakob's parameterisation ("An adaptive parameterization for efficient material
+acquisition and rendering", ACM TOG 37(6), 2018), which Mitsuba 3's ``measured`` plugin
+(``src/bsdfs/measured.cpp``) and pbrt-v4's ``measured`` material read; the facts used are in
+shared/reference/rgl-bsdf.md and decision 0034. In outline:
+
+* Unit-square coordinates: u = √(2θ/π) for an elevation, v = (φ + π)/(2π) for an azimuth; a microfacet's
+  azimuth is taken relative to φi (isotropic). Every 2-D grid is stored [v, u] (rows φ, columns θ).
+* ``ndf`` D(ωm) and ``sigma`` σ(ωi) = ∫ ⟨ωi, ωm⟩⁺ D dωm on that square, raw values (only D/σ is used).
+* ``vndf``: per incident θi node, the visible-normal density ⟨ωi, ωm⟩⁺ D / σ as a density over the square,
+  times dω/du dv = 2π² u sin θm. The reader turns it into a continuous 2-D warp (Mitsuba's ``Marginal2D``:
+  bilinear density, marginal in v, conditional in u).
+* ``spectra``: per θi node and wavelength, the reflectance on the warped grid: at sample node (x, y), ωm =
+  warp(x, y) and ωo = reflect(ωi, ωm), the value f cos θo · 4σ(ωi)/D(ωm) (``jacobian`` = 1: the reader
+  multiplies by D/(4σ) again). D and σ are the stored grids' interpolants, so the reader gets f cos θo back
+  exactly at every node. ``luminance``: the same grid's Y, used only to importance-sample.
+
+What is written here by our own code, not Mitsuba's: the tensor container (its layout: a 12-byte magic, the
+version, per field its name, dtype code, offset and shape), and the forward warp :func:`_warp`, which mirrors
+the reader's sampling routine (``Marginal2D::sample_continuous``) so that the nodes land where the reader
+will look. The tests load the files in Mitsuba and compare its ``eval`` with the source.
+
+RGB to spectra: a partition of unity of three flat bands with 20 nm linear ramps on six wavelength nodes —
+B on 360–480 nm, G on 500–570, R on 590–830 — which Mitsuba's linear interpolation in λ reproduces exactly.
+A spectral render of it is a few per cent off the RGB colour (the bands are not the sRGB primaries' spectra);
+an RGB variant of Mitsuba reads the ``rgb`` field instead, written alongside when asked (``rgb=True``).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from pathlib import Path
+
+import numpy as np
+
+from gonio.base.files import atomic_write
+
+__all__ = ["build_bsdf", "read_tensor_file", "retro_ndf", "write_bsdf", "WAVELENGTHS", "LUMA"]
+
+#: the tensor file's magic and the version written (1.0, as the database's files)
+MAGIC = b"tensor_file\0"
+#: dtype codes of the container (Mitsuba's Struct::Type: UInt8 1, Float32 10, …)
+_CODES = {np.dtype(np.uint8): 1, np.dtype(np.int8): 2, np.dtype(np.uint16): 3, np.dtype(np.int16): 4,
+          np.dtype(np.uint32): 5, np.dtype(np.int32): 6, np.dtype(np.uint64): 7, np.dtype(np.int64): 8,
+          np.dtype(np.float16): 9, np.dtype(np.float32): 10, np.dtype(np.float64): 11}
+_TYPES = {v: k for k, v in _CODES.items()}
+
+#: wavelength nodes (nm) of the RGB upsampling and the channel (R 0, G 1, B 2) each node carries
+WAVELENGTHS = np.array([360.0, 480.0, 500.0, 570.0, 590.0, 830.0], dtype=np.float32)
+_BAND = np.array([2, 2, 1, 1, 0, 0])
+#: Rec. 709 luminance weights (the ``luminance`` field)
+LUMA = np.array([0.2126, 0.7152, 0.0722])
+#: dr::Epsilon<float>: the reader clips its samples to [ε, 1 − ε]
+_EPS32 = 2.0**-24
+
+
+def _u2theta(u):
+    return u * u * (0.5 * math.pi)
+
+
+def _theta2u(t):
+    return np.sqrt(np.asarray(t) * (2.0 / math.pi))
+
+
+def _sph(theta, phi):
+    theta, phi = np.broadcast_arrays(theta, phi)
+    s = np.sin(theta)
+    return np.stack([s * np.cos(phi), s * np.sin(phi), np.cos(theta)], axis=-1)
+
+
+# ---------------------------------------------------------------------------------------- container
+def write_tensor_file(path, fields: dict) -> int:
+    """Write ``fields`` (name → array) as a tensor file, little-endian, C order, each array 8-byte aligned,
+    atomically. Returns the size in bytes."""
+    arrs = {k: np.ascontiguousarray(v, dtype=np.asarray(v).dtype.newbyteorder("<")) for k, v in fields.items()}
+    head = len(MAGIC) + 2 + 4 + sum(2 + len(k.encode()) + 2 + 1 + 8 + 8 * a.ndim for k, a in arrs.items())
+    pos, offsets = head, {}
+    for k, a in arrs.items():
+        pos = (pos + 7) // 8 * 8
+        offsets[k] = pos
+        pos += a.nbytes
+    out = bytearray(MAGIC + struct.pack("<BBI", 1, 0, len(arrs)))
+    for k, a in arrs.items():
+        name = k.encode()
+        out += struct.pack("<H", len(name)) + name
+        out += struct.pack("<HBQ", a.ndim, _CODES[a.dtype.newbyteorder("=")], offsets[k])
+        out += struct.pack("<" + "Q" * a.ndim, *a.shape)
+    for k, a in arrs.items():
+        out += b"\0" * (offsets[k] - len(out))
+        out += a.tobytes(order="C")
+    atomic_write(Path(path), bytes(out))
+    return len(out)
+
+
+def read_tensor_file(path) -> dict:
+    """The fields of a tensor file (name → array). ValueError naming what is wrong for a file that is not
+    one (a bad magic, a version other than 1.x, an unknown dtype, a field past the end)."""
+    data = Path(path).read_bytes()
+    if len(data) < 18 or data[:12] != MAGIC:
+        raise ValueError("not a tensor file (.bsdf): it does not start with 'tensor_file'")
+    major, minor, n = struct.unpack_from("<BBI", data, 12)
+    if major != 1:
+        raise ValueError(f"tensor file version {major}.{minor}; this reader knows 1.x")
+    pos, out = 18, {}
+    try:
+        for _ in range(n):
+            (ln,) = struct.unpack_from("<H", data, pos)
+            name = data[pos + 2: pos + 2 + ln].decode()
+            pos += 2 + ln
+            ndim, code, off = struct.unpack_from("<HBQ", data, pos)
+            pos += 11
+            shape = struct.unpack_from("<" + "Q" * ndim, data, pos)
+            pos += 8 * ndim
+            if code not in _TYPES:
+                raise ValueError(f"field {name!r} has an unknown dtype code {code}")
+            dt = _TYPES[code].newbyteorder("<")
+            size = int(np.prod(shape, dtype=np.int64)) * dt.itemsize
+            if off + size > len(data):
+                raise ValueError(f"field {name!r} runs past the end of the file (truncated?)")
+            out[name] = np.frombuffer(data, dtype=dt, count=int(np.prod(shape, dtype=np.int64)),
+                                      offset=off).reshape(shape)
+    except struct.error as e:
+        raise ValueError(f"the tensor file's header is truncated ({e})") from None
+    return out
+
+
+# ---------------------------------------------------------------------------------------- the NDF
+def sigma_of(D_nodes, u_nodes, theta_i, n_theta: int = 512, n_phi: int = 256) -> np.ndarray:
+    """σ(θi) = ∫ ⟨ωi, ωm⟩⁺ D(ωm) dωm for an isotropic D given at ``u_nodes`` (linear in u between them, as the
+    reader interpolates), by the midpoint rule over (u, v) with dω = 2π² u sin θm du dv."""
+    u = (np.arange(n_theta) + 0.5) / n_theta
+    th = _u2theta(u)
+    Du = np.interp(u, u_nodes, D_nodes)
+    phi = (np.arange(n_phi) + 0.5) / n_phi * 2.0 * math.pi - math.pi
+    w = Du * 2.0 * math.pi**2 * u * np.sin(th) / (n_theta * n_phi)  # (n_theta,)
+    out = np.empty(np.size(theta_i))
+    cp = np.cos(phi)
+    for q, t in enumerate(np.atleast_1d(theta_i)):
+        dotp = np.maximum(math.cos(t) * np.cos(th)[:, None] + math.sin(t) * np.sin(th)[:, None] * cp[None, :], 0.0)
+        out[q] = float(np.sum(w[:, None] * dotp))
+    return out
+
+
+def retro_ndf(f_retro, u_nodes, iterations: int = 8) -> np.ndarray:
+    """The isotropic NDF at ``u_nodes`` from the retro-reflection f(ω, ω) (luminance) at those elevations
+    (Dupuy and Jakob 2018, §4: f(ω, ω) = F D(ω) G(ω, ω) / (4 cos² θ) with G ≈ G1 = cos θ / σ(ω), so D ∝
+    f(ω, ω) cos θ σ[D](ω), σ linear in D: the fixed point by power iteration), normalised ∫ D cos θm dωm = 1.
+    A diffuse part stays in it as a floor, which keeps f cos θo / pdf smooth where the diffuse part dominates
+    (taking it off, or mixing in a uniform NDF, measured worse on the plastic: decision 0034). Only where the
+    reader's nodes fall depends on D: every stored value is divided by the same D, so any positive NDF gives a
+    file that evaluates to its source at its nodes. Floored at 1e-6 of its peak (the warp needs a density
+    that is nowhere zero); a black table gets the uniform NDF."""
+    th = _u2theta(np.asarray(u_nodes, dtype=np.float64))
+    f = np.maximum(np.asarray(f_retro, dtype=np.float64), 0.0)
+    if not np.any(f > 0):
+        uni = np.full(th.shape, 1.0 / math.pi)
+        return uni / _projected(uni, u_nodes)
+    D = f * np.cos(th)
+    D = D / _projected(D, u_nodes)
+    for _ in range(iterations):
+        D = f * np.cos(th) * sigma_of(D, u_nodes, th)
+        D = D / _projected(D, u_nodes)
+    D = np.maximum(D, 1e-6 * D.max())
+    return D / _projected(D, u_nodes)
+
+
+def _projected(D, u_nodes) -> float:
+    """∫ D cos θm dωm (σ at normal incidence)."""
+    return float(sigma_of(D, u_nodes, [0.0])[0])
+
+
+# ---------------------------------------------------------------------------------------- the warp
+def _segment(s, inv_width, v0, v1):
+    """Invert a linear density v0 → v1 over a segment (Marginal2D::sample_segment)."""
+    non_const = np.abs(v0 - v1) > 1e-4 * (v0 + v1)
+    divisor = np.where(non_const, v0 - v1, v0 + v1)
+    s = s * 2.0 * inv_width
+    s = np.where(non_const, v0 - np.sqrt(np.maximum(v0 * v0 + s * (v1 - v0), 0.0)), s)
+    return np.where(divisor != 0.0, s / np.where(divisor != 0.0, divisor, 1.0), s)
+
+
+def _warp(density, xs, ys):
+    """Mitsuba's continuous 2-D warp of a bilinear ``density`` (H rows v, W columns u) at sample points
+    (xs, ys): the row from the marginal CDF, then the column from the conditional one, each segment inverted
+    as a linear density. Returns (u, v) on the unit square."""
+    d = np.asarray(density, dtype=np.float64)
+    h, w = d.shape
+    cond = np.cumsum(0.5 / (w - 1) * (d[:, :-1] + d[:, 1:]), axis=1)  # (h, w − 1)
+    marg = np.cumsum(0.5 / (h - 1) * (cond[:-1, -1] + cond[1:, -1]))  # (h − 1,)
+    norm = 1.0 / marg[-1]
+    cond, marg, d = cond * norm, marg * norm, d * norm
+    x = np.clip(np.asarray(xs, dtype=np.float64), _EPS32, 1.0 - _EPS32)
+    y = np.clip(np.asarray(ys, dtype=np.float64), _EPS32, 1.0 - _EPS32)
+    row = np.minimum(np.searchsorted(marg, y, side="left"), h - 2)
+    y = y - np.where(row > 0, marg[np.maximum(row - 1, 0)], 0.0)
+    r0, r1 = cond[row, -1], cond[row + 1, -1]
+    y = _segment(y, h - 1, r0, r1)
+    x = x * (r0 + (r1 - r0) * y)
+    fetch = cond[row] + (cond[row + 1] - cond[row]) * y[:, None]  # (n, w − 1)
+    col = np.minimum(np.sum(fetch < x[:, None], axis=1), w - 2)
+    x = x - np.where(col > 0, fetch[np.arange(col.size), np.maximum(col - 1, 0)], 0.0)
+    v00, v10 = d[row, col], d[row, col + 1]
+    v01, v11 = d[row + 1, col], d[row + 1, col + 1]
+    c0 = v00 + (v01 - v00) * y
+    c1 = v10 + (v11 - v10) * y
+    x = _segment(x, w - 1, c0, c1)
+    return (col + x) / (w - 1), (row + y) / (h - 1)
+
+
+# ---------------------------------------------------------------------------------------- the file
+def build_bsdf(f_eval, description: str, n_theta_i: int = 16, n: int = 32, n_ndf: int = 64,
+               rgb: bool = False) -> dict:
+    """The fields of an isotropic ``.bsdf`` for the BRDF ``f_eval(wi, wo) → (…, 3)`` (RGB, 1/sr, local frame):
+    θi nodes evenly in θ up to 90° − 0.1° (at 90° f cos θo over the density is 0/0), φi one node (isotropic),
+    an ``n`` × ``n`` warped grid per θi, the NDF on ``n_ndf`` elevations from the retro-reflection. ``rgb``:
+    the ``rgb`` field in place of ``spectra`` and ``wavelengths`` (Mitsuba's RGB variants read it; its
+    spectral ones read only spectral files)."""
+    u_nodes = np.linspace(0.0, 1.0, n_ndf)
+    th_nodes = _u2theta(u_nodes)
+    retro = _sph(th_nodes, 0.0)
+    D = retro_ndf(f_eval(retro, retro) @ LUMA, u_nodes)
+    D32 = D.astype(np.float32)
+    sig = sigma_of(D32.astype(np.float64), u_nodes, th_nodes)
+    sig32 = sig.astype(np.float32)
+    theta_i = np.linspace(0.0, 0.5 * math.pi - math.radians(0.1), n_theta_i).astype(np.float32)
+    g = np.linspace(0.0, 1.0, n)
+    U, V = np.meshgrid(g, g)  # rows v, columns u
+    th_m = _u2theta(U)
+    m = _sph(th_m, 2.0 * math.pi * V - math.pi)
+    jac = 2.0 * math.pi**2 * U * np.sin(th_m)
+    D_grid = np.interp(U, u_nodes, D32.astype(np.float64))
+    vndf = np.zeros((1, n_theta_i, n, n))
+    values = np.zeros((1, n_theta_i, 3, n, n))
+    xs, ys = U.reshape(-1), V.reshape(-1)  # the sample nodes (x the u column, y the v row)
+    for t, ti in enumerate(theta_i.astype(np.float64)):
+        wi = np.array([math.sin(ti), 0.0, math.cos(ti)])
+        sig_i = float(np.interp(_theta2u(ti), u_nodes, sig32.astype(np.float64)))
+        dens = np.maximum(m @ wi, 0.0) * D_grid / sig_i * jac
+        vndf[0, t] = dens
+        um, vm = _warp(dens.astype(np.float32), xs, ys)
+        mm = _sph(_u2theta(um), 2.0 * math.pi * vm - math.pi)
+        wo = 2.0 * (mm @ wi)[:, None] * mm - wi
+        cos_o = wo[:, 2]
+        up = cos_o > 0
+        d_m = np.interp(um, u_nodes, D32.astype(np.float64))
+        f = np.zeros((xs.size, 3))
+        if up.any():
+            f[up] = np.asarray(f_eval(np.broadcast_to(wi, (int(up.sum()), 3)), wo[up]), dtype=np.float64)
+        val = f * (np.where(up, cos_o, 0.0) * 4.0 * sig_i / np.maximum(d_m, 1e-300))[:, None]
+        values[0, t] = val.T.reshape(3, n, n)
+    lum = np.einsum("c,ptcij->ptij", LUMA, values)
+    peak = lum.max(axis=(2, 3), keepdims=True)
+    lum = np.maximum(lum, 1e-6 * np.where(peak > 0, peak, 1.0))  # the reader normalises each slice: never all 0
+    fields = {
+        "description": np.frombuffer(description.encode(), dtype=np.uint8),
+        "jacobian": np.array([1], dtype=np.uint8),
+        "theta_i": theta_i,
+        "phi_i": np.zeros(1, dtype=np.float32),
+        "ndf": np.tile(D32, (2, 1)),
+        "sigma": np.tile(sig32, (2, 1)),
+        "vndf": vndf.astype(np.float32),
+        "luminance": lum.astype(np.float32),
+    }
+    if rgb:
+        fields["rgb"] = values.astype(np.float32)
+    else:
+        fields["wavelengths"] = WAVELENGTHS
+        fields["spectra"] = values[:, :, _BAND].astype(np.float32)
+    return fields
+
+
+def write_bsdf(path, f_eval, description: str, **kw) -> int:
+    """:func:`build_bsdf` written to ``path`` (atomically). Returns the file's size."""
+    return write_tensor_file(path, build_bsdf(f_eval, description, **kw))
