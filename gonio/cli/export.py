@@ -41,11 +41,12 @@ def grid(text: str) -> tuple[int, int]:
     return a, b
 
 
-def _is_table(path: str) -> bool:
+def is_table(path: str) -> bool:
     return Path(path).suffix.lower() in FORMATS
 
 
-def _material(spec: str):
+def material(spec: str):
+    """(the loaded material, its file) of a .toml path or a bundled name."""
     path = resolve_material(spec)
     return load_material(read_material_file(path), name=str(path)), path
 
@@ -81,6 +82,15 @@ def complete_table(table: BRDFTable, fill: str | None, source: str) -> BRDFTable
     return out
 
 
+def table_evaluator(table: BRDFTable):
+    """The table's BRDF at direction pairs, for a renderer: its trilinear lookup, negative values (noise about a
+    zero BRDF, which a renderer's sampling weights must never see) as 0, as the MERL export writes them."""
+    def f_eval(wi, wo):
+        return np.maximum(table.lookup(wi, wo, "trilinear")[0], 0.0)
+
+    return f_eval
+
+
 def export_for_renderer(args, fmt: str) -> int:
     """gonio export INPUT --format mitsuba|mitsuba-dict|rgl-bsdf -o OUT (module docstring)."""
     out = Path(args.output)
@@ -91,12 +101,12 @@ def export_for_renderer(args, fmt: str) -> int:
     if not out.parent.is_dir():
         raise InputError(args.output, "its folder does not exist; make it first")
     if fmt != "rgl-bsdf":
-        if _is_table(source):
+        if is_table(source):
             raise InputError(source, f"is a table; --format {fmt} exports a material (fit one with gonio fit, or "
                              "export the table with --format rgl-bsdf)")
         if args.fill:
             raise InputError("--fill", f"is for tables; --format {fmt} exports a material")
-        model, path = _material(source)
+        model, path = material(source)
         name = Path(path).stem
         try:
             if fmt == "mitsuba":
@@ -113,17 +123,15 @@ def export_for_renderer(args, fmt: str) -> int:
         return 0
     n_theta, n = args.grid
     t0 = time.perf_counter()
-    if _is_table(source):
+    if is_table(source):
         table = complete_table(read_table(source), args.fill, source)
-
-        def f_eval(wi, wo):
-            return table.lookup(wi, wo, "trilinear")[0]
+        f_eval = table_evaluator(table)
 
         what = f"table {Path(source).name}" + (f", unmeasured bins filled ({args.fill})" if args.fill else "")
     else:
         if args.fill:
             raise InputError("--fill", "is for a table; a material has a value everywhere")
-        model, path = _material(source)
+        model, path = material(source)
         f_eval = model.eval
         what = f"material {Path(path).name}, sampled"
     desc = f"gonio {__version__} export: {what}; {n_theta} incident elevations, {n}x{n} warped grid"

@@ -17,6 +17,7 @@ from gonio.cli import capture as capture_cmd
 from gonio.cli import demo as demo_cmd
 from gonio.cli import fit as fit_cmd
 from gonio.cli import measure as measure_cmd
+from gonio.cli import render as render_cmd
 from gonio.cli import rigcmd as rig_cmd
 from gonio.cli import run as run_cmd
 from gonio.cli import table as table_cmd
@@ -39,6 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     run_cmd.register(sub)
     measure_cmd.register(sub)
     fit_cmd.register(sub)
+    render_cmd.register(sub)
     demo_cmd.register(sub)
     tradeoff_cmd.register(sub)
     return p

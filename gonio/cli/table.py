@@ -23,7 +23,8 @@ from gonio.physics.table import (
 from gonio.physics.table.formats import format_of
 from gonio.studies.compare import coverage_line, negative_mean_lines
 
-_FORMAT_NAMES = {"merl": "MERL .binary", "npz": "gonio .npz", "csv": "gonio .csv"}
+_FORMAT_NAMES = {"merl": "MERL .binary", "npz": "gonio .npz", "csv": "gonio .csv",
+                 "rgl-bsdf": "RGL .bsdf, sampled at the bins' centres"}
 
 
 def _resolution(text: str) -> tuple[int, int, int]:
@@ -208,6 +209,11 @@ def _summary(table: BRDFTable, path=None) -> list[str]:
 def cmd_info(args) -> int:
     table = read_table(args.file)
     print(f"file: {args.file} ({_FORMAT_NAMES[format_of(args.file)]})")
+    if "bsdf" in table.metadata:  # the file's own fields and description, before the sampled table's summary
+        fields = table.metadata["bsdf"]
+        print("fields: " + ", ".join(f"{k} {'×'.join(str(n) for n in v)}" for k, v in sorted(fields.items())))
+        if table.metadata.get("description"):
+            print(f"description: {table.metadata['description']}")
     for line in _summary(table, args.file):
         print(line)
     return 0

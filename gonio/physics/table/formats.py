@@ -78,7 +78,7 @@ _MERL_SIZE = 12 + 3 * _MERL_N * 8
 NPZ_FORMAT = "gonio-brdf-table"
 NPZ_VERSION = 1
 _STAT_FIELDS = BRDFTable.STATISTICS
-FORMATS = {".binary": "merl", ".npz": "npz", ".csv": "csv"}
+FORMATS = {".binary": "merl", ".npz": "npz", ".csv": "csv", ".bsdf": "rgl-bsdf"}
 CSV_HEADER = (
     "i_theta_h,i_theta_d,i_phi_d,theta_h_deg,theta_d_deg,phi_d_deg,"
     "mean_r,mean_g,mean_b,stderr_r,stderr_g,stderr_b,count_r,count_g,count_b"
@@ -555,12 +555,30 @@ def read_csv(path, shape=None) -> BRDFTable:
 
 
 # ----------------------------------------------------------------- dispatch
-_READERS = {"merl": read_merl, "npz": read_npz, "csv": read_csv}
-_WRITERS = {"merl": write_merl, "npz": write_npz, "csv": write_csv}
+def read_rgl_bsdf(path) -> BRDFTable:
+    """An RGL ``.bsdf`` file (Mitsuba's and pbrt-v4's measured BSDFs) sampled at a MERL table's bin centres, as
+    Mitsuba's ``measured`` plugin evaluates it (:mod:`gonio.physics.table.rgl`): a reference, not a
+    measurement (no errors, one value per bin)."""
+    from gonio.physics.table.rgl import read_bsdf
+
+    _read_bytes(path)  # a missing file or a folder: the reader's one message
+    try:
+        return read_bsdf(path)
+    except ValueError as e:
+        raise InputError(str(path), str(e)) from None
+
+
+def write_rgl_bsdf(table: BRDFTable, path) -> int:
+    raise InputError(str(path), "a .bsdf is written by gonio export TABLE --format rgl-bsdf (its grid and how the "
+                     "table's holes are filled are that command's options)")
+
+
+_READERS = {"merl": read_merl, "npz": read_npz, "csv": read_csv, "rgl-bsdf": read_rgl_bsdf}
+_WRITERS = {"merl": write_merl, "npz": write_npz, "csv": write_csv, "rgl-bsdf": write_rgl_bsdf}
 
 
 def read_table(path) -> BRDFTable:
-    """Read a table file, format by extension (.binary, .npz, .csv)."""
+    """Read a table file, format by extension (.binary, .npz, .csv; .bsdf sampled at the bins' centres)."""
     return _READERS[format_of(path)](path)
 
 

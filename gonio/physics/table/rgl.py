@@ -274,3 +274,184 @@ def build_bsdf(f_eval, description: str, n_theta_i: int = 16, n: int = 32, n_ndf
 def write_bsdf(path, f_eval, description: str, **kw) -> int:
     """:func:`build_bsdf` written to ``path`` (atomically). Returns the file's size."""
     return write_tensor_file(path, build_bsdf(f_eval, description, **kw))
+
+
+# ---------------------------------------------------------------------------------------- reading
+#: wavelength bands (nm) whose mean spectrum a spectral file's R, G and B are read as: the flat parts of the
+#: upsampling's bands (so a file written here reads back its RGB exactly; for the database's measured spectra
+#: an approximation of the CIE colour, which the tests do not claim)
+BANDS = ((600.0, 700.0), (500.0, 570.0), (400.0, 480.0))
+
+
+def _interval(nodes, x):
+    """(index i, weight of i + 1) of x between nodes[i] and nodes[i + 1] (Mitsuba's find_interval and its
+    clipped weight; one node: (0, 0))."""
+    nodes = np.asarray(nodes, dtype=np.float64)
+    if nodes.size == 1:
+        return np.zeros(np.shape(x), dtype=np.intp), np.zeros(np.shape(x))
+    i = np.clip(np.searchsorted(nodes, x, side="left") - 1, 0, nodes.size - 2)
+    w = np.clip((x - nodes[i]) / (nodes[i + 1] - nodes[i]), 0.0, 1.0)
+    return i, w
+
+
+def _bilinear(grid, s):
+    """Bilinear interpolation of ``grid`` (..., H, W) at unit-square points s = (x, y) (n, 2), per leading
+    index given as an (n,) slice selector (the caller blends slices)."""
+    h, w = grid.shape[-2:]
+    x = np.clip(s[:, 0], 0.0, 1.0) * (w - 1)
+    y = np.clip(s[:, 1], 0.0, 1.0) * (h - 1)
+    ix = np.minimum(x.astype(np.intp), w - 2)
+    iy = np.minimum(y.astype(np.intp), h - 2)
+    fx, fy = x - ix, y - iy
+    return ix, iy, fx, fy
+
+
+class BsdfFile:
+    """An isotropic ``.bsdf`` file evaluated as Mitsuba's ``measured`` plugin evaluates it (the module
+    docstring; measured.cpp's eval): f(ωi, ωo) per RGB channel, 1/sr. ``eval`` takes (…, 3) local directions,
+    as gonio's materials do (so a table is made from it by :meth:`BRDFTable.from_material`)."""
+
+    def __init__(self, fields: dict, source: str = ".bsdf"):
+        need = ("theta_i", "phi_i", "ndf", "sigma", "vndf", "jacobian")
+        missing = [k for k in need if k not in fields]
+        if missing or not ("rgb" in fields or ("spectra" in fields and "wavelengths" in fields)):
+            raise ValueError(f"not a measured-BSDF file: missing {', '.join(missing) or 'spectra or rgb'}")
+        if fields["phi_i"].shape[0] > 2:
+            raise ValueError("an anisotropic .bsdf (more than two φi entries): gonio reads isotropic ones")
+        self.theta_i = np.asarray(fields["theta_i"], dtype=np.float64)
+        vndf = np.asarray(fields["vndf"][0], dtype=np.float64)  # isotropic: φi slice 0 (two entries are equal)
+        _, h, w = vndf.shape
+        cond = np.cumsum(0.5 / (w - 1) * (vndf[..., :-1] + vndf[..., 1:]), axis=-1)
+        marg = np.cumsum(0.5 / (h - 1) * (cond[:, :-1, -1] + cond[:, 1:, -1]), axis=-1)
+        norm = 1.0 / marg[:, -1]
+        self.vdata = vndf * norm[:, None, None]
+        self.cond = cond * norm[:, None, None]
+        self.marg = marg * norm[:, None]
+        self.ndf = np.asarray(fields["ndf"], dtype=np.float64)
+        self.sigma = np.asarray(fields["sigma"], dtype=np.float64)
+        self.jacobian = bool(fields["jacobian"][0])
+        if "rgb" in fields:
+            self.values = np.asarray(fields["rgb"][0], dtype=np.float64)  # (θi, 3, H, W)
+        else:
+            # each band's mean, 11 points, linear in λ between the file's nodes: a fixed combination of the
+            # wavelength planes (the value is linear in them), formed once
+            spectra = np.asarray(fields["spectra"][0], dtype=np.float64)  # (θi, λ, H, W)
+            lam = np.asarray(fields["wavelengths"], dtype=np.float64)
+            coef = np.zeros((3, lam.size))
+            for c, (lo, hi) in enumerate(BANDS):
+                i, wgt = _interval(lam, np.linspace(lo, hi, 11))
+                np.add.at(coef[c], i, (1.0 - wgt) / 11.0)
+                np.add.at(coef[c], np.minimum(i + 1, lam.size - 1), wgt / 11.0)
+            self.values = np.einsum("cl,tlhw->tchw", coef, spectra)
+        self.channels = [(np.array([c], dtype=np.intp), np.zeros(1), np.ones(1)) for c in range(3)]
+        self.source = source
+
+    def _blend(self, arr, k, w, *index):
+        """arr[k, *index] (1 − w) + arr[k + 1, *index] w (the θi slices' blend; a single slice: itself)."""
+        k1 = np.minimum(k + 1, arr.shape[0] - 1)
+        return arr[(k, *index)] * (1.0 - w) + arr[(k1, *index)] * w
+
+    def eval(self, wi, wo) -> np.ndarray:
+        wi = np.asarray(wi, dtype=np.float64)
+        wo = np.asarray(wo, dtype=np.float64)
+        wi, wo = np.broadcast_arrays(wi, wo)
+        lead = wi.shape[:-1]
+        wi, wo = wi.reshape(-1, 3), wo.reshape(-1, 3)
+        out = np.zeros((wi.shape[0], 3))
+        up = (wi[:, 2] > 0) & (wo[:, 2] > 0)
+        if up.any():
+            out[up] = self._eval_up(wi[up], wo[up])
+        return out.reshape(lead + (3,))
+
+    def _eval_up(self, wi, wo):
+        m = wi + wo
+        m = m / np.linalg.norm(m, axis=-1, keepdims=True)
+        th_i = 2.0 * np.arcsin(np.minimum(0.5 * np.linalg.norm(wi - [0.0, 0.0, 1.0], axis=-1), 1.0))
+        th_m = 2.0 * np.arcsin(np.minimum(0.5 * np.linalg.norm(m - [0.0, 0.0, 1.0], axis=-1), 1.0))
+        phi_i = np.arctan2(wi[:, 1], wi[:, 0])
+        phi_m = np.arctan2(m[:, 1], m[:, 0])
+        u_wi = np.stack([_theta2u(th_i), (phi_i + math.pi) / (2.0 * math.pi)], axis=-1)
+        v = (phi_m - phi_i + math.pi) / (2.0 * math.pi)
+        u_m = np.stack([_theta2u(th_m), v - np.floor(v)], axis=-1)
+        k, w = _interval(self.theta_i, th_i)
+        sample = self._invert(u_m, k, w)
+        ix, iy, fx, fy = _bilinear(self.values, sample)
+        vals = np.zeros((wi.shape[0], 3))
+        for c, (li, lw, avg) in enumerate(self.channels):
+            for lam_i, lam_w, a in zip(li, lw, avg):
+                lam1 = min(lam_i + 1, self.values.shape[1] - 1)
+                for lam, wl in ((lam_i, 1.0 - lam_w), (lam1, lam_w)):
+                    if wl == 0.0:
+                        continue
+                    g = self.values[:, lam]
+                    v00 = self._blend(g, k, w, iy, ix)
+                    v10 = self._blend(g, k, w, iy, ix + 1)
+                    v01 = self._blend(g, k, w, iy + 1, ix)
+                    v11 = self._blend(g, k, w, iy + 1, ix + 1)
+                    val = (v00 * (1 - fx) + v10 * fx) * (1 - fy) + (v01 * (1 - fx) + v11 * fx) * fy
+                    vals[:, c] += a * wl * val
+        if self.jacobian:
+            vals *= (self._grid(self.ndf, u_m) / (4.0 * self._grid(self.sigma, u_wi)))[:, None]
+        return vals / wo[:, 2:3]  # the file holds f cos θo (Mitsuba's eval): f
+
+    @staticmethod
+    def _grid(g, s):
+        ix, iy, fx, fy = _bilinear(g, s)
+        return ((g[iy, ix] * (1 - fx) + g[iy, ix + 1] * fx) * (1 - fy)
+                + (g[iy + 1, ix] * (1 - fx) + g[iy + 1, ix + 1] * fx) * fy)
+
+    def _invert(self, u, k, w):
+        """Marginal2D::invert_continuous of the θi-blended VNDF at points u (n, 2): the sample coordinates."""
+        h, wd = self.vdata.shape[-2:]
+        s = np.clip(u, 0.0, 1.0) * [wd - 1, h - 1]
+        px = np.minimum(s[:, 0].astype(np.intp), wd - 2)
+        py = np.minimum(s[:, 1].astype(np.intp), h - 2)
+        x, y = s[:, 0] - px, s[:, 1] - py
+        d, cond, marg = self.vdata, self.cond, self.marg
+        v00 = self._blend(d, k, w, py, px)
+        v10 = self._blend(d, k, w, py, px + 1)
+        v01 = self._blend(d, k, w, py + 1, px)
+        v11 = self._blend(d, k, w, py + 1, px + 1)
+        c0 = v00 + (v01 - v00) * y
+        c1 = v10 + (v11 - v10) * y
+        x = x * (c0 + (c1 - c0) * 0.5 * x) / (wd - 1)  # invert_segment
+        prev = np.maximum(px - 1, 0)
+        f0 = self._blend(cond, k, w, py, prev)
+        f1 = self._blend(cond, k, w, py + 1, prev)
+        x = x + np.where(px > 0, f0 + (f1 - f0) * y, 0.0)
+        r0 = self._blend(cond, k, w, py, np.full_like(py, wd - 2))
+        r1 = self._blend(cond, k, w, py + 1, np.full_like(py, wd - 2))
+        x = x / (r0 + (r1 - r0) * y)
+        y = y * (r0 + (r1 - r0) * 0.5 * y) / (h - 1)
+        y = y + np.where(py > 0, self._blend(marg, k, w, np.maximum(py - 1, 0)), 0.0)
+        return np.stack([x, y], axis=-1)
+
+
+#: the file holds f cos θo; dividing by a cos θo below cos 89° amplifies its interpolation error at the horizon
+#: (to 1e6 1/sr on gold): bins whose centre pair is that low are left unmeasured
+READ_COS_MIN = math.cos(math.radians(89.0))
+
+
+def read_bsdf(path, shape=None):
+    """A ``.bsdf`` file as a table of ``shape`` (MERL's by default): each bin the file's value at the bin's
+    centre, as ``gonio table analytic`` fills one, where both directions are above 89° (READ_COS_MIN).
+    ValueError for a file that is not an isotropic measured-BSDF tensor file."""
+    from gonio.physics.geometry import from_half_diff
+    from gonio.physics.table.core import MERL_SHAPE, BRDFTable, bin_angles
+
+    fields = read_tensor_file(path)
+    f = BsdfFile(fields, str(path))
+    desc = bytes(fields.get("description", np.zeros(0, np.uint8))).decode(errors="replace")
+    shape = MERL_SHAPE if shape is None else tuple(shape)
+    table = BRDFTable(shape, {"source": f"rgl-bsdf:{Path(path).name}", "description": desc[:500],
+                              "bsdf": {k: list(v.shape) for k, v in fields.items()}})
+    th, td, pd = bin_angles(shape)
+    i, j, k = (a.reshape(-1) for a in np.meshgrid(np.arange(shape[0]), np.arange(shape[1]), np.arange(shape[2]),
+                                                  indexing="ij"))
+    wi, wo = (np.asarray(a) for a in from_half_diff(th[i], td[j], pd[k]))
+    keep = (wi[:, 2] > READ_COS_MIN) & (wo[:, 2] > READ_COS_MIN)
+    idx = (i[keep], j[keep], k[keep])
+    for lo in range(0, int(keep.sum()), 1 << 18):  # in chunks: a few arrays of the chunk's size at a time
+        sl = slice(lo, lo + (1 << 18))
+        table.add(tuple(a[sl] for a in idx), f.eval(wi[keep][sl], wo[keep][sl]))
+    return table

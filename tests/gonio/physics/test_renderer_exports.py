@@ -235,3 +235,116 @@ def test_a_file_that_is_not_a_tensor_file_is_named_so(tmp_path):
     p.write_bytes(p.read_bytes()[:-3])
     with pytest.raises(ValueError, match="past the end"):
         rgl.read_tensor_file(p)
+
+
+# ------------------------------------------------------------------------------------------ gonio render
+def _disc_mean(img, r_max=0.9):
+    n = img.shape[0]
+    y, x = np.mgrid[1:-1:n * 1j, -1:1:n * 1j]
+    inside = x * x + y * y < r_max**2
+    return img[inside].mean(axis=0), x[inside], y[inside]
+
+
+def test_mitsuba_renders_a_lambertian_sphere_as_the_radiometry_says():
+    """A Lambertian sphere (ρ) under the uniform environment L and the point light: the mean radiance over the
+    disc is ρ L (the environment, all of it visible to a convex surface) plus ρ/π times the mean of I cos/d²
+    over the pixels (the light). Both the plugin and a sampled .bsdf render agree with it to 1 % (Monte Carlo
+    at 64 spp). The light's intensity off by its distance squared, or the environment's radiance off, fails."""
+    from gonio.studies.fitplots import SPHERE_LIGHT
+    from gonio.studies.render import ENV_RADIANCE, LIGHT_DISTANCE, measured_plugin, render_mitsuba
+
+    rho = np.array([0.6, 0.4, 0.2])
+    m = load_material({"material": {"model": "lambert", "diffuse": rho.tolist()}})
+    ell = np.asarray(SPHERE_LIGHT) / np.linalg.norm(SPHERE_LIGHT)
+    plugin, _ = mitsuba_dict(m)
+    got, x, y = _disc_mean(render_mitsuba(plugin, size=96, spp=64))
+    nrm = np.stack([x, y, np.sqrt(1 - x * x - y * y)], axis=-1)
+    to_light = ell * LIGHT_DISTANCE - nrm
+    d2 = np.sum(to_light**2, axis=-1)
+    cos = np.maximum(np.sum(nrm * to_light, axis=-1) / np.sqrt(d2), 0.0)
+    want = rho * ENV_RADIANCE + rho / math.pi * np.mean(LIGHT_DISTANCE**2 * cos / d2)
+    np.testing.assert_allclose(got, want, rtol=0.01)
+    sampled, keep = measured_plugin(m.eval, "lambert", grid=(8, 16))
+    got2, _, _ = _disc_mean(render_mitsuba(sampled, size=96, spp=64))
+    keep.cleanup()
+    np.testing.assert_allclose(got2, want, rtol=0.01)
+
+
+def test_gonio_render_writes_the_picture_and_refuses_what_it_cannot_render(tmp_path, capsys):
+    """A bundled material renders with Mitsuba (the notes printed) and with the preview; a material Mitsuba
+    has no plugin for is refused with the advice to sample it; a table with holes wants --fill."""
+    assert main(["render", "gold-ggx", "-o", str(tmp_path / "g.png"), "--size", "32", "--spp", "4"]) == 0
+    assert "masking" in capsys.readouterr().out and (tmp_path / "g.png").stat().st_size > 0
+    assert main(["render", "gold-ggx", "-o", str(tmp_path / "p.png"), "--renderer", "preview", "--size", "32"]) == 0
+    src = tmp_path / "m.toml"
+    src.write_text('[material]\nmodel = "microfacet"\nalpha = 0.2\nfresnel = "conductor"\neta = 0.2\nk = 3.0\n'
+                   'diffuse = 0.1\n')
+    capsys.readouterr()
+    assert main(["render", str(src), "-o", str(tmp_path / "m.png"), "--size", "16", "--spp", "1"]) == 2
+    assert "--sampled" in capsys.readouterr().err and not (tmp_path / "m.png").exists()
+    assert main(["render", str(src), "-o", str(tmp_path / "m.png"), "--size", "16", "--spp", "1", "--sampled"]) == 0
+    holed = BRDFTable((10, 10, 20))
+    holed.add(([1], [1], [1]), [[0.1, 0.1, 0.1]])
+    from gonio.physics.table import write_table
+
+    write_table(holed, tmp_path / "h.npz")
+    capsys.readouterr()
+    assert main(["render", str(tmp_path / "h.npz"), "-o", str(tmp_path / "h.png"), "--size", "16"]) == 2
+    assert "--fill" in capsys.readouterr().err and not (tmp_path / "h.png").exists()
+
+
+# ------------------------------------------------------------------------------------------ reading .bsdf
+@pytest.mark.parametrize("rgb", [True, False], ids=["rgb", "spectral"])
+def test_gonio_reads_a_bsdf_as_mitsuba_evaluates_it(tmp_path, rgb):
+    """gonio's reader of .bsdf files (its own port of measured.cpp's eval: the inverse warp of the θi-blended
+    VNDF, the bilinear spectra, D/4σ) gives Mitsuba's eval on random pairs to float32 precision (1e-4), for
+    the plastic, whose sharp lobe and diffuse part exercise every cell; a spectral file's R, G and B are its
+    bands' means. A blend of the θi slices in the wrong order, the CDF's previous entry off by one, or the
+    azimuth not taken relative to φi fails."""
+    mi.set_variant("scalar_rgb" if rgb else "scalar_spectral")
+    m = load_material("plastic-beckmann")
+    path = tmp_path / "p.bsdf"
+    rgl.write_bsdf(path, m.eval, "plastic", n_theta_i=12, n=24, rgb=rgb)
+    ours = rgl.BsdfFile(rgl.read_tensor_file(path))
+    rng = np.random.default_rng(4)
+    wi, wo = _dirs(rng, 300, 88.0), _dirs(rng, 300, 88.0)
+    near = _dirs(rng, 100, 1.5)  # half vectors within 1.5° of the normal: the warp's first columns
+    wi = np.concatenate([wi, _dirs(rng, 100, 80.0)])
+    wo = np.concatenate([wo, 2.0 * np.sum(wi[300:] * near, axis=-1)[:, None] * near - wi[300:]])
+    keep = wo[:, 2] > 0.02
+    wi, wo = wi[keep], wo[keep]
+    got = _eval(mi.load_dict({"type": "measured", "filename": str(path)}), wi, wo,
+                None if rgb else [650.0, 540.0, 450.0, 600.0])
+    mine = ours.eval(wi, wo) * wo[:, 2:3]
+    big = got > 1e-3 * got.max()
+    np.testing.assert_allclose(mine[big], got[big], rtol=1e-4)
+
+
+def test_an_exported_bsdf_read_back_compares_with_its_source(tmp_path, capsys):
+    """gonio table info and gonio compare read a .bsdf: the gold table exported (16 × 32²) and read back at
+    MERL's bins agrees with the table it came from to a median 0.1 % (log error 0.007; bins with a direction
+    beyond 89° are left out, where f cos θo over cos θo is the interpolation's error magnified). Writing a
+    .bsdf through the table writer, or reading a file that is not one, is refused in one line."""
+    m = load_material("gold-ggx")
+    src = tmp_path / "gold.npz"
+    from gonio.physics.table import write_table
+
+    write_table(BRDFTable.from_material(m), src)
+    out = tmp_path / "gold.bsdf"
+    assert main(["export", str(src), "--format", "rgl-bsdf", "-o", str(out)]) == 0
+    capsys.readouterr()
+    assert main(["table", "info", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "RGL .bsdf" in text and "vndf 1×16×32×32" in text and "description: gonio" in text
+    assert main(["compare", str(src), "--reference", str(out)]) == 0
+    text = capsys.readouterr().out
+    med = float(text.split("relative error: median ")[1].split(" %")[0])
+    log = float(text.split("log error (Löw 2012): ")[1].split()[0])
+    assert med < 0.3 and log < 0.01, text
+    assert main(["table", "convert", str(src), str(tmp_path / "x.bsdf")]) == 2
+    assert "gonio export" in capsys.readouterr().err
+    bad = tmp_path / "bad.bsdf"
+    bad.write_bytes(b"tensor_file\0\x01\x00\x05\x00\x00\x00")
+    assert main(["table", "info", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "bad.bsdf" in err[0]
