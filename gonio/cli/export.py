@@ -1,4 +1,5 @@
-"""``gonio export`` for renderers: a material as Mitsuba 3 BSDFs, a table (or a material) as an RGL ``.bsdf``
+"""``gonio export`` for renderers: a material as Mitsuba 3 BSDFs or pbrt-v4 materials, a table (or a material)
+as an RGL ``.bsdf``
 (issue 19; decision 0034). The parser is ``gonio export``'s (:mod:`gonio.cli.measure`), which hands these
 formats here."""
 
@@ -15,12 +16,13 @@ from gonio.base.errors import InputError
 from gonio.base.files import atomic_write
 from gonio.physics.brdf.material import load_material, read_material_file, resolve_material
 from gonio.physics.brdf.mitsuba import NoEquivalent, mitsuba_dict, mitsuba_xml
+from gonio.physics.brdf.pbrt import pbrt_material
 from gonio.physics.table import BRDFTable, above_horizon, fill_nearest, read_table
 from gonio.physics.table.formats import FORMATS
 from gonio.physics.table.rgl import write_bsdf
 
 #: format → the output's extension
-SUFFIX = {"mitsuba": ".xml", "mitsuba-dict": ".json", "rgl-bsdf": ".bsdf"}
+SUFFIX = {"mitsuba": ".xml", "mitsuba-dict": ".json", "pbrt": ".pbrt", "rgl-bsdf": ".bsdf"}
 
 
 #: an output's extension → its format, where --format is not given
@@ -108,14 +110,18 @@ def export_for_renderer(args, fmt: str) -> int:
             raise InputError("--fill", f"is for tables; --format {fmt} exports a material")
         model, path = material(source)
         name = Path(path).stem
+        head = [f"gonio {__version__} export of {path}"]
         try:
             if fmt == "mitsuba":
-                text, notes = mitsuba_xml(model, name, [f"gonio {__version__} export of {path}"])
+                text, notes = mitsuba_xml(model, name, head)
+            elif fmt == "pbrt":
+                text, notes = pbrt_material(model, name, head + [f'use it with: NamedMaterial "{name}"'])
             else:
                 d, notes = mitsuba_dict(model)
                 text = json.dumps(d, indent=2) + "\n"
         except NoEquivalent as e:
-            raise InputError(source, f"has no Mitsuba equivalent: {e}") from None
+            renderer = "pbrt-v4" if fmt == "pbrt" else "Mitsuba"
+            raise InputError(source, f"has no {renderer} equivalent: {e}") from None
         atomic_write(out, text.encode())
         for n in notes:
             print(f"note: {n}")

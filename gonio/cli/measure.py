@@ -66,11 +66,12 @@ def register(sub) -> None:
         "in .npz as the arrays filled_mean and filled_mask, in .binary written into the holes with the mask beside "
         "it in OUT.filled.npz. For a renderer: --format rgl-bsdf writes a table (or a material, sampled) as an RGL "
         "material-database .bsdf, which Mitsuba's and pbrt-v4's 'measured' BSDFs read; --format mitsuba (.xml, a "
-        "scene-file <bsdf>) or mitsuba-dict (.json, for mi.load_dict) writes a material (fitted by gonio fit, or "
-        "bundled) as Mitsuba 3 plugins, and says what does not map exactly.",
+        "scene-file <bsdf>), mitsuba-dict (.json, for mi.load_dict) or pbrt (.pbrt, pbrt-v4 MakeNamedMaterial "
+        "lines) writes a material (fitted by gonio fit, or bundled) for that renderer, and says what does not map "
+        "exactly.",
     )
-    e.add_argument("table", metavar="INPUT", help="a table (.binary, .npz, .csv); for mitsuba and mitsuba-dict a "
-                   "material (.toml or a bundled name), which rgl-bsdf takes too")
+    e.add_argument("table", metavar="INPUT", help="a table (.binary, .npz, .csv); for mitsuba, mitsuba-dict and pbrt "
+                   "a material (.toml or a bundled name), which rgl-bsdf takes too")
     e.add_argument("--format", choices=["merl", "npz", "csv", *sorted(export_cmd.SUFFIX)],
                    help="output format (default: from OUT's extension)")
     e.add_argument("-o", "--output", required=True, metavar="OUT", help="output file")

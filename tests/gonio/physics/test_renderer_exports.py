@@ -348,3 +348,85 @@ def test_an_exported_bsdf_read_back_compares_with_its_source(tmp_path, capsys):
     assert main(["table", "info", str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "bad.bsdf" in err[0]
+
+
+# ------------------------------------------------------------------------------------------ pbrt-v4
+#: the parameters pbrt-v4's material constructors read (src/pbrt/materials.cpp), by material type and value type
+PBRT_PARAMS = {
+    "conductor": {"eta": "rgb", "k": "rgb", "uroughness": "float", "vroughness": "float", "remaproughness": "bool"},
+    "coateddiffuse": {"reflectance": "rgb", "uroughness": "float", "vroughness": "float", "eta": "float",
+                      "albedo": "rgb", "remaproughness": "bool"},
+    "diffuse": {"reflectance": "rgb"},
+    "mix": {"materials": "string", "amount": "float"},
+}
+
+
+def _pbrt_parse(text):
+    """pbrt-v4's directive syntax, as far as MakeNamedMaterial goes: {name: {param: (type, values)}}."""
+    import shlex
+
+    toks = shlex.split("\n".join(line for line in text.splitlines() if not line.lstrip().startswith("#")),
+                       posix=True)
+    out, cur, i = {}, None, 0
+    while i < len(toks):
+        t = toks[i]
+        if t == "MakeNamedMaterial":
+            cur = out.setdefault(toks[i + 1], {})
+            i += 2
+            continue
+        ptype, pname = t.split()
+        i += 1
+        if toks[i] == "[":
+            j = toks.index("]", i)
+            vals, i = toks[i + 1 : j], j + 1
+        else:
+            vals, i = [toks[i]], i + 1
+        cur[pname] = (ptype, vals)
+    return out
+
+
+@pytest.mark.parametrize("doc, kind", [
+    (_mat(ndf="ggx", alpha_x=0.3, alpha_y=0.1, **GOLD), "conductor"),
+    (_mat(ndf="ggx", alpha=0.2, second_alpha=0.05, second_weight=0.3, **GOLD), "mix"),
+    (_mat(ndf="ggx", alpha=0.1, fresnel="dielectric", eta=1.5, diffuse=[0.6, 0.08, 0.05]), "coateddiffuse"),
+    ({"material": {"model": "lambert", "diffuse": [0.6, 0.5, 0.2]}}, "diffuse"),
+])
+def test_a_pbrt_export_names_pbrt_v4_s_parameters_with_the_material_s_values(tmp_path, doc, kind):
+    """Not loaded by pbrt (none is installable here): every directive uses a parameter pbrt-v4's constructor
+    reads, with its type; α is given as it is (remaproughness false; pbrt's default would remap it); the mix's
+    amount is the second lobe's weight (pbrt picks materials[1] with probability amount) and names materials
+    defined before it."""
+    from gonio.physics.brdf.pbrt import pbrt_material
+
+    m = load_material(doc)
+    text, _ = pbrt_material(m, "m")
+    mats = _pbrt_parse(text)
+    assert list(mats)[-1] == "m" and mats["m"]["type"] == ("string", [kind])
+    for name, params in mats.items():
+        t = params["type"][1][0]
+        for p, (ptype, vals) in params.items():
+            if p != "type":
+                assert PBRT_PARAMS[t][p] == ptype, (name, p)
+        if t in ("conductor", "coateddiffuse"):
+            assert params["remaproughness"] == ("bool", ["false"])
+    top = mats["m"]
+    if kind == "mix":
+        a, b = top["materials"][1]
+        assert list(mats).index(a) < list(mats).index("m") and float(top["amount"][1][0]) == 0.3
+        assert float(mats[a]["uroughness"][1][0]) == 0.2 and float(mats[b]["uroughness"][1][0]) == 0.05
+    elif kind == "conductor":
+        assert [float(x) for x in top["uroughness"][1] + top["vroughness"][1]] == [0.3, 0.1]
+        assert [float(x) for x in top["eta"][1]] == GOLD["eta"] and [float(x) for x in top["k"][1]] == GOLD["k"]
+    elif kind == "coateddiffuse":
+        assert float(top["eta"][1][0]) == 1.5 and [float(x) for x in top["reflectance"][1]] == [0.6, 0.08, 0.05]
+    else:
+        assert [float(x) for x in top["reflectance"][1]] == [0.6, 0.5, 0.2]
+
+
+def test_a_material_pbrt_has_no_equivalent_for_is_refused(tmp_path, capsys):
+    """Beckmann (pbrt-v4 has Trowbridge–Reitz only): one line, exit 2, nothing written."""
+    out = tmp_path / "p.pbrt"
+    assert main(["export", "plastic-beckmann", "--format", "pbrt", "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "Trowbridge" in err[0] and not out.exists()
+    assert main(["export", "gold-ggx", "--format", "pbrt", "-o", str(out)]) == 0 and out.exists()
