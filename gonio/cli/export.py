@@ -26,7 +26,10 @@ SUFFIX = {"mitsuba": ".xml", "mitsuba-dict": ".json", "pbrt": ".pbrt", "rgl-bsdf
 
 
 #: an output's extension → its format, where --format is not given
-FORMAT_OF_SUFFIX = {v: k for k, v in SUFFIX.items() if k != "mitsuba-dict"}
+FORMAT_OF_SUFFIX = {v: k for k, v in SUFFIX.items()}
+#: the most samples (incident elevations × N²) a .bsdf is built with: 2²¹ makes a 50 MB spectral file in a few
+#: minutes and 1 GB of memory; beyond, the memory of two cores' machines runs out first
+MAX_SAMPLES = 1 << 21
 
 
 def grid(text: str) -> tuple[int, int]:
@@ -128,6 +131,10 @@ def export_for_renderer(args, fmt: str) -> int:
         print(f"wrote {out}")
         return 0
     n_theta, n = args.grid
+    if n_theta * n * n > MAX_SAMPLES:
+        mb = n_theta * n * n * (8 if args.rgb else 11) * 4 / 1e6
+        raise InputError("--grid", f"{n_theta},{n} is {n_theta * n * n:,} samples (a file of about {mb:,.0f} MB); at "
+                         f"most {MAX_SAMPLES:,} (e.g. 32,256 or 128,128)")
     t0 = time.perf_counter()
     if is_table(source):
         table = complete_table(read_table(source), args.fill, source)

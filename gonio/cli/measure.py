@@ -338,6 +338,9 @@ def cmd_export(args) -> int:
         return export_cmd.export_for_renderer(args, fmt)
     if args.fill == "layer":
         raise InputError("--fill", "layer is for --format rgl-bsdf; a table's filled layer is kept as it is")
+    if not export_cmd.is_table(args.table):
+        raise InputError(args.table, f"is not a table file; --format {fmt} exports a table (gonio table analytic "
+                         "makes one from a material; a material exports with --format mitsuba, pbrt or rgl-bsdf)")
     ext = {"merl": ".binary", "npz": ".npz", "csv": ".csv"}[fmt]
     if Path(args.output).suffix.lower() != ext:
         raise InputError(args.output, f"--format {fmt} writes {ext} files; give an output ending in {ext}")

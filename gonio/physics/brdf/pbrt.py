@@ -68,12 +68,13 @@ def pbrt_material(model, name: str, comments=()) -> tuple[str, list[str]]:
     """(pbrt-v4 ``MakeNamedMaterial`` directives defining ``name``, the notes on what does not match exactly).
     Raises NoEquivalent for a material pbrt-v4 has no counterpart of (module docstring)."""
     notes: list[str] = []
+    name = name.replace('"', "'").replace("\n", " ")  # a pbrt string has no escapes: no quote, no line break
     if isinstance(model, Lambert):
         body = _directive(name, ['"string type" "diffuse"', _rgb("reflectance", model.albedo)])
     elif isinstance(model, Microfacet):
         if not isinstance(model.distribution, GGX):
-            raise NoEquivalent("a Beckmann material: pbrt-v4's microfacet materials use Trowbridge-Reitz (GGX) only; "
-                               "fit a ggx family, or export it --format rgl-bsdf")
+            raise NoEquivalent(f"a {type(model.distribution).__name__} material: pbrt-v4's microfacet materials use "
+                               "Trowbridge-Reitz (GGX) only; fit a ggx family, or export it --format rgl-bsdf")
         fr = model.fresnel
         if fr.kind != "dielectric" and np.any(model.diffuse > 0):
             raise NoEquivalent(f"a {fr.kind} material with a diffuse term: pbrt-v4 has no sum of materials (mix "

@@ -306,23 +306,60 @@ def _bilinear(grid, s):
     return ix, iy, fx, fy
 
 
+def _check_fields(fields: dict) -> None:
+    """What measured.cpp checks of a file (its "Invalid file structure"), and what the evaluation divides by:
+    ValueError naming the first field that is wrong."""
+    need = ("theta_i", "phi_i", "ndf", "sigma", "vndf", "jacobian")
+    missing = [k for k in need if k not in fields]
+    if missing or not ("rgb" in fields or ("spectra" in fields and "wavelengths" in fields)):
+        raise ValueError(f"not a measured-BSDF file: missing {', '.join(missing) or 'spectra (with wavelengths) or rgb'}")
+    vals = "rgb" if "rgb" in fields else "spectra"
+    want = {"theta_i": (1, np.float32), "phi_i": (1, np.float32), "ndf": (2, np.float32), "sigma": (2, np.float32),
+            "vndf": (4, np.float32), "jacobian": (1, np.uint8), vals: (5, np.float32)}
+    if vals == "spectra":
+        want["wavelengths"] = (1, np.float32)
+    for k, (nd, dt) in want.items():
+        a = fields[k]
+        if a.ndim != nd or a.dtype.newbyteorder("=") != np.dtype(dt) or a.size == 0:
+            raise ValueError(f"field {k!r} is {a.dtype} of shape {a.shape}; the format has a non-empty {nd}-D "
+                             f"{np.dtype(dt)} array")
+    if fields["phi_i"].shape[0] > 2:
+        raise ValueError("an anisotropic .bsdf (more than two φi entries): gonio reads isotropic ones")
+    t = np.asarray(fields["theta_i"], dtype=np.float64)
+    if not (np.all(np.isfinite(t)) and np.all(np.diff(t) > 0)):
+        raise ValueError("field 'theta_i' is not increasing and finite")
+    p, nt, h, w = fields["vndf"].shape
+    v = fields[vals]
+    if (p, nt) != (fields["phi_i"].shape[0], t.size) or v.shape[:2] != (p, nt) or v.shape[3:] != (h, w):
+        raise ValueError(f"fields vndf {fields['vndf'].shape} and {vals} {v.shape} do not share (φi, θi, H, W) with "
+                         f"phi_i and theta_i")
+    if vals == "rgb" and v.shape[2] != 3 or vals == "spectra" and v.shape[2] != fields["wavelengths"].size:
+        raise ValueError(f"field {vals!r} has {v.shape[2]} channels for {fields.get('wavelengths', np.zeros(3)).size}")
+    if min(h, w, *fields["ndf"].shape, *fields["sigma"].shape) < 2:
+        raise ValueError("a grid (vndf, ndf or sigma) is under 2 wide: the reader interpolates between nodes")
+    for k in ("ndf", "sigma", "vndf", vals):
+        if not np.all(np.isfinite(fields[k])):
+            raise ValueError(f"field {k!r} holds a non-finite value")
+    if not (np.all(fields["sigma"] > 0) and np.all(fields["ndf"] >= 0) and np.all(fields["vndf"] >= 0)):
+        raise ValueError("fields sigma (> 0), ndf and vndf (≥ 0) are out of range: the value is divided by σ")
+
+
 class BsdfFile:
     """An isotropic ``.bsdf`` file evaluated as Mitsuba's ``measured`` plugin evaluates it (the module
     docstring; measured.cpp's eval): f(ωi, ωo) per RGB channel, 1/sr. ``eval`` takes (…, 3) local directions,
-    as gonio's materials do (so a table is made from it by :meth:`BRDFTable.from_material`)."""
+    as gonio's materials do. Directions beyond 89° are unreliable (the file holds f cos θo, and f is that over
+    a vanishing cosine: divided by at least cos 89°); :func:`read_bsdf` leaves those bins out."""
 
     def __init__(self, fields: dict, source: str = ".bsdf"):
-        need = ("theta_i", "phi_i", "ndf", "sigma", "vndf", "jacobian")
-        missing = [k for k in need if k not in fields]
-        if missing or not ("rgb" in fields or ("spectra" in fields and "wavelengths" in fields)):
-            raise ValueError(f"not a measured-BSDF file: missing {', '.join(missing) or 'spectra or rgb'}")
-        if fields["phi_i"].shape[0] > 2:
-            raise ValueError("an anisotropic .bsdf (more than two φi entries): gonio reads isotropic ones")
+        _check_fields(fields)
         self.theta_i = np.asarray(fields["theta_i"], dtype=np.float64)
         vndf = np.asarray(fields["vndf"][0], dtype=np.float64)  # isotropic: φi slice 0 (two entries are equal)
         _, h, w = vndf.shape
         cond = np.cumsum(0.5 / (w - 1) * (vndf[..., :-1] + vndf[..., 1:]), axis=-1)
         marg = np.cumsum(0.5 / (h - 1) * (cond[:, :-1, -1] + cond[:, 1:, -1]), axis=-1)
+        if not np.all(marg[:, -1] > 0):
+            raise ValueError("its vndf has an incident elevation whose density is zero everywhere (the reader "
+                             "normalises each one)")
         norm = 1.0 / marg[:, -1]
         self.vdata = vndf * norm[:, None, None]
         self.cond = cond * norm[:, None, None]
@@ -392,7 +429,9 @@ class BsdfFile:
                     vals[:, c] += a * wl * val
         if self.jacobian:
             vals *= (self._grid(self.ndf, u_m) / (4.0 * self._grid(self.sigma, u_wi)))[:, None]
-        return vals / wo[:, 2:3]  # the file holds f cos θo (Mitsuba's eval): f
+        # the file holds f cos θo (Mitsuba's eval); f is that over cos θo, which is not brought to 0 at the horizon:
+        # below cos 89° (READ_COS_MIN) the division only magnifies the interpolation's error, so it stops there
+        return vals / np.maximum(wo[:, 2:3], READ_COS_MIN)
 
     @staticmethod
     def _grid(g, s):

@@ -430,3 +430,45 @@ def test_a_material_pbrt_has_no_equivalent_for_is_refused(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "Trowbridge" in err[0] and not out.exists()
     assert main(["export", "gold-ggx", "--format", "pbrt", "-o", str(out)]) == 0 and out.exists()
+
+
+@pytest.mark.parametrize("change, says", [
+    (lambda f: f.update(jacobian=np.zeros(0, np.uint8)), "'jacobian'"),
+    (lambda f: f.update(theta_i=np.zeros(0, np.float32)), "'theta_i'"),
+    (lambda f: f.update(vndf=f["vndf"][0]), "'vndf'"),
+    (lambda f: f.update(rgb=f["rgb"][:, :2]), "do not share"),
+    (lambda f: f.update(vndf=np.zeros_like(f["vndf"])), "zero everywhere"),
+    (lambda f: f.update(sigma=np.zeros_like(f["sigma"])), "sigma"),
+    (lambda f: f.update(ndf=f["ndf"][:, :1]), "under 2 wide"),
+    (lambda f: f["rgb"].__setitem__((0, 0, 0, 0, 0), np.nan), "non-finite"),
+], ids=["empty-jacobian", "no-theta", "3d-vndf", "rgb-shape", "zero-vndf", "zero-sigma", "narrow-ndf", "nan"])
+def test_a_malformed_bsdf_is_refused_in_one_line(tmp_path, capsys, change, says):
+    """A valid export with one field broken: gonio table info names the field, exit 2 (no traceback, no NaN)."""
+    m = load_material({"material": {"model": "lambert", "diffuse": 0.5}})
+    fields = {k: np.array(v) for k, v in rgl.build_bsdf(m.eval, "l", n_theta_i=4, n=8, rgb=True).items()}
+    change(fields)
+    p = tmp_path / "m.bsdf"
+    rgl.write_tensor_file(p, fields)
+    assert main(["table", "info", str(p)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and says in err[0], err
+
+
+def test_a_bsdf_read_at_the_horizon_stays_bounded(tmp_path):
+    """f is the file's f cos θo over cos θo, which the file does not bring to 0 at the horizon: the division
+    stops at cos 89°, so a direction at the horizon gives a finite value no larger than the file's f cos θo
+    over cos 89° (without the guard, 1e297 at cos θo = 1e-300)."""
+    m = load_material({"material": {"model": "lambert", "diffuse": 0.2}})
+    path = tmp_path / "l.bsdf"
+    rgl.write_bsdf(path, m.eval, "l", n_theta_i=8, n=16, rgb=True)
+    f = rgl.BsdfFile(rgl.read_tensor_file(path))
+    t = math.radians(60)
+    wi = np.array([[math.sin(t), 0, math.cos(t)]] * 2)
+    wo = np.array([[-1.0, 0.0, 1e-300], [-math.sqrt(1 - 1e-6), 0.0, 1e-3]])
+    v = f.eval(wi, wo)
+    assert np.all(np.isfinite(v)) and np.all(v < 0.2 / math.pi * 60)
+
+
+def test_a_grid_too_large_to_build_is_refused_before_any_work(tmp_path, capsys):
+    assert main(["export", "gold-ggx", "--format", "rgl-bsdf", "--grid", "256,512", "-o", str(tmp_path / "b.bsdf")]) == 2
+    assert "MB" in capsys.readouterr().err and not (tmp_path / "b.bsdf").exists()
