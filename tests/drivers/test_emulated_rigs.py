@@ -4,6 +4,7 @@ stops the run with the journal consistent and resumable."""
 
 import json
 
+import numpy as np
 import pytest
 
 from gonio.acquisition.engine import AcquireOptions, RunStopped, acquire
@@ -185,7 +186,12 @@ def test_kill_mid_sweep_through_the_grbl_driver_then_resume_repeats_the_uninterr
     from gonio.acquisition.rundir import run_digest
 
     rig_path = _rig(tmp_path)
-    write_plan(make_plan(load_rig(rig_path), FLY), tmp_path / "plan.json")
+    plan = make_plan(load_rig(rig_path), FLY)
+    # the first sweep groups that reach past both kills (the 9th journal entry, then the 40th frame the resumed
+    # session writes: about frame 49) hold the whole test: 7 of its 10 groups, 75 of 111 frames
+    frames = np.cumsum([len(p["bracket"]) * p["frames"] for p in plan["poses"]])
+    n = int(np.searchsorted(frames, 9 + 40 + 5)) + 1
+    write_plan({**plan, "poses": plan["poses"][:n], "order": list(range(n))}, tmp_path / "plan.json")
     ref, out = tmp_path / "ref", tmp_path / "run"
     assert _cli(rig_path, tmp_path / "plan.json", ref).returncode == 0
     assert _cli(rig_path, tmp_path / "plan.json", out, env={"GONIO_CRASH_AT": "journal-appended:9"}).returncode == -9

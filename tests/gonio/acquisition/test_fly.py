@@ -235,11 +235,17 @@ def test_kill_mid_sweep_then_resume_repeats_the_uninterrupted_run(sphere_run, tm
     exposures), then --resume: the sweep restarts from the first missing frame with its own run-up, and every
     frame's raw pixels equal an uninterrupted run's (noise seeded per frame; positions on the mechanics' step)."""
     d, rig, plan = sphere_run
+    # the plan's first two sweep groups (69 of its 102 frames) hold both kills: four runs of the whole plan
+    # cost this test a third more for nothing it checks
+    short = tmp_path / "short"
+    short.mkdir()
+    write_plan({**plan, "poses": plan["poses"][:2], "order": [0, 1]}, short / "plan.json")
+    (short / "noisy.toml").write_text(NOISY)
     ref, out = tmp_path / "ref", tmp_path / "run"
-    assert _cli(d, ref).returncode == 0
-    assert _cli(d, out, env={"GONIO_CRASH_AT": "journal-appended:9"}).returncode == -9
-    assert _cli(d, out, "--resume", env={"GONIO_CRASH_AT": "frame-written:31"}).returncode == -9
-    r = _cli(d, out, "--resume")
+    assert _cli(short, ref).returncode == 0
+    assert _cli(short, out, env={"GONIO_CRASH_AT": "journal-appended:9"}).returncode == -9
+    assert _cli(short, out, "--resume", env={"GONIO_CRASH_AT": "frame-written:31"}).returncode == -9
+    r = _cli(short, out, "--resume")
     assert r.returncode == 0, r.stderr
     assert run_digest(out) == run_digest(ref)
     # the resumed sweeps started elsewhere than the uninterrupted ones: each frame still journals where it was
