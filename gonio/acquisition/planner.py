@@ -12,7 +12,11 @@ Schemes, over the reciprocity domain θh ∈ [0, π/2), θd ∈ [0, π/2), φd �
 * ``uniform`` — a scrambled Halton sequence (scipy.stats.qmc; unlike Sobol it
   keeps its balance for any number of points), ``samples`` points;
 * ``specular-dense`` — the same with θh = (π/2) u³, which puts the density
-  near θh = 0, where microfacet lobes live (MERL's own θh bins use u²).
+  near θh = 0, where microfacet lobes live (MERL's own θh bins use u²);
+* ``vndf-warped`` — Dupuy and Jakob 2018's sampling (issue 20): per incident
+  elevation, a grid warped by the visible-normal distribution of an NDF (the
+  prior's, from its retro-reflection: a pilot's fitted model), so that targets
+  follow the material's lobe; about ``samples`` targets.
 
 Brackets: each pose's frame is predicted from a prior material through the
 rig's nominal radiometry (rig file ``[radiometry]``) on a coarse grid of the
@@ -28,7 +32,7 @@ Order and rig time: :mod:`gonio.acquisition.ordering`; the plan file:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 
 import numpy as np
@@ -59,7 +63,7 @@ __all__ = [
     "max_snr",
 ]
 
-SCHEMES = ("merl-grid", "uniform", "specular-dense")
+SCHEMES = ("merl-grid", "uniform", "specular-dense", "vndf-warped")
 HALF_PI = 0.5 * math.pi
 MERL_N_BINS = int(np.prod(MERL_SHAPE))
 
@@ -103,6 +107,9 @@ class PlanOptions:
     max_blur: float = 0.5
     #: what a sweep covers: "targets" (the arm's range over its targets) or "full" (all the arm reaches there)
     fly_range: str = "targets"
+    #: vndf-warped: the isotropic NDF the targets follow, at VNDF_NODES elevations evenly in u = √(2θ/π); None:
+    #: the prior's, from its retro-reflection (gonio.physics.table.rgl.retro_ndf), when the plan is made
+    ndf: tuple | None = None
 
     def __post_init__(self):
         """Refuse settings no plan can be made of (one InputError naming the option and its bound);
@@ -143,6 +150,8 @@ class PlanOptions:
 # --------------------------------------------------------------------- targets
 def targets_for(opt: PlanOptions) -> np.ndarray:
     """(n, 3) targets (θh, θd, φd) in radians for a scheme."""
+    if opt.scheme == "vndf-warped":
+        return _vndf_targets(opt)
     if opt.scheme == "merl-grid":
         nh, nd, nphi = MERL_SHAPE
         sh, sd, sp = opt.stride
@@ -159,6 +168,44 @@ def targets_for(opt: PlanOptions) -> np.ndarray:
         power = 3.0 if opt.scheme == "specular-dense" else 1.0
         return np.stack((HALF_PI * u[:, 0] ** power, HALF_PI * u[:, 1], math.pi * u[:, 2]), axis=1)
     raise InputError("--scheme", f"unknown scheme {opt.scheme!r}; expected one of: {', '.join(SCHEMES)}")
+
+
+#: vndf-warped: the NDF's nodes, and the highest incident elevation (the rigs' reach ends before grazing)
+VNDF_NODES = 64
+VNDF_MAX_THETA_I = math.radians(85.0)
+
+
+def vndf_shape(samples: int) -> tuple[int, int]:
+    """(incident elevations, n) of a vndf-warped scheme of about ``samples`` targets: n_θi ≈ samples^⅓, n² per
+    elevation (Dupuy and Jakob's grid: a warped n × n per incidence)."""
+    nt = max(2, int(round(samples ** (1.0 / 3.0))))
+    return nt, max(2, int(round(math.sqrt(samples / nt))))
+
+
+def _vndf_targets(opt: PlanOptions) -> np.ndarray:
+    """Dupuy and Jakob 2018's sampling as targets: per incident elevation (evenly up to 85°), an n × n grid warped
+    by the NDF's VNDF (gonio.physics.table.rgl.warped_pairs), each pair as (θh, θd, φd), φd folded into [0, π)
+    (an isotropic, reciprocal BRDF's period)."""
+    from gonio.physics.geometry import to_half_diff
+    from gonio.physics.table.rgl import warped_pairs
+
+    if opt.ndf is None:
+        raise InputError("--scheme", "vndf-warped needs an NDF: the plan takes its prior's (give --prior)")
+    nt, n = vndf_shape(opt.samples)
+    wi, wo = warped_pairs(np.asarray(opt.ndf, dtype=np.float64), np.linspace(0.0, VNDF_MAX_THETA_I, nt), n)
+    th, _, td, pd = to_half_diff(wi, wo)
+    return np.stack((np.asarray(th), np.asarray(td), np.mod(np.asarray(pd), math.pi)), axis=1)
+
+
+def prior_ndf(prior) -> tuple:
+    """The NDF a vndf-warped plan follows: the prior material's, from its retro-reflection (luminance)."""
+    from gonio.physics.table.rgl import LUMA, retro_ndf
+
+    u = np.linspace(0.0, 1.0, VNDF_NODES)
+    th = u * u * HALF_PI
+    w = np.stack([np.sin(th), np.zeros_like(th), np.cos(th)], axis=1)
+    D = retro_ndf(np.asarray(prior.eval(w, w)) @ LUMA, u)
+    return tuple(round(float(x), 12) for x in D)
 
 
 # ---------------------------------------------------------------------- poses
@@ -227,8 +274,10 @@ def make_plan(rig: RigFile, opt: PlanOptions, progress=None) -> dict:
                          f"full scale less the headroom ({rig.white_level - rig.black_level:g} DN × "
                          f"{rig.radiometry.electrons_per_dn / opt.gain:g} e-/DN, read noise {rig.radiometry.read_noise_e:g} e-); "
                          "ask for at most that")
-    targets = targets_for(opt)
     prior, prior_doc = _prior(opt)
+    if opt.scheme == "vndf-warped" and opt.ndf is None:
+        opt = replace(opt, ndf=prior_ndf(prior))
+    targets = targets_for(opt)
     if opt.fly:
         return _fly_plan(rig, opt, targets, prior, prior_doc)
     if isinstance(rig.model, Gonio4):
@@ -259,6 +308,8 @@ def make_plan(rig: RigFile, opt: PlanOptions, progress=None) -> dict:
 
 def _plan_doc(rig, opt, targets, prior_doc, unserved, unreachable, poses, order, est, est_given) -> dict:
     scheme = {"name": opt.scheme, "stride": list(opt.stride), "samples": opt.samples, "seed": opt.seed}
+    if opt.ndf is not None:
+        scheme["ndf"] = list(opt.ndf)
     if opt.fly:
         scheme.update(fly=True, max_blur_deg=opt.max_blur, fly_range=opt.fly_range)
     return {
@@ -361,7 +412,8 @@ def group_unreachable(items: list[dict]) -> dict:
 def plan_targets(plan: dict) -> np.ndarray:
     """The plan's targets (n, 3), regenerated from its scheme (deterministic)."""
     sc = plan["scheme"]
-    t = targets_for(PlanOptions(sc["name"], tuple(sc["stride"]), sc["samples"], sc["seed"]))
+    ndf = tuple(sc["ndf"]) if sc.get("ndf") is not None else None
+    t = targets_for(PlanOptions(sc["name"], tuple(sc["stride"]), sc["samples"], sc["seed"], ndf=ndf))
     if len(t) != plan["n_targets"]:
         raise InputError("plan", f"the scheme gives {len(t)} targets, the plan says {plan['n_targets']}")
     return t

@@ -34,7 +34,8 @@ def register(sub) -> None:
     p.add_argument("--scheme", choices=SCHEMES, default="merl-grid", help="target scheme (default merl-grid)")
     p.add_argument("--stride", type=_stride, default=(8, 8, 16), metavar="H,D,P",
                    help="merl-grid: take every H-th θh, D-th θd, P-th φd MERL bin (default 8,8,16)")
-    p.add_argument("--samples", type=int, default=512, metavar="N", help="uniform / specular-dense: targets (default 512)")
+    p.add_argument("--samples", type=int, default=512, metavar="N", help="uniform / specular-dense / vndf-warped: targets (default 512; vndf-warped: about that many, an n × n "
+                   "grid per incident elevation, warped by the prior's NDF)")
     p.add_argument("--seed", type=int, default=0, help="seed of the low-discrepancy sequence (default 0)")
     p.add_argument("--snr", type=float, default=20.0, help="signal-to-noise every predicted pixel reaches (default 20)")
     p.add_argument("--prior", metavar="M", help="prior material for the brackets and the estimate (file or bundled "

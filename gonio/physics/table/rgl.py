@@ -17,7 +17,7 @@ shared/reference/rgl-bsdf.md and decision 0034. In outline:
   exactly at every node. ``luminance``: the same grid's Y, used only to importance-sample.
 
 What is written here by our own code, not Mitsuba's: the tensor container (its layout: a 12-byte magic, the
-version, per field its name, dtype code, offset and shape), and the forward warp :func:`_warp`, which mirrors
+version, per field its name, dtype code, offset and shape), and the forward warp :func:`warp`, which mirrors
 the reader's sampling routine (``Marginal2D::sample_continuous``) so that the nodes land where the reader
 will look. The tests load the files in Mitsuba and compare its ``eval`` with the source.
 
@@ -37,7 +37,8 @@ import numpy as np
 
 from gonio.base.files import atomic_write
 
-__all__ = ["build_bsdf", "read_tensor_file", "retro_ndf", "write_bsdf", "WAVELENGTHS", "LUMA"]
+__all__ = ["build_bsdf", "read_tensor_file", "retro_ndf", "sigma_of", "vndf_density", "warp", "write_bsdf",
+           "WAVELENGTHS", "LUMA"]
 
 #: the tensor file's magic and the version written (1.0, as the database's files)
 MAGIC = b"tensor_file\0"
@@ -181,7 +182,7 @@ def _segment(s, inv_width, v0, v1):
     return np.where(divisor != 0.0, s / np.where(divisor != 0.0, divisor, 1.0), s)
 
 
-def _warp(density, xs, ys):
+def warp(density, xs, ys):
     """Mitsuba's continuous 2-D warp of a bilinear ``density`` (H rows v, W columns u) at sample points
     (xs, ys): the row from the marginal CDF, then the column from the conditional one, each segment inverted
     as a linear density. Returns (u, v) on the unit square."""
@@ -207,6 +208,42 @@ def _warp(density, xs, ys):
     c1 = v10 + (v11 - v10) * y
     x = _segment(x, w - 1, c0, c1)
     return (col + x) / (w - 1), (row + y) / (h - 1)
+
+
+def vndf_density(D_nodes, u_nodes, theta_i: float, sigma_i: float, n: int):
+    """The visible-normal density of an isotropic D (at ``u_nodes``, linear in u between them) for incidence
+    θi (azimuth 0) on an n × n node grid of the unit square [v rows, u columns], as a density over the square:
+    ⟨ωi, ωm⟩⁺ D(ωm) / σ(ωi) · 2π² u sin θm. Returns (density, ωm per node)."""
+    g = np.linspace(0.0, 1.0, n)
+    U, V = np.meshgrid(g, g)
+    th_m = _u2theta(U)
+    m = _sph(th_m, 2.0 * math.pi * V - math.pi)
+    wi = np.array([math.sin(theta_i), 0.0, math.cos(theta_i)])
+    D = np.interp(U, u_nodes, np.asarray(D_nodes, dtype=np.float64))
+    return np.maximum(m @ wi, 0.0) * D / sigma_i * (2.0 * math.pi**2 * U * np.sin(th_m)), m
+
+
+def warped_pairs(D_nodes, theta_i, n: int, n_density: int = 64):
+    """Direction pairs (ωi, ωo) of Dupuy and Jakob's sampling for an isotropic NDF: per incident elevation in
+    ``theta_i`` (azimuth 0), an n × n grid of cell centres on the unit square warped by that incidence's VNDF
+    (on an ``n_density``² node grid) to normals ωm, ωo = reflect(ωi, ωm); pairs with ωo at or below the
+    horizon are left out. Returns (wi, wo), each (k, 3)."""
+    D = np.asarray(D_nodes, dtype=np.float64)
+    u_nodes = np.linspace(0.0, 1.0, D.size)
+    sig = sigma_of(D, u_nodes, theta_i)
+    c = (np.arange(n) + 0.5) / n
+    X, Y = (a.reshape(-1) for a in np.meshgrid(c, c))
+    wis, wos = [], []
+    for ti, si in zip(np.atleast_1d(theta_i), sig):
+        dens, _ = vndf_density(D, u_nodes, float(ti), float(si), n_density)
+        um, vm = warp(dens, X, Y)
+        m = _sph(_u2theta(um), 2.0 * math.pi * vm - math.pi)
+        wi = np.array([math.sin(ti), 0.0, math.cos(ti)])
+        wo = 2.0 * (m @ wi)[:, None] * m - wi
+        up = wo[:, 2] > 1e-6
+        wis.append(np.broadcast_to(wi, (int(up.sum()), 3)))
+        wos.append(wo[up])
+    return np.concatenate(wis), np.concatenate(wos)
 
 
 # ---------------------------------------------------------------------------------------- the file
@@ -239,7 +276,7 @@ def build_bsdf(f_eval, description: str, n_theta_i: int = 16, n: int = 32, n_ndf
         sig_i = float(np.interp(_theta2u(ti), u_nodes, sig32.astype(np.float64)))
         dens = np.maximum(m @ wi, 0.0) * D_grid / sig_i * jac
         vndf[0, t] = dens
-        um, vm = _warp(dens.astype(np.float32), xs, ys)
+        um, vm = warp(dens.astype(np.float32), xs, ys)
         mm = _sph(_u2theta(um), 2.0 * math.pi * vm - math.pi)
         wo = 2.0 * (mm @ wi)[:, None] * mm - wi
         cos_o = wo[:, 2]

@@ -138,7 +138,7 @@ def _nodes(fields, t):
     n = fields["luminance"].shape[-1]
     g = np.linspace(0.0, 1.0, n)
     U, V = np.meshgrid(g, g)
-    um, vm = rgl._warp(fields["vndf"][0, t], U.ravel(), V.ravel())
+    um, vm = rgl.warp(fields["vndf"][0, t], U.ravel(), V.ravel())
     m = rgl._sph(rgl._u2theta(um), 2.0 * math.pi * vm - math.pi)
     wo = 2.0 * (m @ wi)[:, None] * m - wi
     return np.broadcast_to(wi, wo.shape), wo, wo[:, 2] > 0.02
