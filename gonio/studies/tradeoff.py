@@ -1,6 +1,8 @@
 """What accuracy costs in time: a sweep of plans measured on the simulated rig.
 
-For each setting — a scheme at a density level, the densest level with
+For each setting — a scheme at a density level (``vndf-warped`` with the
+study's own material as the NDF it follows: what a pilot's fitted model would
+give at best, issue 20), the densest level with
 more exposures per bracket or another SNR target, or a fly scan of the
 densest grid at several blur limits — the study plans, acquires
 on the simulated rig with the scene's noise (shot and read noise at least),
@@ -29,7 +31,7 @@ import numpy as np
 
 from gonio.acquisition.engine import AcquireOptions, acquire
 from gonio.acquisition.planfile import write_plan
-from gonio.acquisition.planner import PlanOptions, make_plan
+from gonio.acquisition.planner import PlanOptions, make_plan, prior_ndf, vndf_shape
 from gonio.base.errors import InputError
 from gonio.calibration.white import measure_white_reference
 from gonio.physics.brdf import load_material
@@ -49,7 +51,7 @@ COLUMNS = ["id", "scheme", "settings", "poses", "frames", "rig_time_s", "moving_
            "filled_cosine_rms", "filled_log_rms", "slope_log_error_vs_log_rig_time", "pareto"]
 
 
-def settings_for(sphere: bool, quick: bool) -> list[tuple[str, PlanOptions]]:
+def settings_for(sphere: bool, quick: bool, material: str | None = None) -> list[tuple[str, PlanOptions]]:
     """(label, options) of the sweep: six density levels per scheme, then the
     second-densest merl-grid level with 2 and 3 frames per exposure and with
     SNR targets of 10 and 40 (the default is 20)."""
@@ -68,6 +70,20 @@ def settings_for(sphere: bool, quick: bool) -> list[tuple[str, PlanOptions]]:
     for scheme in ("uniform", "specular-dense"):
         for n in samples:
             out.append((f"samples {n}", PlanOptions(scheme, samples=n)))
+    if material is not None:
+        # the targets follow the material's NDF (from its retro-reflection); the brackets keep the generic prior,
+        # as every other setting's do
+        path = resolve_material(material)
+        ndf = prior_ndf(load_material(read_material_file(path), name=str(path)))
+        shapes = set()
+        # on the sphere a pose is a θd slice that the warped grid's targets share: four times the samples give
+        # about the other schemes' slices; a level whose grid repeats a smaller one's is left out
+        for n in (tuple(4 * x for x in samples) if sphere else samples):
+            if vndf_shape(n) in shapes:
+                continue
+            shapes.add(vndf_shape(n))
+            out.append((f"samples {n}, NDF of {Path(str(material)).stem}",
+                        PlanOptions("vndf-warped", samples=n, ndf=ndf)))
     # Exposures and SNR are swept at the second-densest grid (the densest
     # would double the sweep's time for the same comparison).
     st = strides[-2]
@@ -118,7 +134,7 @@ def run_tradeoff(rig: RigFile, material: str, out: Path, quick: bool = False, ke
     cal = measure_white_reference(rig, 0.98, out / "calibration.json", scene=str(scene))
     noise = NoiseModel(rig.radiometry.electrons_per_dn, rig.radiometry.read_noise_e)
     ref = None
-    settings = settings_for(isinstance(rig.model, Sphere), quick)
+    settings = settings_for(isinstance(rig.model, Sphere), quick, str(mpath))
     bar = None
     if progress:
         import sys
@@ -170,7 +186,7 @@ def run_tradeoff(rig: RigFile, material: str, out: Path, quick: bool = False, ke
         if bar is not None:
             bar.close()
     density = [r for r in rows if "frames per exposure" not in r["settings"] and "SNR" not in r["settings"]]
-    for scheme in ("merl-grid", "uniform", "specular-dense"):
+    for scheme in ("merl-grid", "uniform", "specular-dense", "vndf-warped"):
         rs = [r for r in density if r["scheme"] == scheme]
         slope = _slope([r["rig_time_s"] for r in rs], [r["filled_log_rms"] for r in rs])
         for r in rs:
@@ -219,7 +235,7 @@ def _plots(rows, out: Path, title: str) -> None:
     import matplotlib.pyplot as plt
 
     colours = {"merl-grid": "tab:blue", "uniform": "tab:orange", "specular-dense": "tab:green",
-               "merl-grid fly": "tab:red"}
+               "vndf-warped": "tab:purple", "merl-grid fly": "tab:red"}
     for key, ylabel, name, log in (("filled_log_rms", "log error of the filled table (Löw 2012)",
                                     "error_vs_rig_time.png", True),
                                    ("coverage_green", "coverage of bins above the horizon (green)",

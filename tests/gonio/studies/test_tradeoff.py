@@ -27,10 +27,15 @@ def test_slope_of_a_power_law():
 def test_settings_cover_six_levels_per_scheme_and_the_exposure_sweeps():
     for sphere in (True, False):
         for quick in (True, False):
-            s = tr.settings_for(sphere, quick)
+            s = tr.settings_for(sphere, quick, "gold-ggx")
+            vndf = [o for _, o in s if o.scheme == "vndf-warped"]
+            # the material's NDF, the generic prior for the brackets (as every other setting)
+            assert vndf and all(o.ndf is not None and o.prior is None for o in vndf)
             for scheme in ("merl-grid", "uniform", "specular-dense"):
                 levels = [o for label, o in s if o.scheme == scheme and o.repeats == 1 and o.snr == 20.0]
                 assert len(levels) >= 6
+            # vndf-warped: at least four levels, no two of the same grid
+            assert len(vndf) >= 4 and len({tr.vndf_shape(o.samples) for o in vndf}) == len(vndf)
             assert {o.repeats for _, o in s} == {1, 2, 3} and {o.snr for _, o in s} == {10.0, 20.0, 40.0}
             fly = [o for _, o in s if o.fly]
             assert len(fly) >= 2 and len({o.max_blur for o in fly}) == len(fly)
@@ -42,7 +47,7 @@ def test_a_small_sweep_writes_csv_markdown_and_plots(tmp_path, monkeypatch):
              ("stride 1,15,1", PlanOptions("merl-grid", stride=(1, 15, 1))),
              ("samples 4", PlanOptions("uniform", samples=4)),
              ("fly, blur 4 deg", PlanOptions("merl-grid", stride=(1, 30, 1), fly=True, max_blur=4.0))]
-    monkeypatch.setattr(tr, "settings_for", lambda sphere, quick: small)
+    monkeypatch.setattr(tr, "settings_for", lambda sphere, quick, material=None: small)
     rows = tr.run_tradeoff(load_rig(SPHERE_256), "plastic-beckmann", tmp_path / "t", quick=True, progress=False)
     assert len(rows) == 4
     with open(tmp_path / "t" / "tradeoff.csv") as f:
