@@ -71,8 +71,8 @@ def complete_table(table: BRDFTable, fill: str | None, source: str) -> BRDFTable
                          "table's own filled layer)")
     if fill == "layer":
         if table.filled is None:
-            raise InputError(source, "has no filled layer for --fill layer: use --fill nearest, or fill it first "
-                             "(gonio measure … --fill)")
+            raise InputError(source, "has no filled layer for --fill layer: use --fill nearest, or write one first "
+                             "(gonio export TABLE -o FILLED.npz --fill nearest)")
         values, mask = table.filled.values, table.filled.mask
     else:
         values, mask = fill_nearest(table)

@@ -472,3 +472,27 @@ def test_a_bsdf_read_at_the_horizon_stays_bounded(tmp_path):
 def test_a_grid_too_large_to_build_is_refused_before_any_work(tmp_path, capsys):
     assert main(["export", "gold-ggx", "--format", "rgl-bsdf", "--grid", "256,512", "-o", str(tmp_path / "b.bsdf")]) == 2
     assert "MB" in capsys.readouterr().err and not (tmp_path / "b.bsdf").exists()
+
+
+def test_fill_layer_takes_the_table_s_own_filled_layer(tmp_path, capsys):
+    """--fill layer: refused (one line, the command that writes a layer named) on a table without one; a table
+    written with its nearest-filled layer exports, and evaluates to the Lambertian's ρ/π (two thirds of its
+    bins are the layer's)."""
+    t = BRDFTable.from_material(load_material("white-lambert"), (10, 10, 20))
+    holed = BRDFTable((10, 10, 20))
+    idx = np.nonzero(t.measured.all(axis=-1))
+    keep = tuple(a[::3] for a in idx)
+    holed.add(keep, t.mean[keep])
+    from gonio.physics.table import write_table
+
+    write_table(holed, tmp_path / "h.npz")
+    out = tmp_path / "h.bsdf"
+    assert main(["export", str(tmp_path / "h.npz"), "--format", "rgl-bsdf", "--fill", "layer", "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--fill nearest" in err[0] and not out.exists()
+    assert main(["export", str(tmp_path / "h.npz"), "-o", str(tmp_path / "f.npz"), "--fill", "nearest"]) == 0
+    assert main(["export", str(tmp_path / "f.npz"), "--format", "rgl-bsdf", "--fill", "layer", "--grid", "4,8",
+                 "-o", str(out)]) == 0
+    f = rgl.BsdfFile(rgl.read_tensor_file(out))
+    wi = wo = np.array([[0.0, 0.0, 1.0]])
+    np.testing.assert_allclose(f.eval(wi, wo), 0.98 / math.pi * np.ones((1, 3)), rtol=1e-3)  # white-lambert
