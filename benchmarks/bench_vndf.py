@@ -15,12 +15,12 @@ from gonio.acquisition.engine import AcquireOptions, acquire
 from gonio.acquisition.planfile import write_plan
 from gonio.acquisition.planner import PlanOptions, make_plan
 from gonio.physics.brdf import load_material
-from gonio.physics.table import fill_nearest
 from gonio.reduction.hdr import NoiseModel
 from gonio.reduction.reducer import reduce_run
 from gonio.rigs.caldocs import Calibration
 from gonio.rigs.rigfile import load_rig
-from gonio.studies.compare import compare, material_table
+from gonio.studies.compare import material_table
+from gonio.studies.tradeoff import measured_and_filled
 from tests.helpers import GONIO4_320
 
 SCENE = """[scene]
@@ -57,12 +57,7 @@ def main() -> None:
             acquire(AcquireOptions(rig, str(d / f"plan-{n}.json"), str(run), scene=str(d / "scene.toml"), quiet=True))
             table, _ = reduce_run(run, rig, cal, noise)
             ref = material_table(truth, table.shape) if ref is None else ref
-            m = compare(table, ref)
-            filled = table.copy()
-            vals, mask = fill_nearest(table)
-            filled.mean[mask] = vals[mask]
-            filled.count[mask] = 1
-            mf = compare(filled, ref)
+            m, mf = measured_and_filled(table, ref)
             print(f"{label:20s} targets {plan['n_targets']:5d}  rig {plan['estimate']['total_s']:6.0f} s  "
                   f"coverage {m['coverage']:.4f}  log {m['log_rms']:.4f}  filled log {mf['log_rms']:.4f}", flush=True)
 

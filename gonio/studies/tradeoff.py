@@ -44,7 +44,7 @@ from gonio.rigs.rigfile import RigFile
 from gonio.rigs.scenes import scene_variant
 from gonio.studies.compare import compare, material_table
 
-__all__ = ["settings_for", "run_tradeoff", "pareto"]
+__all__ = ["settings_for", "run_tradeoff", "pareto", "measured_and_filled"]
 
 COLUMNS = ["id", "scheme", "settings", "poses", "frames", "rig_time_s", "moving_s", "settling_s", "exposing_s",
            "readout_s", "simulation_s", "reduction_s", "coverage", "coverage_green", "cosine_rms", "log_rms",
@@ -100,6 +100,16 @@ def settings_for(sphere: bool, quick: bool, material: str | None = None) -> list
         out.append((f"fly, stride {','.join(map(str, fly_st))}, blur {blur:g} deg",
                     PlanOptions("merl-grid", stride=fly_st, fly=True, max_blur=blur)))
     return out
+
+
+def measured_and_filled(table, ref) -> tuple[dict, dict]:
+    """The comparison with ``ref`` of the measured bins, and of the table with its holes filled from the nearest
+    measured bin (the error that density buys)."""
+    filled = table.copy()
+    vals, mask = fill_nearest(table)
+    filled.mean[mask] = vals[mask]
+    filled.count[mask] = 1
+    return compare(table, ref), compare(filled, ref)
 
 
 def pareto(rig_time, error) -> np.ndarray:
@@ -159,12 +169,7 @@ def run_tradeoff(rig: RigFile, material: str, out: Path, quick: bool = False, ke
             t_red = time.perf_counter() - t0
             if ref is None:
                 ref = material_table(truth, table.shape)
-            m = compare(table, ref)
-            filled = table.copy()
-            vals, mask = fill_nearest(table)
-            filled.mean[mask] = vals[mask]
-            filled.count[mask] = 1
-            mf = compare(filled, ref)
+            m, mf = measured_and_filled(table, ref)
             manifest = json.loads((run / "manifest.json").read_text())
             rig_time = manifest["ended"]["rig_time_s"] - manifest["sessions"][0]["started"]["rig_time_s"]
             e = plan["estimate"]
