@@ -21,18 +21,7 @@ from gonio.rigs.caldocs import Calibration
 from gonio.rigs.rigfile import load_rig
 from gonio.studies.compare import material_table
 from gonio.studies.tradeoff import measured_and_filled
-from tests.helpers import GONIO4_320
-
-SCENE = """[scene]
-seed = 1
-material = "gold-ggx"
-[sensor]
-sensitivity = [3.0e5, 3.5e5, 2.5e5]
-electrons_per_dn = 2.0
-[effects.shot_noise]
-[effects.read_noise]
-sigma_e = 3.0
-"""
+from tests.helpers import GONIO4_320, NOISY_SCENE
 
 PLANS = [("merl-grid 30,30,60", PlanOptions("merl-grid", stride=(30, 30, 60), prior="gold-ggx")),
          ("merl-grid 18,18,36", PlanOptions("merl-grid", stride=(18, 18, 36), prior="gold-ggx")),
@@ -48,7 +37,7 @@ def main() -> None:
     cal, noise = Calibration((3.0e5, 3.5e5, 2.5e5)), NoiseModel(2.0, 3.0)  # the scene's exact K
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
-        (d / "scene.toml").write_text(SCENE)
+        (d / "scene.toml").write_text(NOISY_SCENE.format(seed=1, material="gold-ggx"))
         ref = None
         for n, (label, opt) in enumerate(PLANS):
             plan = make_plan(rig, opt)

@@ -23,6 +23,19 @@ SPHERE_256 = str(Path(__file__).resolve().parent / "data" / "rigs" / "sphere-256
 #: resolution is not the point (the bundled rig's 5 MP camera has 65 times its pixels); a path, as SPHERE_256
 GONIO4_320 = str(Path(__file__).resolve().parent / "data" / "rigs" / "gonio4-320.toml")
 
+#: a scene file with the rigs' nominal sensor and shot and read noise: .format(seed=…, material=…)
+NOISY_SCENE = """
+[scene]
+seed = {seed}
+material = "{material}"
+[sensor]
+sensitivity = [3.0e5, 3.5e5, 2.5e5]
+electrons_per_dn = 2.0
+[effects.shot_noise]
+[effects.read_noise]
+sigma_e = 3.0
+"""
+
 
 @contextlib.contextmanager
 def rig_file_reads():

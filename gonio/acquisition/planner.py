@@ -199,13 +199,9 @@ def _vndf_targets(opt: PlanOptions) -> np.ndarray:
 
 def prior_ndf(prior) -> tuple:
     """The NDF a vndf-warped plan follows: the prior material's, from its retro-reflection (luminance)."""
-    from gonio.physics.table.rgl import LUMA, retro_ndf
+    from gonio.physics.table.rgl import brdf_ndf
 
-    u = np.linspace(0.0, 1.0, VNDF_NODES)
-    th = u * u * HALF_PI
-    w = np.stack([np.sin(th), np.zeros_like(th), np.cos(th)], axis=1)
-    D = retro_ndf(np.asarray(prior.eval(w, w)) @ LUMA, u)
-    return tuple(round(float(x), 12) for x in D)
+    return tuple(round(float(x), 12) for x in brdf_ndf(prior.eval, VNDF_NODES))
 
 
 # ---------------------------------------------------------------------- poses

@@ -5,6 +5,7 @@ formats here."""
 
 from __future__ import annotations
 
+import argparse
 import json
 import time
 from pathlib import Path
@@ -34,8 +35,6 @@ MAX_SAMPLES = 1 << 21
 
 def grid(text: str) -> tuple[int, int]:
     """--grid N_THETA_I,N."""
-    import argparse
-
     try:
         a, b = (int(x) for x in text.split(","))
     except ValueError:
@@ -96,6 +95,18 @@ def table_evaluator(table: BRDFTable):
     return f_eval
 
 
+def brdf_source(source: str, fill: str | None):
+    """(the BRDF f(wi, wo), what it is in words, the material or None) of a table (filled by ``fill``,
+    :func:`complete_table`) or a material (.toml or a bundled name): what a .bsdf export and gonio render take."""
+    if is_table(source):
+        f_eval = table_evaluator(complete_table(read_table(source), fill, source))
+        return f_eval, f"table {Path(source).name}" + (f", unmeasured bins filled ({fill})" if fill else ""), None
+    if fill:
+        raise InputError("--fill", "is for a table; a material has a value everywhere")
+    model, path = material(source)
+    return model.eval, f"material {Path(path).name}", model
+
+
 def export_for_renderer(args, fmt: str) -> int:
     """gonio export INPUT --format mitsuba|mitsuba-dict|rgl-bsdf -o OUT (module docstring)."""
     out = Path(args.output)
@@ -136,17 +147,8 @@ def export_for_renderer(args, fmt: str) -> int:
         raise InputError("--grid", f"{n_theta},{n} is {n_theta * n * n:,} samples (a file of about {mb:,.0f} MB); at "
                          f"most {MAX_SAMPLES:,} (e.g. 32,256 or 128,128)")
     t0 = time.perf_counter()
-    if is_table(source):
-        table = complete_table(read_table(source), args.fill, source)
-        f_eval = table_evaluator(table)
-
-        what = f"table {Path(source).name}" + (f", unmeasured bins filled ({args.fill})" if args.fill else "")
-    else:
-        if args.fill:
-            raise InputError("--fill", "is for a table; a material has a value everywhere")
-        model, path = material(source)
-        f_eval = model.eval
-        what = f"material {Path(path).name}, sampled"
+    f_eval, what, model = brdf_source(source, args.fill)
+    what += ", sampled" if model is not None else ""
     desc = f"gonio {__version__} export: {what}; {n_theta} incident elevations, {n}x{n} warped grid"
     size = write_bsdf(out, f_eval, desc, n_theta_i=n_theta, n=n, rgb=args.rgb)
     print(f"wrote {out}: {desc} ({size / 1e6:.2f} MB, {time.perf_counter() - t0:.1f} s)")

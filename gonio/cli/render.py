@@ -7,7 +7,6 @@ from pathlib import Path
 
 from gonio.base.errors import InputError
 from gonio.cli import export as export_cmd
-from gonio.physics.table import read_table
 
 
 def register(sub) -> None:
@@ -63,31 +62,21 @@ def cmd_render(args) -> int:
     if is_bsdf:
         plugin, spectral = bsdf_file_plugin(src)
         what = f"{Path(src).name} (measured)"
-    elif export_cmd.is_table(src):
-        table = export_cmd.complete_table(read_table(src), args.fill, src)
-        f_eval = export_cmd.table_evaluator(table)
-
-        spectral, what = False, f"table {Path(src).name}"
-        if renderer == "mitsuba":
-            plugin, keep = measured_plugin(f_eval, what)
     else:
-        if args.fill:
-            raise InputError("--fill", "is for a table; a material has a value everywhere")
-        model, path = export_cmd.material(src)
-        f_eval, spectral, what = model.eval, False, f"material {Path(path).name}"
-        if renderer == "mitsuba":
-            if args.sampled:
-                plugin, keep = measured_plugin(f_eval, what)
-                what += ", sampled"
-            else:
-                from gonio.physics.brdf.mitsuba import NoEquivalent, mitsuba_dict
+        f_eval, what, model = export_cmd.brdf_source(src, args.fill)
+        spectral = False
+        if renderer == "mitsuba" and (model is None or args.sampled):
+            plugin, keep = measured_plugin(f_eval, what)
+            what += ", sampled" if model is not None else ""
+        elif renderer == "mitsuba":
+            from gonio.physics.brdf.mitsuba import NoEquivalent, mitsuba_dict
 
-                try:
-                    plugin, notes = mitsuba_dict(model)
-                except NoEquivalent as e:
-                    raise InputError(src, f"has no Mitsuba equivalent: {e}; render it --sampled") from None
-                for n in notes:
-                    print(f"note: {n}")
+            try:
+                plugin, notes = mitsuba_dict(model)
+            except NoEquivalent as e:
+                raise InputError(src, f"has no Mitsuba equivalent: {e}; render it --sampled") from None
+            for n in notes:
+                print(f"note: {n}")
     if renderer == "mitsuba":
         img = render_mitsuba(plugin, args.size, args.spp, spectral)
     else:

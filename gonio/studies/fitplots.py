@@ -13,7 +13,7 @@ from gonio.physics.table import BRDFTable, bin_angles
 from gonio.studies.compare import material_table
 from gonio.studies.demo import slice_curves, slices_figure
 
-__all__ = ["render_sphere", "residual_map", "write_fit_plots", "SPHERE_LIGHT"]
+__all__ = ["render_sphere", "residual_map", "write_fit_plots", "SPHERE_LIGHT", "tonemap"]
 
 #: the point light's direction (world: the camera looks down −z), upper left, towards the viewer
 SPHERE_LIGHT = np.array([-0.5, 0.6, 0.62])
@@ -78,9 +78,9 @@ def _table_eval(table: BRDFTable):
     return ev
 
 
-def _tonemap(img: np.ndarray, scale: float) -> np.ndarray:
-    """Reinhard on the scaled radiance, then the sRGB gamma (2.2)."""
-    v = img * scale
+def tonemap(img: np.ndarray, scale: float) -> np.ndarray:
+    """Reinhard on the scaled radiance (negative radiance, a noisy table's, as 0), then the sRGB gamma (2.2)."""
+    v = np.maximum(img, 0.0) * scale
     return np.clip(v / (1.0 + v), 0.0, 1.0) ** (1.0 / 2.2)
 
 
@@ -153,7 +153,7 @@ def write_fit_plots(table: BRDFTable, result, out: Path, title: str, truth=None)
         ref = imgs[(r, "fitted model")]
         scale = 1.0 / max(float(np.percentile(ref[ref > 0], 99)) if (ref > 0).any() else 1.0, 1e-12)
         for b, (c, _) in enumerate(columns):
-            axes[a, b].imshow(_tonemap(imgs[(r, c)], scale))
+            axes[a, b].imshow(tonemap(imgs[(r, c)], scale))
             axes[a, b].set_axis_off()
             axes[a, b].set_title(f"{c}, {r}", fontsize=8)
     fig.suptitle(f"{title}: one bounce, gonio's own BRDF evaluation (unmeasured bins black)", fontsize=9)

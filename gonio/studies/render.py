@@ -18,19 +18,14 @@ from pathlib import Path
 import numpy as np
 
 from gonio.base.errors import InputError
+from gonio.studies.fitplots import SPHERE_LIGHT, tonemap
 
-__all__ = ["ENV_RADIANCE", "render_mitsuba", "tonemap", "write_png"]
+__all__ = ["ENV_RADIANCE", "render_mitsuba", "write_png"]
 
 #: the environment's radiance (uniform): a fifth of the point light's irradiance
 ENV_RADIANCE = 0.2
 #: the point light's distance (world units; the sphere's radius is 1): far enough to be a direction
 LIGHT_DISTANCE = 100.0
-
-
-def tonemap(img: np.ndarray, scale: float) -> np.ndarray:
-    """Reinhard on the scaled radiance, then the sRGB gamma (2.2)."""
-    v = np.maximum(img, 0.0) * scale
-    return np.clip(v / (1.0 + v), 0.0, 1.0) ** (1.0 / 2.2)
 
 
 def write_png(img: np.ndarray, path, scale: float | None = None) -> float:
@@ -56,8 +51,6 @@ def render_mitsuba(bsdf: dict, size: int = 256, spp: int = 64, spectral: bool = 
     """The sphere (module docstring) with the Mitsuba plugin dictionary ``bsdf``: linear RGB radiance, (size,
     size, 3). ``spectral``: a spectral variant (a spectral ``.bsdf`` needs one)."""
     import mitsuba as mi
-
-    from gonio.studies.fitplots import SPHERE_LIGHT
 
     _variant(mi, spectral)
     ell = np.asarray(SPHERE_LIGHT, dtype=np.float64)

@@ -37,7 +37,7 @@ import numpy as np
 
 from gonio.base.files import atomic_write
 
-__all__ = ["build_bsdf", "read_tensor_file", "retro_ndf", "sigma_of", "vndf_density", "warp", "write_bsdf",
+__all__ = ["brdf_ndf", "build_bsdf", "read_tensor_file", "retro_ndf", "sigma_of", "vndf_density", "warp", "write_bsdf",
            "WAVELENGTHS", "LUMA"]
 
 #: the tensor file's magic and the version written (1.0, as the database's files)
@@ -167,6 +167,14 @@ def retro_ndf(f_retro, u_nodes, iterations: int = 8) -> np.ndarray:
     return D / _projected(D, u_nodes)
 
 
+def brdf_ndf(f_eval, n_nodes: int = 64) -> np.ndarray:
+    """:func:`retro_ndf` of the BRDF ``f_eval`` (its luminance's retro-reflection) at ``n_nodes`` elevations
+    evenly in u."""
+    u_nodes = np.linspace(0.0, 1.0, n_nodes)
+    retro = _sph(_u2theta(u_nodes), 0.0)
+    return retro_ndf(np.asarray(f_eval(retro, retro)) @ LUMA, u_nodes)
+
+
 def _projected(D, u_nodes) -> float:
     """∫ D cos θm dωm (σ at normal incidence)."""
     return float(sigma_of(D, u_nodes, [0.0])[0])
@@ -256,25 +264,19 @@ def build_bsdf(f_eval, description: str, n_theta_i: int = 16, n: int = 32, n_ndf
     spectral ones read only spectral files)."""
     u_nodes = np.linspace(0.0, 1.0, n_ndf)
     th_nodes = _u2theta(u_nodes)
-    retro = _sph(th_nodes, 0.0)
-    D = retro_ndf(f_eval(retro, retro) @ LUMA, u_nodes)
-    D32 = D.astype(np.float32)
+    D32 = brdf_ndf(f_eval, n_ndf).astype(np.float32)
     sig = sigma_of(D32.astype(np.float64), u_nodes, th_nodes)
     sig32 = sig.astype(np.float32)
     theta_i = np.linspace(0.0, 0.5 * math.pi - math.radians(0.1), n_theta_i).astype(np.float32)
     g = np.linspace(0.0, 1.0, n)
     U, V = np.meshgrid(g, g)  # rows v, columns u
-    th_m = _u2theta(U)
-    m = _sph(th_m, 2.0 * math.pi * V - math.pi)
-    jac = 2.0 * math.pi**2 * U * np.sin(th_m)
-    D_grid = np.interp(U, u_nodes, D32.astype(np.float64))
     vndf = np.zeros((1, n_theta_i, n, n))
     values = np.zeros((1, n_theta_i, 3, n, n))
     xs, ys = U.reshape(-1), V.reshape(-1)  # the sample nodes (x the u column, y the v row)
     for t, ti in enumerate(theta_i.astype(np.float64)):
         wi = np.array([math.sin(ti), 0.0, math.cos(ti)])
         sig_i = float(np.interp(_theta2u(ti), u_nodes, sig32.astype(np.float64)))
-        dens = np.maximum(m @ wi, 0.0) * D_grid / sig_i * jac
+        dens, _ = vndf_density(D32.astype(np.float64), u_nodes, float(ti), sig_i, n)
         vndf[0, t] = dens
         um, vm = warp(dens.astype(np.float32), xs, ys)
         mm = _sph(_u2theta(um), 2.0 * math.pi * vm - math.pi)
@@ -417,7 +419,6 @@ class BsdfFile:
                 np.add.at(coef[c], i, (1.0 - wgt) / 11.0)
                 np.add.at(coef[c], np.minimum(i + 1, lam.size - 1), wgt / 11.0)
             self.values = np.einsum("cl,tlhw->tchw", coef, spectra)
-        self.channels = [(np.array([c], dtype=np.intp), np.zeros(1), np.ones(1)) for c in range(3)]
         self.source = source
 
     def _blend(self, arr, k, w, *index):
@@ -451,19 +452,13 @@ class BsdfFile:
         sample = self._invert(u_m, k, w)
         ix, iy, fx, fy = _bilinear(self.values, sample)
         vals = np.zeros((wi.shape[0], 3))
-        for c, (li, lw, avg) in enumerate(self.channels):
-            for lam_i, lam_w, a in zip(li, lw, avg):
-                lam1 = min(lam_i + 1, self.values.shape[1] - 1)
-                for lam, wl in ((lam_i, 1.0 - lam_w), (lam1, lam_w)):
-                    if wl == 0.0:
-                        continue
-                    g = self.values[:, lam]
-                    v00 = self._blend(g, k, w, iy, ix)
-                    v10 = self._blend(g, k, w, iy, ix + 1)
-                    v01 = self._blend(g, k, w, iy + 1, ix)
-                    v11 = self._blend(g, k, w, iy + 1, ix + 1)
-                    val = (v00 * (1 - fx) + v10 * fx) * (1 - fy) + (v01 * (1 - fx) + v11 * fx) * fy
-                    vals[:, c] += a * wl * val
+        for c in range(3):
+            g = self.values[:, c]
+            v00 = self._blend(g, k, w, iy, ix)
+            v10 = self._blend(g, k, w, iy, ix + 1)
+            v01 = self._blend(g, k, w, iy + 1, ix)
+            v11 = self._blend(g, k, w, iy + 1, ix + 1)
+            vals[:, c] = (v00 * (1 - fx) + v10 * fx) * (1 - fy) + (v01 * (1 - fx) + v11 * fx) * fy
         if self.jacobian:
             vals *= (self._grid(self.ndf, u_m) / (4.0 * self._grid(self.sigma, u_wi)))[:, None]
         # the file holds f cos θo (Mitsuba's eval); f is that over cos θo, which is not brought to 0 at the horizon:

@@ -287,17 +287,6 @@ def test_fit_out_writes_its_pictures(tmp_path, capsys):
         assert p.stat().st_size > 10_000 and p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-_RIG_SCENE = """
-[scene]
-seed = {seed}
-material = "{material}"
-[sensor]
-sensitivity = [3.0e5, 3.5e5, 2.5e5]
-electrons_per_dn = 2.0
-[effects.shot_noise]
-[effects.read_noise]
-sigma_e = 3.0
-"""
 
 
 @pytest.mark.slow
@@ -323,11 +312,11 @@ def test_a_table_measured_on_the_simulated_rig_is_fitted_back_with_its_run(tmp_p
     from gonio.rigs.caldocs import Calibration
     from gonio.rigs.rigfile import load_rig
     from gonio.studies.fitrun import fit_with_run
-    from tests.helpers import GONIO4_320, SPHERE_256
+    from tests.helpers import GONIO4_320, NOISY_SCENE, SPHERE_256
 
     rig = load_rig(SPHERE_256 if rig_name == "sphere" else GONIO4_320)
     write_plan(make_plan(rig, PlanOptions("merl-grid", stride=stride, prior=material)), tmp_path / "plan.json")
-    (tmp_path / "scene.toml").write_text(_RIG_SCENE.format(seed=1, material=material))
+    (tmp_path / "scene.toml").write_text(NOISY_SCENE.format(seed=1, material=material))
     acquire(AcquireOptions(rig, str(tmp_path / "plan.json"), str(tmp_path / "run"), scene=str(tmp_path / "scene.toml"),
                            quiet=True))
     cal, noise = Calibration((3.0e5, 3.5e5, 2.5e5)), NoiseModel(2.0, 3.0)  # the scene's exact K
