@@ -15,7 +15,8 @@ The run directory's format (manifest, journal, frame files, checksums) is
 Crash-test hook: ``GONIO_CRASH_AT=POINT:N`` (POINT ``frame-written`` — after
 the DNG's rename, before its journal line —, ``journal-appended`` or
 ``pose-done``) makes the process kill itself with SIGKILL at the N-th such
-point (``POINT:N:INT`` sends SIGINT instead, as Ctrl+C would; ``POINT:N:STOP``
+point of the process, counted over all the runs it makes (an adaptive
+acquisition's rounds) (``POINT:N:INT`` sends SIGINT instead, as Ctrl+C would; ``POINT:N:STOP``
 SIGSTOP, which freezes the process there, holding the run's lock, until it is
 killed or continued); the tests use it to stop a run at exact places without
 timing races.
@@ -70,7 +71,10 @@ class RunStopped(GonioError):
 
 
 class _Crash:
-    """The GONIO_CRASH_AT hook (see the module docstring)."""
+    """The GONIO_CRASH_AT hook (see the module docstring). The points are counted over the process, not the run:
+    an adaptive acquisition runs a plan per round in one process, and its tests stop it inside a later round."""
+
+    _counts: dict = {}
 
     def __init__(self):
         parts = os.environ.get("GONIO_CRASH_AT", "").split(":")
@@ -78,12 +82,11 @@ class _Crash:
         self.n = int(parts[1]) if len(parts) > 1 and parts[1].isdigit() else 0
         how = parts[2] if len(parts) > 2 else ""
         self.signal = {"INT": signal.SIGINT, "STOP": signal.SIGSTOP}.get(how, signal.SIGKILL)
-        self.count = 0
 
     def __call__(self, point: str) -> None:
         if self.n and point == self.point:
-            self.count += 1
-            if self.count == self.n:
+            n = _Crash._counts[point] = _Crash._counts.get(point, 0) + 1
+            if n == self.n:
                 os.kill(os.getpid(), self.signal)
 
 

@@ -16,7 +16,10 @@ Schemes, over the reciprocity domain θh ∈ [0, π/2), θd ∈ [0, π/2), φd �
 * ``vndf-warped`` — Dupuy and Jakob 2018's sampling (issue 20): per incident
   elevation, a grid warped by the visible-normal distribution of an NDF (the
   prior's, from its retro-reflection: a pilot's fitted model), so that targets
-  follow the material's lobe; about ``samples`` targets.
+  follow the material's lobe; about ``samples`` targets;
+* ``listed`` — targets given one by one (``PlanOptions.targets``, kept in the
+  plan): an adaptive round's choice (:mod:`gonio.studies.adaptive`), or any
+  list a user computes. Not offered by ``gonio plan --scheme``.
 
 Brackets: each pose's frame is predicted from a prior material through the
 rig's nominal radiometry (rig file ``[radiometry]``) on a coarse grid of the
@@ -52,6 +55,7 @@ from gonio.rigs.rigfile import RigFile
 
 __all__ = [
     "SCHEMES",
+    "ALL_SCHEMES",
     "GENERIC_PRIOR",
     "PlanOptions",
     "make_plan",
@@ -64,6 +68,8 @@ __all__ = [
 ]
 
 SCHEMES = ("merl-grid", "uniform", "specular-dense", "vndf-warped")
+#: every scheme a plan may hold: SCHEMES and the listed targets of an adaptive round
+ALL_SCHEMES = SCHEMES + ("listed",)
 HALF_PI = 0.5 * math.pi
 MERL_N_BINS = int(np.prod(MERL_SHAPE))
 
@@ -110,6 +116,8 @@ class PlanOptions:
     #: vndf-warped: the isotropic NDF the targets follow, at VNDF_NODES elevations evenly in u = √(2θ/π); None:
     #: the prior's, from its retro-reflection (gonio.physics.table.rgl.retro_ndf), when the plan is made
     ndf: tuple | None = None
+    #: listed: the targets, ((θh, θd, φd) in radians, ...), each in the reciprocity domain
+    targets: tuple | None = None
 
     def __post_init__(self):
         """Refuse settings no plan can be made of (one InputError naming the option and its bound);
@@ -120,8 +128,16 @@ class PlanOptions:
         def real(v):
             return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool) and math.isfinite(v)
 
-        if self.scheme not in SCHEMES:
+        if self.scheme not in ALL_SCHEMES:
             raise InputError("--scheme", f"unknown scheme {self.scheme!r}; expected one of: {', '.join(SCHEMES)}")
+        if self.scheme == "listed":
+            t = np.asarray(self.targets if self.targets is not None else (), dtype=np.float64)
+            if t.ndim != 2 or t.shape[1] != 3 or not len(t) or not np.all(np.isfinite(t)):
+                raise InputError("targets", "a listed scheme needs one or more (θh, θd, φd) triples of finite radians")
+            if len(t) > MAX_SAMPLES:
+                raise InputError("targets", f"at most {MAX_SAMPLES:,} targets, got {len(t):,}")
+            if np.any(t < 0) or np.any(t[:, :2] > HALF_PI) or np.any(t[:, 2] > math.pi):
+                raise InputError("targets", "targets lie in θh, θd ∈ [0, π/2], φd ∈ [0, π] (the reciprocity domain)")
         st = tuple(self.stride)
         if len(st) != 3 or not all(integer(x) and 1 <= x <= n for x, n in zip(st, MERL_SHAPE)):
             raise InputError("--stride", f"expected three integers from 1 to MERL's bin counts {MERL_SHAPE}, got {self.stride!r}")
@@ -152,6 +168,8 @@ def targets_for(opt: PlanOptions) -> np.ndarray:
     """(n, 3) targets (θh, θd, φd) in radians for a scheme."""
     if opt.scheme == "vndf-warped":
         return _vndf_targets(opt)
+    if opt.scheme == "listed":
+        return np.asarray(opt.targets, dtype=np.float64).reshape(-1, 3)
     if opt.scheme == "merl-grid":
         nh, nd, nphi = MERL_SHAPE
         sh, sd, sp = opt.stride
@@ -306,6 +324,8 @@ def _plan_doc(rig, opt, targets, prior_doc, unserved, unreachable, poses, order,
     scheme = {"name": opt.scheme, "stride": list(opt.stride), "samples": opt.samples, "seed": opt.seed}
     if opt.ndf is not None:
         scheme["ndf"] = list(opt.ndf)
+    if opt.scheme == "listed":
+        scheme["targets"] = [[float(x) for x in t] for t in targets]
     if opt.fly:
         scheme.update(fly=True, max_blur_deg=opt.max_blur, fly_range=opt.fly_range)
     return {
@@ -409,7 +429,8 @@ def plan_targets(plan: dict) -> np.ndarray:
     """The plan's targets (n, 3), regenerated from its scheme (deterministic)."""
     sc = plan["scheme"]
     ndf = tuple(sc["ndf"]) if sc.get("ndf") is not None else None
-    t = targets_for(PlanOptions(sc["name"], tuple(sc["stride"]), sc["samples"], sc["seed"], ndf=ndf))
+    listed = tuple(map(tuple, sc["targets"])) if sc.get("targets") is not None else None
+    t = targets_for(PlanOptions(sc["name"], tuple(sc["stride"]), sc["samples"], sc["seed"], ndf=ndf, targets=listed))
     if len(t) != plan["n_targets"]:
         raise InputError("plan", f"the scheme gives {len(t)} targets, the plan says {plan['n_targets']}")
     return t

@@ -60,7 +60,7 @@ def register(sub) -> None:
         "continues a stopped or crashed run from its journal.",
     )
     a.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4 / sim:sphere")
-    a.add_argument("--plan", required=True, metavar="PLAN.json", help="the plan to run")
+    a.add_argument("--plan", metavar="PLAN.json", help="the plan to run (not with --adaptive, which plans its rounds)")
     a.add_argument("--out", required=True, metavar="RUN", help="the run directory")
     a.add_argument("--scene", metavar="SCENE", help="scene file for a simulated rig (default: the rig's own)")
     a.add_argument("--calibration", action="append", metavar="FILE",
@@ -76,6 +76,20 @@ def register(sub) -> None:
                    "grows); needs a radiometric calibration among --calibration (or, with --resume, the run's). "
                    "The table equals gonio reduce RUN --chunk-poses 1; a stopped run's is written marked incomplete")
     a.add_argument("--quiet", action="store_true", help="no progress bar")
+    g = a.add_argument_group("adaptive acquisition (issue 20; decision 0036)")
+    g.add_argument("--adaptive", action="store_true", help="no plan: a pilot, a fitted model, then rounds of the "
+                   "poses predicted to lower the filled table's log error the most per second of rig time, until "
+                   "--target-error, --budget, or a round buys less than --min-gain; RUN holds every round's plan, "
+                   "run and table, journal.jsonl, and at the stop table.npz and material.toml")
+    g.add_argument("--target-error", type=float, metavar="E", help="with --adaptive: the log error (Löw 2012) of "
+                   "the table filled by nearest measured bin to stop at, as predicted from the fitted model "
+                   "(e.g. 0.03)")
+    g.add_argument("--budget", type=float, metavar="SECONDS", help="with --adaptive: the most rig time to spend")
+    g.add_argument("--min-gain", type=float, default=0.05, metavar="F", help="with --adaptive: stop when a round "
+                   "lowers (or the next is predicted to lower) the predicted error by less than this fraction "
+                   "(default 0.05)")
+    g.add_argument("--model", metavar="FAMILY", help="with --adaptive: the model family to fit (gonio fit's names, "
+                   "e.g. ggx-conductor); default: the best of gonio fit --compare on the pilot")
     a.set_defaults(func=cmd_acquire)
 
 
@@ -108,6 +122,14 @@ def cmd_plan(args) -> int:
 
 
 def cmd_acquire(args) -> int:
+    adaptive_only = [f for f, v in (("--target-error", args.target_error), ("--budget", args.budget),
+                                    ("--model", args.model), ("--min-gain", args.min_gain != 0.05)) if v]
+    if args.adaptive:
+        return _cmd_adaptive(args)
+    if adaptive_only:
+        raise InputError(adaptive_only[0], "applies to an adaptive acquisition only; add --adaptive")
+    if not args.plan:
+        raise InputError("gonio acquire", "needs --plan PLAN.json (make one with gonio plan), or --adaptive")
     # the plan is checked before the rig is loaded, as the engine orders its checks (one plan parse more, ~30 ms
     # for a 7,614-pose plan): a user with both wrong hears about the plan first, as before
     read_plan(args.plan)
@@ -184,3 +206,25 @@ def _live_reduction(args, opt):
         raise InputError("--reduce", "needs a radiometric calibration: give --calibration FILE (gonio calibrate "
                          "white-reference or radiometric)")
     return LiveReduction(opt.rig, cs.radiometric, camera=cs.camera, stage=cs.stage)
+
+
+def _cmd_adaptive(args) -> int:
+    from gonio.studies.adaptiverun import AdaptiveOptions, run_adaptive
+
+    for flag, given in (("--plan", args.plan), ("--reduce", args.reduce), ("--dry-run", args.dry_run),
+                        ("--repair-journal", args.repair_journal)):
+        if given:
+            raise InputError(flag, "not with --adaptive: it plans, runs and reduces its own rounds (the table is "
+                             "RUN/table.npz at the stop)")
+    opt = None
+    if args.target_error is not None or not args.resume:
+        if args.target_error is None:
+            raise InputError("--adaptive", "needs --target-error E (the filled table's log error to stop at)")
+        opt = AdaptiveOptions(args.target_error, args.budget, args.min_gain, model=args.model)
+    elif args.budget is not None or args.model is not None or args.min_gain != 0.05:
+        raise InputError("--resume", "continues the acquisition with the settings it was started with; leave out "
+                         "--budget, --model and --min-gain (or give --target-error and them as they were)")
+    rig = load_rig(args.rig)
+    run_adaptive(rig, args.out, opt, scene=args.scene, calibration=tuple(args.calibration or ()),
+                 resume=args.resume, quiet=args.quiet, say=print)
+    return 0

@@ -37,7 +37,7 @@ import numpy as np
 
 from gonio.physics.table import BRDFTable, above_horizon, bin_angles, bin_measure, bin_values, coverage_counts
 
-__all__ = ["COVERAGE_DENOMINATOR", "bin_centres", "bin_weights", "compare", "coverage_line", "material_table",
+__all__ = ["COVERAGE_DENOMINATOR", "cos_theta_i", "bin_centres", "bin_weights", "compare", "coverage_line", "material_table",
            "metrics_json", "negative_mean_lines", "report_lines"]
 
 HALF_PI = 0.5 * math.pi
@@ -65,6 +65,11 @@ class _CosThetaI:
     @staticmethod
     def eval(wi, wo):
         return np.repeat(np.clip(wi[..., 2:3], 0.0, 1.0), 3, axis=-1)
+
+
+def cos_theta_i(shape) -> np.ndarray:
+    """cos θi of every bin where the comparison takes it (see :func:`_cos_i`), shape shape + (1,), read-only."""
+    return _cos_i(tuple(shape))
 
 
 @functools.lru_cache(maxsize=8)

@@ -48,7 +48,8 @@ __all__ = ["settings_for", "run_tradeoff", "pareto", "measured_and_filled"]
 
 COLUMNS = ["id", "scheme", "settings", "poses", "frames", "rig_time_s", "moving_s", "settling_s", "exposing_s",
            "readout_s", "simulation_s", "reduction_s", "coverage", "coverage_green", "cosine_rms", "log_rms",
-           "filled_cosine_rms", "filled_log_rms", "slope_log_error_vs_log_rig_time", "pareto"]
+           "filled_cosine_rms", "filled_log_rms", "predicted_log_rms", "band_low", "band_high",
+           "slope_log_error_vs_log_rig_time", "pareto"]
 
 
 def settings_for(sphere: bool, quick: bool, material: str | None = None) -> list[tuple[str, PlanOptions]]:
@@ -196,12 +197,55 @@ def run_tradeoff(rig: RigFile, material: str, out: Path, quick: bool = False, ke
         slope = _slope([r["rig_time_s"] for r in rs], [r["filled_log_rms"] for r in rs])
         for r in rs:
             r["slope_log_error_vs_log_rig_time"] = slope
+    rows += _adaptive_rows(rig, out, scene, ref, truth, max(r["rig_time_s"] for r in rows), keep_runs, len(rows))
     for r in rows:
         r.setdefault("slope_log_error_vs_log_rig_time", math.nan)
+        for key in ("predicted_log_rms", "band_low", "band_high"):
+            r.setdefault(key, math.nan)
     front = pareto([r["rig_time_s"] for r in rows], [r["filled_log_rms"] for r in rows])
     for r, f in zip(rows, front):
         r["pareto"] = bool(f)
     _write_outputs(rows, out, rig.spec, Path(mpath).stem)
+    return rows
+
+
+def _adaptive_rows(rig: RigFile, out: Path, scene: Path, ref, truth, budget_s: float, keep_runs: bool,
+                   first_id: int) -> list[dict]:
+    """An adaptive acquisition (gonio.studies.adaptiverun) with the rig time of the sweep's longest plan for its
+    budget and no target: a row per round, at the rig time, frames and compute spent up to it (simulation:
+    acquiring; reduction: reducing, fitting and choosing), its filled table's error against the truth beside
+    the error it predicted and the band it stated."""
+    from gonio.studies.adaptiverun import AdaptiveOptions, run_adaptive
+
+    rows: list[dict] = []
+    totals = {"poses": 0, "frames": 0, "moving_s": 0.0, "settling_s": 0.0, "exposing_s": 0.0, "readout_s": 0.0,
+              "simulation_s": 0.0, "reduction_s": 0.0}
+
+    def on_round(k, table, rec):
+        ref_ = ref if ref is not None else material_table(truth, table.shape)
+        m, mf = measured_and_filled(table, ref_)
+        plan = json.loads((out / "adaptive" / f"round-{k:02d}" / "plan.json").read_text())
+        e = plan["estimate"]
+        totals["poses"] += e["poses"]
+        totals["frames"] += rec["measured"]["frames"]
+        for key in ("moving_s", "settling_s", "exposing_s", "readout_s"):
+            totals[key] += e[key]
+        totals["simulation_s"] += rec["measured"].get("acquire_wall_s", math.nan)
+        totals["reduction_s"] += (rec["measured"].get("reduce_wall_s", math.nan) + rec["planned"].get("wall_s", 0.0)
+                                  + rec["fitted"].get("wall_s", math.nan))
+        f = rec["fitted"]
+        rows.append({
+            "id": f"{first_id + k:02d}", "scheme": "adaptive", "settings": f"round {k} ({f['family']})",
+            **totals, "rig_time_s": rec["spent_s"], "coverage": m["coverage"], "coverage_green": m["coverage_per_channel"][1],
+            "cosine_rms": m.get("cosine_rms", math.nan), "log_rms": m.get("log_rms", math.nan),
+            "filled_cosine_rms": mf.get("cosine_rms", math.nan), "filled_log_rms": mf.get("log_rms", math.nan),
+            "predicted_log_rms": f["predicted"], "band_low": f["band"][0], "band_high": f["band"][1]})
+
+    run_adaptive(rig, out / "adaptive", AdaptiveOptions(0.0, budget_s=budget_s), scene=str(scene),
+                 calibration=(str(out / "calibration.json"),), on_round=on_round)
+    if not keep_runs:
+        for frames in (out / "adaptive").glob("round-*/run/frames"):
+            shutil.rmtree(frames)
     return rows
 
 
@@ -217,18 +261,22 @@ def _write_outputs(rows, out: Path, rig_spec: str, material: str) -> None:
              "measured bins and over the whole table with its holes filled from the nearest measured bin (the "
              "error of the table as a BRDF — what density buys). Coverage: bins above the horizon measured in all "
              "channels (green alone in brackets). Slope: of log filled error against log rig time, per scheme. "
-             "★: on the Pareto front of rig time against filled log error.", "",
+             "★: on the Pareto front of rig time against filled log error. Adaptive: one row per round, at the rig "
+             "time, frames and compute spent up to it (simulation: acquiring; reduction: reducing, fitting and "
+             "choosing), with the error the round predicted and its stated band (decision 0036).", "",
              "| | scheme | settings | poses | frames | rig time (s) | moving | settling | exposing | read-out | "
              "simulation (s) | reduction (s) | coverage | log error, measured | cosine RMS, filled | "
-             "log error, filled | slope |",
-             "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "log error, filled | predicted (band) | slope |",
+             "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         lines.append(
             f"| {'★' if r['pareto'] else ''} | {r['scheme']} | {r['settings']} | {r['poses']} | {r['frames']} | "
             f"{r['rig_time_s']:.0f} | {r['moving_s']:.0f} | {r['settling_s']:.0f} | {r['exposing_s']:.0f} | "
             f"{r['readout_s']:.0f} | {r['simulation_s']:.2f} | {r['reduction_s']:.2f} | "
             f"{100 * r['coverage']:.2f} % ({100 * r['coverage_green']:.1f} %) | {r['log_rms']:.4g} | "
-            f"{r['filled_cosine_rms']:.4g} | {r['filled_log_rms']:.4g} | {r['slope_log_error_vs_log_rig_time']:.2f} |")
+            f"{r['filled_cosine_rms']:.4g} | {r['filled_log_rms']:.4g} | "
+            + (f"{r['predicted_log_rms']:.4g} ({r['band_low']:.4g}–{r['band_high']:.4g})" if r["scheme"] == "adaptive"
+               else "") + f" | {r['slope_log_error_vs_log_rig_time']:.2f} |")
     (out / "tradeoff.md").write_text("\n".join(lines) + "\n")
     _plots(rows, out, f"{material} on {rig_spec}")
 
@@ -240,7 +288,7 @@ def _plots(rows, out: Path, title: str) -> None:
     import matplotlib.pyplot as plt
 
     colours = {"merl-grid": "tab:blue", "uniform": "tab:orange", "specular-dense": "tab:green",
-               "vndf-warped": "tab:purple", "merl-grid fly": "tab:red"}
+               "vndf-warped": "tab:purple", "merl-grid fly": "tab:red", "adaptive": "black"}
     for key, ylabel, name, log in (("filled_log_rms", "log error of the filled table (Löw 2012)",
                                     "error_vs_rig_time.png", True),
                                    ("coverage_green", "coverage of bins above the horizon (green)",
@@ -255,6 +303,13 @@ def _plots(rows, out: Path, title: str) -> None:
         if other:
             ax.plot([r["rig_time_s"] for r in other], [r[key] for r in other], "s", color="tab:gray", ms=5,
                     label="merl-grid, more exposures / other SNR")
+        ad = sorted((r for r in rows if r["scheme"] == "adaptive"), key=lambda r: r["rig_time_s"])
+        if key == "filled_log_rms" and ad:
+            t = [r["rig_time_s"] for r in ad]
+            lo = [r["predicted_log_rms"] - r["band_low"] for r in ad]
+            hi = [r["band_high"] - r["predicted_log_rms"] for r in ad]
+            ax.errorbar(t, [r["predicted_log_rms"] for r in ad], yerr=[lo, hi], fmt="none", ecolor="gray", capsize=3,
+                        lw=1, label="adaptive: predicted error and stated band")
         if key == "filled_log_rms":
             front = sorted((r for r in rows if r["pareto"]), key=lambda r: r["rig_time_s"])
             ax.plot([r["rig_time_s"] for r in front], [r[key] for r in front], "--", color="black", lw=1,

@@ -1,0 +1,374 @@
+"""Where the next poses buy the most accuracy per second: the predicted error of a filled table, and the
+choice of an adaptive round (issue 20; decision 0036).
+
+The error a table is judged by (``gonio tradeoff``, :mod:`gonio.studies.compare`) is the log error (Löw et
+al. 2012) of the whole table with its holes filled from the nearest measured bin, against the truth, weighted
+by each bin's share of the (ωi, ωo) measure. A fitted model stands in for the truth, so that error can be
+predicted bin by bin, the very way it is measured (:class:`ErrorMap`):
+
+* an unmeasured bin b above the horizon takes the value of its nearest measured bin n(b) (Euclidean in index
+  space, as :func:`gonio.physics.table.fill_nearest`), so its predicted error per channel is
+  ln(1 + v(n(b)) cos θi(b)) − ln(1 + f_model(b) cos θi(b)), v being the measured mean (or, for a bin a
+  chosen pose will measure, the model's value there): large where the model changes fast between b and the
+  bin it is filled from — the lobe of a metal, Fresnel's rise at grazing — and zero for a Lambertian, whose
+  filled value and truth differ only by cos θi, which the metric applies to both;
+* a measured bin's is its noise, the log value's standard error cos θi · SE / (1 + f cos θi).
+
+The predicted error P is the weighted RMS of those over every bin and channel above the horizon, the
+denominator of the filled comparison.
+
+The model is not the truth. Where the bins were measured, the data say how far it is from them: the excess of
+the residuals ln(1 + f cos θi) − ln(1 + f_model cos θi) over their noise, D (weighted RMS). The error against
+the truth differs from P by the model's own error over the table (the triangle inequality on the weighted
+norm), which D estimates where the model was fitted; it is larger where it was not, so the stated band is
+P ± 2 D (:data:`BAND_FACTOR`, measured against the truth on every bundled material: README).
+
+A round's choice (:func:`choose`) is greedy in predicted error removed per second of rig time. The domain is
+cut into regions (blocks of bins on gonio4, θd slices on the sphere, where one frame holds a slice); a
+region's candidate is a pose at its worst reachable bin (largest weighted squared error). A candidate's
+sources are the bins its frame covers (the rig's pixel geometry on a coarse grid of the camera), its gain
+the drop of Σ w e² when they are measured — their own error becomes noise, and every bin nearer to them than
+to its present source is filled from them instead — and its cost its exposures, read-outs, settling and a
+move (the average of the last plan's tour: moves included). The best gain per second is taken, the map
+updated as if it were measured, and so on, until the round's rig time is spent or the predicted error
+reaches the target.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage
+
+from gonio.base.errors import InputError
+from gonio.physics.table import above_horizon, bin_angles, bin_index, bin_measure
+from gonio.physics.table.core import _check_shape
+from gonio.studies.compare import cos_theta_i
+
+__all__ = ["BAND_FACTOR", "ErrorMap", "Candidate", "choose", "block_regions", "slice_regions", "log_noise2", "cos_i",
+           "bin_target", "footprint"]
+
+#: the band's half-width in units of D, the model's measured excess misfit (see the module docstring)
+BAND_FACTOR = 2.0
+#: regions per axis of gonio4's blocks (MERL's 90 × 90 × 180 bins in blocks of 6 × 6 × 12)
+BLOCKS_PER_AXIS = 15
+#: poses tried per region for its candidate (its bins of most error nearby)
+CANDIDATES_PER_REGION = 2
+
+
+def cos_i(shape) -> np.ndarray:
+    """cos θi of every bin, shape ``shape``, where the comparison takes it (the centre, or for a bin cut by the
+    horizon, over its part above: :func:`gonio.studies.compare.cos_theta_i`), so that the prediction is the
+    very metric of ``gonio tradeoff``."""
+    return cos_theta_i(shape)[..., 0]
+
+
+def log_noise2(mean: np.ndarray, se: np.ndarray, cos: np.ndarray) -> np.ndarray:
+    """The variance of ln(1 + f cos θi) from a standard error SE of f (first order): (cos · SE / (1 + f cos))²,
+    per channel (last axis). ``cos`` broadcasts against ``mean``'s leading axes."""
+    c = cos[..., None]
+    # f ≥ 0 in the denominator: a dark bin's noisy mean may be negative, and 1 + f cos must stay ≥ 1
+    return (c * se / (1.0 + np.maximum(mean, 0.0) * c)) ** 2
+
+
+@dataclass
+class Candidate:
+    """A pose a round may take: its target (θh, θd, φd, radians), its axes, the flat bins its frame covers,
+    its predicted cost in rig seconds, and (after :meth:`ErrorMap.gain`) the predicted gain."""
+
+    target: tuple
+    axes: dict
+    sources: np.ndarray
+    cost_s: float
+    gain: float = 0.0
+    box: tuple = ()
+    region: int = -1
+    bin: int = -1
+    fresh: bool = True
+    extra: dict = field(default_factory=dict)
+
+
+class ErrorMap:
+    """The predicted error of a table filled by nearest measured bin, bin by bin and channel by channel
+    (module docstring; a Bayer sensor's pixel measures one channel, so a bin may be measured in some and
+    filled in others, as :func:`gonio.physics.table.fill_nearest` fills each channel apart).
+
+    ``model``: the model's value in every bin, shape + (3,) (:func:`gonio.studies.compare.material_table`);
+    ``sources``: the entries measured (bool, shape + (3,)); ``values``: their means (shape + (3,), read at
+    sources only); ``noise2``: their log noise² (shape + (3,); :func:`log_noise2`), read at sources only."""
+
+    def __init__(self, model, sources, values, noise2):
+        src = np.asarray(sources, dtype=bool)
+        self.shape = _check_shape(src.shape[:3])
+        self.up = above_horizon(self.shape)
+        self.w = np.where(self.up, bin_measure(self.shape), 0.0)
+        self.cos = cos_i(self.shape)
+        self.model = np.asarray(model, dtype=np.float64)
+        # the model clipped at 0 as the metric clips (compare: log1p of max(f, 0) · cos)
+        self.lm = np.log1p(np.maximum(self.model, 0.0) * self.cos[..., None])
+        self.src = np.broadcast_to(src.reshape(src.shape[:3] + (-1,)), self.shape + (3,)) & self.up[..., None]
+        if not self.src.any(axis=(0, 1, 2)).all():
+            raise InputError("table", "a channel has no measured bin above the horizon: nothing to predict its "
+                             "error from")
+        self.val = np.where(self.src, np.asarray(values, dtype=np.float64), 0.0)
+        self.noise2 = np.where(self.src, np.broadcast_to(np.asarray(noise2, dtype=np.float64).reshape(
+            np.shape(noise2)[:3] + (-1,)), self.shape + (3,)), 0.0)
+        self.denominator = 3.0 * float(self.w.sum())
+        self.dist = np.empty(self.shape + (3,))
+        self.near = np.empty(self.shape + (3,), dtype=np.intp)
+        for c in range(3):
+            d, near = ndimage.distance_transform_edt(~self.src[..., c], return_indices=True)
+            self.dist[..., c] = d
+            self.near[..., c] = np.ravel_multi_index(tuple(near), self.shape)
+        self.e2 = self._e2(np.s_[:, :, :])
+
+    # ------------------------------------------------------------------ the error
+    def _filled(self, box, near, take) -> np.ndarray:
+        """Squared predicted error per channel of the bins in ``box`` filled from ``near`` (shape + (3,) flat
+        bins), ``take(near_c, c)`` giving the source values of channel c."""
+        cos = self.cos[box]
+        out = np.empty(near.shape)
+        for c in range(3):
+            v = take(near[..., c], c)
+            out[..., c] = (np.log1p(np.maximum(v, 0.0) * cos) - self.lm[box][..., c]) ** 2
+        return out
+
+    def _e2(self, box) -> np.ndarray:
+        """Squared predicted error per channel (shape + (3,)) of the bins in ``box`` (a tuple of slices)."""
+        flat = self.val.reshape(-1, 3)
+        filled = self._filled(box, self.near[box], lambda n, c: flat[n, c])
+        return np.where(self.up[box][..., None], np.where(self.src[box], self.noise2[box], filled), 0.0)
+
+    def predicted(self) -> float:
+        """The predicted log error of the filled table (weighted RMS over the bins and channels above the
+        horizon)."""
+        return math.sqrt(float(np.sum(self.w[..., None] * self.e2)) / self.denominator)
+
+    def share(self) -> np.ndarray:
+        """Each bin's weighted squared error summed over the channels (shape): where the predicted error lives."""
+        return self.w * self.e2.sum(axis=-1)
+
+    # ----------------------------------------------------------- one candidate
+    def _box(self, flat: np.ndarray) -> tuple:
+        """The bins a candidate's sources can take over: their bounding box widened by the largest distance
+        to a present source inside it (any channel). A bin b outside it is at least that far from the
+        sources, and takes them only where its own hole is deeper still (D(b) ≤ D(box) + its distance to the
+        box, D being 1-Lipschitz): the few such bins, at the far side of a larger hole, are the approximation
+        of the gain."""
+        idx = np.unravel_index(flat, self.shape)
+        lo = [int(i.min()) for i in idx]
+        hi = [int(i.max()) + 1 for i in idx]
+        inner = tuple(slice(a, b) for a, b in zip(lo, hi))
+        r = int(math.ceil(float(self.dist[inner].max()))) + 1
+        return tuple(slice(max(0, a - r), min(n, b + r)) for a, b, n in zip(lo, hi, self.shape))
+
+    def _with(self, flat, noise2):
+        """(box, near, src, noise², distance) within the box if the bins ``flat`` were measured in every
+        channel with log noise² ``noise2`` (n,): every entry nearer to them than to its present source is
+        filled from them."""
+        box = self._box(flat)
+        off = np.array([s.start for s in box])
+        bshape = tuple(s.stop - s.start for s in box)
+        local = np.ravel_multi_index(tuple(np.array(np.unravel_index(flat, self.shape)) - off[:, None]), bshape)
+        mask = np.ones(bshape, dtype=bool)
+        mask.flat[local] = False
+        d, ind = ndimage.distance_transform_edt(mask, return_indices=True)
+        glob = np.ravel_multi_index(tuple(ind[a] + off[a] for a in range(3)), self.shape)
+        nearer = d[..., None] < self.dist[box]
+        near = np.where(nearer, glob[..., None], self.near[box])
+        src = self.src[box].copy()
+        src.reshape(-1, 3)[local] = True
+        src &= self.up[box][..., None]
+        n2 = self.noise2[box].copy()
+        n2.reshape(-1, 3)[local] = np.asarray(noise2, dtype=np.float64).reshape(-1, 1)
+        return box, near, src, n2, np.minimum(d[..., None], self.dist[box])
+
+    def gain(self, flat, values, noise2) -> tuple[float, tuple]:
+        """The drop of Σ w e² (over the channels) if the bins ``flat`` were measured with ``values`` (n, 3)
+        and log noise² ``noise2`` (n,); and the box it was counted in. Negative where the new sources fill
+        their neighbours worse than the old ones did (nearest filling does not choose)."""
+        flat = np.asarray(flat, dtype=np.intp)
+        box, near, src, n2, _ = self._with(flat, noise2)
+        vals = _Overlay(self.val.reshape(-1, 3), flat, np.asarray(values, dtype=np.float64))
+        filled = self._filled(box, near, vals.take)
+        new = np.where(self.up[box][..., None], np.where(src, n2, filled), 0.0)
+        return float(np.sum(self.w[box][..., None] * (self.e2[box] - new))), box
+
+    def add(self, flat, values, noise2) -> tuple:
+        """Take the bins ``flat`` as measured in every channel with ``values`` (n, 3) and log noise² ``noise2``;
+        returns the bounding box (slices) of the bins whose source changed."""
+        flat = np.asarray(flat, dtype=np.intp)
+        box, near, src, n2, dist = self._with(flat, noise2)
+        moved = np.any((near != self.near[box]) | (src != self.src[box]), axis=-1)
+        keep = self.up.reshape(-1)[flat]
+        self.val.reshape(-1, 3)[flat[keep]] = np.asarray(values, dtype=np.float64).reshape(-1, 3)[keep]
+        self.near[box] = near
+        self.src[box] = src
+        self.noise2[box] = n2
+        self.dist[box] = dist
+        self.e2[box] = self._e2(box)
+        if not moved.any():
+            return tuple(slice(0, 0) for _ in box)
+        idx = np.nonzero(moved)
+        return tuple(slice(s.start + int(i.min()), s.start + int(i.max()) + 1) for s, i in zip(box, idx))
+
+
+class _Overlay:
+    """The map's source values with a candidate's own laid over them (without copying the whole array)."""
+
+    def __init__(self, base, flat, values):
+        order = np.argsort(flat)
+        self.base, self.flat, self.values = base, flat[order], values.reshape(-1, 3)[order]
+
+    def take(self, near, c):
+        out = self.base[near, c]
+        if self.flat.size:
+            pos = np.minimum(np.searchsorted(self.flat, near), self.flat.size - 1)
+            hit = self.flat[pos] == near
+            out[hit] = self.values[pos[hit], c]
+        return out
+
+
+# --------------------------------------------------------------------- regions
+def block_regions(shape, per_axis: int = BLOCKS_PER_AXIS) -> np.ndarray:
+    """Region ids (shape): blocks of the index grid, ``per_axis`` per axis (gonio4: a pose covers a patch)."""
+    shape = _check_shape(shape)
+    ids = [np.minimum(np.arange(n) * per_axis // n, per_axis - 1) for n in shape]
+    return (ids[0][:, None, None] * per_axis + ids[1][None, :, None]) * per_axis + ids[2][None, None, :]
+
+
+def slice_regions(shape) -> np.ndarray:
+    """Region ids (shape): θd slices (the sphere: one frame holds one)."""
+    shape = _check_shape(shape)
+    return np.broadcast_to(np.arange(shape[1])[None, :, None], shape).copy()
+
+
+def _boxes_meet(a: tuple, b: tuple) -> bool:
+    return all(x.start < y.stop and y.start < x.stop for x, y in zip(a, b))
+
+
+# ---------------------------------------------------------------------- choice
+def choose(emap: ErrorMap, regions: np.ndarray, allowed: np.ndarray, make, budget_s: float,
+           target: float = 0.0, noise2: float = 0.0, shortlist: int = 24, max_poses: int = 100_000,
+           log=None) -> tuple[list[Candidate], float]:
+    """A round's poses, greedy in predicted gain per second (module docstring); returns (the chosen, in the
+    order chosen; the predicted error after them). ``make(flat_bin, region)`` gives a :class:`Candidate` for a
+    bin, or None where the rig cannot reach it (the bin is not offered again); ``allowed`` (bool, shape): the
+    bins a candidate may be made at; ``noise2``: the log noise² a newly measured bin is predicted to have.
+    The map is updated with each choice (as if measured at the model's values). Stops when the next best
+    candidate does not fit in ``budget_s``, gains nothing, or the predicted error is at most ``target``."""
+    flat_regions = regions.reshape(-1)
+    n_regions = int(flat_regions.max()) + 1
+    order = np.argsort(flat_regions, kind="stable")
+    starts = np.searchsorted(flat_regions[order], np.arange(n_regions + 1))
+    ok = (np.asarray(allowed, dtype=bool) & emap.up).reshape(-1).copy()
+    cache: dict[int, Candidate] = {}
+    chosen: list[Candidate] = []
+    spent = 0.0
+    while len(chosen) < max_poses and emap.predicted() > target:
+        share3 = emap.share()
+        share = share3.reshape(-1)
+        mass = np.bincount(flat_regions, weights=np.where(ok, share, 0.0), minlength=n_regions)
+        near_share = None
+        top = [int(r) for r in np.argsort(-mass)[:shortlist] if mass[r] > 0]
+        if not top:
+            break
+        for r in top:
+            if r not in cache:
+                if near_share is None:
+                    near_share = _score(emap, share3)
+                c = _candidate(emap, r, order[starts[r]:starts[r + 1]], ok, near_share, make, noise2)
+                if c is not None:
+                    cache[r] = c
+        # lazy greedy (Minoux 1978): a stale gain is an upper bound (a pose gains less once its neighbours are
+        # measured), so only the best is recounted until the best is fresh
+        best = None
+        while True:
+            live = [cache[r] for r in top if r in cache]
+            if not live:
+                break
+            c = max(live, key=lambda c: c.gain / c.cost_s)
+            if c.fresh:
+                best = c
+                break
+            # searched again, not only recounted: where its neighbours were measured, another bin may now be best
+            if near_share is None:
+                near_share = _score(emap, share3)
+            r = c.region
+            fresh = _candidate(emap, r, order[starts[r]:starts[r + 1]], ok, near_share, make, noise2)
+            if fresh is None:
+                del cache[r]
+            else:
+                cache[r] = fresh
+        if best is None:  # every shortlisted region's bins were out of reach (and are not offered again)
+            continue
+        if best.gain <= 0:
+            # the best pose there would fill its neighbours worse than their present sources do: its bin is not
+            # offered again, and the region's next worst bin is tried
+            ok[best.extra.get("tried", [best.bin])] = False
+            del cache[best.region]
+            continue
+        if spent + best.cost_s > budget_s:
+            break
+        changed = emap.add(best.sources, emap.model.reshape(-1, 3)[best.sources], np.full(best.sources.size, noise2))
+        ok[best.sources] = False
+        ok[best.bin] = False
+        spent += best.cost_s
+        chosen.append(best)
+        del cache[best.region]
+        if log is not None:
+            log(best, emap.predicted())
+        for c in cache.values():
+            if c.fresh and _boxes_meet(c.box, changed):
+                c.fresh = False
+    return chosen, emap.predicted()
+
+
+def _score(emap: ErrorMap, share3: np.ndarray) -> np.ndarray:
+    """Where in a region to try a pose first (flat): the weighted squared error of each bin's 3 × 3 × 3
+    neighbours times its distance to the nearest source. A pose fills the bins nearer to it than to any other
+    source, so one in the middle of a hole with error takes over more of it than one beside a source — and
+    one at an isolated worst bin fills its neighbours from it, which is worse than from the old sources where
+    the error changes faster than the sources' spacing."""
+    near = ndimage.uniform_filter(share3, size=3, mode="constant")
+    return (near * emap.dist.mean(axis=-1)).reshape(-1)
+
+
+def _candidate(emap: ErrorMap, region: int, bins: np.ndarray, ok: np.ndarray, share: np.ndarray, make,
+               noise2: float, tries: int = CANDIDATES_PER_REGION) -> Candidate | None:
+    """The region's candidate: of poses at its ``tries`` allowed bins of highest ``share`` (:func:`_score`), the
+    one of most gain per second (:meth:`ErrorMap.gain`). Bins the rig cannot reach are not offered again."""
+    best, tried = None, []
+    for _ in range(tries):
+        live = bins[ok[bins]]
+        if not live.size:
+            break
+        b = int(live[np.argmax(share[live])])
+        ok[b] = False  # not tried twice in this search; the reachable ones are given back below
+        c = make(b, region)
+        if c is None or not c.sources.size:
+            continue
+        c.region, c.bin = region, b
+        tried.append(b)
+        c.gain, c.box = emap.gain(c.sources, emap.model.reshape(-1, 3)[c.sources], np.full(c.sources.size, noise2))
+        if best is None or c.gain / c.cost_s > best.gain / best.cost_s:
+            best = c
+    ok[tried] = True
+    if best is not None:
+        best.extra["tried"] = tried
+    return best
+
+
+def bin_target(flat: int, shape) -> tuple[float, float, float]:
+    """The centre (θh, θd, φd) of a flat bin."""
+    i, j, k = np.unravel_index(int(flat), shape)
+    th, td, pd = bin_angles(shape)
+    return float(th[i]), float(td[j]), float(pd[k])
+
+
+def footprint(theta_h, theta_d, phi_d, shape) -> np.ndarray:
+    """The flat bins a frame's pixels (their angles, radians) fall in, unique."""
+    i, j, k = bin_index(theta_h, theta_d, phi_d, shape)
+    return np.unique(np.ravel_multi_index((i, j, k), shape))

@@ -1,0 +1,465 @@
+"""Adaptive acquisition in rounds: a pilot, a fit, then poses where they buy the most accuracy per second
+(``gonio acquire --adaptive``; issue 20, decision 0036).
+
+A round is an ordinary plan and run (the planner's ``listed`` scheme, the engine, the reducer): nothing here
+touches a device. The folder ``OUT`` holds::
+
+    adaptive.json        the settings, the rig, the scene and calibration (written once)
+    journal.jsonl        one fsynced line per step: planned, measured, fitted, stopped
+    calibration.json     a white reference measured at the start (simulated rigs, when none is given)
+    round-KK/plan.json   round KK's plan (round 00: the pilot)
+    round-KK/scene.toml  simulated rigs: the scene reseeded for the round (seed + KK), so that no two rounds
+                         repeat one noise
+    round-KK/run/        the round's run directory (manifest, journal, frames)
+    round-KK/table.npz   the round's reduced table
+    round-KK/material.toml  the model fitted to every round up to KK
+    table.npz            every round's table merged (exact), at the stop
+    material.toml        the last fitted model
+
+Each step's files are written (atomically) before its journal line, so a crash anywhere — kill -9 mid-round
+included — is resumed by ``--resume``: the last line says what was done; a round planned but not measured is
+resumed by the engine from its own journal, a round measured but not fitted is fitted, and so on. Every
+decision is made from files read back from disk, so a resumed run makes the choices an uninterrupted one makes.
+
+Stopping: at the target (the predicted log error of the filled table at most ``target_error``), at the budget
+(rig seconds), or when a round bought — or the next one is predicted to buy — less than ``min_gain`` of the
+error. Each round may spend up to (growth − 1) × the rig time spent so far (rounds double the total by
+default), at least the pilot's.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from gonio.acquisition.brackets import _coarse_camera, bracket_for, predicted_radiance
+from gonio.acquisition.engine import AcquireOptions, acquire
+from gonio.acquisition.planfile import write_plan
+from gonio.acquisition.planner import PlanOptions, _poses_sphere, make_plan
+from gonio.acquisition.rundir import lock_run
+from gonio.base.errors import InputError
+from gonio.base.files import atomic_write, fsync_dir
+from gonio.base.tomlfile import dumps_toml, read_toml
+from gonio.physics.brdf import load_material
+from gonio.physics.geometry import to_half_diff
+from gonio.physics.table import reachable_bins, read_table, write_table
+from gonio.reduction.hdr import NoiseModel
+from gonio.reduction.reducer import reduce_run
+from gonio.rigs.kinematics import Sphere, Unreachable
+from gonio.rigs.rigfile import RigFile
+from gonio.studies.adaptive import (
+    BAND_FACTOR,
+    Candidate,
+    ErrorMap,
+    bin_target,
+    block_regions,
+    choose,
+    cos_i,
+    footprint,
+    log_noise2,
+    slice_regions,
+)
+from gonio.studies.compare import material_table
+from gonio.studies.fit import compare_families, fit_table, material_doc, parse_model
+
+__all__ = ["AdaptiveOptions", "run_adaptive", "stop_reason", "next_round_reason", "table_error", "pilot_options", "FORMAT"]
+
+FORMAT = "gonio-adaptive"
+VERSION = 1
+#: the coarse pixel grid a candidate's footprint and brackets are predicted on: about this many pixels
+FOOTPRINT_PIXELS = 3000
+#: a round aims at this fraction of the target error (see _plan_round)
+AIM = 0.95
+
+
+@dataclass(frozen=True)
+class AdaptiveOptions:
+    """The settings of an adaptive acquisition (module docstring)."""
+
+    target_error: float
+    budget_s: float | None = None  # rig seconds; None: no budget (the target or min_gain stops it)
+    min_gain: float = 0.05  # a round must lower the predicted error by at least this fraction
+    growth: float = 2.0
+    model: str | None = None  # a family (gonio fit's names); None: the best of gonio fit --compare on the pilot
+    snr: float = 20.0
+    pilot_stride: tuple | None = None  # merl-grid stride of the pilot; None: pilot_options' default
+
+    def __post_init__(self):
+        if not (isinstance(self.target_error, int | float) and math.isfinite(self.target_error)
+                and self.target_error >= 0):
+            raise InputError("--target-error", f"expected a log error >= 0, got {self.target_error!r}")
+        if self.budget_s is not None and not (math.isfinite(self.budget_s) and self.budget_s > 0):
+            raise InputError("--budget", f"expected rig seconds > 0, got {self.budget_s!r}")
+        if not (math.isfinite(self.min_gain) and 0 <= self.min_gain < 1):
+            raise InputError("--min-gain", f"expected a fraction in [0, 1), got {self.min_gain!r}")
+        if not (math.isfinite(self.growth) and self.growth > 1):
+            raise InputError("growth", f"expected a factor > 1, got {self.growth!r}")
+        if self.model is not None:
+            parse_model(self.model)
+
+
+def pilot_options(rig: RigFile, opt: AdaptiveOptions) -> PlanOptions:
+    """The pilot: a coarse merl-grid (gonio4: every 30th bin per axis, 21 poses; the sphere: every 30th θd
+    slice), on the generic prior — seconds of rig time, enough to fit a model to."""
+    sphere = isinstance(rig.model, Sphere)
+    stride = tuple(opt.pilot_stride) if opt.pilot_stride else ((1, 30, 1) if sphere else (30, 30, 60))
+    return PlanOptions("merl-grid", stride=stride, snr=opt.snr)
+
+
+# ------------------------------------------------------------------ the error
+def table_error(table, model_values) -> dict:
+    """The predicted log error of ``table`` filled by nearest measured bin, with ``model_values`` (shape +
+    (3,)) for the truth, and its band (module docstring of :mod:`gonio.studies.adaptive`): {predicted,
+    misfit (D), band: [low, high], map (the ErrorMap)}."""
+    mean = table.mean
+    se = table.std_error()
+    emap = ErrorMap(model_values, table.measured, mean, log_noise2(mean, se, cos_i(table.shape)))
+    p = emap.predicted()
+    src = emap.src
+    c = np.broadcast_to(emap.cos[..., None], src.shape)[src]
+    r = np.log1p(np.maximum(mean[src], 0.0) * c) - emap.lm[src]
+    w = np.broadcast_to(emap.w[..., None], src.shape)[src]
+    excess = np.maximum(r * r - emap.noise2[src], 0.0)
+    d = math.sqrt(float(np.sum(w * excess)) / max(float(w.sum()), 1e-300))
+    return {"predicted": p, "misfit": d, "band": [max(0.0, p - BAND_FACTOR * d), p + BAND_FACTOR * d], "map": emap}
+
+
+# ----------------------------------------------------------------- candidates
+class _Maker:
+    """A rig's candidates (gonio.studies.adaptive.Candidate): a pose at a bin, the bins its frame covers on a
+    coarse pixel grid, its bracket for the fitted model, and its cost."""
+
+    def __init__(self, rig: RigFile, model, shape, move_s: float, snr: float):
+        self.rig, self.model, self.shape, self.move_s = rig, model, shape, move_s
+        cam = rig.camera
+        self.cam = _coarse_camera(cam, max(1, int(round(math.sqrt(cam.width * cam.height / FOOTPRINT_PIXELS)))))
+        self.home = rig.model.home_pose()
+        self.popt = PlanOptions(snr=snr)
+        self.sphere = isinstance(rig.model, Sphere)
+
+    def __call__(self, flat: int, region: int) -> Candidate | None:
+        t = bin_target(flat, self.shape)
+        if self.sphere:
+            poses, _ = _poses_sphere(self.rig.model, np.array([t]), self.popt)
+            if not poses:
+                return None
+            axes = poses[0]["axes"]
+        else:
+            try:
+                axes = self.rig.model.inverse(*t, None, current=self.home)
+            except Unreachable:
+                return None
+        pose = {**self.home, **axes}
+        g = self.rig.model.pixel_geometry(pose, self.cam, window=True)
+        ok = g.hit & (g.wi[..., 2] > 0) & (g.wo[..., 2] > 0)
+        if not ok.any():
+            return None
+        th, _, td, pd = to_half_diff(g.wi[ok], g.wo[ok])
+        bins = footprint(th, td, np.mod(pd, math.pi), self.shape)
+        # the bracket as the round's plan will choose it (the planner's own pixel grid), so that the cost the
+        # choice weighs is the rig time the plan takes (a finer grid sees a sphere's highlight the planner's
+        # misses, and chose shorter brackets than the plan then ran)
+        bracket, _ = bracket_for(self.rig, predicted_radiance(self.rig, self.model, pose), self.popt)
+        readout = 0.0 if self.rig.overlapped_readout else self.rig.readout_s * len(bracket)
+        cost = float(sum(bracket)) + readout + self.move_s
+        return Candidate(t, axes, bins, cost)
+
+
+# ------------------------------------------------------------------- journal
+class _Journal:
+    """journal.jsonl: one JSON line per step, fsynced; a cut-short last line (a kill while writing it) is
+    dropped on reading — its step is redone, and every step rewrites the same files."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def read(self) -> list[dict]:
+        if not self.path.exists():
+            return []
+        data = self.path.read_bytes()
+        lines = data.split(b"\n")
+        out = []
+        for n, line in enumerate(lines):
+            if not line.strip():
+                continue
+            try:
+                out.append(json.loads(line))
+            except ValueError:
+                if n == len(lines) - 1:  # the last line, cut short: never acknowledged
+                    with open(self.path, "r+b") as f:
+                        f.truncate(len(data) - len(line))
+                        os.fsync(f.fileno())
+                    break
+                raise InputError(str(self.path), f"line {n + 1} is not JSON: the journal is damaged") from None
+        return out
+
+    def append(self, entry: dict) -> None:
+        with open(self.path, "ab") as f:
+            f.write((json.dumps(entry, sort_keys=True) + "\n").encode())
+            f.flush()
+            os.fsync(f.fileno())
+
+
+def _round_dir(out: Path, k: int) -> Path:
+    return out / f"round-{k:02d}"
+
+
+def _reseeded(scene: Path, path: Path, k: int) -> Path:
+    """A copy of a simulated scene with its seed moved by ``k`` (and a relative material made absolute)."""
+    doc = read_toml(scene, "scene")
+    sc = doc.setdefault("scene", {})
+    sc["seed"] = int(sc.get("seed", 1)) + k
+    m = sc.get("material")
+    if isinstance(m, str) and (scene.parent / m).is_file():
+        sc["material"] = str((scene.parent / m).resolve())
+    atomic_write(path, dumps_toml(doc).encode())
+    return path
+
+
+# ----------------------------------------------------------------------- run
+def run_adaptive(rig: RigFile, out, opt: AdaptiveOptions | None = None, scene: str | None = None,
+                 calibration=(), resume: bool = False, quiet: bool = True, say=None, on_round=None) -> dict:
+    """Run (or resume) an adaptive acquisition into the folder ``out`` (module docstring). ``say(line)`` gets
+    a line per step; ``on_round(k, table, record)`` the merged table after each round's fit (the trade-off
+    study compares it with the truth). Returns the record: rounds, stop reason, paths."""
+    out = Path(out)
+    say = say or (lambda line: None)
+    manifest_path = out / "adaptive.json"
+    if resume:
+        if not manifest_path.is_file():
+            raise InputError(str(out), "holds no adaptive acquisition to resume (no adaptive.json); start one "
+                             "without --resume")
+        man = json.loads(manifest_path.read_text())
+        if man.get("format") != FORMAT or man.get("version") != VERSION:
+            raise InputError(str(manifest_path), f"not a {FORMAT} version {VERSION} folder", field="format")
+        if man["rig"]["name"] != rig.name:
+            raise InputError(str(out), f"was acquired on rig {man['rig']['name']!r}, not {rig.name!r}")
+        stored = AdaptiveOptions(**{**man["options"], "pilot_stride": tuple(man["options"]["pilot_stride"])
+                                    if man["options"].get("pilot_stride") else None})
+        if opt is not None and opt != stored:
+            raise InputError("--resume", "continues the acquisition with the settings it was started with; leave "
+                             "out --target-error, --budget and the other settings (or give them as they were)")
+        opt = stored
+    else:
+        if opt is None:
+            raise InputError("--adaptive", "needs --target-error")
+        if out.exists() and any(out.iterdir()):
+            raise InputError(str(out), "already exists and is not empty; choose a new --out (or --resume it)")
+    out.mkdir(parents=True, exist_ok=True)
+    lock = lock_run(out)
+    try:
+        if not resume:
+            man = _start(rig, out, opt, scene, calibration)
+        return _loop(rig, out, opt, man, quiet, say, on_round)
+    finally:
+        lock.release()
+
+
+def _start(rig, out: Path, opt: AdaptiveOptions, scene, calibration) -> dict:
+    from gonio.calibration.white import measure_white_reference
+    from gonio.rigs.caldocs import load_calibrations
+
+    paths = [str(Path(p).resolve()) for p in calibration]
+    cs = load_calibrations(paths, rig) if paths else None
+    if cs is None or cs.radiometric is None:
+        if rig.backend != "sim":
+            raise InputError("--calibration", "an adaptive acquisition reduces every round: give a radiometric "
+                             "calibration (gonio calibrate white-reference or radiometric)")
+        measure_white_reference(rig, 0.98, out / "calibration.json", scene=scene)
+        paths.append(str((out / "calibration.json").resolve()))
+    man = {"format": FORMAT, "version": VERSION, "rig": {"spec": rig.spec, "name": rig.name, "sha256": rig.sha256},
+           "options": {**asdict(opt), "pilot_stride": list(opt.pilot_stride) if opt.pilot_stride else None},
+           "scene": str(Path(scene).resolve()) if scene else None, "calibration": paths}
+    atomic_write(out / "adaptive.json", (json.dumps(man, indent=1, sort_keys=True) + "\n").encode())
+    fsync_dir(out)
+    return man
+
+
+def _loop(rig, out: Path, opt: AdaptiveOptions, man: dict, quiet: bool, say, on_round) -> dict:
+    from gonio.rigs.caldocs import load_calibrations
+
+    journal = _Journal(out / "journal.jsonl")
+    events = journal.read()
+    cs = load_calibrations(man["calibration"], rig)
+    noise = NoiseModel(rig.radiometry.electrons_per_dn, rig.radiometry.read_noise_e)
+    scene = Path(man["scene"]) if man.get("scene") else None
+    rounds: list[dict] = []
+    for e in events:
+        if e["event"] == "planned":
+            rounds.append({"round": e["round"], "planned": e})
+        elif e["event"] in ("measured", "fitted"):
+            rounds[-1][e["event"]] = e
+    stop = next((e for e in events if e["event"] == "stopped"), None)
+    if stop is not None:
+        say(f"the adaptive acquisition in {out} stopped already: {stop['why']}")
+        return {"rounds": rounds, "stopped": stop["why"], "table": str(out / "table.npz")}
+    while True:
+        if not rounds or "fitted" in rounds[-1]:
+            k = len(rounds)
+            t0 = time.perf_counter()
+            plan = _plan_round(rig, out, opt, k, rounds, say)
+            if isinstance(plan, str):  # a reason to stop
+                return _finish(out, rounds, journal, plan, say)
+            ev = {"event": "planned", "round": k, "poses": len(plan["poses"]),
+                  "estimate_s": plan["estimate"]["total_s"], "wall_s": time.perf_counter() - t0,
+                  **plan.pop("_choice", {})}
+            journal.append(ev)
+            rounds.append({"round": k, "planned": ev})
+        r = rounds[-1]
+        k = r["round"]
+        rd = _round_dir(out, k)
+        if "measured" not in r:
+            run = rd / "run"
+            rscene = _reseeded(scene, rd / "scene.toml", k) if scene is not None else None
+            t0 = time.perf_counter()
+            acquire(AcquireOptions(rig, str(rd / "plan.json"), str(run), scene=str(rscene) if rscene else None,
+                                   resume=(run / "manifest.json").is_file(), quiet=quiet,
+                                   calibration=tuple(man["calibration"])))
+            t1 = time.perf_counter()
+            table, rep = reduce_run(run, rig, cs.radiometric, noise, camera=cs.camera, stage=cs.stage)
+            t2 = time.perf_counter()
+            write_table(table, rd / "table.npz")
+            m = json.loads((run / "manifest.json").read_text())
+            spent = m["ended"]["rig_time_s"] - m["sessions"][0]["started"]["rig_time_s"]
+            ev = {"event": "measured", "round": k, "rig_time_s": spent, "frames": rep["frames"],
+                  "bins": rep["bins_filled"], "acquire_wall_s": t1 - t0, "reduce_wall_s": t2 - t1}
+            journal.append(ev)
+            r["measured"] = ev
+        table = _merged(out, len(rounds))
+        t0 = time.perf_counter()
+        ev = _fit_round(rig, out, opt, k, rounds, table)
+        ev["wall_s"] = time.perf_counter() - t0
+        journal.append(ev)
+        r["fitted"] = ev
+        spent = sum(x["measured"]["rig_time_s"] for x in rounds)
+        say(f"round {k}: {r['measured']['frames']:,} frames of {r['planned']['poses']:,} poses, rig time "
+            f"{r['measured']['rig_time_s']:.0f} s (total {spent:.0f} s); fitted {ev['family']}; predicted log error "
+            f"of the filled table {ev['predicted']:.4g} (band {ev['band'][0]:.4g}–{ev['band'][1]:.4g})")
+        if on_round is not None:
+            on_round(k, table, {**r, "spent_s": spent})
+
+
+def _merged(out: Path, n: int):
+    table = None
+    for k in range(n):
+        t = read_table(_round_dir(out, k) / "table.npz")
+        table = t if table is None else table.merge(t)
+    return table
+
+
+def _fit_round(rig, out: Path, opt: AdaptiveOptions, k: int, rounds: list[dict], table) -> dict:
+    """Fit the merged table (the family chosen on the pilot, refined from the last round's parameters), write
+    the model, and predict the error from the model as read back (the resumed path's)."""
+    prev = rounds[k - 1]["fitted"] if k > 0 else None
+    if prev is not None:
+        fam = parse_model(prev["family"])
+        res = fit_table(table, fam, "log", x0=np.asarray(prev["x"]))
+    elif opt.model is not None:
+        res = fit_table(table, parse_model(opt.model), "log")
+    else:
+        res = compare_families(table, "log")[0]
+    rd = _round_dir(out, k)
+    doc = material_doc(res, f"adaptive-round-{k:02d}")
+    atomic_write(rd / "material.toml", dumps_toml(doc).encode())
+    model = load_material(rd / "material.toml")
+    err = table_error(table, material_table(model, table.shape))
+    return {"event": "fitted", "round": k, "family": res.family.name, "x": [float(v) for v in res.x],
+            "fit_log_rms": res.metrics["log_rms"], "predicted": err["predicted"], "misfit": err["misfit"],
+            "band": err["band"]}
+
+
+def stop_reason(opt: AdaptiveOptions, spent_s: float, predicted: list[float]) -> str | None:
+    """Why to stop after the rounds so far (their predicted errors, in order; ``spent_s`` of rig time), or
+    None: at the target, at the budget, or when the last round (not the pilot) bought less than
+    ``min_gain``."""
+    p = predicted[-1]
+    if p <= opt.target_error:
+        return f"the predicted error {p:.4g} is at the target {opt.target_error:g}"
+    if opt.budget_s is not None and spent_s >= opt.budget_s:
+        return f"the budget is spent ({spent_s:.0f} s of {opt.budget_s:g} s)"
+    if len(predicted) >= 3:  # the pilot's round says where the error is; the rounds after it say what time buys
+        before = predicted[-2]
+        if before > 0 and (before - p) / before < opt.min_gain:
+            return (f"round {len(predicted) - 1} lowered the predicted error by {100 * (before - p) / before:.1f} "
+                    f"%, less than the {100 * opt.min_gain:g} % a round must buy")
+    return None
+
+
+def next_round_reason(opt: AdaptiveOptions, predicted: float, after: float, chosen: int) -> str | None:
+    """Why not to run the round chosen (``chosen`` poses, predicted to take the error from ``predicted`` to
+    ``after``), or None: nothing chosen, or a round that neither reaches the target nor buys ``min_gain``."""
+    if not chosen:
+        return "no reachable pose is predicted to lower the error"
+    if after > opt.target_error and (predicted - after) / predicted < opt.min_gain:
+        return (f"the next round is predicted to lower the error by {100 * (predicted - after) / predicted:.1f} %, "
+                f"less than the {100 * opt.min_gain:g} % a round must buy")
+    return None
+
+
+def _plan_round(rig, out: Path, opt: AdaptiveOptions, k: int, rounds: list[dict], say):
+    """Round k's plan, written to its folder: the pilot, or the poses chosen for the last fit; or the reason
+    to stop."""
+    rd = _round_dir(out, k)
+    rd.mkdir(exist_ok=True)
+    if k == 0:
+        plan = make_plan(rig, pilot_options(rig, opt))
+        write_plan(plan, rd / "plan.json")
+        return plan
+    spent = sum(x["measured"]["rig_time_s"] for x in rounds)
+    why = stop_reason(opt, spent, [x["fitted"]["predicted"] for x in rounds])
+    if why:
+        return why
+    p = rounds[-1]["fitted"]["predicted"]
+    pilot_s = rounds[0]["measured"]["rig_time_s"]
+    budget = max(pilot_s, (opt.growth - 1.0) * spent)
+    if opt.budget_s is not None:
+        budget = min(budget, opt.budget_s - spent)
+    table = _merged(out, k)
+    model = load_material(_round_dir(out, k - 1) / "material.toml")
+    err = table_error(table, material_table(model, table.shape))
+    emap = err["map"]
+    last_plan = json.loads((_round_dir(out, k - 1) / "plan.json").read_text())
+    e = last_plan["estimate"]
+    move_s = (e["moving_s"] + e["settling_s"]) / max(1, e["poses"])
+    nu2 = float(np.median(emap.noise2[emap.src]))
+    shape = table.shape
+    regions = slice_regions(shape) if isinstance(rig.model, Sphere) else block_regions(shape)
+    allowed = reachable_bins(shape, rig.model.theta_d_range()) & ~emap.src.all(axis=-1)
+    maker = _Maker(rig, model, shape, move_s, opt.snr)
+    # aimed a little below the target: a round's realised error came out 2–3 % above its prediction on gonio4
+    # (the footprints are predicted on a coarse pixel grid; decision 0036)
+    chosen, after = choose(emap, regions, allowed, maker, budget, AIM * opt.target_error, nu2)
+    why = next_round_reason(opt, p, after, len(chosen))
+    if why:
+        return why
+    targets = tuple(tuple(c.target) for c in chosen)
+    prior = read_toml(_round_dir(out, k - 1) / "material.toml", "material")
+    plan = make_plan(rig, PlanOptions("listed", targets=targets, snr=opt.snr, prior=prior))
+    write_plan(plan, rd / "plan.json")
+    plan["_choice"] = {"predicted_after": after, "budget_s": budget, "chosen": len(chosen),
+                       "chosen_cost_s": float(sum(c.cost_s for c in chosen))}
+    say(f"round {k}: chose {len(chosen):,} poses for {budget:.0f} s of rig time (plan: "
+        f"{plan['estimate']['total_s']:.0f} s); predicted log error {p:.4g} → {after:.4g}")
+    return plan
+
+
+def _finish(out: Path, rounds: list[dict], journal: _Journal, why: str, say) -> dict:
+    table = _merged(out, len(rounds))
+    table.metadata = {**table.metadata, "adaptive_rounds": len(rounds), "adaptive_stop": why}
+    write_table(table, out / "table.npz")
+    last = _round_dir(out, len(rounds) - 1) / "material.toml"
+    atomic_write(out / "material.toml", last.read_bytes())
+    spent = sum(x["measured"]["rig_time_s"] for x in rounds)
+    journal.append({"event": "stopped", "why": why, "rig_time_s": spent})
+    f = rounds[-1]["fitted"]
+    say(f"stopped after {len(rounds)} rounds and {spent:.0f} s of rig time: {why}; predicted log error "
+        f"{f['predicted']:.4g} (band {f['band'][0]:.4g}–{f['band'][1]:.4g}); wrote {out / 'table.npz'} and "
+        f"{out / 'material.toml'} ({f['family']})")
+    return {"rounds": rounds, "stopped": why, "table": str(out / "table.npz")}
+

@@ -1,0 +1,119 @@
+"""gonio acquire --adaptive end to end on the gonio4 test rig (issue 20; decision 0036): the stopping rule is
+honest against the truth, a diffuse sample stops after its pilot, kill -9 mid-round then --resume repeats an
+uninterrupted acquisition, and bad settings are refused in one line."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from gonio.physics.brdf import load_material
+from gonio.physics.table import read_table
+from gonio.rigs.rigfile import load_rig
+from gonio.studies.adaptiverun import AdaptiveOptions, run_adaptive
+from gonio.studies.compare import material_table
+from gonio.studies.tradeoff import measured_and_filled
+from tests.helpers import GONIO4_320, NOISY_SCENE
+
+
+def _truth_errors(material):
+    truth = load_material(material)
+    rows = []
+
+    def on_round(k, table, rec):
+        _, mf = measured_and_filled(table, material_table(truth, table.shape))
+        rows.append((k, rec["spent_s"], mf["log_rms"], rec["fitted"]["predicted"], rec["fitted"]["band"]))
+    return rows, on_round
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+def test_a_diffuse_sample_stops_after_its_pilot_within_the_stated_band(tmp_path):
+    """White Lambert: its filled table's error is noise alone (a filled bin and the truth differ only by cos θi,
+    which the metric applies to both), so the fit explains the data and the pilot's round is the last — seconds
+    of rig time, not minutes; the error against the truth lies in the stated band. Stops a rule that runs rounds
+    regardless of the prediction, or a prediction that ignores what the fit says."""
+    scene = tmp_path / "scene.toml"
+    scene.write_text(NOISY_SCENE.format(seed=3, material="white-lambert"))
+    rows, on_round = _truth_errors("white-lambert")
+    rec = run_adaptive(load_rig(GONIO4_320), tmp_path / "out", AdaptiveOptions(0.03, budget_s=600.0), scene=str(scene),
+                       on_round=on_round)
+    assert len(rec["rounds"]) == 1 and "target" in rec["stopped"]
+    (k, spent, actual, predicted, band), = rows
+    assert spent < 60 and predicted < 0.03
+    assert band[0] <= actual <= band[1]
+    assert (tmp_path / "out" / "table.npz").is_file() and (tmp_path / "out" / "material.toml").is_file()
+
+
+def _cli(out, scene, *extra, env=None):
+    cmd = [sys.executable, "-P", "-m", "gonio", "acquire", "--adaptive", "--rig", GONIO4_320, "--out", str(out),
+           "--scene", str(scene), "--quiet", *extra]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=300, env={**os.environ, **(env or {})})
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_kill_mid_round_then_resume_repeats_the_uninterrupted_acquisition(tmp_path):
+    """Gold: the pilot (40 frames), then a round of poses where the lobe's error is; kill -9 at the round's 10th
+    frame, then --resume: the round's run resumes from its journal, is reduced and fitted, and every round's plan
+    and the final table equal an uninterrupted acquisition's bit for bit. The uninterrupted one also stops
+    honestly: its error against the truth is inside the stated band, and far below a fixed plan's at like rig
+    time (merl-grid 18,18,36: 0.092 at 134 s; docs/tradeoff/gonio4-full). Stops a resume that replans a round
+    from a refit of a partial table, that re-runs the round's captured frames, or a journal line written before
+    its files."""
+    scene = tmp_path / "scene.toml"
+    scene.write_text(NOISY_SCENE.format(seed=1, material="gold-ggx"))
+    settings = ("--target-error", "0.08", "--model", "ggx-conductor")
+    rows, on_round = _truth_errors("gold-ggx")
+    whole = tmp_path / "whole"
+    rec = run_adaptive(load_rig(GONIO4_320), whole, AdaptiveOptions(0.08, model="ggx-conductor"), scene=str(scene),
+                       on_round=on_round)
+    assert len(rec["rounds"]) == 2 and "target" in rec["stopped"]
+    k, spent, actual, predicted, band = rows[-1]
+    assert band[0] <= actual <= band[1] and actual < 0.08 and spent < 134
+
+    out = tmp_path / "killed"
+    r = _cli(out, scene, *settings, env={"GONIO_CRASH_AT": "frame-written:50"})
+    assert r.returncode == -9, r.stderr
+    events = [json.loads(x) for x in (out / "journal.jsonl").read_text().splitlines()]
+    assert [e["event"] for e in events][-1] == "planned" and events[-1]["round"] == 1  # killed inside round 1
+    r = _cli(out, scene, "--resume")
+    assert r.returncode == 0, r.stderr
+    assert "stopped after 2 rounds" in r.stdout
+    for k in (0, 1):
+        a = json.loads((whole / f"round-0{k}" / "plan.json").read_text())
+        b = json.loads((out / f"round-0{k}" / "plan.json").read_text())
+        assert a["poses"] == b["poses"] and a["scheme"] == b["scheme"]
+    ta, tb = read_table(whole / "table.npz"), read_table(out / "table.npz")
+    assert np.array_equal(ta.count, tb.count) and np.array_equal(ta.mean, tb.mean)
+    # a finished acquisition resumed again says so and changes nothing
+    before = (out / "journal.jsonl").read_bytes()
+    r = _cli(out, scene, "--resume")
+    assert r.returncode == 0 and "stopped already" in r.stdout and (out / "journal.jsonl").read_bytes() == before
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("args, message", [
+    (["--adaptive"], "--adaptive: needs --target-error"),
+    (["--adaptive", "--target-error", "0.03", "--plan", "p.json"], "--plan: not with --adaptive"),
+    (["--adaptive", "--target-error", "0.03", "--reduce", "t.npz"], "--reduce: not with --adaptive"),
+    (["--target-error", "0.03", "--plan", "p.json"], "--target-error: applies to an adaptive acquisition only"),
+    (["--adaptive", "--target-error", "-1"], "--target-error: expected a log error >= 0"),
+    (["--adaptive", "--target-error", "0.03", "--budget", "0"], "--budget: expected rig seconds > 0"),
+    (["--adaptive", "--target-error", "0.03", "--model", "phong"], "--model: unknown model 'phong'"),
+    (["--adaptive", "--resume"], "holds no adaptive acquisition to resume"),
+    ([], "needs --plan PLAN.json"),
+])
+def test_bad_adaptive_settings_are_refused_in_one_line(tmp_path, capsys, args, message):
+    from gonio.cli.main import main
+
+    out = tmp_path / "out"
+    assert main(["acquire", "--rig", GONIO4_320, "--out", str(out), "--quiet", *args]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert not out.exists() or not any(out.iterdir())
