@@ -8,10 +8,12 @@ from pathlib import Path
 def register(sub) -> None:
     t = sub.add_parser(
         "tradeoff", help="sweep plan densities, exposures and SNR on the simulated rig; error against rig time",
-        description="For six density levels of each scheme (merl-grid, uniform, specular-dense), and the densest "
-        "merl-grid with more frames per exposure and other SNR targets: plan, acquire on the simulated rig with "
-        "noise, reduce, compare with the true material. Writes DIR/tradeoff.csv, DIR/tradeoff.md and PNG plots of "
-        "error and coverage against rig time (Pareto front marked).",
+        description="For six density levels of each scheme (merl-grid, uniform, specular-dense, vndf-warped), the "
+        "densest merl-grid with more frames per exposure and other SNR targets, and fly scans: plan, acquire on "
+        "the simulated rig with noise, reduce, compare with the true material; then an adaptive acquisition "
+        "(gonio acquire --adaptive) with the longest plan's rig time for its budget, a row per round with the "
+        "error it predicted and its band. Writes DIR/tradeoff.csv, DIR/tradeoff.md and PNG plots of error and "
+        "coverage against rig time (Pareto front marked).",
     )
     t.add_argument("--rig", required=True, choices=["sim:sphere", "sim:gonio4"], help="the simulated rig")
     t.add_argument("--material", required=True, metavar="M", help="the true material (file or bundled name)")

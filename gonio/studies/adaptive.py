@@ -125,20 +125,11 @@ class ErrorMap:
         self.e2 = self._e2(np.s_[:, :, :])
 
     # ------------------------------------------------------------------ the error
-    def _filled(self, box, near, take) -> np.ndarray:
-        """Squared predicted error per channel of the bins in ``box`` filled from ``near`` (shape + (3,) flat
-        bins), ``take(near_c, c)`` giving the source values of channel c."""
-        cos = self.cos[box]
-        out = np.empty(near.shape)
-        for c in range(3):
-            v = take(near[..., c], c)
-            out[..., c] = (np.log1p(np.maximum(v, 0.0) * cos) - self.lm[box][..., c]) ** 2
-        return out
-
     def _e2(self, box) -> np.ndarray:
         """Squared predicted error per channel (shape + (3,)) of the bins in ``box`` (a tuple of slices)."""
-        flat = self.val.reshape(-1, 3)
-        filled = self._filled(box, self.near[box], lambda n, c: flat[n, c])
+        near = self.near[box]
+        v = np.take_along_axis(self.val.reshape(-1, 3), near.reshape(-1, 3), axis=0).reshape(near.shape)
+        filled = (np.log1p(np.maximum(v, 0.0) * self.cos[box][..., None]) - self.lm[box]) ** 2
         return np.where(self.up[box][..., None], np.where(self.src[box], self.noise2[box], filled), 0.0)
 
     def predicted(self) -> float:
@@ -164,10 +155,11 @@ class ErrorMap:
         r = int(math.ceil(float(self.dist[inner].max()))) + 1
         return tuple(slice(max(0, a - r), min(n, b + r)) for a, b, n in zip(lo, hi, self.shape))
 
-    def _with(self, flat, noise2):
-        """(box, near, src, noise², distance) within the box if the bins ``flat`` were measured in every
-        channel with log noise² ``noise2`` (n,): every entry nearer to them than to its present source is
-        filled from them."""
+    def _change(self, flat, noise2):
+        """What measuring the bins ``flat`` (in every channel, log noise² ``noise2`` (n,)) changes: the entries
+        (bin, channel) above the horizon that become sources (those not measured yet) or are nearer to a new
+        source than to their present one, as (global bin index, channel, new source (flat bin), new distance,
+        whether it becomes a source, its new e²) — and the box they lie in."""
         box = self._box(flat)
         off = np.array([s.start for s in box])
         bshape = tuple(s.stop - s.start for s in box)
@@ -175,60 +167,56 @@ class ErrorMap:
         mask = np.ones(bshape, dtype=bool)
         mask.flat[local] = False
         d, ind = ndimage.distance_transform_edt(mask, return_indices=True)
-        glob = np.ravel_multi_index(tuple(ind[a] + off[a] for a in range(3)), self.shape)
-        nearer = d[..., None] < self.dist[box]
-        near = np.where(nearer, glob[..., None], self.near[box])
-        src = self.src[box].copy()
-        src.reshape(-1, 3)[local] = True
-        src &= self.up[box][..., None]
-        n2 = self.noise2[box].copy()
-        n2.reshape(-1, 3)[local] = np.asarray(noise2, dtype=np.float64).reshape(-1, 1)
-        return box, near, src, n2, np.minimum(d[..., None], self.dist[box])
+        src = self.src[box]
+        became = ~mask[..., None] & ~src
+        changed = ((d[..., None] < self.dist[box]) | became) & self.up[box][..., None]
+        i, j, k, c = np.nonzero(changed)
+        near = np.ravel_multi_index((ind[0][i, j, k] + off[0], ind[1][i, j, k] + off[1], ind[2][i, j, k] + off[2]),
+                                    self.shape)
+        b = np.ravel_multi_index((i + off[0], j + off[1], k + off[2]), self.shape)
+        order = np.argsort(flat)
+        pos = order[np.searchsorted(flat[order], near)]  # each changed entry's source, as its index in ``flat``
+        new_src = became[i, j, k, c]
+        return box, b, c, near, pos, d[i, j, k], new_src, np.asarray(noise2, dtype=np.float64).reshape(-1)[pos]
+
+    def _new_e2(self, b, c, near, pos, new_src, n2, values) -> np.ndarray:
+        # a source measured already in that channel fills with its measured value, a new one with its own
+        v = np.where(self.src.reshape(-1, 3)[near, c], self.val.reshape(-1, 3)[near, c],
+                     np.asarray(values, dtype=np.float64).reshape(-1, 3)[pos, c])
+        cos = self.cos.reshape(-1)[b]
+        filled = (np.log1p(np.maximum(v, 0.0) * cos) - self.lm.reshape(-1, 3)[b, c]) ** 2
+        return np.where(new_src, n2, filled)
 
     def gain(self, flat, values, noise2) -> tuple[float, tuple]:
         """The drop of Σ w e² (over the channels) if the bins ``flat`` were measured with ``values`` (n, 3)
         and log noise² ``noise2`` (n,); and the box it was counted in. Negative where the new sources fill
-        their neighbours worse than the old ones did (nearest filling does not choose)."""
+        their neighbours worse than the old ones did (nearest filling does not choose). A bin measured already
+        in a channel keeps its value there (a second measurement would only lower its noise)."""
         flat = np.asarray(flat, dtype=np.intp)
-        box, near, src, n2, _ = self._with(flat, noise2)
-        vals = _Overlay(self.val.reshape(-1, 3), flat, np.asarray(values, dtype=np.float64))
-        filled = self._filled(box, near, vals.take)
-        new = np.where(self.up[box][..., None], np.where(src, n2, filled), 0.0)
-        return float(np.sum(self.w[box][..., None] * (self.e2[box] - new))), box
+        box, b, c, near, pos, _, new_src, n2 = self._change(flat, noise2)
+        new = self._new_e2(b, c, near, pos, new_src, n2, values)
+        old = self.e2.reshape(-1, 3)[b, c]
+        return float(np.sum(self.w.reshape(-1)[b] * (old - new))), box
 
     def add(self, flat, values, noise2) -> tuple:
         """Take the bins ``flat`` as measured in every channel with ``values`` (n, 3) and log noise² ``noise2``;
         returns the bounding box (slices) of the bins whose source changed."""
         flat = np.asarray(flat, dtype=np.intp)
-        box, near, src, n2, dist = self._with(flat, noise2)
-        moved = np.any((near != self.near[box]) | (src != self.src[box]), axis=-1)
-        keep = self.up.reshape(-1)[flat]
-        self.val.reshape(-1, 3)[flat[keep]] = np.asarray(values, dtype=np.float64).reshape(-1, 3)[keep]
-        self.near[box] = near
-        self.src[box] = src
-        self.noise2[box] = n2
-        self.dist[box] = dist
-        self.e2[box] = self._e2(box)
-        if not moved.any():
-            return tuple(slice(0, 0) for _ in box)
-        idx = np.nonzero(moved)
-        return tuple(slice(s.start + int(i.min()), s.start + int(i.max()) + 1) for s, i in zip(box, idx))
-
-
-class _Overlay:
-    """The map's source values with a candidate's own laid over them (without copying the whole array)."""
-
-    def __init__(self, base, flat, values):
-        order = np.argsort(flat)
-        self.base, self.flat, self.values = base, flat[order], values.reshape(-1, 3)[order]
-
-    def take(self, near, c):
-        out = self.base[near, c]
-        if self.flat.size:
-            pos = np.minimum(np.searchsorted(self.flat, near), self.flat.size - 1)
-            hit = self.flat[pos] == near
-            out[hit] = self.values[pos[hit], c]
-        return out
+        _, b, c, near, pos, d, new_src, n2 = self._change(flat, noise2)
+        new = self._new_e2(b, c, near, pos, new_src, n2, values)
+        vals = np.asarray(values, dtype=np.float64).reshape(-1, 3)
+        val, src, nz = self.val.reshape(-1, 3), self.src.reshape(-1, 3), self.noise2.reshape(-1, 3)
+        s = new_src
+        val[b[s], c[s]] = vals[pos[s], c[s]]
+        src[b[s], c[s]] = True
+        nz[b[s], c[s]] = n2[s]
+        self.near.reshape(-1, 3)[b, c] = near
+        self.dist.reshape(-1, 3)[b, c] = d
+        self.e2.reshape(-1, 3)[b, c] = new
+        if not b.size:
+            return tuple(slice(0, 0) for _ in range(3))
+        idx = np.unravel_index(b, self.shape)
+        return tuple(slice(int(x.min()), int(x.max()) + 1) for x in idx)
 
 
 # --------------------------------------------------------------------- regions
@@ -252,13 +240,16 @@ def _boxes_meet(a: tuple, b: tuple) -> bool:
 # ---------------------------------------------------------------------- choice
 def choose(emap: ErrorMap, regions: np.ndarray, allowed: np.ndarray, make, budget_s: float,
            target: float = 0.0, noise2: float = 0.0, shortlist: int = 24, max_poses: int = 100_000,
-           log=None) -> tuple[list[Candidate], float]:
+           log=None, tries: int = CANDIDATES_PER_REGION, one_pose_per_region: bool = False
+           ) -> tuple[list[Candidate], float]:
     """A round's poses, greedy in predicted gain per second (module docstring); returns (the chosen, in the
     order chosen; the predicted error after them). ``make(flat_bin, region)`` gives a :class:`Candidate` for a
     bin, or None where the rig cannot reach it (the bin is not offered again); ``allowed`` (bool, shape): the
     bins a candidate may be made at; ``noise2``: the log noise² a newly measured bin is predicted to have.
     The map is updated with each choice (as if measured at the model's values). Stops when the next best
-    candidate does not fit in ``budget_s``, gains nothing, or the predicted error is at most ``target``."""
+    candidate does not fit in ``budget_s``, gains nothing, or the predicted error is at most ``target``.
+    ``tries``: bins tried per region for its candidate; ``one_pose_per_region``: a region is one pose (the
+    sphere's θd slice, whose every bin gives the same light position), so it is not offered again once chosen."""
     flat_regions = regions.reshape(-1)
     n_regions = int(flat_regions.max()) + 1
     order = np.argsort(flat_regions, kind="stable")
@@ -279,7 +270,7 @@ def choose(emap: ErrorMap, regions: np.ndarray, allowed: np.ndarray, make, budge
             if r not in cache:
                 if near_share is None:
                     near_share = _score(emap, share3)
-                c = _candidate(emap, r, order[starts[r]:starts[r + 1]], ok, near_share, make, noise2)
+                c = _candidate(emap, r, order[starts[r]:starts[r + 1]], ok, near_share, make, noise2, tries)
                 if c is not None:
                     cache[r] = c
         # lazy greedy (Minoux 1978): a stale gain is an upper bound (a pose gains less once its neighbours are
@@ -297,7 +288,7 @@ def choose(emap: ErrorMap, regions: np.ndarray, allowed: np.ndarray, make, budge
             if near_share is None:
                 near_share = _score(emap, share3)
             r = c.region
-            fresh = _candidate(emap, r, order[starts[r]:starts[r + 1]], ok, near_share, make, noise2)
+            fresh = _candidate(emap, r, order[starts[r]:starts[r + 1]], ok, near_share, make, noise2, tries)
             if fresh is None:
                 del cache[r]
             else:
@@ -315,6 +306,8 @@ def choose(emap: ErrorMap, regions: np.ndarray, allowed: np.ndarray, make, budge
         changed = emap.add(best.sources, emap.model.reshape(-1, 3)[best.sources], np.full(best.sources.size, noise2))
         ok[best.sources] = False
         ok[best.bin] = False
+        if one_pose_per_region:
+            ok[order[starts[best.region]:starts[best.region + 1]]] = False
         spent += best.cost_s
         chosen.append(best)
         del cache[best.region]

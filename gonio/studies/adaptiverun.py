@@ -55,6 +55,7 @@ from gonio.rigs.kinematics import Sphere, Unreachable
 from gonio.rigs.rigfile import RigFile
 from gonio.studies.adaptive import (
     BAND_FACTOR,
+    CANDIDATES_PER_REGION,
     Candidate,
     ErrorMap,
     bin_target,
@@ -429,12 +430,14 @@ def _plan_round(rig, out: Path, opt: AdaptiveOptions, k: int, rounds: list[dict]
     move_s = (e["moving_s"] + e["settling_s"]) / max(1, e["poses"])
     nu2 = float(np.median(emap.noise2[emap.src]))
     shape = table.shape
-    regions = slice_regions(shape) if isinstance(rig.model, Sphere) else block_regions(shape)
+    regions = slice_regions(shape) if isinstance(rig.model, Sphere) else block_regions(shape)  # one frame: a slice
     allowed = reachable_bins(shape, rig.model.theta_d_range()) & ~emap.src.all(axis=-1)
     maker = _Maker(rig, model, shape, move_s, opt.snr)
     # aimed a little below the target: a round's realised error came out 2–3 % above its prediction on gonio4
     # (the footprints are predicted on a coarse pixel grid; decision 0036)
-    chosen, after = choose(emap, regions, allowed, maker, budget, AIM * opt.target_error, nu2)
+    sphere = isinstance(rig.model, Sphere)
+    chosen, after = choose(emap, regions, allowed, maker, budget, AIM * opt.target_error, nu2,
+                           tries=1 if sphere else CANDIDATES_PER_REGION, one_pose_per_region=sphere)
     why = next_round_reason(opt, p, after, len(chosen))
     if why:
         return why

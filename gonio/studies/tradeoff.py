@@ -228,8 +228,12 @@ def _adaptive_rows(rig: RigFile, out: Path, scene: Path, ref, truth, budget_s: f
         e = plan["estimate"]
         totals["poses"] += e["poses"]
         totals["frames"] += rec["measured"]["frames"]
-        for key in ("moving_s", "settling_s", "exposing_s", "readout_s"):
+        readout = rec["measured"]["frames"] * rig.readout_s
+        for key in ("moving_s", "settling_s"):
             totals[key] += e[key]
+        totals["readout_s"] += readout
+        # what the engine's adaptive exposures added is exposure, as in the fixed rows
+        totals["exposing_s"] += rec["measured"]["rig_time_s"] - e["moving_s"] - e["settling_s"] - readout
         totals["simulation_s"] += rec["measured"].get("acquire_wall_s", math.nan)
         totals["reduction_s"] += (rec["measured"].get("reduce_wall_s", math.nan) + rec["planned"].get("wall_s", 0.0)
                                   + rec["fitted"].get("wall_s", math.nan))

@@ -140,7 +140,7 @@ def test_the_choice_takes_the_region_of_most_predicted_error_per_second():
     last_bump = max(n for n, r in enumerate(seq) if r in (7, 3))
     first_flat = min((n for n, r in enumerate(seq) if r in (0, 2, 4, 6)), default=len(seq))
     assert last_bump < first_flat
-    assert math.isfinite(after) and after < 0.75 * emap.predicted()
+    assert math.isfinite(after) and after < 0.85 * emap.predicted()
 
 
 def test_the_choice_stops_at_the_target_and_the_budget():

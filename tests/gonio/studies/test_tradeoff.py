@@ -42,6 +42,7 @@ def test_settings_cover_six_levels_per_scheme_and_the_exposure_sweeps():
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(300)  # the sweep, then an adaptive acquisition within its longest plan's rig time
 def test_a_small_sweep_writes_csv_markdown_and_plots(tmp_path, monkeypatch):
     small = [("stride 1,30,1", PlanOptions("merl-grid", stride=(1, 30, 1))),
              ("stride 1,15,1", PlanOptions("merl-grid", stride=(1, 15, 1))),
@@ -49,10 +50,18 @@ def test_a_small_sweep_writes_csv_markdown_and_plots(tmp_path, monkeypatch):
              ("fly, blur 4 deg", PlanOptions("merl-grid", stride=(1, 30, 1), fly=True, max_blur=4.0))]
     monkeypatch.setattr(tr, "settings_for", lambda sphere, quick, material=None: small)
     rows = tr.run_tradeoff(load_rig(SPHERE_256), "plastic-beckmann", tmp_path / "t", quick=True, progress=False)
-    assert len(rows) == 4
+    assert len(rows) >= 5
     with open(tmp_path / "t" / "tradeoff.csv") as f:
         got = list(csv.DictReader(f))
-    assert [r["settings"] for r in got] == ["stride 1,30,1", "stride 1,15,1", "samples 4", "fly, blur 4 deg"]
+    assert [r["settings"] for r in got[:4]] == ["stride 1,30,1", "stride 1,15,1", "samples 4", "fly, blur 4 deg"]
+    # then an adaptive acquisition's rounds, within the longest plan's rig time: cumulative, each with the error
+    # it predicted inside the band it stated, the last no worse than the first
+    ad = rows[4:]
+    assert all(r["scheme"] == "adaptive" for r in ad) and ad[0]["settings"].startswith("round 0")
+    assert all(a["rig_time_s"] < b["rig_time_s"] and a["frames"] < b["frames"] for a, b in zip(ad, ad[1:]))
+    assert ad[-1]["rig_time_s"] <= max(r["rig_time_s"] for r in rows[:4]) * 1.5
+    assert all(r["band_low"] <= r["predicted_log_rms"] <= r["band_high"] for r in ad)
+    assert ad[-1]["filled_log_rms"] <= ad[0]["filled_log_rms"]
     # the fly row: its own series, and its sweeps cover every θd slice between the targets' (the engine's rig
     # clock agreeing with the plan's estimate is checked with the others below)
     assert rows[3]["scheme"] == "merl-grid fly" and rows[3]["coverage"] > rows[1]["coverage"]
