@@ -73,8 +73,10 @@ __all__ = ["AdaptiveOptions", "run_adaptive", "stop_reason", "next_round_reason"
 
 FORMAT = "gonio-adaptive"
 VERSION = 1
-#: the coarse pixel grid a candidate's footprint and brackets are predicted on: about this many pixels
-FOOTPRINT_PIXELS = 3000
+#: the pixel grid a candidate's footprint is predicted on: about this many pixels (every pixel of a small camera:
+#: with 3,000 the 256² sphere's slices were predicted to cover a tenth of the bins they did, and rounds stopped
+#: for a gain they underestimated)
+FOOTPRINT_PIXELS = 20_000
 #: a round aims at this fraction of the target error (see _plan_round)
 AIM = 0.95
 
