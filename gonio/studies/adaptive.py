@@ -56,6 +56,8 @@ BAND_FACTOR = 2.0
 BLOCKS_PER_AXIS = 15
 #: poses tried per region for its candidate (its bins of most error nearby)
 CANDIDATES_PER_REGION = 2
+#: the least cost a pose is taken to have (s): a bracket of the shortest exposure with no move is still one frame
+MIN_COST_S = 1e-6
 
 
 def cos_i(shape) -> np.ndarray:
@@ -106,9 +108,13 @@ class ErrorMap:
         self.w = np.where(self.up, bin_measure(self.shape), 0.0)
         self.cos = cos_i(self.shape)
         self.model = np.asarray(model, dtype=np.float64)
+        if not np.all(np.isfinite(self.model)):
+            raise InputError("model", "the fitted model is not finite in every bin; nothing can be predicted from it")
         # the model clipped at 0 as the metric clips (compare: log1p of max(f, 0) · cos)
         self.lm = np.log1p(np.maximum(self.model, 0.0) * self.cos[..., None])
-        self.src = np.broadcast_to(src.reshape(src.shape[:3] + (-1,)), self.shape + (3,)) & self.up[..., None]
+        # every measured bin is a source, those wholly below the horizon too: fill_nearest fills from them (only
+        # the bins above it are counted)
+        self.src = np.broadcast_to(src.reshape(src.shape[:3] + (-1,)), self.shape + (3,)).copy()
         if not self.src.any(axis=(0, 1, 2)).all():
             raise InputError("table", "a channel has no measured bin above the horizon: nothing to predict its "
                              "error from")
@@ -157,8 +163,9 @@ class ErrorMap:
 
     def _change(self, flat, noise2):
         """What measuring the bins ``flat`` (in every channel, log noise² ``noise2`` (n,)) changes: the entries
-        (bin, channel) above the horizon that become sources (those not measured yet) or are nearer to a new
-        source than to their present one, as (global bin index, channel, new source (flat bin), new distance,
+        (bin, channel) that become sources (those not measured yet) or are nearer to a new source than to their
+        present one (ties keep their source: fill_nearest's distance transform may break a tie the other way,
+        which moves a round's prediction by a per cent or two), as (global bin index, channel, new source (flat bin), new distance,
         whether it becomes a source, its new e²) — and the box they lie in."""
         box = self._box(flat)
         off = np.array([s.start for s in box])
@@ -169,7 +176,7 @@ class ErrorMap:
         d, ind = ndimage.distance_transform_edt(mask, return_indices=True)
         src = self.src[box]
         became = ~mask[..., None] & ~src
-        changed = ((d[..., None] < self.dist[box]) | became) & self.up[box][..., None]
+        changed = (d[..., None] < self.dist[box]) | became
         i, j, k, c = np.nonzero(changed)
         near = np.ravel_multi_index((ind[0][i, j, k] + off[0], ind[1][i, j, k] + off[1], ind[2][i, j, k] + off[2]),
                                     self.shape)
@@ -185,7 +192,7 @@ class ErrorMap:
                      np.asarray(values, dtype=np.float64).reshape(-1, 3)[pos, c])
         cos = self.cos.reshape(-1)[b]
         filled = (np.log1p(np.maximum(v, 0.0) * cos) - self.lm.reshape(-1, 3)[b, c]) ** 2
-        return np.where(new_src, n2, filled)
+        return np.where(self.up.reshape(-1)[b], np.where(new_src, n2, filled), 0.0)
 
     def gain(self, flat, values, noise2) -> tuple[float, tuple]:
         """The drop of Σ w e² (over the channels) if the bins ``flat`` were measured with ``values`` (n, 3)
@@ -273,14 +280,15 @@ def choose(emap: ErrorMap, regions: np.ndarray, allowed: np.ndarray, make, budge
                 c = _candidate(emap, r, order[starts[r]:starts[r + 1]], ok, near_share, make, noise2, tries)
                 if c is not None:
                     cache[r] = c
-        # lazy greedy (Minoux 1978): a stale gain is an upper bound (a pose gains less once its neighbours are
-        # measured), so only the best is recounted until the best is fresh
+        # lazy greedy (Minoux 1978): a stale gain is taken for an upper bound (a pose gains less once its
+        # neighbours are measured — not always: a neighbour that fills bins worse than before can raise it, so
+        # this is a heuristic here), and only the best is recounted until the best is fresh
         best = None
         while True:
             live = [cache[r] for r in top if r in cache]
             if not live:
                 break
-            c = max(live, key=lambda c: c.gain / c.cost_s)
+            c = max(live, key=lambda c: c.gain / max(c.cost_s, MIN_COST_S))
             if c.fresh:
                 best = c
                 break
@@ -346,7 +354,7 @@ def _candidate(emap: ErrorMap, region: int, bins: np.ndarray, ok: np.ndarray, sh
         c.region, c.bin = region, b
         tried.append(b)
         c.gain, c.box = emap.gain(c.sources, emap.model.reshape(-1, 3)[c.sources], np.full(c.sources.size, noise2))
-        if best is None or c.gain / c.cost_s > best.gain / best.cost_s:
+        if best is None or c.gain / max(c.cost_s, MIN_COST_S) > best.gain / max(best.cost_s, MIN_COST_S):
             best = c
     ok[tried] = True
     if best is not None:

@@ -32,6 +32,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -39,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from gonio.acquisition.brackets import _coarse_camera, bracket_for, predicted_radiance
-from gonio.acquisition.engine import AcquireOptions, acquire
+from gonio.acquisition.engine import AcquireOptions, RunStopped, acquire
 from gonio.acquisition.planfile import write_plan
 from gonio.acquisition.planner import PlanOptions, _poses_sphere, make_plan
 from gonio.acquisition.rundir import lock_run
@@ -124,7 +125,7 @@ def table_error(table, model_values) -> dict:
     se = table.std_error()
     emap = ErrorMap(model_values, table.measured, mean, log_noise2(mean, se, cos_i(table.shape)))
     p = emap.predicted()
-    src = emap.src
+    src = emap.src & emap.up[..., None]
     c = np.broadcast_to(emap.cos[..., None], src.shape)[src]
     r = np.log1p(np.maximum(mean[src], 0.0) * c) - emap.lm[src]
     w = np.broadcast_to(emap.w[..., None], src.shape)[src]
@@ -234,34 +235,78 @@ def run_adaptive(rig: RigFile, out, opt: AdaptiveOptions | None = None, scene: s
     out = Path(out)
     say = say or (lambda line: None)
     manifest_path = out / "adaptive.json"
+    if out.exists() and not out.is_dir():
+        raise InputError(str(out), "is a file; --out names a folder for the acquisition (new or empty)")
+    if not out.parent.is_dir():
+        raise InputError(str(out), f"the folder {str(out.parent)!r} does not exist")
     if resume:
-        if not manifest_path.is_file():
-            raise InputError(str(out), "holds no adaptive acquisition to resume (no adaptive.json); start one "
-                             "without --resume")
-        man = json.loads(manifest_path.read_text())
-        if man.get("format") != FORMAT or man.get("version") != VERSION:
-            raise InputError(str(manifest_path), f"not a {FORMAT} version {VERSION} folder", field="format")
-        if man["rig"]["name"] != rig.name:
-            raise InputError(str(out), f"was acquired on rig {man['rig']['name']!r}, not {rig.name!r}")
-        stored = AdaptiveOptions(**{**man["options"], "pilot_stride": tuple(man["options"]["pilot_stride"])
-                                    if man["options"].get("pilot_stride") else None})
+        man = _read_manifest(manifest_path, out)
+        if man["rig"]["name"] != rig.name or man["rig"].get("sha256") != rig.sha256:
+            raise InputError(str(out), f"was acquired on rig {man['rig']['spec']!r} ({man['rig']['name']}); resume it "
+                             "on the same rig file, unchanged")
+        stored = _stored_options(man, manifest_path)
         if opt is not None and opt != stored:
             raise InputError("--resume", "continues the acquisition with the settings it was started with; leave "
                              "out --target-error, --budget and the other settings (or give them as they were)")
+        for flag, given, kept in (("--scene", scene, man.get("scene")), ("--calibration", list(calibration), None)):
+            if given and (flag == "--calibration" or str(Path(given).resolve()) != kept):
+                raise InputError(flag, "the acquisition keeps the scene and calibrations it was started with "
+                                 f"({manifest_path}); leave it out on --resume")
         opt = stored
     else:
         if opt is None:
             raise InputError("--adaptive", "needs --target-error")
         if out.exists() and any(out.iterdir()):
             raise InputError(str(out), "already exists and is not empty; choose a new --out (or --resume it)")
-    out.mkdir(parents=True, exist_ok=True)
+    made = not out.exists()
+    try:
+        out.mkdir(exist_ok=True)
+    except OSError as e:
+        raise InputError(str(out), f"cannot be made ({e.strerror})") from None
     lock = lock_run(out)
     try:
         if not resume:
-            man = _start(rig, out, opt, scene, calibration)
+            try:
+                man = _start(rig, out, opt, scene, calibration)
+            except BaseException:
+                # a refused start leaves nothing: the folder was new or empty
+                lock.release()
+                lock = None
+                if made:
+                    shutil.rmtree(out)
+                else:
+                    for p in out.iterdir():
+                        shutil.rmtree(p) if p.is_dir() else p.unlink()
+                raise
         return _loop(rig, out, opt, man, quiet, say, on_round)
     finally:
-        lock.release()
+        if lock is not None:
+            lock.release()
+
+
+def _read_manifest(path: Path, out: Path) -> dict:
+    if not path.is_file():
+        raise InputError(str(out), "holds no adaptive acquisition to resume (no adaptive.json); start one without "
+                         "--resume")
+    try:
+        man = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise InputError(str(path), f"cannot be read as JSON ({e})") from None
+    if not isinstance(man, dict) or man.get("format") != FORMAT or man.get("version") != VERSION:
+        raise InputError(str(path), f"not a {FORMAT} version {VERSION} file", field="format")
+    for key, kind in (("rig", dict), ("options", dict), ("calibration", list)):
+        if not isinstance(man.get(key), kind):
+            raise InputError(str(path), f"missing or not a {kind.__name__}", field=key)
+    return man
+
+
+def _stored_options(man: dict, path: Path) -> AdaptiveOptions:
+    o = dict(man["options"])
+    try:
+        o["pilot_stride"] = tuple(o["pilot_stride"]) if o.get("pilot_stride") else None
+        return AdaptiveOptions(**o)
+    except TypeError as e:
+        raise InputError(str(path), f"the settings are not gonio's ({e})", field="options") from None
 
 
 def _start(rig, out: Path, opt: AdaptiveOptions, scene, calibration) -> dict:
@@ -298,6 +343,7 @@ def _loop(rig, out: Path, opt: AdaptiveOptions, man: dict, quiet: bool, say, on_
             rounds.append({"round": e["round"], "planned": e})
         elif e["event"] in ("measured", "fitted"):
             rounds[-1][e["event"]] = e
+    known = None
     stop = next((e for e in events if e["event"] == "stopped"), None)
     if stop is not None:
         say(f"the adaptive acquisition in {out} stopped already: {stop['why']}")
@@ -306,7 +352,7 @@ def _loop(rig, out: Path, opt: AdaptiveOptions, man: dict, quiet: bool, say, on_
         if not rounds or "fitted" in rounds[-1]:
             k = len(rounds)
             t0 = time.perf_counter()
-            plan = _plan_round(rig, out, opt, k, rounds, say)
+            plan = _plan_round(rig, out, opt, k, rounds, say, known)
             if isinstance(plan, str):  # a reason to stop
                 return _finish(out, rounds, journal, plan, say)
             ev = {"event": "planned", "round": k, "poses": len(plan["poses"]),
@@ -321,22 +367,28 @@ def _loop(rig, out: Path, opt: AdaptiveOptions, man: dict, quiet: bool, say, on_
             run = rd / "run"
             rscene = _reseeded(scene, rd / "scene.toml", k) if scene is not None else None
             t0 = time.perf_counter()
-            acquire(AcquireOptions(rig, str(rd / "plan.json"), str(run), scene=str(rscene) if rscene else None,
-                                   resume=(run / "manifest.json").is_file(), quiet=quiet,
-                                   calibration=tuple(man["calibration"])))
+            try:
+                acquire(AcquireOptions(rig, str(rd / "plan.json"), str(run), scene=str(rscene) if rscene else None,
+                                       resume=(run / "manifest.json").is_file(), quiet=quiet,
+                                       calibration=tuple(man["calibration"])))
+            except RunStopped as e:  # the engine's hint resumes the round alone; the acquisition resumes whole
+                raise RunStopped(f"round {k}: {str(e).split(' Resume with:')[0].split(' resume with:')[0]} Resume "
+                                 f"the adaptive acquisition with: gonio acquire --adaptive --rig {rig.spec} --out "
+                                 f"{out} --resume") from None
             t1 = time.perf_counter()
             table, rep = reduce_run(run, rig, cs.radiometric, noise, camera=cs.camera, stage=cs.stage)
             t2 = time.perf_counter()
             write_table(table, rd / "table.npz")
-            m = json.loads((run / "manifest.json").read_text())
-            spent = m["ended"]["rig_time_s"] - m["sessions"][0]["started"]["rig_time_s"]
+            spent = run_rig_time(run)
             ev = {"event": "measured", "round": k, "rig_time_s": spent, "frames": rep["frames"],
                   "bins": rep["bins_filled"], "acquire_wall_s": t1 - t0, "reduce_wall_s": t2 - t1}
             journal.append(ev)
             r["measured"] = ev
         table = _merged(out, len(rounds))
         t0 = time.perf_counter()
-        ev = _fit_round(rig, out, opt, k, rounds, table)
+        ev, err = _fit_round(rig, out, opt, k, rounds, table)
+        # the next plan's inputs as it would read them back (the same files; a resumed run computes them anew)
+        known = (k, table, err)
         ev["wall_s"] = time.perf_counter() - t0
         journal.append(ev)
         r["fitted"] = ev
@@ -348,6 +400,23 @@ def _loop(rig, out: Path, opt: AdaptiveOptions, man: dict, quiet: bool, say, on_
             on_round(k, table, {**r, "spent_s": spent})
 
 
+def run_rig_time(run: Path) -> float:
+    """A run's rig time over all its sessions, from its journal: each session's clock starts at its own connect,
+    so a resumed run adds its killed session's (to its last journalled entry: a frame cut off by the kill was
+    never written) to the rest."""
+    from gonio.acquisition.rundir import Journal
+
+    total, start, last = 0.0, None, None
+    for e in Journal(Path(run) / "journal.jsonl").read():
+        if e.get("type") == "session":
+            if start is not None:
+                total += last - start
+            start = last = float(e["started"]["rig_time_s"])
+        elif start is not None and isinstance(e.get("rig_time_s"), int | float):
+            last = float(e["rig_time_s"])
+    return total + (last - start if start is not None else 0.0)
+
+
 def _merged(out: Path, n: int):
     table = None
     for k in range(n):
@@ -356,7 +425,7 @@ def _merged(out: Path, n: int):
     return table
 
 
-def _fit_round(rig, out: Path, opt: AdaptiveOptions, k: int, rounds: list[dict], table) -> dict:
+def _fit_round(rig, out: Path, opt: AdaptiveOptions, k: int, rounds: list[dict], table) -> tuple[dict, dict]:
     """Fit the merged table (the family chosen on the pilot, refined from the last round's parameters), write
     the model, and predict the error from the model as read back (the resumed path's)."""
     prev = rounds[k - 1]["fitted"] if k > 0 else None
@@ -374,7 +443,7 @@ def _fit_round(rig, out: Path, opt: AdaptiveOptions, k: int, rounds: list[dict],
     err = table_error(table, material_table(model, table.shape))
     return {"event": "fitted", "round": k, "family": res.family.name, "x": [float(v) for v in res.x],
             "fit_log_rms": res.metrics["log_rms"], "predicted": err["predicted"], "misfit": err["misfit"],
-            "band": err["band"]}
+            "band": err["band"]}, err
 
 
 def stop_reason(opt: AdaptiveOptions, spent_s: float, predicted: list[float]) -> str | None:
@@ -394,20 +463,24 @@ def stop_reason(opt: AdaptiveOptions, spent_s: float, predicted: list[float]) ->
     return None
 
 
-def next_round_reason(opt: AdaptiveOptions, predicted: float, after: float, chosen: int) -> str | None:
-    """Why not to run the round chosen (``chosen`` poses, predicted to take the error from ``predicted`` to
-    ``after``), or None: nothing chosen, or a round that neither reaches the target nor buys ``min_gain``."""
+def next_round_reason(opt: AdaptiveOptions, predicted: float, after: float, chosen: int,
+                      budget_s: float = math.inf) -> str | None:
+    """Why not to run the round chosen (``chosen`` poses in ``budget_s`` of rig time, predicted to take the error
+    from ``predicted`` to ``after``), or None: nothing chosen, or a round that neither reaches the target nor
+    buys ``min_gain``."""
     if not chosen:
-        return "no reachable pose is predicted to lower the error"
+        return (f"no reachable pose is predicted to lower the error within the round's {budget_s:.0f} s of rig time"
+                if math.isfinite(budget_s) else "no reachable pose is predicted to lower the error")
     if after > opt.target_error and (predicted - after) / predicted < opt.min_gain:
         return (f"the next round is predicted to lower the error by {100 * (predicted - after) / predicted:.1f} %, "
                 f"less than the {100 * opt.min_gain:g} % a round must buy")
     return None
 
 
-def _plan_round(rig, out: Path, opt: AdaptiveOptions, k: int, rounds: list[dict], say):
+def _plan_round(rig, out: Path, opt: AdaptiveOptions, k: int, rounds: list[dict], say, known=None):
     """Round k's plan, written to its folder: the pilot, or the poses chosen for the last fit; or the reason
-    to stop."""
+    to stop. ``known``: (round, merged table, table_error) of the last fit when this process made it — the
+    values reading its files back gives (and what a resumed run computes)."""
     rd = _round_dir(out, k)
     rd.mkdir(exist_ok=True)
     if k == 0:
@@ -419,13 +492,18 @@ def _plan_round(rig, out: Path, opt: AdaptiveOptions, k: int, rounds: list[dict]
     if why:
         return why
     p = rounds[-1]["fitted"]["predicted"]
-    pilot_s = rounds[0]["measured"]["rig_time_s"]
-    budget = max(pilot_s, (opt.growth - 1.0) * spent)
+    # the round's share from the plans' estimates (what a crash and its resume cost in rig time must not change
+    # the choice: a resumed acquisition chooses as an uninterrupted one); the budget from the rig time spent
+    planned = [x["planned"]["estimate_s"] for x in rounds]
+    budget = max(planned[0], (opt.growth - 1.0) * sum(planned))
     if opt.budget_s is not None:
         budget = min(budget, opt.budget_s - spent)
-    table = _merged(out, k)
     model = load_material(_round_dir(out, k - 1) / "material.toml")
-    err = table_error(table, material_table(model, table.shape))
+    if known is not None and known[0] == k - 1:
+        table, err = known[1], known[2]
+    else:
+        table = _merged(out, k)
+        err = table_error(table, material_table(model, table.shape))
     emap = err["map"]
     last_plan = json.loads((_round_dir(out, k - 1) / "plan.json").read_text())
     e = last_plan["estimate"]
@@ -440,7 +518,7 @@ def _plan_round(rig, out: Path, opt: AdaptiveOptions, k: int, rounds: list[dict]
     sphere = isinstance(rig.model, Sphere)
     chosen, after = choose(emap, regions, allowed, maker, budget, AIM * opt.target_error, nu2,
                            tries=1 if sphere else CANDIDATES_PER_REGION, one_pose_per_region=sphere)
-    why = next_round_reason(opt, p, after, len(chosen))
+    why = next_round_reason(opt, p, after, len(chosen), budget)
     if why:
         return why
     targets = tuple(tuple(c.target) for c in chosen)

@@ -21,31 +21,32 @@ pytestmark = pytest.mark.timeout(60)
 SHAPE = (16, 16, 32)
 
 
-def _sources(shape, fraction, seed):
-    rng = np.random.default_rng(seed)
-    return (rng.random(shape) < fraction) & above_horizon(shape)
-
-
 def _table(model, src):
+    """A table holding the model's values where ``src`` (shape, or shape + (3,) per channel) says."""
     t = BRDFTable(SHAPE)
-    idx = np.nonzero(src)
-    t.add(idx, model[idx])
+    src3 = np.broadcast_to(src.reshape(src.shape[:3] + (-1,)), SHAPE + (3,))
+    idx = np.nonzero(src3.any(axis=-1))
+    t.add(idx, model[idx], weights=src3[idx].astype(float))  # weight 0: that channel's sample left out
     return t
 
 
-def test_predicted_error_is_the_filled_tables_log_error_against_the_model():
+@pytest.mark.parametrize("per_channel", [False, True])
+def test_predicted_error_is_the_filled_tables_log_error_against_the_model(per_channel):
     """With the model for the truth and noiseless sources, the prediction is the number gonio tradeoff measures:
-    compare() of the table filled by fill_nearest. Stops a missing cos θi, the wrong weights or denominator (the
-    filled comparison counts every bin and channel above the horizon), or a bin filled from the wrong source."""
+    compare() of the table filled by fill_nearest — with sources below the horizon too (fill_nearest fills from
+    them), and channels measured apart (a Bayer pixel measures one). Stops a missing cos θi, the wrong weights or
+    denominator (the filled comparison counts every bin and channel above the horizon), a bin filled from the
+    wrong source or channel, or the sources masked to the horizon."""
     model = material_table(load_material("gold-ggx"), SHAPE)
-    src = _sources(SHAPE, 0.05, 1)
+    rng = np.random.default_rng(1)
+    src = rng.random(SHAPE + (3,) if per_channel else SHAPE) < 0.05
     table = _table(model, src)
     filled = table.copy()
     vals, mask = fill_nearest(table)
     filled.mean[mask] = vals[mask]
     filled.count[mask] = 1
     want = compare(filled, model)["log_rms"]
-    emap = ErrorMap(model, src, model, np.zeros(SHAPE))
+    emap = ErrorMap(model, table.measured, model, np.zeros(SHAPE))
     assert emap.predicted() == pytest.approx(want, rel=1e-12)
     assert want > 0.05  # a real error: gold's lobe between sparse sources
 

@@ -85,6 +85,15 @@ def test_kill_mid_round_then_resume_repeats_the_uninterrupted_acquisition(tmp_pa
     r = _cli(out, scene, "--resume")
     assert r.returncode == 0, r.stderr
     assert "stopped after 2 rounds" in r.stdout
+    planned = [[e for e in (json.loads(x) for x in (d / "journal.jsonl").read_text().splitlines())
+                 if e["event"] == "planned"] for d in (whole, out)]
+    for a, b in zip(*planned):  # the same choice, in the same share of rig time
+        assert a["budget_s"] == b["budget_s"] if "budget_s" in a else True
+        assert a["poses"] == b["poses"] and a.get("predicted_after") == b.get("predicted_after")
+    measured = [[e["rig_time_s"] for e in (json.loads(x) for x in (d / "journal.jsonl").read_text().splitlines())
+                 if e["event"] == "measured"] for d in (whole, out)]
+    # the killed round's rig time counts its killed session too (the clock restarts at each connect)
+    assert measured[1][0] == pytest.approx(measured[0][0]) and measured[1][1] > measured[0][1] * 0.9
     for k in (0, 1):
         a = json.loads((whole / f"round-0{k}" / "plan.json").read_text())
         b = json.loads((out / f"round-0{k}" / "plan.json").read_text())
@@ -108,12 +117,23 @@ def test_kill_mid_round_then_resume_repeats_the_uninterrupted_acquisition(tmp_pa
     (["--adaptive", "--target-error", "0.03", "--model", "phong"], "--model: unknown model 'phong'"),
     (["--adaptive", "--resume"], "holds no adaptive acquisition to resume"),
     ([], "needs --plan PLAN.json"),
+    (["--adaptive", "--target-error", "0.03", "--calibration", "missing.json"], "no such calibration file"),
 ])
 def test_bad_adaptive_settings_are_refused_in_one_line(tmp_path, capsys, args, message):
     from gonio.cli.main import main
 
     out = tmp_path / "out"
+    args = [str(tmp_path / a) if a.endswith(".json") and a != "p.json" else a for a in args]
     assert main(["acquire", "--rig", GONIO4_320, "--out", str(out), "--quiet", *args]) == 2
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
-    assert not out.exists() or not any(out.iterdir())
+    assert not out.exists()  # a refused start leaves nothing (not even the lock: a retry would be refused)
+
+
+def test_out_naming_a_file_is_refused(tmp_path, capsys):
+    from gonio.cli.main import main
+
+    (tmp_path / "f").write_text("mine")
+    assert main(["acquire", "--adaptive", "--target-error", "0.03", "--rig", GONIO4_320, "--out",
+                 str(tmp_path / "f")]) == 2
+    assert "is a file" in capsys.readouterr().err and (tmp_path / "f").read_text() == "mine"
