@@ -20,8 +20,10 @@ denominator of the filled comparison.
 The model is not the truth. Where the bins were measured, the data say how far it is from them: the excess of
 the residuals ln(1 + f cos θi) − ln(1 + f_model cos θi) over their noise, D (weighted RMS). The error against
 the truth differs from P by the model's own error over the table (the triangle inequality on the weighted
-norm), which D estimates where the model was fitted; it is larger where it was not, so the stated band is
-P ± 2 D (:data:`BAND_FACTOR`, measured against the truth on every bundled material: README).
+norm), which D estimates where the model was fitted; it is larger where it was not, hence 2 D
+(:data:`BAND_FACTOR`). Beyond the rig's reach no measurement checks the model at all: that share U of the
+prediction may be anything from none to twice the model's, and the stated band is [P_reach − 2 D, P + 2 D + U]
+(:func:`gonio.studies.adaptiverun.table_error`; measured against the truth on every bundled material: README).
 
 A round's choice (:func:`choose`) is greedy in predicted error removed per second of rig time. The domain is
 cut into regions (blocks of bins on gonio4, θd slices on the sphere, where one frame holds a slice); a

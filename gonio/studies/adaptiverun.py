@@ -117,10 +117,16 @@ def pilot_options(rig: RigFile, opt: AdaptiveOptions) -> PlanOptions:
 
 
 # ------------------------------------------------------------------ the error
-def table_error(table, model_values) -> dict:
+def table_error(table, model_values, reachable=None) -> dict:
     """The predicted log error of ``table`` filled by nearest measured bin, with ``model_values`` (shape +
     (3,)) for the truth, and its band (module docstring of :mod:`gonio.studies.adaptive`): {predicted,
-    misfit (D), band: [low, high], map (the ErrorMap)}."""
+    misfit (D), unreachable (the share of the prediction from bins the rig cannot reach), band: [low, high],
+    map (the ErrorMap)}.
+
+    ``reachable`` (bool, shape): the bins the rig can measure. Beyond them the predicted error is the model's
+    extrapolation alone, which no round can check or lower (a Lambertian fitted with a faint specular lobe
+    predicts a grazing rise there that the truth has not): that share, U, may be anything from none to twice
+    the model's, so the band is [max(0, P_reach − 2D), P + 2D + U], P_reach being the reachable bins' share."""
     mean = table.mean
     se = table.std_error()
     emap = ErrorMap(model_values, table.measured, mean, log_noise2(mean, se, cos_i(table.shape)))
@@ -131,7 +137,12 @@ def table_error(table, model_values) -> dict:
     w = np.broadcast_to(emap.w[..., None], src.shape)[src]
     excess = np.maximum(r * r - emap.noise2[src], 0.0)
     d = math.sqrt(float(np.sum(w * excess)) / max(float(w.sum()), 1e-300))
-    return {"predicted": p, "misfit": d, "band": [max(0.0, p - BAND_FACTOR * d), p + BAND_FACTOR * d], "map": emap}
+    share = emap.share()
+    far = ~np.asarray(reachable, dtype=bool) if reachable is not None else np.zeros(table.shape, dtype=bool)
+    u = math.sqrt(float(share[far].sum()) / emap.denominator)
+    p_reach = math.sqrt(float(share[~far].sum()) / emap.denominator)
+    band = [max(0.0, p_reach - BAND_FACTOR * d), p + BAND_FACTOR * d + u]
+    return {"predicted": p, "misfit": d, "unreachable": u, "band": band, "map": emap}
 
 
 # ----------------------------------------------------------------- candidates
@@ -395,7 +406,8 @@ def _loop(rig, out: Path, opt: AdaptiveOptions, man: dict, quiet: bool, say, on_
         spent = sum(x["measured"]["rig_time_s"] for x in rounds)
         say(f"round {k}: {r['measured']['frames']:,} frames of {r['planned']['poses']:,} poses, rig time "
             f"{r['measured']['rig_time_s']:.0f} s (total {spent:.0f} s); fitted {ev['family']}; predicted log error "
-            f"of the filled table {ev['predicted']:.4g} (band {ev['band'][0]:.4g}–{ev['band'][1]:.4g})")
+            f"of the filled table {ev['predicted']:.4g} (band {ev['band'][0]:.4g}–{ev['band'][1]:.4g}; "
+            f"{ev['unreachable']:.2g} of it from bins this rig cannot reach)")
         if on_round is not None:
             on_round(k, table, {**r, "spent_s": spent})
 
@@ -440,10 +452,11 @@ def _fit_round(rig, out: Path, opt: AdaptiveOptions, k: int, rounds: list[dict],
     doc = material_doc(res, f"adaptive-round-{k:02d}")
     atomic_write(rd / "material.toml", dumps_toml(doc).encode())
     model = load_material(rd / "material.toml")
-    err = table_error(table, material_table(model, table.shape))
+    reach = reachable_bins(table.shape, rig.model.theta_d_range())
+    err = table_error(table, material_table(model, table.shape), reach)
     return {"event": "fitted", "round": k, "family": res.family.name, "x": [float(v) for v in res.x],
             "fit_log_rms": res.metrics["log_rms"], "predicted": err["predicted"], "misfit": err["misfit"],
-            "band": err["band"]}, err
+            "unreachable": err["unreachable"], "band": err["band"]}, err
 
 
 def stop_reason(opt: AdaptiveOptions, spent_s: float, predicted: list[float]) -> str | None:
@@ -503,7 +516,8 @@ def _plan_round(rig, out: Path, opt: AdaptiveOptions, k: int, rounds: list[dict]
         table, err = known[1], known[2]
     else:
         table = _merged(out, k)
-        err = table_error(table, material_table(model, table.shape))
+        reach = reachable_bins(table.shape, rig.model.theta_d_range())
+        err = table_error(table, material_table(model, table.shape), reach)
     emap = err["map"]
     last_plan = json.loads((_round_dir(out, k - 1) / "plan.json").read_text())
     e = last_plan["estimate"]
