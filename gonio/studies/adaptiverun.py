@@ -185,6 +185,21 @@ class _Maker:
         cost = float(sum(bracket)) + readout + self.move_s
         return Candidate(t, axes, bins, cost)
 
+    def reach(self) -> np.ndarray:
+        """The bins some pose of the rig covers (bool, shape): within its θd range; on the sphere, where a
+        frame holds a θd slice but not every (θh, φd) of it, the union of the slices' footprints."""
+        reach = reachable_bins(self.shape, self.rig.model.theta_d_range())
+        if not self.sphere:
+            return reach
+        seen = np.zeros(self.shape, dtype=bool)
+        for j in np.nonzero(reach.any(axis=(0, 2)))[0]:
+            ks = np.nonzero(reach[:, j, :].any(axis=0))[0]
+            i = int(np.nonzero(reach[:, j, ks[len(ks) // 2]])[0][0])
+            c = self(int(np.ravel_multi_index((i, j, int(ks[len(ks) // 2])), self.shape)), int(j))
+            if c is not None:
+                seen.reshape(-1)[c.sources] = True
+        return seen & reach
+
 
 # ------------------------------------------------------------------- journal
 class _Journal:
@@ -452,8 +467,7 @@ def _fit_round(rig, out: Path, opt: AdaptiveOptions, k: int, rounds: list[dict],
     doc = material_doc(res, f"adaptive-round-{k:02d}")
     atomic_write(rd / "material.toml", dumps_toml(doc).encode())
     model = load_material(rd / "material.toml")
-    reach = reachable_bins(table.shape, rig.model.theta_d_range())
-    err = table_error(table, material_table(model, table.shape), reach)
+    err = table_error(table, material_table(model, table.shape), _Maker(rig, model, table.shape, 0.0, opt.snr).reach())
     return {"event": "fitted", "round": k, "family": res.family.name, "x": [float(v) for v in res.x],
             "fit_log_rms": res.metrics["log_rms"], "predicted": err["predicted"], "misfit": err["misfit"],
             "unreachable": err["unreachable"], "band": err["band"]}, err
@@ -516,8 +530,8 @@ def _plan_round(rig, out: Path, opt: AdaptiveOptions, k: int, rounds: list[dict]
         table, err = known[1], known[2]
     else:
         table = _merged(out, k)
-        reach = reachable_bins(table.shape, rig.model.theta_d_range())
-        err = table_error(table, material_table(model, table.shape), reach)
+        err = table_error(table, material_table(model, table.shape),
+                          _Maker(rig, model, table.shape, 0.0, opt.snr).reach())
     emap = err["map"]
     last_plan = json.loads((_round_dir(out, k - 1) / "plan.json").read_text())
     e = last_plan["estimate"]
