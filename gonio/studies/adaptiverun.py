@@ -142,7 +142,7 @@ def table_error(table, model_values, reachable=None) -> dict:
     u = math.sqrt(float(share[far].sum()) / emap.denominator)
     p_reach = math.sqrt(float(share[~far].sum()) / emap.denominator)
     band = [max(0.0, p_reach - BAND_FACTOR * d), p + BAND_FACTOR * d + u]
-    return {"predicted": p, "misfit": d, "unreachable": u, "band": band, "map": emap}
+    return {"predicted": p, "reachable": p_reach, "misfit": d, "unreachable": u, "band": band, "map": emap}
 
 
 # ----------------------------------------------------------------- candidates
@@ -470,37 +470,45 @@ def _fit_round(rig, out: Path, opt: AdaptiveOptions, k: int, rounds: list[dict],
     err = table_error(table, material_table(model, table.shape), _Maker(rig, model, table.shape, 0.0, opt.snr).reach())
     return {"event": "fitted", "round": k, "family": res.family.name, "x": [float(v) for v in res.x],
             "fit_log_rms": res.metrics["log_rms"], "predicted": err["predicted"], "misfit": err["misfit"],
-            "unreachable": err["unreachable"], "band": err["band"]}, err
+            "reachable": err["reachable"], "unreachable": err["unreachable"], "band": err["band"]}, err
 
 
-def stop_reason(opt: AdaptiveOptions, spent_s: float, predicted: list[float]) -> str | None:
+def stop_reason(opt: AdaptiveOptions, spent_s: float, predicted: list[float],
+                reachable: list[float] | None = None) -> str | None:
     """Why to stop after the rounds so far (their predicted errors, in order; ``spent_s`` of rig time), or
     None: at the target, at the budget, or when the last round (not the pilot) bought less than
-    ``min_gain``."""
+    ``min_gain`` of the error it could buy — the share from bins the rig reaches (``reachable``, in order;
+    default: all of it): the rest no round lowers, and a round judged by the whole would look idle."""
     p = predicted[-1]
+    buyable = reachable if reachable is not None else predicted
     if p <= opt.target_error:
         return f"the predicted error {p:.4g} is at the target {opt.target_error:g}"
     if opt.budget_s is not None and spent_s >= opt.budget_s:
         return f"the budget is spent ({spent_s:.0f} s of {opt.budget_s:g} s)"
-    if len(predicted) >= 3:  # the pilot's round says where the error is; the rounds after it say what time buys
-        before = predicted[-2]
-        if before > 0 and (before - p) / before < opt.min_gain:
-            return (f"round {len(predicted) - 1} lowered the predicted error by {100 * (before - p) / before:.1f} "
-                    f"%, less than the {100 * opt.min_gain:g} % a round must buy")
+    if len(buyable) >= 3:  # the pilot's round says where the error is; the rounds after it say what time buys
+        before, now = buyable[-2], buyable[-1]
+        if before > 0 and (before - now) / before < opt.min_gain:
+            return (f"round {len(buyable) - 1} lowered the error it can buy (predicted, in the bins this rig reaches) "
+                    f"by {100 * (before - now) / before:.1f} %, less than the {100 * opt.min_gain:g} % a round must buy")
     return None
 
 
 def next_round_reason(opt: AdaptiveOptions, predicted: float, after: float, chosen: int,
-                      budget_s: float = math.inf) -> str | None:
+                      budget_s: float = math.inf, buyable: float | None = None,
+                      buyable_after: float | None = None) -> str | None:
     """Why not to run the round chosen (``chosen`` poses in ``budget_s`` of rig time, predicted to take the error
-    from ``predicted`` to ``after``), or None: nothing chosen, or a round that neither reaches the target nor
-    buys ``min_gain``."""
+    from ``predicted`` to ``after``; its reachable share from ``buyable`` to ``buyable_after``, default the
+    same), or None: nothing chosen, or a round that neither reaches the target nor buys ``min_gain`` of the
+    error it can buy."""
+    b0 = predicted if buyable is None else buyable
+    b1 = after if buyable_after is None else buyable_after
     if not chosen:
         return (f"no reachable pose is predicted to lower the error within the round's {budget_s:.0f} s of rig time"
                 if math.isfinite(budget_s) else "no reachable pose is predicted to lower the error")
-    if after > opt.target_error and (predicted - after) / predicted < opt.min_gain:
-        return (f"the next round is predicted to lower the error by {100 * (predicted - after) / predicted:.1f} %, "
-                f"less than the {100 * opt.min_gain:g} % a round must buy")
+    if after > opt.target_error and (b0 <= 0 or (b0 - b1) / b0 < opt.min_gain):
+        gain = 100 * (b0 - b1) / b0 if b0 > 0 else 0.0
+        return (f"the next round is predicted to lower the error it can buy by {gain:.1f} %, less than the "
+                f"{100 * opt.min_gain:g} % a round must buy")
     return None
 
 
@@ -515,7 +523,8 @@ def _plan_round(rig, out: Path, opt: AdaptiveOptions, k: int, rounds: list[dict]
         write_plan(plan, rd / "plan.json")
         return plan
     spent = sum(x["measured"]["rig_time_s"] for x in rounds)
-    why = stop_reason(opt, spent, [x["fitted"]["predicted"] for x in rounds])
+    why = stop_reason(opt, spent, [x["fitted"]["predicted"] for x in rounds],
+                      [x["fitted"].get("reachable", x["fitted"]["predicted"]) for x in rounds])
     if why:
         return why
     p = rounds[-1]["fitted"]["predicted"]
@@ -546,7 +555,10 @@ def _plan_round(rig, out: Path, opt: AdaptiveOptions, k: int, rounds: list[dict]
     sphere = isinstance(rig.model, Sphere)
     chosen, after = choose(emap, regions, allowed, maker, budget, AIM * opt.target_error, nu2,
                            tries=1 if sphere else CANDIDATES_PER_REGION, one_pose_per_region=sphere)
-    why = next_round_reason(opt, p, after, len(chosen), budget)
+    # the unreachable share is the same before and after (no pose lowers it; the shares add in squares)
+    u2 = err["unreachable"] ** 2
+    why = next_round_reason(opt, p, after, len(chosen), budget, math.sqrt(max(p * p - u2, 0.0)),
+                            math.sqrt(max(after * after - u2, 0.0)))
     if why:
         return why
     targets = tuple(tuple(c.target) for c in chosen)

@@ -164,8 +164,9 @@ def test_the_choice_stops_at_the_target_and_the_budget():
 
 
 def test_the_stopping_rule():
-    """Target, budget and diminishing return, in that order; the pilot's round is never judged by its gain, and
-    a round predicted to reach the target goes ahead however little it buys."""
+    """Target, budget and diminishing return, in that order; the pilot's round is never judged by its gain, a
+    round predicted to reach the target goes ahead however little it buys, and gains are judged on the error in
+    the bins the rig reaches."""
     opt = AdaptiveOptions(0.03, budget_s=600.0, min_gain=0.05)
     assert stop_reason(opt, 100.0, [0.2]) is None
     assert "target" in stop_reason(opt, 100.0, [0.2, 0.03])
@@ -173,6 +174,10 @@ def test_the_stopping_rule():
     assert stop_reason(opt, 100.0, [0.2, 0.199]) is None  # round 1 after the pilot: no judgement of gain yet
     assert "less than the 5 %" in stop_reason(opt, 200.0, [0.2, 0.1, 0.097])
     assert stop_reason(opt, 200.0, [0.2, 0.1, 0.094]) is None
+    # judged by the error a round can buy: where most of it lies beyond the rig's reach, the whole hardly moves
+    assert "less than the 5 %" in stop_reason(opt, 200.0, [0.2, 0.1, 0.098])
+    assert stop_reason(opt, 200.0, [0.2, 0.1, 0.098], reachable=[0.2, 0.05, 0.03]) is None
+    assert next_round_reason(opt, 0.1, 0.098, 10, 60.0, 0.03, 0.02) is None
     assert "predicted to lower" in next_round_reason(opt, 0.1, 0.097, 10)
     assert next_round_reason(opt, 0.031, 0.0299, 3) is None  # reaches the target
     assert "no reachable pose" in next_round_reason(opt, 0.1, 0.1, 0)
