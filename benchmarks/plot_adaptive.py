@@ -16,6 +16,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.ticker import NullFormatter  # noqa: E402
 
 MATERIALS = ("gold-ggx", "plastic-beckmann", "brushed-aluminium", "white-lambert")
 RIGS = {"gonio4": "gonio4 (320 × 240)", "sphere": "sphere (256 × 256)"}
@@ -47,6 +48,8 @@ def main() -> None:
             ax.axhline(r["target"], ls="--", color="tab:red", lw=1, label="target")
             ax.set_xscale("log")
             ax.set_yscale("log")
+            ax.xaxis.set_minor_formatter(NullFormatter())  # the sphere's decade: minor labels overlap
+            ax.yaxis.set_minor_formatter(NullFormatter())
             ax.set_title(f"{mat} on {RIGS.get(rig, rig)}", fontsize=9)
             ax.set_xlabel("rig time (s)", fontsize=8)
             if col == 0:
