@@ -84,7 +84,9 @@ def register(sub) -> None:
     g.add_argument("--target-error", type=float, metavar="E", help="with --adaptive: the log error (Löw 2012) of "
                    "the table filled by nearest measured bin to stop at, as predicted from the fitted model "
                    "(e.g. 0.03)")
-    g.add_argument("--budget", type=float, metavar="SECONDS", help="with --adaptive: the most rig time to spend")
+    g.add_argument("--budget", type=float, metavar="SECONDS", help="with --adaptive: the rig time to spend at most: "
+                   "no round starts once it is spent, and the last is chosen to fit what is left (by the poses' "
+                   "predicted costs: a round may end a few seconds beyond it, 8 s of 600 on gonio4)")
     g.add_argument("--min-gain", type=float, default=0.05, metavar="F", help="with --adaptive: stop when a round "
                    "lowers (or the next is predicted to lower) the predicted error by less than this fraction "
                    "(default 0.05)")
