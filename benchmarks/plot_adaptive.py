@@ -1,6 +1,8 @@
 """The README's plot of adaptive against fixed plans, from bench_adaptive.py's JSON files.
 
-    python benchmarks/plot_adaptive.py adaptive-gonio4.json adaptive-sphere.json -o docs/adaptive/adaptive-vs-fixed.png
+    python benchmarks/plot_adaptive.py adaptive-gonio4.json adaptive-sphere.json -o adaptive-vs-fixed.png
+
+(the README's: docs/adaptive/adaptive-vs-fixed.png, from docs/adaptive/*.json)
 
 One row per rig, one panel per material: the fixed merl-grid plans' filled-table log error against rig time,
 each adaptive round's error against the truth, the error it predicted with its stated band, and the target.

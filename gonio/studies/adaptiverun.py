@@ -369,7 +369,7 @@ def _loop(rig, out: Path, opt: AdaptiveOptions, man: dict, quiet: bool, say, on_
             rounds.append({"round": e["round"], "planned": e})
         elif e["event"] in ("measured", "fitted"):
             rounds[-1][e["event"]] = e
-    known = None
+    known = merged = None
     stop = next((e for e in events if e["event"] == "stopped"), None)
     if stop is not None:
         say(f"the adaptive acquisition in {out} stopped already: {stop['why']}")
@@ -380,7 +380,7 @@ def _loop(rig, out: Path, opt: AdaptiveOptions, man: dict, quiet: bool, say, on_
             t0 = time.perf_counter()
             plan = _plan_round(rig, out, opt, k, rounds, say, known)
             if isinstance(plan, str):  # a reason to stop
-                return _finish(out, rounds, journal, plan, say)
+                return _finish(out, rounds, journal, plan, say, merged[1] if merged and merged[0] == k else None)
             ev = {"event": "planned", "round": k, "poses": len(plan["poses"]),
                   "estimate_s": plan["estimate"]["total_s"], "wall_s": time.perf_counter() - t0,
                   **plan.pop("_choice", {})}
@@ -410,7 +410,12 @@ def _loop(rig, out: Path, opt: AdaptiveOptions, man: dict, quiet: bool, say, on_
                   "bins": rep["bins_filled"], "acquire_wall_s": t1 - t0, "reduce_wall_s": t2 - t1}
             journal.append(ev)
             r["measured"] = ev
-        table = _merged(out, len(rounds))
+        # every round's table merged, as read back from its file (the last merge kept: one file read per round)
+        if merged is not None and merged[0] == len(rounds) - 1:
+            table = merged[1].merge(read_table(rd / "table.npz"))
+        else:
+            table = _merged(out, len(rounds))
+        merged = (len(rounds), table)
         t0 = time.perf_counter()
         ev, err = _fit_round(rig, out, opt, k, rounds, table)
         # the next plan's inputs as it would read them back (the same files; a resumed run computes them anew)
@@ -555,6 +560,9 @@ def _plan_round(rig, out: Path, opt: AdaptiveOptions, k: int, rounds: list[dict]
     sphere = isinstance(rig.model, Sphere)
     chosen, after = choose(emap, regions, allowed, maker, budget, AIM * opt.target_error, nu2,
                            tries=1 if sphere else CANDIDATES_PER_REGION, one_pose_per_region=sphere)
+    if not chosen and opt.budget_s is not None and budget >= opt.budget_s - spent - 1e-9:  # the cap binds
+        return (f"the budget is spent ({spent:.0f} s of {opt.budget_s:g} s: no pose fits in the {budget:.0f} s "
+                "left)")
     # the unreachable share is the same before and after (no pose lowers it; the shares add in squares)
     u2 = err["unreachable"] ** 2
     why = next_round_reason(opt, p, after, len(chosen), budget, math.sqrt(max(p * p - u2, 0.0)),
@@ -572,8 +580,8 @@ def _plan_round(rig, out: Path, opt: AdaptiveOptions, k: int, rounds: list[dict]
     return plan
 
 
-def _finish(out: Path, rounds: list[dict], journal: _Journal, why: str, say) -> dict:
-    table = _merged(out, len(rounds))
+def _finish(out: Path, rounds: list[dict], journal: _Journal, why: str, say, table=None) -> dict:
+    table = table.copy() if table is not None else _merged(out, len(rounds))
     table.metadata = {**table.metadata, "adaptive_rounds": len(rounds), "adaptive_stop": why}
     write_table(table, out / "table.npz")
     last = _round_dir(out, len(rounds) - 1) / "material.toml"

@@ -59,26 +59,29 @@ def _cli(out, scene, *extra, env=None):
 @pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_kill_mid_round_then_resume_repeats_the_uninterrupted_acquisition(tmp_path):
-    """Gold: the pilot (40 frames), then a round of poses where the lobe's error is; kill -9 at the round's 10th
-    frame, then --resume: the round's run resumes from its journal, is reduced and fitted, and every round's plan
-    and the final table equal an uninterrupted acquisition's bit for bit. The uninterrupted one also stops
-    honestly: its error against the truth is inside the stated band, and far below a fixed plan's at like rig
-    time (merl-grid 18,18,36: 0.092 at 134 s; docs/tradeoff/gonio4-full). Stops a resume that replans a round
+    """Gold: the pilot (40 frames), then a round of poses where the lobe's error is (the budget leaves it 17 s);
+    kill -9 at the round's 5th frame, then --resume: the round's run resumes from its journal, is reduced and
+    fitted, and every round's plan and the final table equal an uninterrupted acquisition's bit for bit. The uninterrupted one also stops
+    honestly: its error against the truth is inside the stated band at every round, and well below a fixed
+    plan's at like rig time. Stops a resume that replans a round
     from a refit of a partial table, that re-runs the round's captured frames, or a journal line written before
     its files."""
     scene = tmp_path / "scene.toml"
     scene.write_text(NOISY_SCENE.format(seed=1, material="gold-ggx"))
-    settings = ("--target-error", "0.08", "--model", "ggx-conductor")
+    settings = ("--target-error", "0.08", "--budget", "55", "--model", "ggx-conductor")
     rows, on_round = _truth_errors("gold-ggx")
     whole = tmp_path / "whole"
-    rec = run_adaptive(load_rig(GONIO4_320), whole, AdaptiveOptions(0.08, model="ggx-conductor"), scene=str(scene),
-                       on_round=on_round)
-    assert len(rec["rounds"]) == 2 and "target" in rec["stopped"]
+    rec = run_adaptive(load_rig(GONIO4_320), whole, AdaptiveOptions(0.08, budget_s=55.0, model="ggx-conductor"),
+                       scene=str(scene), on_round=on_round)
+    assert len(rec["rounds"]) == 2 and ("target" in rec["stopped"] or "budget" in rec["stopped"])
     k, spent, actual, predicted, band = rows[-1]
-    assert band[0] <= actual <= band[1] and actual < 0.08 and spent < 134
+    assert all(b[0] <= a <= b[1] for _, _, a, _, b in rows)
+    # fixed merl-grid on this rig and scene (bench_adaptive): 0.199 at 37 s (30,30,60), 0.088 at 129 s (18,18,36),
+    # about 0.155 at 54 s between them (log–log); the adaptive's 17 s round brings it to about 0.10
+    assert spent < 60 and actual < 0.12
 
     out = tmp_path / "killed"
-    r = _cli(out, scene, *settings, env={"GONIO_CRASH_AT": "frame-written:50"})
+    r = _cli(out, scene, *settings, env={"GONIO_CRASH_AT": "frame-written:45"})
     assert r.returncode == -9, r.stderr
     events = [json.loads(x) for x in (out / "journal.jsonl").read_text().splitlines()]
     assert [e["event"] for e in events][-1] == "planned" and events[-1]["round"] == 1  # killed inside round 1
