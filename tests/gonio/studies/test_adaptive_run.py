@@ -61,11 +61,11 @@ def _cli(out, scene, *extra, env=None):
 def test_kill_mid_round_then_resume_repeats_the_uninterrupted_acquisition(tmp_path):
     """Gold: the pilot (40 frames), then a round of poses where the lobe's error is (the budget leaves it 17 s);
     kill -9 at the round's 5th frame, then --resume: the round's run resumes from its journal, is reduced and
-    fitted, and every round's plan and the final table equal an uninterrupted acquisition's bit for bit. The uninterrupted one also stops
-    honestly: its error against the truth is inside the stated band at every round, and well below a fixed
-    plan's at like rig time. Stops a resume that replans a round
-    from a refit of a partial table, that re-runs the round's captured frames, or a journal line written before
-    its files."""
+    fitted; every round's plan, its share of rig time and the final table equal an uninterrupted acquisition's
+    bit for bit, and the killed round's rig time counts both its sessions. The uninterrupted one stops honestly:
+    its error against the truth is inside the stated band at every round, and well below a fixed plan's at like
+    rig time. Stops a resume that replans a round from a refit of a partial table, re-runs the round's captured
+    frames, counts only the last session's rig time, or lets a crash change the next round's share."""
     scene = tmp_path / "scene.toml"
     scene.write_text(NOISY_SCENE.format(seed=1, material="gold-ggx"))
     settings = ("--target-error", "0.08", "--budget", "55", "--model", "ggx-conductor")
