@@ -78,6 +78,8 @@ VERSION = 1
 #: with 3,000 the 256² sphere's slices were predicted to cover a tenth of the bins they did, and rounds stopped
 #: for a gain they underestimated)
 FOOTPRINT_PIXELS = 20_000
+#: the bins a sphere's poses cover, per rig file and table shape (_Maker.reach)
+_REACH: dict = {}
 #: a round aims at this fraction of the target error (see _plan_round)
 AIM = 0.95
 
@@ -191,6 +193,9 @@ class _Maker:
         reach = reachable_bins(self.shape, self.rig.model.theta_d_range())
         if not self.sphere:
             return reach
+        key = (self.rig.spec, self.rig.sha256, tuple(self.shape))
+        if key in _REACH:  # the footprints are geometry alone: the same every round
+            return _REACH[key]
         seen = np.zeros(self.shape, dtype=bool)
         for j in np.nonzero(reach.any(axis=(0, 2)))[0]:
             ks = np.nonzero(reach[:, j, :].any(axis=0))[0]
@@ -198,7 +203,10 @@ class _Maker:
             c = self(int(np.ravel_multi_index((i, j, int(ks[len(ks) // 2])), self.shape)), int(j))
             if c is not None:
                 seen.reshape(-1)[c.sources] = True
-        return seen & reach
+        out = seen & reach
+        out.setflags(write=False)
+        _REACH[key] = out
+        return out
 
 
 # ------------------------------------------------------------------- journal

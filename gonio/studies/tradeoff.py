@@ -131,7 +131,9 @@ def _slope(x, y) -> float:
 
 
 def run_tradeoff(rig: RigFile, material: str, out: Path, quick: bool = False, keep_runs: bool = False,
-                 progress: bool = True) -> list[dict]:
+                 progress: bool = True, adaptive=None) -> list[dict]:
+    """The sweep (module docstring). ``adaptive``: the adaptive acquisition's settings (an AdaptiveOptions);
+    None: no target, the longest plan's rig time for its budget, the model chosen on the pilot."""
     out = Path(out)
     if out.exists() and any(out.iterdir()):
         raise InputError(str(out), "already exists and is not empty; choose a new --out")
@@ -197,7 +199,8 @@ def run_tradeoff(rig: RigFile, material: str, out: Path, quick: bool = False, ke
         slope = _slope([r["rig_time_s"] for r in rs], [r["filled_log_rms"] for r in rs])
         for r in rs:
             r["slope_log_error_vs_log_rig_time"] = slope
-    rows += _adaptive_rows(rig, out, scene, ref, truth, max(r["rig_time_s"] for r in rows), keep_runs, len(rows))
+    rows += _adaptive_rows(rig, out, scene, ref, truth, max(r["rig_time_s"] for r in rows), keep_runs, len(rows),
+                           adaptive)
     for r in rows:
         r.setdefault("slope_log_error_vs_log_rig_time", math.nan)
         for key in ("predicted_log_rms", "band_low", "band_high"):
@@ -210,7 +213,7 @@ def run_tradeoff(rig: RigFile, material: str, out: Path, quick: bool = False, ke
 
 
 def _adaptive_rows(rig: RigFile, out: Path, scene: Path, ref, truth, budget_s: float, keep_runs: bool,
-                   first_id: int) -> list[dict]:
+                   first_id: int, opt=None) -> list[dict]:
     """An adaptive acquisition (gonio.studies.adaptiverun) with the rig time of the sweep's longest plan for its
     budget and no target: a row per round, at the rig time, frames and compute spent up to it (simulation:
     acquiring; reduction: reducing, fitting and choosing), its filled table's error against the truth beside
@@ -245,7 +248,7 @@ def _adaptive_rows(rig: RigFile, out: Path, scene: Path, ref, truth, budget_s: f
             "filled_cosine_rms": mf.get("cosine_rms", math.nan), "filled_log_rms": mf.get("log_rms", math.nan),
             "predicted_log_rms": f["predicted"], "band_low": f["band"][0], "band_high": f["band"][1]})
 
-    run_adaptive(rig, out / "adaptive", AdaptiveOptions(0.0, budget_s=budget_s), scene=str(scene),
+    run_adaptive(rig, out / "adaptive", opt or AdaptiveOptions(0.0, budget_s=budget_s), scene=str(scene),
                  calibration=(str(out / "calibration.json"),), on_round=on_round)
     if not keep_runs:
         for frames in (out / "adaptive").glob("round-*/run/frames"):

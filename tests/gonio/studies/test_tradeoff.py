@@ -49,7 +49,12 @@ def test_a_small_sweep_writes_csv_markdown_and_plots(tmp_path, monkeypatch):
              ("samples 4", PlanOptions("uniform", samples=4)),
              ("fly, blur 4 deg", PlanOptions("merl-grid", stride=(1, 30, 1), fly=True, max_blur=4.0))]
     monkeypatch.setattr(tr, "settings_for", lambda sphere, quick, material=None: small)
-    rows = tr.run_tradeoff(load_rig(SPHERE_256), "plastic-beckmann", tmp_path / "t", quick=True, progress=False)
+    from gonio.studies.adaptiverun import AdaptiveOptions
+
+    # the adaptive rows on the study's own family and a short budget (the family chosen on the pilot and the
+    # sweep's longest plan's rig time are the command's defaults; they cost this test a minute more)
+    rows = tr.run_tradeoff(load_rig(SPHERE_256), "plastic-beckmann", tmp_path / "t", quick=True, progress=False,
+                           adaptive=AdaptiveOptions(0.0, budget_s=35.0, model="beckmann-dielectric+diffuse"))
     assert len(rows) >= 5
     with open(tmp_path / "t" / "tradeoff.csv") as f:
         got = list(csv.DictReader(f))
@@ -59,7 +64,7 @@ def test_a_small_sweep_writes_csv_markdown_and_plots(tmp_path, monkeypatch):
     ad = rows[4:]
     assert all(r["scheme"] == "adaptive" for r in ad) and ad[0]["settings"].startswith("round 0")
     assert all(a["rig_time_s"] < b["rig_time_s"] and a["frames"] < b["frames"] for a, b in zip(ad, ad[1:]))
-    assert ad[-1]["rig_time_s"] <= max(r["rig_time_s"] for r in rows[:4]) * 1.5
+    assert len(ad) >= 2 and ad[-1]["rig_time_s"] <= 35.0 * 1.2
     assert all(r["band_low"] <= r["predicted_log_rms"] <= r["band_high"] for r in ad)
     assert ad[-1]["filled_log_rms"] <= ad[0]["filled_log_rms"]
     # the fly row: its own series, and its sweeps cover every θd slice between the targets' (the engine's rig
