@@ -18,7 +18,7 @@ def _rate(rows, case, dtype, pairs):
 
 
 def targets(results: dict) -> list[str]:
-    """The performance targets (issues 6, 16, 17 and 18) beside the measured figures."""
+    """The performance targets (issues 6, 16, 17, 18 and 20) beside the measured figures."""
     rows = ["| target | measured | met |", "|---|---|---|"]
     b = results.get("brdf")
     if b:
@@ -106,12 +106,38 @@ def targets(results: dict) -> list[str]:
                     + ", ".join(f"{r['wall_s']:.1f} s ({r['material']}, {r['model']}, {r['bins']:,} bins)" for r in one)
                     + ("; two lobes " + ", ".join(f"{r['wall_s']:.1f} s" for r in two) if two else "")
                     + f" (benchmarks/bench_fit.py) | {'yes' if worst < 10 else 'no'} |")
+    rows += _adaptive_targets(results.get("adaptive", {}))
+    return rows
+
+
+def _adaptive_targets(ad: dict) -> list[str]:
+    """Issue 20's targets, from benchmarks/bench_adaptive.py's files (docs/adaptive/adaptive-<rig>.json)."""
+    rows = []
+    gold = ad.get("gonio4", {}).get("gold-ggx")
+    if gold:
+        hit = next((r for r in gold["adaptive"] if r["filled_log_rms"] <= gold["target"]), None)
+        got = (f"{hit['rig_time_s']:.0f} s ({hit['filled_log_rms']:.4f})" if hit else
+               f"not reached in {gold['adaptive'][-1]['rig_time_s']:.0f} s ({gold['adaptive'][-1]['filled_log_rms']:.4f})")
+        rows.append(f"| adaptive reaches the best fixed plan's 30-minute filled-table log error ({gold['target']:.4f}) in "
+                    f"≤ 10 min (gonio4 test rig, gold-ggx; issue 20) | {got}; benchmarks/bench_adaptive.py | "
+                    f"{'yes' if hit and hit['rig_time_s'] <= 600 else 'no'} |")
+    lam = ad.get("gonio4", {}).get("white-lambert")
+    if lam:
+        last = lam["adaptive"][-1]
+        rows.append(f"| adaptive on white-lambert stops early, a few minutes (gonio4 test rig; issue 20) | after "
+                    f"{len(lam['adaptive'])} rounds, {last['rig_time_s']:.0f} s ({lam['stopped']}) | "
+                    f"{'yes' if last['rig_time_s'] <= 300 else 'no'} |")
+    rounds = [r for res in ad.values() for m in res.values() for r in m["adaptive"]]
+    if rounds:
+        inside = sum(r["band"][0] <= r["filled_log_rms"] <= r["band"][1] for r in rounds)
+        rows.append(f"| adaptive: the error against the truth inside the stated band, every bundled material (both test "
+                    f"rigs; issue 20) | {inside} of {len(rounds)} rounds | {'yes' if inside == len(rounds) else 'no'} |")
     return rows
 
 
 def render(results: dict) -> str:
     b = results["brdf"]
-    lines = ["Targets (issues 6, 16 and 17) beside the measured figures:", "", *targets(results), "",
+    lines = ["Targets (issues 6, 16, 17, 18 and 20) beside the measured figures:", "", *targets(results), "",
         f"BRDF evaluation (RGB per pair), best of {b['repeat']}, {b['cores']} cores, numpy {b['numpy']}:",
         "",
         "| model | pairs | float64, M pairs/s | float32, M pairs/s |",
@@ -166,6 +192,8 @@ def render(results: dict) -> str:
 
 def main():
     results = json.loads((ROOT / "benchmarks" / "results.json").read_text())
+    results["adaptive"] = {p.stem.removeprefix("adaptive-"): json.loads(p.read_text())
+                           for p in sorted((ROOT / "docs" / "adaptive").glob("adaptive-*.json"))}
     readme = ROOT / "README.md"
     text = readme.read_text()
     a, b = text.index(BEGIN) + len(BEGIN), text.index(END)
