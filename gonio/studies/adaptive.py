@@ -91,7 +91,7 @@ class Candidate:
     region: int = -1
     bin: int = -1
     fresh: bool = True
-    extra: dict = field(default_factory=dict)
+    tried: list = field(default_factory=list)  # the region's bins tried for it (:func:`_candidate`)
 
 
 class ErrorMap:
@@ -118,8 +118,7 @@ class ErrorMap:
         # the bins above it are counted)
         self.src = np.broadcast_to(src.reshape(src.shape[:3] + (-1,)), self.shape + (3,)).copy()
         if not self.src.any(axis=(0, 1, 2)).all():
-            raise InputError("table", "a channel has no measured bin above the horizon: nothing to predict its "
-                             "error from")
+            raise InputError("table", "a channel has no measured bin: nothing to predict its error from")
         self.val = np.where(self.src, np.asarray(values, dtype=np.float64), 0.0)
         self.noise2 = np.where(self.src, np.broadcast_to(np.asarray(noise2, dtype=np.float64).reshape(
             np.shape(noise2)[:3] + (-1,)), self.shape + (3,)), 0.0)
@@ -130,20 +129,20 @@ class ErrorMap:
             d, near = ndimage.distance_transform_edt(~self.src[..., c], return_indices=True)
             self.dist[..., c] = d
             self.near[..., c] = np.ravel_multi_index(tuple(near), self.shape)
-        self.e2 = self._e2(np.s_[:, :, :])
+        self.e2 = self._e2()
 
     # ------------------------------------------------------------------ the error
-    def _e2(self, box) -> np.ndarray:
-        """Squared predicted error per channel (shape + (3,)) of the bins in ``box`` (a tuple of slices)."""
-        near = self.near[box]
-        v = np.take_along_axis(self.val.reshape(-1, 3), near.reshape(-1, 3), axis=0).reshape(near.shape)
-        filled = (np.log1p(np.maximum(v, 0.0) * self.cos[box][..., None]) - self.lm[box]) ** 2
-        return np.where(self.up[box][..., None], np.where(self.src[box], self.noise2[box], filled), 0.0)
+    def _e2(self) -> np.ndarray:
+        """Squared predicted error per channel (shape + (3,)) of every bin (after a change, :meth:`add` updates
+        only the entries it changed)."""
+        v = np.take_along_axis(self.val.reshape(-1, 3), self.near.reshape(-1, 3), axis=0).reshape(self.near.shape)
+        filled = (np.log1p(np.maximum(v, 0.0) * self.cos[..., None]) - self.lm) ** 2
+        return np.where(self.up[..., None], np.where(self.src, self.noise2, filled), 0.0)
 
     def predicted(self) -> float:
         """The predicted log error of the filled table (weighted RMS over the bins and channels above the
         horizon)."""
-        return math.sqrt(float(np.sum(self.w[..., None] * self.e2)) / self.denominator)
+        return math.sqrt(float(self.share().sum()) / self.denominator)
 
     def share(self) -> np.ndarray:
         """Each bin's weighted squared error summed over the channels (shape): where the predicted error lives."""
@@ -267,21 +266,30 @@ def choose(emap: ErrorMap, regions: np.ndarray, allowed: np.ndarray, make, budge
     cache: dict[int, Candidate] = {}
     chosen: list[Candidate] = []
     spent = 0.0
-    while len(chosen) < max_poses and emap.predicted() > target:
+    while len(chosen) < max_poses:
         share3 = emap.share()
+        if math.sqrt(float(share3.sum()) / emap.denominator) <= target:
+            break
         share = share3.reshape(-1)
         mass = np.bincount(flat_regions, weights=np.where(ok, share, 0.0), minlength=n_regions)
-        near_share = None
         top = [int(r) for r in np.argsort(-mass)[:shortlist] if mass[r] > 0]
         if not top:
             break
+        scores = []  # _score's, made when a region is first searched in this pass
+
+        def search(r: int) -> Candidate | None:
+            if not scores:
+                scores.append(_score(emap, share3))
+            c = _candidate(emap, r, order[starts[r]:starts[r + 1]], ok, scores[0], make, noise2, tries)
+            if c is None:
+                cache.pop(r, None)
+            else:
+                cache[r] = c
+            return c
+
         for r in top:
             if r not in cache:
-                if near_share is None:
-                    near_share = _score(emap, share3)
-                c = _candidate(emap, r, order[starts[r]:starts[r + 1]], ok, near_share, make, noise2, tries)
-                if c is not None:
-                    cache[r] = c
+                search(r)
         # lazy greedy (Minoux 1978): a stale gain is taken for an upper bound (a pose gains less once its
         # neighbours are measured — not always: a neighbour that fills bins worse than before can raise it, so
         # this is a heuristic here), and only the best is recounted until the best is fresh
@@ -295,25 +303,18 @@ def choose(emap: ErrorMap, regions: np.ndarray, allowed: np.ndarray, make, budge
                 best = c
                 break
             # searched again, not only recounted: where its neighbours were measured, another bin may now be best
-            if near_share is None:
-                near_share = _score(emap, share3)
-            r = c.region
-            fresh = _candidate(emap, r, order[starts[r]:starts[r + 1]], ok, near_share, make, noise2, tries)
-            if fresh is None:
-                del cache[r]
-            else:
-                cache[r] = fresh
+            search(c.region)
         if best is None:  # every shortlisted region's bins were out of reach (and are not offered again)
             continue
         if best.gain <= 0:
             # the best pose there would fill its neighbours worse than their present sources do: its bin is not
             # offered again, and the region's next worst bin is tried
-            ok[best.extra.get("tried", [best.bin])] = False
+            ok[best.tried or [best.bin]] = False
             del cache[best.region]
             continue
         if spent + best.cost_s > budget_s:
             break
-        changed = emap.add(best.sources, emap.model.reshape(-1, 3)[best.sources], np.full(best.sources.size, noise2))
+        changed = emap.add(*_as_measured(emap, best, noise2))
         ok[best.sources] = False
         ok[best.bin] = False
         if one_pose_per_region:
@@ -327,6 +328,11 @@ def choose(emap: ErrorMap, regions: np.ndarray, allowed: np.ndarray, make, budge
             if c.fresh and _boxes_meet(c.box, changed):
                 c.fresh = False
     return chosen, emap.predicted()
+
+
+def _as_measured(emap: ErrorMap, c: Candidate, noise2: float) -> tuple:
+    """A candidate's footprint as a round predicts it measured: (bins, the model's values there, noise²)."""
+    return c.sources, emap.model.reshape(-1, 3)[c.sources], np.full(c.sources.size, noise2)
 
 
 def _score(emap: ErrorMap, share3: np.ndarray) -> np.ndarray:
@@ -355,12 +361,12 @@ def _candidate(emap: ErrorMap, region: int, bins: np.ndarray, ok: np.ndarray, sh
             continue
         c.region, c.bin = region, b
         tried.append(b)
-        c.gain, c.box = emap.gain(c.sources, emap.model.reshape(-1, 3)[c.sources], np.full(c.sources.size, noise2))
+        c.gain, c.box = emap.gain(*_as_measured(emap, c, noise2))
         if best is None or c.gain / max(c.cost_s, MIN_COST_S) > best.gain / max(best.cost_s, MIN_COST_S):
             best = c
     ok[tried] = True
     if best is not None:
-        best.extra["tried"] = tried
+        best.tried = tried
     return best
 
 

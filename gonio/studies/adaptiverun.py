@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import shutil
 import time
 from dataclasses import asdict, dataclass
@@ -43,7 +42,7 @@ from gonio.acquisition.brackets import _coarse_camera, bracket_for, predicted_ra
 from gonio.acquisition.engine import AcquireOptions, RunStopped, acquire
 from gonio.acquisition.planfile import write_plan
 from gonio.acquisition.planner import PlanOptions, _poses_sphere, make_plan
-from gonio.acquisition.rundir import lock_run
+from gonio.acquisition.rundir import Journal, lock_run
 from gonio.base.errors import InputError
 from gonio.base.files import atomic_write, fsync_dir
 from gonio.base.tomlfile import dumps_toml, read_toml
@@ -132,7 +131,6 @@ def table_error(table, model_values, reachable=None) -> dict:
     mean = table.mean
     se = table.std_error()
     emap = ErrorMap(model_values, table.measured, mean, log_noise2(mean, se, cos_i(table.shape)))
-    p = emap.predicted()
     src = emap.src & emap.up[..., None]
     c = np.broadcast_to(emap.cos[..., None], src.shape)[src]
     r = np.log1p(np.maximum(mean[src], 0.0) * c) - emap.lm[src]
@@ -140,6 +138,7 @@ def table_error(table, model_values, reachable=None) -> dict:
     excess = np.maximum(r * r - emap.noise2[src], 0.0)
     d = math.sqrt(float(np.sum(w * excess)) / max(float(w.sum()), 1e-300))
     share = emap.share()
+    p = math.sqrt(float(share.sum()) / emap.denominator)  # emap.predicted(), from the share taken once
     far = ~np.asarray(reachable, dtype=bool) if reachable is not None else np.zeros(table.shape, dtype=bool)
     u = math.sqrt(float(share[far].sum()) / emap.denominator)
     p_reach = math.sqrt(float(share[~far].sum()) / emap.denominator)
@@ -210,38 +209,21 @@ class _Maker:
 
 
 # ------------------------------------------------------------------- journal
-class _Journal:
-    """journal.jsonl: one JSON line per step, fsynced; a cut-short last line (a kill while writing it) is
-    dropped on reading — its step is redone, and every step rewrites the same files."""
-
-    def __init__(self, path: Path):
-        self.path = path
+class _Journal(Journal):
+    """journal.jsonl: the run journal's append-only, fsynced lines (gonio.acquisition.rundir), one per step,
+    typed "adaptive"; a last line cut short by a kill is dropped on reading (the journal backed up first): its
+    step is redone, and every step rewrites the same files."""
 
     def read(self) -> list[dict]:
-        if not self.path.exists():
-            return []
-        data = self.path.read_bytes()
-        lines = data.split(b"\n")
-        out = []
-        for n, line in enumerate(lines):
-            if not line.strip():
-                continue
-            try:
-                out.append(json.loads(line))
-            except ValueError:
-                if n == len(lines) - 1:  # the last line, cut short: never acknowledged
-                    with open(self.path, "r+b") as f:
-                        f.truncate(len(data) - len(line))
-                        os.fsync(f.fileno())
-                    break
-                raise InputError(str(self.path), f"line {n + 1} is not JSON: the journal is damaged") from None
-        return out
+        return super().read(repair=True)
 
     def append(self, entry: dict) -> None:
-        with open(self.path, "ab") as f:
-            f.write((json.dumps(entry, sort_keys=True) + "\n").encode())
-            f.flush()
-            os.fsync(f.fileno())
+        super().append({"type": "adaptive", **entry})
+
+
+def _spent(rounds: list[dict]) -> float:
+    """The rig time the measured rounds took."""
+    return sum(x["measured"]["rig_time_s"] for x in rounds)
 
 
 def _round_dir(out: Path, k: int) -> Path:
@@ -431,7 +413,7 @@ def _loop(rig, out: Path, opt: AdaptiveOptions, man: dict, quiet: bool, say, on_
         ev["wall_s"] = time.perf_counter() - t0
         journal.append(ev)
         r["fitted"] = ev
-        spent = sum(x["measured"]["rig_time_s"] for x in rounds)
+        spent = _spent(rounds)
         say(f"round {k}: {r['measured']['frames']:,} frames of {r['planned']['poses']:,} poses, rig time "
             f"{r['measured']['rig_time_s']:.0f} s (total {spent:.0f} s); fitted {ev['family']}; predicted log error "
             f"of the filled table {ev['predicted']:.4g} (band {ev['band'][0]:.4g}–{ev['band'][1]:.4g}; "
@@ -444,8 +426,6 @@ def run_rig_time(run: Path) -> float:
     """A run's rig time over all its sessions, from its journal: each session's clock starts at its own connect,
     so a resumed run adds its killed session's (to its last journalled entry: a frame cut off by the kill was
     never written) to the rest."""
-    from gonio.acquisition.rundir import Journal
-
     total, start, last = 0.0, None, None
     for e in Journal(Path(run) / "journal.jsonl").read():
         if e.get("type") == "session":
@@ -535,7 +515,7 @@ def _plan_round(rig, out: Path, opt: AdaptiveOptions, k: int, rounds: list[dict]
         plan = make_plan(rig, pilot_options(rig, opt))
         write_plan(plan, rd / "plan.json")
         return plan
-    spent = sum(x["measured"]["rig_time_s"] for x in rounds)
+    spent = _spent(rounds)
     why = stop_reason(opt, spent, [x["fitted"]["predicted"] for x in rounds],
                       [x["fitted"].get("reachable", x["fitted"]["predicted"]) for x in rounds])
     if why:
@@ -594,7 +574,7 @@ def _finish(out: Path, rounds: list[dict], journal: _Journal, why: str, say, tab
     write_table(table, out / "table.npz")
     last = _round_dir(out, len(rounds) - 1) / "material.toml"
     atomic_write(out / "material.toml", last.read_bytes())
-    spent = sum(x["measured"]["rig_time_s"] for x in rounds)
+    spent = _spent(rounds)
     journal.append({"event": "stopped", "why": why, "rig_time_s": spent})
     f = rounds[-1]["fitted"]
     say(f"stopped after {len(rounds)} rounds and {spent:.0f} s of rig time: {why}; predicted log error "
