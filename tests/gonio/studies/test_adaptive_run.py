@@ -140,3 +140,34 @@ def test_out_naming_a_file_is_refused(tmp_path, capsys):
     assert main(["acquire", "--adaptive", "--target-error", "0.03", "--rig", GONIO4_320, "--out",
                  str(tmp_path / "f")]) == 2
     assert "is a file" in capsys.readouterr().err and (tmp_path / "f").read_text() == "mine"
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("manifest, message", [
+    ("{bad", "cannot be read as JSON"),
+    ('{"format": "gonio-plan", "version": 1}', "not a gonio-adaptive version 1 file"),
+    ('{"format": "gonio-adaptive", "version": 1, "rig": {"spec": "sim:sphere", "name": "sphere", "sha256": "0"}, '
+     '"options": {"target_error": 0.03}, "calibration": []}', "was acquired on rig 'sim:sphere'"),
+    ('{"format": "gonio-adaptive", "version": 1, "rig": {"spec": "x", "name": "gonio4", "sha256": "RIG"}, '
+     '"options": {"target_error": 0.03, "colour": 1}, "calibration": []}', "the settings are not gonio's"),
+])
+def test_a_damaged_or_foreign_acquisition_is_refused_on_resume(tmp_path, capsys, manifest, message):
+    """--resume reads adaptive.json before anything else: a damaged file, another format, another rig, unknown
+    settings — one line, exit 2, the folder as it was."""
+    from gonio.cli.main import main
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "adaptive.json").write_text(manifest.replace("RIG", load_rig(GONIO4_320).sha256))
+    assert main(["acquire", "--adaptive", "--resume", "--rig", GONIO4_320, "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert sorted(p.name for p in out.iterdir()) == ["adaptive.json"]
+
+
+def test_min_gain_out_of_range_is_refused(tmp_path, capsys):
+    from gonio.cli.main import main
+
+    assert main(["acquire", "--adaptive", "--target-error", "0.03", "--min-gain", "1.5", "--rig", GONIO4_320,
+                 "--out", str(tmp_path / "o")]) == 2
+    assert "--min-gain: expected a fraction in [0, 1)" in capsys.readouterr().err and not (tmp_path / "o").exists()
