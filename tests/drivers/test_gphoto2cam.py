@@ -39,3 +39,18 @@ def test_no_camera_and_a_hung_camera(monkeypatch):
     monkeypatch.setenv("FAKE_GPHOTO2", "busy")
     with pytest.raises(CaptureError, match="did not finish .* within 0.5 s"):
         Gphoto2Camera(program=FAKE, timeout_s=0.5, **KW).connect()
+
+
+def test_each_capture_decodes_its_own_download():
+    """The second capture returns the second file gphoto2 downloaded, not the first one again: the
+    fake writes each DNG with the shutter speed set, so two speeds tell the files apart."""
+    cam = Gphoto2Camera(program=FAKE, **KW)
+    cam.connect()
+    try:
+        first = cam.capture(1 / 125, gain=1.0)
+        second = cam.capture(1 / 30, gain=2.0)
+        assert first.exposure_s == pytest.approx(1 / 125)
+        assert second.exposure_s == pytest.approx(1 / 30) and second.gain == 2.0
+        assert second.info["shutterspeed"] == "1/30" and second.info["iso"] == 200
+    finally:
+        cam.close()
