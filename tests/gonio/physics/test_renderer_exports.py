@@ -115,6 +115,37 @@ def test_schlick_is_exported_as_the_index_of_its_f0():
     np.testing.assert_allclose(_eval(mi.load_dict(d), wi, wo), m.eval(wi, wo), rtol=1e-5)
 
 
+def _fresnel_unpolarised(cos_i, eta):
+    """Fresnel's equations for a real index (Hecht, Optics, 5th ed., eqs. 4.34 and 4.40), written out here so
+    the reference is not gonio's own: the mean of r_s² and r_p² from ε cos θi = n cos θt, sin θt = sin θi / η."""
+    sin_t = np.sqrt(1.0 - cos_i**2) / eta
+    cos_t = np.sqrt(1.0 - sin_t**2)
+    rs = (cos_i - eta * cos_t) / (cos_i + eta * cos_t)
+    rp = (eta * cos_i - cos_t) / (eta * cos_i + cos_t)
+    return 0.5 * (rs**2 + rp**2)
+
+
+def test_schlick_s_export_reflects_as_the_exact_fresnel_of_its_index_at_every_angle():
+    """In the specular plane (θi = θo, h the normal, θd = θi) Mitsuba's value over gonio's is F_exact / F_Schlick
+    at θi: the exact Fresnel of η = (1 + √F0)/(1 − √F0) (F0 = 0.04 is glass, η = 1.5; its 60° value 0.0892 from
+    Rs 0.1766, Rp 0.0018) over Schlick's. An index inverted to 1/η (a ray leaving glass) reflects totally past
+    its critical angle, 41.8°, and fails at 60°; normal incidence alone cannot tell η from 1/η."""
+    mi.set_variant("scalar_rgb")
+    f0 = np.array([0.9, 0.6, 0.04])
+    m = load_material(_mat(ndf="ggx", alpha=0.3, fresnel="schlick", f0=f0.tolist(), masking="separable"))
+    d, _ = mitsuba_dict(m)
+    eta = (1.0 + np.sqrt(f0)) / (1.0 - np.sqrt(f0))
+    assert eta[2] == pytest.approx(1.5)
+    assert _fresnel_unpolarised(np.array(0.5), 1.5) == pytest.approx(0.5 * (0.17664 + 0.00177), rel=1e-3)
+    t = np.radians([0.0, 20.0, 40.0, 45.0, 60.0, 70.0, 80.0])
+    wi = np.stack([np.sin(t), 0 * t, np.cos(t)], axis=-1)
+    wo = wi * [-1.0, 1.0, 1.0]
+    mu = np.cos(t)[:, None]
+    ratio = _eval(mi.load_dict(d), wi, wo) / (m.eval(wi, wo) * wo[:, 2:3])
+    schlick = f0 + (1.0 - f0) * (1.0 - mu) ** 5
+    np.testing.assert_allclose(ratio, _fresnel_unpolarised(mu, eta) / schlick, rtol=1e-4)
+
+
 @pytest.mark.parametrize("doc, why", [
     (_mat(ndf="ggx", alpha=0.2, diffuse=[0.1, 0.1, 0.1], **GOLD), "no sum of BSDFs"),
     (_mat(ndf="ggx", alpha=0.2, fresnel="dielectric", eta=[1.5, 1.52, 1.55]), "one index"),
