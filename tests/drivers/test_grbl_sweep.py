@@ -177,3 +177,64 @@ def test_after_homing_the_cameras_truth_is_the_pull_off_not_the_last_blocks_end(
     emu, stage, clock = board
     stage.home()
     assert emu.position_at(clock.now())["Y"] == pytest.approx(-1.0)  # -$27, GRBL's default pull-off
+
+
+def _triangle_tau(s, length, accel):
+    """A rest-to-rest move too short to reach its rate, written out: half the way accelerating at a, half
+    decelerating (s = a t²/2 each side, peak speed √(a L), duration 2 √(L/a))."""
+    half = math.sqrt(length / accel)
+    if s <= length / 2:
+        return math.sqrt(2.0 * s / accel)
+    return 2.0 * half - math.sqrt(2.0 * (length - s) / accel)
+
+
+def _trapezoid_tau(s, length, rate, accel):
+    """A rest-to-rest move that cruises: ramps of v/a s over v²/(2a) each, the rest at v."""
+    ramp, d_ramp = rate / accel, rate * rate / (2.0 * accel)
+    if s <= d_ramp:
+        return math.sqrt(2.0 * s / accel)
+    if s <= length - d_ramp:
+        return ramp + (s - d_ramp) / rate
+    return 2.0 * ramp + (length - 2.0 * d_ramp) / rate - math.sqrt(2.0 * (length - s) / accel)
+
+
+@pytest.mark.parametrize("length", [0.5, 1.5, 2.4, 2.6, 6.0])
+def test_a_sweep_s_trajectory_is_the_closed_form_triangle_or_trapezoid(length):
+    """At 10 units/s and 40 units/s² the two ramps need v²/a = 2.5 units: shorter lines are triangles (peak
+    √(a L) < v, no cruise), longer ones trapezoids — between v²/(2a) = 1.25 and 2.5 a rule that took one ramp
+    for both would run a trapezoid with a negative cruise. The trigger times and positions are the closed
+    forms written out here, forwards and backwards."""
+    for sign in (1.0, -1.0):
+        sw = GrblSweep("Y", 10.0, 10.0 + sign * length, rate=10.0, accel=40.0, tolerance=2e-3)
+        sw.observe(3.0, 10.0, "Idle")
+        assert sw.t_start == 3.0
+        tri = length < 2.5
+        total = 2.0 * math.sqrt(length / 40.0) if tri else 2.0 * 0.25 + (length - 2.5) / 10.0
+        assert sw.duration == pytest.approx(total, rel=1e-12)
+        if tri:
+            assert sw.v == pytest.approx(math.sqrt(40.0 * length), rel=1e-12) and sw.cruise == pytest.approx(0.0)
+        for f in (0.05, 0.2, 0.45, 0.5, 0.55, 0.8, 0.97):
+            s = f * length
+            tau = _triangle_tau(s, length, 40.0) if tri else _trapezoid_tau(s, length, 10.0, 40.0)
+            assert sw.passes(10.0 + sign * s) == pytest.approx(3.0 + tau, abs=1e-9)
+            assert sw.at(3.0 + tau) == pytest.approx(10.0 + sign * s, abs=1e-9)
+        assert sw.at(3.0 + total + 1.0) == pytest.approx(10.0 + sign * length)
+
+
+def test_a_sweep_too_short_to_reach_its_speed_triggers_where_the_board_is(board):
+    """1.5 deg at 10 deg/s on the board's $121 = 50 (both ramps would need 2 deg): a triangle peaking at
+    √(50 · 1.5) = 8.66 deg/s, 0.346 s long. Each trigger time is the closed-form triangle's from the anchor,
+    and the emulated board is physically at the position then."""
+    emu, stage, clock = board
+    arm = stage.axis("light")
+    arm.sweep_to(-58.5, 10.0)
+    sw = stage.ctl.sweep
+    t0 = arm.sweep_passes(-60.0)
+    assert t0 is not None and sw.t_start == t0
+    for x in (-59.9, -59.5, -59.25, -59.0, -58.6):
+        s = x + 60.0
+        t = arm.sweep_passes(x)
+        assert t - t0 == pytest.approx(_triangle_tau(s, 1.5, 50.0), abs=1e-9)
+        assert _truth(emu, stage, t) == pytest.approx(x, abs=1e-9)
+    arm.wait(arm.sweep_timeout(-58.5, 10.0))
+    assert stage.positions()["light"] == pytest.approx(-58.5, abs=2e-3)
