@@ -14,6 +14,24 @@ to: a following error or an amplifier fault during a move disables the motor,
 DISABLE; a limit switch or an error while homing leaves it NOT REFERENCED),
 :meth:`end_of_run` (the stage hits its positive limit switch) and
 :meth:`answer_as` (another controller on the chain answers a query).
+
+Two behaviours of the real controller that its driver must read right:
+
+* Home search type (HT, the controller's configuration; ``home_type=`` here):
+  0–2 find the home (MZ) switch, here a move to 0. Type 3, "use EoR- switch
+  and encoder index", runs onto the negative end-of-run switch and back to the
+  encoder index: while the stage is on the switch TS reports its bit (0x0001)
+  in HOMING (1E), and the homing goes on — it is not a fault. The switch lies
+  at ``eor_negative`` (home coordinates) and the stage stays on it
+  ``eor_dwell_s`` (stopping on it and reversing; the emulator's figure). Type 4
+  (EoR- switch only, the home on the switch itself) is not emulated.
+* JOGGING (46 from READY, 47 from DISABLE): the SMC-RC keypad's jog keys
+  (enabled by JM1, the default; JM0 disables them) move the stage at a
+  velocity while held (:meth:`jog`; the software limits stop it). The state
+  stays JOGGING after the key is released, until JD ("leave JOGGING state",
+  which the manual allows only with no key pressed and the stage at rest;
+  otherwise refused here with TE D) takes it to READY from JOGGING (35). A move
+  asked in JOGGING is refused (TE D, command not allowed).
 """
 
 from __future__ import annotations
@@ -71,6 +89,18 @@ class Controller:
     low: float = -170.0
     high: float = 170.0
     bits: int = 0  # positioner errors (TS: four hex digits)
+    home_type: int = 0  # HT: 0-2 the home switch (here: to 0), 3 the EoR- switch and the encoder index
+    eor_negative: float = -3.0  # where the negative end-of-run switch is made (home coordinates)
+    eor_dwell_s: float = 0.25  # how long HT 3's search stays on the switch (stopping on it and reversing)
+    keypad: bool = True  # JM1: the SMC-RC's jog keys are enabled
+    jog_velocity: float = 0.0  # deg/s, signed: a jog key held (0: released)
+    phase: str = ""  # HT 3's homing: "seek" (to the switch), "switch" (on it), "index" (back to the index)
+    phase_left: float = 0.0  # seconds left on the switch
+
+    def __post_init__(self):
+        if self.home_type not in (0, 1, 2, 3):
+            raise ValueError(f"home search type (HT) {self.home_type!r}: the emulator runs 0 to 3 (4, the EoR- "
+                             "switch alone, is not emulated)")
 
 
 class Smc100Emulator(PtyDevice):
@@ -106,10 +136,29 @@ class Smc100Emulator(PtyDevice):
             c.bits |= bits
             c.state = state or fault_state(c.state, bits)
             c.target = c.position
+            if c.state not in ("1E", "1F"):
+                c.phase = ""  # a homing the fault ended
+            if c.state not in ("46", "47"):
+                c.jog_velocity = 0.0
 
     def end_of_run(self, address: int = 1) -> None:
         """The stage runs onto its positive limit switch (0x0002)."""
         self.positioner_error(address, POSITIVE_END_OF_RUN)
+
+    def jog(self, address: int = 1, velocity: float = 5.0) -> None:
+        """The SMC-RC's jog key of controller ``address`` is held (``velocity`` deg/s, signed) or released
+        (0): from READY the controller goes to JOGGING from READY (46), from DISABLE to JOGGING from DISABLE
+        (47), and the stage moves at the velocity until the key is released or a software limit is reached.
+        Nothing happens with the keypad disabled (JM0) or in another state."""
+        with self._lock:
+            c = self.controllers[address]
+            self._advance(c)
+            if not c.keypad:
+                return
+            if velocity and c.state in ("32", "33", "34", "35", "3C", "3D", "3E"):
+                c.state = "46" if c.state in ("32", "33", "34", "35") else "47"
+            if c.state in ("46", "47"):
+                c.jog_velocity = float(velocity)
 
     def answer_as(self, address: int, other: int, n: int = 1) -> None:
         """The next ``n`` replies to queries of controller ``address`` are
@@ -125,6 +174,15 @@ class Smc100Emulator(PtyDevice):
         """Bring the controller's position up to the clock's time."""
         now = self.clock.now()
         dt, c.since = max(0.0, now - c.since), now
+        if c.state in ("46", "47"):  # a jog key held: at its velocity, within the software limits
+            c.position = min(max(c.position + c.jog_velocity * dt, c.low), c.high)
+            if c.position in (c.low, c.high):
+                c.jog_velocity = 0.0
+            return
+        if c.state in ("1E", "1F") and c.phase:
+            dt = self._search_eor(c, dt)
+            if c.phase:
+                return
         if c.state in ("1E", "1F"):  # homing: to 0 at the velocity
             c.target = 0.0
         if c.state not in ("28", "1E", "1F"):
@@ -136,6 +194,27 @@ class Smc100Emulator(PtyDevice):
             c.state = "32" if c.state in ("1E", "1F") else "33"
         else:
             c.position += step if d > 0 else -step
+
+    @staticmethod
+    def _search_eor(c: Controller, dt: float) -> float:
+        """HT 3's search for ``dt`` seconds: to the EoR- switch, on it (its bit set), then off it towards the
+        index (0). The time left once the stage is off the switch (the rest is a move to 0)."""
+        if c.phase == "seek":
+            d = max(0.0, c.position - c.eor_negative)  # 0: powered up on the switch already
+            if d > c.velocity * dt:
+                c.position -= c.velocity * dt
+                return 0.0
+            dt -= d / c.velocity
+            c.position, c.phase, c.phase_left = min(c.position, c.eor_negative), "switch", c.eor_dwell_s
+            c.bits |= NEGATIVE_END_OF_RUN  # the switch is made
+        if c.phase == "switch":
+            if dt < c.phase_left:
+                c.phase_left -= dt
+                return 0.0
+            dt -= c.phase_left
+            c.phase, c.phase_left = "", 0.0
+            c.bits &= ~NEGATIVE_END_OF_RUN  # off the switch again, on the way to the index
+        return dt
 
     def _reply(self, line: str) -> str | None:
         self.lines.append(line)
@@ -173,6 +252,8 @@ class Smc100Emulator(PtyDevice):
             t = v if cmd == "PA" else c.target + v
             if not referenced:
                 c.error = "H"
+            elif c.state in ("46", "47"):
+                c.error = "D"  # no move in JOGGING (leave it with JD)
             elif c.state in ("3C", "3D", "3E"):
                 c.error = "J"
             elif not c.low <= t <= c.high:
@@ -187,14 +268,27 @@ class Smc100Emulator(PtyDevice):
                 c.error = "K"
             else:
                 c.state, c.bits = "1E", 0
+                c.phase = "seek" if c.home_type == 3 else ""
             return None
         if cmd == "ST":
             if c.state in ("28", "1E", "1F"):
                 c.target = c.position
                 c.state = "33" if c.state == "28" else "0B"
+                c.phase = ""
+            elif c.state in ("46", "47"):
+                c.jog_velocity = 0.0  # stopped; still JOGGING until JD
             return None
         if cmd == "RS":
-            c.state, c.bits = "0A", 0
+            c.state, c.bits, c.phase, c.jog_velocity = "0A", 0, "", 0.0
+            return None
+        if cmd == "JD":
+            if c.state in ("46", "47") and c.jog_velocity == 0.0:
+                c.state = "35"
+            elif c.state in ("46", "47"):
+                c.error = "D"  # a jog key is held: the manual allows JD only with the stage at rest
+            return None
+        if cmd == "JM" and arg in ("0", "1"):
+            c.keypad = arg == "1"
             return None
         if cmd == "MM":
             if arg == "1" and c.state in ("3C", "3D", "3E"):

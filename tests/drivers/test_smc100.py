@@ -202,3 +202,58 @@ def test_a_homing_time_out_is_named():
         assert e.value.state == "not referenced from homing (homing time out)"
         assert "1OR" in emu.lines and clock.fault is None
         stage.close()
+
+
+def test_homing_onto_the_eor_switch_is_not_a_fault():
+    """Home search type 3 (EoR- switch and encoder index) runs onto the negative end-of-run switch: TS reports
+    0x0001 in HOMING while the stage is on it, and the homing goes on to READY at the index. A driver that took
+    every bit during homing for a fault would refuse a controller configured so."""
+    clock = VirtualClock()
+    with Smc100Emulator(addresses=(1,), clock=clock, home_type=3) as emu:
+        stage = Smc100Stage(Smc100Bus(emu.port, clock=clock), SPECS[:1])
+        stage.connect()
+        yaw = stage.axes["yaw"]
+        seen = []
+        read = yaw.state
+        yaw.state = lambda: seen.append(read()) or seen[-1]
+        stage.home()
+        assert (0x0001, "1E") in seen and seen[-1] == (0, "32")
+        assert stage.is_homed and yaw.position() == pytest.approx(0.0)
+        assert stage.move({"yaw": 10.0})["yaw"] == pytest.approx(10.0)
+        stage.close()
+
+
+def test_an_eor_switch_is_still_a_fault_outside_homing():
+    """The same controller (HT 3) after homing: a limit switch during a move ends it by name."""
+    clock = VirtualClock()
+    with Smc100Emulator(addresses=(1,), clock=clock, home_type=3) as emu:
+        stage = Smc100Stage(Smc100Bus(emu.port, clock=clock), SPECS[:1])
+        stage.connect()
+        stage.home()
+        stage.move({"yaw": -100.0}, wait=False)
+        emu.positioner_error(1, 0x0001)
+        with pytest.raises(DeviceError, match=r"positioner error 0x0001 \(negative end of run\)"):
+            stage.axes["yaw"].wait(30.0)
+        stage.close()
+
+
+def test_a_stage_jogged_from_the_keypad_is_moving(chain):
+    """The SMC-RC's jog key held: the controller is in JOGGING from READY (46) and the stage moves, so the
+    driver reports it moving (JOGGING from DISABLE, 47, likewise) — else the engine would take a frame while an
+    operator turns the stage; a move asked meanwhile is refused in the controller's words."""
+    emu, stage, clock = chain
+    stage.home()
+    yaw = stage.axes["yaw"]
+    emu.jog(1, 5.0)
+    assert yaw.is_moving()
+    clock.sleep(1.0)
+    assert yaw.position() == pytest.approx(5.0) and yaw.is_moving()
+    with pytest.raises(DeviceError, match="command not allowed"):
+        yaw.move_to(20.0, wait=False)
+    emu.jog(1, 0.0)
+    stage.bus.send(1, "JD")
+    assert not yaw.is_moving()
+    stage.bus.send(1, "MM0")
+    assert not yaw.is_moving()  # DISABLE from READY
+    emu.jog(1, -5.0)
+    assert yaw.is_moving() and yaw.state() == (0, "47")
