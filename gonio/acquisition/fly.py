@@ -57,12 +57,18 @@ from gonio.base.errors import InputError
 from gonio.physics.geometry import from_half_diff, to_half_diff
 from gonio.rigs.kinematics import Gonio4, Sphere, Unreachable, trapezoid_time
 
-__all__ = ["MAX_BLUR_DEG", "MIN_BLUR_DEG", "blur_rates", "fly_groups", "frame_exposure_index", "sweep_schedule",
+__all__ = ["MAX_BLUR_DEG", "MIN_BLUR_DEG", "MAX_SWEEP_FRAMES", "MAX_GROUP_FRAMES", "MAX_SWEEP_DEG", "blur_rates", "fly_groups", "frame_exposure_index", "sweep_schedule",
            "estimate_fly", "check_sweep", "third_stops"]
 
 #: the blur limit, deg: above 10 deg a frame smears over ten θd bins of MERL's; below 0.01 deg the sweep would be
 #: slower than stop-and-go on every rig (and finer than the smallest θh bins but one)
 MIN_BLUR_DEG, MAX_BLUR_DEG = 0.01, 10.0
+#: Bounds of what a plan file's sweep group may ask for, checked when the plan is read (planfile), before anything
+#: is allocated: a sweep lies within one turn of its axis, so its frames are at most 360 deg apart and span at most
+#: 360 deg; 100,000 frames space a turn 0.0036 deg apart, finer than the smallest blur limit (0.01 deg) needs at
+#: the reference rigs' rates (at most 2 deg of angle a deg of the arm); a group's frames (frames × the bracket's
+#: exposures: the engine lists them) at most ten such sweeps
+MAX_SWEEP_FRAMES, MAX_GROUP_FRAMES, MAX_SWEEP_DEG = 100_000, 1_000_000, 360.0
 #: the step (deg of the axis) of the finite difference of the angles' rates
 _DELTA_DEG = 0.05
 #: the measured range stays this far (deg) inside the arm's limits and separation: room for a ramp (at 3 deg/s on

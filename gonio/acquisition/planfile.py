@@ -14,7 +14,7 @@ import json
 import math
 from pathlib import Path
 
-from gonio.acquisition.fly import check_sweep
+from gonio.acquisition.fly import MAX_GROUP_FRAMES, MAX_SWEEP_DEG, MAX_SWEEP_FRAMES, check_sweep
 from gonio.base.errors import InputError
 from gonio.base.files import atomic_write
 from gonio.rigs.kinematics import Unreachable
@@ -137,6 +137,24 @@ def _check_sweep_fields(name: str, p: dict, where: str) -> None:
             raise InputError(name, f"expected a finite number, got {p.get(key)!r}", field=f"{where}.{key}")
     if not (_count(p.get("frames")) and p["frames"] >= 1):
         raise InputError(name, f"expected an integer >= 1, got {p.get('frames')!r}", field=f"{where}.frames")
+    # sizes bounded before anything is built from them (the engine lists a group's frames, the checks its schedule)
+    n = p["frames"]
+    if n > MAX_SWEEP_FRAMES:
+        raise InputError(name, f"at most {MAX_SWEEP_FRAMES:,} frames a sweep, got {n:,} (a sweep lies within one turn "
+                         f"of its axis: {MAX_SWEEP_FRAMES:,} frames space it {MAX_SWEEP_DEG / MAX_SWEEP_FRAMES:g} deg "
+                         "apart); plan again with gonio plan --fly", field=f"{where}.frames")
+    step = p["step"]
+    if abs(step) > MAX_SWEEP_DEG:
+        raise InputError(name, f"at most {MAX_SWEEP_DEG:g} deg between frames (one turn of the axis), got {step!r}; "
+                         "plan again with gonio plan --fly", field=f"{where}.step")
+    if (n - 1) * abs(step) > MAX_SWEEP_DEG:
+        raise InputError(name, f"the sweep's frames span {(n - 1) * abs(step):.6g} deg ((frames - 1) · |step|), more "
+                         f"than one turn of the axis ({MAX_SWEEP_DEG:g} deg); plan again with gonio plan --fly",
+                         field=f"{where}.frames")
+    if n * len(p["bracket"]) > MAX_GROUP_FRAMES:
+        raise InputError(name, f"at most {MAX_GROUP_FRAMES:,} frames a sweep group (frames × the bracket's exposures), "
+                         f"got {n:,} × {len(p['bracket']):,}; plan again with gonio plan --fly",
+                         field=f"{where}.bracket")
     sp = p.get("speeds")
     if not (isinstance(sp, list) and len(sp) == len(p["bracket"]) and all(_finite(v) and v > 0 for v in sp)):
         raise InputError(name, "expected one speed > 0 (deg/s) per exposure of the bracket", field=f"{where}.speeds")

@@ -417,6 +417,43 @@ def test_a_malformed_sweep_is_refused_in_one_line_and_nothing_is_written(sphere_
     assert not out.exists()
 
 
+@pytest.fixture(scope="module")
+def sphere_plan():
+    """SPHERE_OPT's plan alone (no run): for the tests of what a plan file may hold."""
+    return make_plan(load_rig(SPHERE_256), SPHERE_OPT)
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda g: g.update(frames=10**12), "poses[1].frames: at most 100,000 frames a sweep"),
+    (lambda g: g.update(frames=100_001), "poses[1].frames: at most 100,000 frames a sweep"),
+    (lambda g: g.update(step=1e308), "poses[1].step: at most 360 deg between frames"),
+    (lambda g: g.update(step=-400.0), "poses[1].step: at most 360 deg between frames"),
+    (lambda g: g.update(frames=1000), "poses[1].frames: the sweep's frames span"),
+    (lambda g: g.update(bracket=g["bracket"] * 40_000, speeds=g["speeds"] * 40_000),
+     "poses[1].bracket: at most 1,000,000 frames a sweep group"),
+], ids=["frames-1e12", "frames-100001", "step-1e308", "step-400", "span", "bracket"])
+@pytest.mark.parametrize("command", ["acquire", "dry-run", "show"])
+def test_a_sweep_too_large_to_hold_is_refused_when_the_plan_is_read(sphere_plan, tmp_path, capsys, edit, message,
+                                                                    command):
+    """A sweep group asking for 10^12 frames (or a step of 1e308 deg) was read without a word: gonio plan --show
+    printed its summary and gonio acquire (--dry-run too) died of a MemoryError building the frames' schedule.
+    Every command refuses it when the plan file is read: exit 2, one line naming the pose, the field and the
+    bound, nothing written."""
+    from gonio.cli.main import main
+
+    bad = json.loads(json.dumps(sphere_plan))
+    edit(bad["poses"][1])
+    (tmp_path / "bad.json").write_text(json.dumps(bad))
+    out = tmp_path / "run"
+    args = {"show": ["plan", "--show", str(tmp_path / "bad.json")]}.get(command) or [
+        "acquire", "--rig", SPHERE_256, "--plan", str(tmp_path / "bad.json"), "--out", str(out), "--quiet",
+        *(["--dry-run"] if command == "dry-run" else [])]
+    assert main(args) == 2
+    cap = capsys.readouterr()
+    assert message in cap.err and "bad.json" in cap.err and len(cap.err.strip().splitlines()) == 1, cap.err
+    assert cap.out == "" and not out.exists() and sorted(os.listdir(tmp_path)) == ["bad.json"]
+
+
 @pytest.mark.parametrize("args, message", [
     (["--max-blur", "1"], "--max-blur: applies to fly scans only"),
     (["--fly-range", "full"], "--fly-range: applies to fly scans only"),
