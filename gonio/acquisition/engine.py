@@ -496,22 +496,29 @@ def _run_sweeps(rig, out: Path, idx: int, group: dict, have: dict, journal: Jour
         order = list(range(n)) if e % 2 == 0 else list(range(n - 1, -1, -1))
         missing = [k for k in order if frame_exposure_index(group, e, k) not in got]
         for run in _runs(missing):
+            # Ctrl+C is looked at after every wait, before what comes next: the move to the run-up's start, the
+            # run-up and the gaps between frames take seconds on a real rig, and a frame (or a sweep) started
+            # after it would run on, through a last sweep's frames to "run complete"
+            if interrupted["flag"]:
+                raise KeyboardInterrupt
             sch = sweep_schedule(group, e, run, spec, rig.file.readout_s)
             _move_verified(rig, {**group["axes"], axis: sch["start"]}, opt)
+            if interrupted["flag"]:
+                raise KeyboardInterrupt
             rig.model.check_pose({**rig.stage.positions(), axis: sch["end"]})
             ax = rig.stage.axis(axis)
             t0 = rig.time()
             ax.sweep_to(sch["end"], sch["speed"])
             try:
                 for k, offset, at in zip(run, sch["offsets"], sch["starts"]):
-                    if interrupted["flag"]:
-                        raise KeyboardInterrupt
                     # when the arm passes the frame's start: on the trajectory the stage reports (GRBL's, anchored
                     # on its status reports), else on the planned trapezoid from the sweep's start
                     due = ax.sweep_passes(at)
                     wait = (t0 + offset if due is None else due) - rig.time()
                     if wait > 0:
                         rig.clock.sleep(wait)
+                    if interrupted["flag"]:  # during the run-up or the gap: no frame after it
+                        raise KeyboardInterrupt
                     x = frame_exposure_index(group, e, k)
                     got[x] = _capture_and_write(rig, out, idx, x, t, journal, crash, plan, sweep=(e, k),
                                                 late_s=max(0.0, -wait))

@@ -253,6 +253,61 @@ def test_kill_mid_sweep_then_resume_repeats_the_uninterrupted_run(sphere_run, tm
     assert len(sessions) == 3
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("sweep", [1, 3], ids=["second-sweep", "last-sweep"])
+def test_ctrl_c_in_a_sweeps_run_up_stops_before_its_first_frame_and_resumes(sphere_plan, tmp_path, capsys,
+                                                                           monkeypatch, sweep):
+    """Ctrl+C while the arm runs up to a sweep's first frame (the engine waiting for it to pass the frame's
+    start: seconds on a real rig): the run stops there — no frame taken after it, exit 1, one line with the
+    exact resume command, the journal closed by its "stopped" line — and the resume repeats the uninterrupted
+    run. The engine looked at the interrupt before the wait only: it took the frame, and on a last sweep of one
+    frame went on to "run complete", exit 0. The plan: a group of 3 frames × 3 exposures, then one of 1 frame;
+    SIGINT in the run-up of its second sweep (3 frames taken before) or of its last (9 before)."""
+    import signal
+
+    from drivers.clock import VirtualClock
+    from gonio.cli.main import main
+    from simulator.stage import SimAxis
+
+    g = dict(sphere_plan["poses"][1], frames=3)
+    last = next(p for p in sphere_plan["poses"] if p["frames"] == 1 and len(p["bracket"]) == 1)
+    write_plan({**sphere_plan, "poses": [g, last], "order": [0, 1]}, tmp_path / "plan.json")
+    (tmp_path / "s.toml").write_text(NOISY)
+    args = ["acquire", "--rig", SPHERE_256, "--plan", str(tmp_path / "plan.json"), "--scene",
+            str(tmp_path / "s.toml"), "--quiet"]
+    assert main([*args, "--out", str(tmp_path / "ref")]) == 0
+    capsys.readouterr()
+    started, sleep = SimAxis._do_start_sweep, VirtualClock.sleep
+    state = {"sweeps": 0, "armed": False}
+
+    def start_sweep(self, target, speed):
+        started(self, target, speed)
+        state["armed"] = state["sweeps"] == sweep
+        state["sweeps"] += 1
+
+    def sleep_then_interrupt(self, seconds):
+        if state["armed"]:  # the first wait after the sweep starts: the run-up to its first frame
+            state["armed"] = False
+            os.kill(os.getpid(), signal.SIGINT)
+        sleep(self, seconds)
+
+    monkeypatch.setattr(SimAxis, "_do_start_sweep", start_sweep)
+    monkeypatch.setattr(VirtualClock, "sleep", sleep_then_interrupt)
+    out = tmp_path / "run"
+    assert main([*args, "--out", str(out)]) == 1
+    cap = capsys.readouterr()
+    resume = (f"gonio acquire --rig {SPHERE_256} --plan {tmp_path / 'plan.json'} --out {out} --scene "
+              f"{tmp_path / 's.toml'} --resume")
+    assert cap.err.startswith("gonio: error: interrupted") and cap.err.strip().endswith(resume), cap.err
+    assert len(cap.err.strip().splitlines()) == 1 and "run complete" not in cap.out
+    entries = Journal(out / "journal.jsonl").read()
+    assert entries[-1]["type"] == "stopped" and entries[-1]["reason"] == "interrupted"
+    assert sum(e["type"] == "frame" for e in entries) == {1: 3, 3: 9}[sweep]
+    monkeypatch.undo()
+    assert main([*args, "--out", str(out), "--resume"]) == 0
+    assert run_digest(out) == run_digest(tmp_path / "ref")
+
+
 def _overlapped_rig(tmp_path):
     """The small sphere rig with a camera that exposes while it reads out (as the bundled rigs' sensors do)."""
     from pathlib import Path
