@@ -7,7 +7,15 @@ import numpy as np
 import pytest
 
 from gonio.acquisition.planfile import read_plan, write_plan
-from gonio.acquisition.planner import VNDF_NODES, PlanOptions, make_plan, plan_targets, prior_ndf, targets_for
+from gonio.acquisition.planner import (
+    VNDF_NODES,
+    PlanOptions,
+    make_plan,
+    plan_targets,
+    prior_ndf,
+    targets_for,
+    vndf_shape,
+)
 from gonio.physics.brdf import load_material
 from gonio.physics.table.rgl import warped_pairs
 from gonio.rigs.rigfile import load_rig
@@ -39,6 +47,41 @@ def test_at_normal_incidence_the_warped_normals_follow_ggx_s_projected_distribut
     assert len(th) == pytest.approx(n * n * cdf(math.pi / 4), abs=2 * n)
     for t0 in (alpha, 2 * alpha):
         assert np.mean(th < t0) == pytest.approx(cdf(t0) / cdf(math.pi / 4), abs=1.5 / n), t0
+
+
+@pytest.mark.parametrize("alpha", [0.1, 0.3])
+def test_at_normal_incidence_each_row_of_cell_centres_lands_on_its_quantile(alpha):
+    """Dupuy and Jakob warp the centres of an n × n grid: at θi = 0 the VNDF is D cos θm, independent of the
+    azimuth, so the k-th elevation the grid reaches is the quantile (k + ½)/n of GGX's projected CDF,
+    tan²θ / (α² + tan²θ) (Walter et al. 2007), to a twentieth of a cell (the NDF's 64 nodes cost 0.02). A grid
+    shifted by half a cell (corners k/n, or (k + 1)/n, for centres) is off by 0.5 — which the share-of-the-lobe
+    test above, at 1.5/n, cannot see."""
+    n = 24
+    wi, wo = warped_pairs(_ggx_nodes(alpha), [0.0], n)
+    h = wi + wo
+    th = np.unique(np.round(np.arccos(np.clip(h[:, 2] / np.linalg.norm(h, axis=1), -1.0, 1.0)), 9))
+    cdf = np.tan(th) ** 2 / (alpha**2 + np.tan(th) ** 2)
+    assert th.size == int(n * (1 / (alpha**2 + 1)) + 0.5)  # the rows whose normals stay within 45°
+    np.testing.assert_allclose(cdf * n, np.arange(th.size) + 0.5, atol=0.05)
+
+
+def test_the_incident_elevations_run_evenly_to_85_degrees():
+    """The scheme's incidences are n_θi elevations evenly from 0 to 85° (the rigs reach that far; beyond it the
+    camera sees the sample edge-on). Each target's pair, rebuilt from (θh, θd, φd) with φh = 0 (θi and θo do
+    not depend on φh), has one of its directions on one of them — either, since φd folded into [0, π) may
+    swap ωi and ωo (reciprocity) — and each elevation is used, 85° too."""
+    from gonio.physics.geometry import from_half_diff
+
+    opt = PlanOptions("vndf-warped", samples=512, ndf=tuple(_ggx_nodes(0.3)))
+    t = targets_for(opt)
+    nt, _ = vndf_shape(512)
+    wi, wo = from_half_diff(t[:, 0], t[:, 1], t[:, 2])
+    both = np.degrees(np.arccos(np.clip(np.stack([np.asarray(wi)[:, 2], np.asarray(wo)[:, 2]], 1), -1.0, 1.0)))
+    levels = np.linspace(0.0, 85.0, nt)
+    off = np.abs(both[:, :, None] - levels)  # (targets, ωi or ωo, level)
+    assert nt == 8 and np.all(off.min(axis=(1, 2)) < 1e-6)
+    used = {int(k) for k in np.argmin(off.min(axis=1), axis=1)}
+    assert used == set(range(nt))
 
 
 def test_the_prior_s_ndf_is_its_microfacet_distribution():
