@@ -192,3 +192,57 @@ def test_a_lamp_failing_during_the_sweep_is_a_non_monotone_error(tmp_path):
     with pytest.raises(InputError, match=r"sweep-.*\.dng.*not monotone in channel R.*\(.*sweep-.*\.dng\)"):
         radiometric(load_rig(GONIO4_320), out, RadiometricOptions(), scene=scene, progress=lambda s: None)
     assert not out.exists()
+
+
+def _flat(t, level):
+    """A 2 × 2 dark frame at ``level`` DN everywhere (one pixel per CFA site)."""
+    from drivers.frame import Frame
+
+    return Frame(raw=np.full((2, 2), level, dtype=np.uint16), exposure_s=t, gain=1.0, cfa_pattern="RGGB",
+                 black_level=np.full((2, 2), 100.0), white_level=4095, rig_time_s=0.0, wall_time=0.0)
+
+
+def test_the_dark_current_s_standard_error_is_the_least_squares_slope_s():
+    """Mean black levels 101, 103, 102 DN at 1, 2, 3 s: the line is 0.5 DN/s, its residuals −½, 1, −½ (1.5 DN²
+    on 3 − 2 = 1 degree of freedom), Σ(t − t̄)² = 2, so the slope's standard error is √(1.5 / 1 / 2) = 0.866
+    DN/s (Draper & Smith §1.4) — and what scipy's linregress says. Dividing by n − 1 would give 0.612."""
+    from scipy import stats
+
+    levels = {1.0: 101, 2.0: 103, 3.0: 102}
+    d = dark_statistics({t: [_flat(t, v), _flat(t, v)] for t, v in levels.items()})
+    assert d["dark_current_dn_per_s"] == pytest.approx(0.5, abs=1e-12)
+    assert d["dark_current_stderr_dn_per_s"] == pytest.approx(math.sqrt(0.75), rel=1e-12)
+    fit = stats.linregress(list(levels), list(levels.values()))
+    assert d["dark_current_stderr_dn_per_s"] == pytest.approx(fit.stderr, rel=1e-12)
+    four = {0.5: 100, 1.0: 104, 2.0: 103, 4.0: 109}
+    d4 = dark_statistics({t: [_flat(t, v), _flat(t, v)] for t, v in four.items()})
+    assert d4["dark_current_stderr_dn_per_s"] == pytest.approx(stats.linregress(list(four), list(four.values()))
+                                                                .stderr, rel=1e-12)
+
+
+def test_the_dark_current_s_standard_error_is_unbiased_over_many_darks():
+    """Monte Carlo, seeded: 1500 sets of dark frames (3 exposures, 2 frames of 2 × 2 pixels, σ = 20 DN) whose
+    true dark current is 3 DN/s. The slope's true variance is σ_y² / Σ(t − t̄)² with σ_y² = (σ² + 1/12) / 8 (the
+    mean of 8 pixels, rounded to whole DN); the mean of the reported standard error squared matches it to 10 %
+    (its spread: √(2 / 1500) = 3.7 %), and so does the scatter of the slopes. On n − 1 degrees of freedom the
+    mean would be half of it."""
+    from drivers.frame import Frame
+
+    rng = np.random.default_rng(30)
+    t = np.array([0.5, 2.0, 8.0])
+    sigma = 20.0
+    var_y = (sigma**2 + 1.0 / 12.0) / 8.0
+    true_var = var_y / float(np.sum((t - t.mean()) ** 2))
+    se2, slopes = [], []
+    for _ in range(1500):
+        darks = {}
+        for ti in t:
+            raw = np.round(1000.0 + 3.0 * ti + rng.normal(0.0, sigma, (2, 2, 2))).astype(np.uint16)
+            darks[float(ti)] = [Frame(raw=r, exposure_s=float(ti), gain=1.0, cfa_pattern="RGGB",
+                                      black_level=np.full((2, 2), 1000.0), white_level=4095, rig_time_s=0.0,
+                                      wall_time=0.0) for r in raw]
+        d = dark_statistics(darks)
+        se2.append(d["dark_current_stderr_dn_per_s"] ** 2)
+        slopes.append(d["dark_current_dn_per_s"])
+    assert np.mean(se2) == pytest.approx(true_var, rel=0.10)
+    assert np.var(slopes) == pytest.approx(true_var, rel=0.12) and np.mean(slopes) == pytest.approx(3.0, abs=0.1)
