@@ -547,11 +547,23 @@ def _capture_and_write(rig, out: Path, pose: int, k: int, exposure: float, journ
         "saturated_fraction": max(s["saturated_fraction"] for s in stats.values()), "max_signal_dn": signal_max,
     }
     if sweep is not None:  # a fly frame: where the exposure ended too, and which frame of which sweep it is
-        entry.update(positions_end=frame.info["positions_end"], rig_time_end_s=frame.info["rig_time_end_s"],
-                     sweep={"exposure": sweep[0], "frame": sweep[1]}, late_s=late_s)
+        entry.update(positions=_on_step(frame.positions), positions_end=_on_step(frame.info["positions_end"]),
+                     rig_time_end_s=frame.info["rig_time_end_s"], sweep={"exposure": sweep[0], "frame": sweep[1]},
+                     late_s=late_s)
     journal.append(entry)
     crash("journal-appended")
     return entry
+
+
+#: a fly frame's stamps are journalled on the mechanics' step (deg), as the simulator renders its sub-exposure poses
+#: (far below any encoder's: GRBL reports 1e-3 deg): the trajectory of a sweep read at a resumed run's other rig
+#: times, from another run-up, gives the same positions to 1e-13 deg only, and the journal (the reducer's geometry)
+#: would not repeat the uninterrupted run's
+STAMP_STEP_DECIMALS = 6
+
+
+def _on_step(positions: dict) -> dict:
+    return {k: round(float(v), STAMP_STEP_DECIMALS) for k, v in positions.items()}
 
 
 def _adapt(exposures: list[float], frames: dict, rigfile, opt: AcquireOptions):

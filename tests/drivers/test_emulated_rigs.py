@@ -183,7 +183,7 @@ def test_kill_mid_sweep_through_the_grbl_driver_then_resume_repeats_the_uninterr
     every frame's raw pixels equal an uninterrupted run's. A resumed sweep runs up from another place; frames
     triggered on the planned schedule rather than where the arm passes their start would expose elsewhere
     (the line's feed is rounded down to 0.1 units/min), and their pixels would differ."""
-    from gonio.acquisition.rundir import run_digest
+    from gonio.acquisition.rundir import last_frames, run_digest
 
     rig_path = _rig(tmp_path)
     plan = make_plan(load_rig(rig_path), FLY)
@@ -199,3 +199,10 @@ def test_kill_mid_sweep_through_the_grbl_driver_then_resume_repeats_the_uninterr
     r = _cli(rig_path, tmp_path / "plan.json", out)
     assert r.returncode == 0, r.stderr
     assert run_digest(out) == run_digest(ref)
+    # and every frame's stamps, at the exposure's start and end, the same floats (journalled on the mechanics'
+    # step): a resumed sweep triggered where the arm passes each frame's start, as the uninterrupted one did
+    a, b = (last_frames(Journal(d / "journal.jsonl").read()) for d in (ref, out))
+    assert a.keys() == b.keys()
+    assert any(a[k]["rig_time_s"] != b[k]["rig_time_s"] for k in a)
+    for k in a:
+        assert (a[k]["positions"], a[k]["positions_end"]) == (b[k]["positions"], b[k]["positions_end"]), k

@@ -15,7 +15,7 @@ from gonio.acquisition.engine import AcquireOptions, acquire
 from gonio.acquisition.fly import sweep_schedule
 from gonio.acquisition.planfile import check_plan_against_rig, read_plan, write_plan
 from gonio.acquisition.planner import PlanOptions, make_plan
-from gonio.acquisition.rundir import Journal, run_digest, run_frames
+from gonio.acquisition.rundir import Journal, last_frames, run_digest, run_frames
 from gonio.base.errors import InputError
 from gonio.physics.geometry import from_half_diff
 from gonio.physics.table import MERL_SHAPE
@@ -167,9 +167,10 @@ def test_frames_are_centred_where_the_plan_puts_them(sphere_run):
         for e in es:  # each exposure's frame on its own is centred there too
             c = 0.5 * (e["positions"]["light"] + e["positions_end"]["light"])
             assert c == pytest.approx(g["first"] + k * g["step"], abs=1e-6)
+            # (to 1e-6 relative, and the stamps' step: each is journalled to 1e-6 deg, the mechanics' step)
             assert e["positions_end"]["light"] - e["positions"]["light"] == pytest.approx(
                 sweep_schedule(g, e["sweep"]["exposure"], [k], rig.model.axes["light"], rig.readout_s)["direction"]
-                * g["speeds"][e["sweep"]["exposure"]] * e["exposure_s"], rel=1e-6)
+                * g["speeds"][e["sweep"]["exposure"]] * e["exposure_s"], rel=1e-6, abs=1e-6)
         n += 1
     assert n == sum(g["frames"] for g in plan["poses"])
 
@@ -230,27 +231,40 @@ def _cli(d, out, *extra, env=None):
 
 
 @pytest.mark.slow
-def test_kill_mid_sweep_then_resume_repeats_the_uninterrupted_run(sphere_run, tmp_path):
-    """kill -9 in the middle of a sweep (frames 9 and 40 of the run: inside the first group's first and second
-    exposures), then --resume: the sweep restarts from the first missing frame with its own run-up, and every
-    frame's raw pixels equal an uninterrupted run's (noise seeded per frame; positions on the mechanics' step)."""
-    d, rig, plan = sphere_run
-    # the plan's first two sweep groups (69 of its 102 frames) hold both kills: four runs of the whole plan
-    # cost this test a third more for nothing it checks
-    short = tmp_path / "short"
-    short.mkdir()
-    write_plan({**plan, "poses": plan["poses"][:2], "order": [0, 1]}, short / "plan.json")
-    (short / "noisy.toml").write_text(NOISY)
+def test_kill_mid_sweep_then_resume_repeats_the_uninterrupted_run(sphere_plan, tmp_path):
+    """kill -9 at the end of a group's last sweep (its frames journalled, the group not closed), then --resume
+    killed again mid-sweep (a frame's file written, its line not: inside the next group's second exposure, swept
+    back): the sweeps restart from the first missing frame with their own run-up, and the run is the
+    uninterrupted one bit for bit — every frame's raw pixels (noise seeded per frame), every journalled position
+    at the exposures' starts and ends, and the reduced table's every array. The stamps were 1e-13 deg off (a
+    trajectory read at other rig times) and the table's statistics 1e-14 relative."""
+    # the plan's first group (3 frames × 3 exposures) and its second cut to 4 frames: 21 frames hold both kills
+    # (the whole plan's 102 frames made this test take 46 s for nothing more it checks)
+    g0, g1 = sphere_plan["poses"][0], dict(sphere_plan["poses"][1], frames=4)
+    assert (g0["frames"], len(g0["bracket"]), len(g1["bracket"])) == (3, 3, 3)
+    write_plan({**sphere_plan, "poses": [g0, g1], "order": [0, 1]}, tmp_path / "plan.json")
+    (tmp_path / "noisy.toml").write_text(NOISY)
     ref, out = tmp_path / "ref", tmp_path / "run"
-    assert _cli(short, ref).returncode == 0
-    assert _cli(short, out, env={"GONIO_CRASH_AT": "journal-appended:9"}).returncode == -9
-    assert _cli(short, out, "--resume", env={"GONIO_CRASH_AT": "frame-written:31"}).returncode == -9
-    r = _cli(short, out, "--resume")
+    assert _cli(tmp_path, ref).returncode == 0
+    assert _cli(tmp_path, out, env={"GONIO_CRASH_AT": "journal-appended:9"}).returncode == -9
+    assert _cli(tmp_path, out, "--resume", env={"GONIO_CRASH_AT": "frame-written:6"}).returncode == -9
+    r = _cli(tmp_path, out, "--resume")
     assert r.returncode == 0, r.stderr
     assert run_digest(out) == run_digest(ref)
-    # the resumed sweeps started elsewhere than the uninterrupted ones: each frame still journals where it was
     sessions = [e for e in Journal(out / "journal.jsonl").read() if e.get("type") == "session"]
     assert len(sessions) == 3
+    # each resumed sweep ran up from elsewhere, at other rig times: the journal's stamps are still the same floats
+    a, b = (last_frames(Journal(d / "journal.jsonl").read()) for d in (ref, out))
+    assert a.keys() == b.keys() and len(a) == 21
+    moved = [k for k in a if a[k]["rig_time_s"] != b[k]["rig_time_s"]]
+    assert len(moved) >= 12  # the frames the resumes took, at other rig times
+    for k in a:
+        assert (a[k]["positions"], a[k]["positions_end"]) == (b[k]["positions"], b[k]["positions_end"]), k
+    rig = load_rig(SPHERE_256)
+    (ta, _), (tb, _) = (reduce_run(d, rig, EXACT, NoiseModel(2.0, 3.0)) for d in (ref, out))
+    for name in ("count", "sum_w", "sum_w2", "mean", "m2", "var_num"):
+        assert np.array_equal(getattr(ta, name), getattr(tb, name)), name
+    assert ta.count.sum() > 0
 
 
 @pytest.mark.slow
