@@ -57,8 +57,8 @@ from gonio.base.errors import InputError
 from gonio.physics.geometry import from_half_diff, to_half_diff
 from gonio.rigs.kinematics import Gonio4, Sphere, Unreachable, trapezoid_time
 
-__all__ = ["MAX_BLUR_DEG", "MIN_BLUR_DEG", "MAX_SWEEP_FRAMES", "MAX_GROUP_FRAMES", "MAX_SWEEP_DEG", "blur_rates", "fly_groups", "frame_exposure_index", "sweep_schedule",
-           "estimate_fly", "check_sweep", "third_stops"]
+__all__ = ["MAX_BLUR_DEG", "MIN_BLUR_DEG", "MAX_SWEEP_FRAMES", "MAX_GROUP_FRAMES", "MAX_SWEEP_DEG", "blur_rates",
+           "fly_groups", "frame_exposure_index", "sweep_schedule", "estimate_fly", "check_sweep", "third_stops"]
 
 #: the blur limit, deg: above 10 deg a frame smears over ten θd bins of MERL's; below 0.01 deg the sweep would be
 #: slower than stop-and-go on every rig (and finer than the smallest θh bins but one)
