@@ -330,3 +330,72 @@ def test_a_table_measured_on_the_simulated_rig_is_fitted_back_with_its_run(tmp_p
     assert r.metrics["chi2_dof"] == pytest.approx(1.0, abs=0.05) and 2 <= len(rounds) <= 5
     for n, x, se in zip(r.names, r.x, r.se):
         assert abs(x - truth[n]) < 3 * se, (n, x, truth[n], se)
+
+
+def _few_bins(material, seed, bins, shape=(6, 6, 12), rel=0.03):
+    """A table of ``material`` measured in only the ``bins`` (flat indices into the bins whose centre pair is
+    above the horizon), Gaussian noise of sd ``rel`` of each value, that sd its error. Returns the table and,
+    per measured bin, (ωi, ωo) at its centre, the noisy value and its sd — written here from the bin
+    centres ((i + ½)/n)² π/2, (j + ½)(π/2)/n, (k + ½)π/n and the half/difference frame, not read back through
+    the fit."""
+    from gonio.physics.geometry import from_half_diff
+    from gonio.physics.table import bin_angles
+
+    th, td, pd = bin_angles(shape)
+    I, J, K = np.meshgrid(*(np.arange(n) for n in shape), indexing="ij")
+    wi, wo = (np.asarray(w) for w in from_half_diff(th[I], td[J], pd[K]))
+    up = np.nonzero(((wi[..., 2] > 1e-3) & (wo[..., 2] > 1e-3)).ravel())[0]
+    pick = up[np.asarray(bins)]
+    idx = np.unravel_index(pick, shape)
+    rng = np.random.default_rng(seed)
+    f = material.eval(wi[idx], wo[idx])
+    sd = np.maximum(rel * f, 1e-4)
+    y = f + rng.normal(0.0, 1.0, f.shape) * sd
+    t = BRDFTable(shape)
+    t.add(idx, y, variances=sd**2)
+    return t, wi[idx], wo[idx], y, sd
+
+
+def test_chi2_per_degree_of_freedom_counts_the_parameters():
+    """Twelve bins (36 residuals) and five parameters: χ²/dof is Σ ((f_model − f)/σ)² / (36 − 5), computed
+    here from the fitted material's own evaluation at the bin centres — n/m = 14 %, which a χ²/dof that
+    forgot the parameters (Σ/36) cannot hide at this tolerance; the reported dof is 31 and χ² (the cost) the
+    sum itself."""
+    m = load_material("plastic-beckmann")
+    t, wi, wo, y, sd = _few_bins(m, 11, np.arange(0, 120, 10))
+    r = fit_table(t, parse_model("beckmann-dielectric+diffuse"), "chi2")
+    chi2 = float(np.sum(((r.model.eval(wi, wo) - y) / sd) ** 2))
+    assert r.n_bins == 12 and r.dof == 36 - 5
+    assert r.cost == pytest.approx(chi2, rel=1e-9)
+    assert r.metrics["chi2_dof"] == pytest.approx(chi2 / 31, rel=1e-9)
+
+
+def test_the_two_lobe_covariance_is_the_gauss_newton_one_after_the_lobes_are_swapped():
+    """A two-lobe fit refined from the swapped representation (α = 0.08, α₂ = 0.3, w = 0.7) is reported with
+    the sharper lobe second (α = 0.3, α₂ = 0.08, w = 0.3). Its standard errors and correlations are those of
+    (JᵀJ)⁻¹ with J the χ² residuals' Jacobian in the reported parameters, taken here by central differences of
+    the material's own evaluation: swapping the lobes maps w to 1 − w, which flips the sign of w's column —
+    without it w's correlations with α, η, α₂ come out with the wrong sign."""
+    truth = {"alpha": 0.3, "eta": 1.5, "second_alpha": 0.08, "second_weight": 0.3}
+    mat = load_material(_mat(ndf="ggx", fresnel="dielectric", **truth))
+    t, wi, wo, y, sd = _few_bins(mat, 3, np.arange(0, 600, 2), shape=(12, 12, 24))
+    r = fit_table(t, parse_model("ggx-dielectric", 2), "chi2", x0=[0.08, 1.5, 0.3, 0.7])
+    assert r.names == list(truth) and not r.at_bound
+    assert r.x[0] > r.x[2] and r.x == pytest.approx(list(truth.values()), rel=0.05)
+
+    def residuals(x):
+        doc = _mat(ndf="ggx", fresnel="dielectric", **dict(zip(r.names, (float(v) for v in x))))
+        return (((load_material(doc).eval(wi, wo) - y) / sd)).ravel()
+
+    J = np.empty((y.size, 4))
+    for q in range(4):
+        h = 1e-6 * abs(r.x[q])
+        up, down = r.x.copy(), r.x.copy()
+        up[q] += h
+        down[q] -= h
+        J[:, q] = (residuals(up) - residuals(down)) / (2 * h)
+    cov = np.linalg.inv(J.T @ J)
+    se = np.sqrt(np.diag(cov))
+    np.testing.assert_allclose(r.se, se, rtol=0.02)
+    np.testing.assert_allclose(r.corr, cov / np.outer(se, se), atol=0.02)
+    assert abs(r.corr[0, 3]) > 0.3  # w is correlated with α: a sign error shows
