@@ -187,3 +187,33 @@ def test_the_stopping_rule():
         AdaptiveOptions(0.03, budget_s=0.0)
     with pytest.raises(Exception, match="--model"):
         AdaptiveOptions(0.03, model="phong")
+
+
+def test_the_log_noise_of_a_measured_bin_is_its_standard_error_through_the_metric():
+    """A table measured 40 times per bin with noise of 5 % (each sample's variance recorded): its standard
+    errors, through log_noise2, give the variance of the metric's ln(1 + f cos θi). The reference is a seeded
+    Monte Carlo of that very quantity — 20,000 draws of each bin's mean, N(f, SE²), pushed through
+    ln(1 + max(f, 0) cos θi) — which agrees to 5 % (its own spread 1 %). Dropping the cos θi of the derivative
+    c / (1 + f c) is off by 1/cos² θi: more than 1.5× wherever cos θi < 0.8, and many bins are."""
+    from gonio.studies.adaptive import cos_i, log_noise2
+
+    shape = (4, 4, 8)
+    m = load_material("plastic-beckmann")
+    truth = BRDFTable.from_material(m, shape)
+    idx = np.nonzero(above_horizon(shape))
+    f = truth.mean[idx]
+    sd = 0.05 * f + 1e-3
+    rng = np.random.default_rng(20)
+    t = BRDFTable(shape)
+    k = 40
+    rep = tuple(np.repeat(a, k) for a in idx)
+    t.add(rep, np.repeat(f, k, axis=0) + rng.normal(0.0, 1.0, (f.shape[0] * k, 3)) * np.repeat(sd, k, axis=0),
+          variances=np.repeat(sd, k, axis=0) ** 2)
+    mean, se = t.mean[idx], t.std_error()[idx]
+    np.testing.assert_allclose(se, sd / math.sqrt(k), rtol=1e-9)  # a real standard error: the propagated one
+    c = cos_i(shape)[idx]
+    got = log_noise2(mean, se, c)
+    draws = mean[None] + rng.normal(0.0, 1.0, (20000,) + mean.shape) * se[None]
+    mc = np.var(np.log1p(np.maximum(draws, 0.0) * c[None, :, None]), axis=0)
+    assert c.min() > 0 and np.count_nonzero(c < 0.8) >= 10
+    np.testing.assert_allclose(got, mc, rtol=0.05)
