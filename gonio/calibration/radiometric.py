@@ -57,7 +57,7 @@ from gonio.base.files import sha256_file
 from gonio.calibration.sidefiles import SideFiles
 from gonio.calibration.white import white_reference
 from gonio.reduction.hdr import NoiseModel
-from gonio.rigs.caldocs import document_head, load_calibrations
+from gonio.rigs.caldocs import document_head, load_calibrations, read_calibration_doc
 from gonio.rigs.rig import open_rig
 from gonio.rigs.rigfile import RigFile
 from gonio.rigs.scenes import scene_variant
@@ -92,6 +92,14 @@ class RadiometricOptions:
         if not 0 < self.linearity_tolerance < 1:
             raise InputError("--linearity-tolerance", f"{self.linearity_tolerance:g} is not a relative tolerance in "
                              "(0, 1), e.g. 0.01 for 1 %")
+        if not 0 < self.warmup_tolerance < 1:  # NaN fails here too (it was taken for a lamp that never settles)
+            raise InputError("--warmup-tolerance", f"{self.warmup_tolerance:g} is not a relative tolerance in (0, 1), "
+                             "e.g. 1e-3")
+        # stability is a change over warmup_window_s: a shorter wait cannot see it (-1 was an IndexError, NaN
+        # was accepted and wrote the file)
+        if not (math.isfinite(self.warmup_timeout_s) and self.warmup_timeout_s >= self.warmup_window_s):
+            raise InputError("--warmup-timeout", f"{self.warmup_timeout_s:g} s: give a finite wait of at least "
+                             f"{self.warmup_window_s:g} s (the window over which the light's stability is judged)")
 
 
 # ----------------------------------------------------------------- analysis (pure)
@@ -249,6 +257,9 @@ def radiometric(rig: RigFile, out, opts: RadiometricOptions = RadiometricOptions
         glo, ghi = rig.gain_range
         if not glo <= gain <= ghi:
             raise InputError("--gain", f"{gain:g} is outside the camera's [{glo:g}, {ghi:g}]")
+    for path, kind in ((opts.camera_file, "camera"), (opts.pose_file, "pose")):
+        if path:  # --camera a camera calibration, --pose a pose one: a radiometric file in --pose was taken
+            read_calibration_doc(path, kind)
     geo = load_calibrations([p for p in (opts.camera_file, opts.pose_file) if p], rig)
     half = opts.sweep // 2
     sweep = sorted({float(min(max(t_ref * math.sqrt(2.0) ** (k - half + 1), lo), hi)) for k in range(opts.sweep)})

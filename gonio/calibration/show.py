@@ -3,18 +3,46 @@
 from __future__ import annotations
 
 from gonio.base.errors import InputError
+from gonio.base.files import sha256_file
 from gonio.calibration.camera import camera_lines
 from gonio.calibration.pose import pose_lines
 from gonio.calibration.radiometric import dark_current_text
 from gonio.calibration.sidefiles import resolve
 from gonio.rigs.caldocs import read_calibration, read_calibration_doc
 
-__all__ = ["show_lines"]
+__all__ = ["show_lines", "checked_inputs"]
 
 
-def show_lines(path) -> list[str]:
-    """A calibration file, for a person."""
+def checked_inputs(path, doc: dict) -> list[str]:
+    """The frames a calibration records (``inputs`` and ``images`` with a sha256), each checked against its
+    checksum: a changed one is damage (InputError naming it); missing ones are one note line (a document copied
+    without its ``<stem>.frames/`` still holds its estimates)."""
+    entries = [e for key in ("inputs", "images") for e in doc.get(key) or []
+               if isinstance(e, dict) and isinstance(e.get("file"), str) and isinstance(e.get("sha256"), str)]
+    missing = []
+    for e in entries:
+        f = resolve(path, e["file"])
+        if not f.is_file():
+            missing.append(f)
+        elif sha256_file(f) != e["sha256"]:
+            raise InputError(str(f), f"its checksum is not the one {path} recorded: the calibration's frames were "
+                             "changed (measure the calibration again, or restore the frame)")
+    if missing:
+        return [f"note: {len(missing)} of the {len(entries)} frames it records are not beside it (e.g. {missing[0]}); "
+                "its estimates stand, its evidence is elsewhere"]
+    return []
+
+
+def show_lines(path, rig=None) -> list[str]:
+    """A calibration file, for a person; ``rig`` (a RigFile): refused if the calibration is another rig's."""
     doc = read_calibration_doc(path)
+    if rig is not None and doc.get("rig") not in (None, "", rig.name):
+        raise InputError(str(path), f"a calibration of rig {doc.get('rig')!r}, not {rig.name!r}", field="rig")
+    checks = checked_inputs(path, doc)
+    return _lines(path, doc) + checks
+
+
+def _lines(path, doc: dict) -> list[str]:
     head = [f"{path}: {doc['kind']} calibration of rig {doc.get('rig', '?')}, "
             f"{doc.get('date', '?')}, gonio {doc.get('gonio_version', '?')}"]
     if doc["kind"] in ("camera", "pose"):

@@ -10,6 +10,7 @@ import numpy as np
 from drivers.errors import DeviceError
 from drivers.raw import write_dng
 from gonio.base.errors import InputError
+from gonio.base.outputs import output_file
 from gonio.rigs.kinematics import Unreachable
 from gonio.rigs.rig import open_rig
 from gonio.rigs.rigfile import load_rig
@@ -74,9 +75,9 @@ def cmd_capture(args) -> int:
     out = Path(args.output)
     if out.suffix.lower() != ".dng":
         raise InputError(args.output, "the frame is written as DNG: give a .dng output path")
-    for p in filter(None, [out, Path(args.png) if args.png else None]):
-        if not p.parent.is_dir() and str(p.parent):
-            raise InputError(str(p), f"the folder {str(p.parent)!r} does not exist")
+    output_file(out, "--output")
+    if args.png:
+        output_file(args.png, "--png", inputs=(out,), suffixes=(".png",))
     rig = open_rig(load_rig(args.rig), args.scene)
     if args.at:
         unknown = [a for a in args.at if a not in rig.model.axes]

@@ -22,8 +22,10 @@ def register(sub) -> None:
 
 
 def cmd_demo(args) -> int:
+    from gonio.base.outputs import output_folder
     from gonio.rigs.rigfile import load_rig
     from gonio.studies.demo import run_demo
 
+    output_folder(args.out, "--out")
     print("\n".join(run_demo(Path(args.out), load_rig(args.rig), args.quick, args.quiet)))
     return 0

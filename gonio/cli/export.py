@@ -15,6 +15,7 @@ import numpy as np
 from gonio import __version__
 from gonio.base.errors import InputError
 from gonio.base.files import atomic_write
+from gonio.base.outputs import output_file
 from gonio.physics.brdf.material import load_material, read_material_file, resolve_material
 from gonio.physics.brdf.mitsuba import NoEquivalent, mitsuba_dict, mitsuba_xml
 from gonio.physics.brdf.pbrt import pbrt_material
@@ -28,6 +29,8 @@ SUFFIX = {"mitsuba": ".xml", "mitsuba-dict": ".json", "pbrt": ".pbrt", "rgl-bsdf
 
 #: an output's extension → its format, where --format is not given
 FORMAT_OF_SUFFIX = {v: k for k, v in SUFFIX.items()}
+#: --grid's default: 16 incident elevations, a 32 × 32 warped grid each
+GRID = (16, 32)
 #: the most samples (incident elevations × N²) a .bsdf is built with: 2²¹ makes a 50 MB spectral file in a few
 #: minutes and 1 GB of memory; beyond, the memory of two cores' machines runs out first
 MAX_SAMPLES = 1 << 21
@@ -43,6 +46,16 @@ def grid(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(f"expected N_THETA_I,N: 2 to 256 incident elevations and a 2 to 512 grid, "
                                          f"got {text!r}")
     return a, b
+
+
+def only_for_bsdf(args, fmt: str) -> None:
+    """--grid and --rgb shape a .bsdf file only: refused, not ignored, for any other format (issue 30)."""
+    if fmt == "rgl-bsdf":
+        return
+    for flag, given in (("--grid", args.grid is not None), ("--rgb", args.rgb)):
+        if given:
+            raise InputError(flag, f"applies to --format rgl-bsdf only; --format {fmt} has nothing it sets: leave "
+                             "it out")
 
 
 def is_table(path: str) -> bool:
@@ -109,13 +122,12 @@ def brdf_source(source: str, fill: str | None):
 
 def export_for_renderer(args, fmt: str) -> int:
     """gonio export INPUT --format mitsuba|mitsuba-dict|rgl-bsdf -o OUT (module docstring)."""
-    out = Path(args.output)
     source = args.table
     want = SUFFIX[fmt]
-    if out.suffix.lower() != want:
+    if Path(args.output).suffix.lower() != want:
         raise InputError(args.output, f"--format {fmt} writes a {want} file; give an output ending in {want}")
-    if not out.parent.is_dir():
-        raise InputError(args.output, "its folder does not exist; make it first")
+    only_for_bsdf(args, fmt)
+    out = output_file(args.output, "--output", inputs=(source,))
     if fmt != "rgl-bsdf":
         if is_table(source):
             raise InputError(source, f"is a table; --format {fmt} exports a material (fit one with gonio fit, or "
@@ -141,7 +153,7 @@ def export_for_renderer(args, fmt: str) -> int:
             print(f"note: {n}")
         print(f"wrote {out}")
         return 0
-    n_theta, n = args.grid
+    n_theta, n = args.grid or GRID
     if n_theta * n * n > MAX_SAMPLES:
         mb = n_theta * n * n * (8 if args.rgb else 11) * 4 / 1e6
         raise InputError("--grid", f"{n_theta},{n} is {n_theta * n * n:,} samples (a file of about {mb:,.0f} MB); at "

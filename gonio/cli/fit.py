@@ -11,6 +11,7 @@ import numpy as np
 from gonio import __version__
 from gonio.base.errors import InputError
 from gonio.base.files import atomic_write, sha256_file
+from gonio.base.outputs import input_file, output_file, output_folder
 from gonio.physics.table import read_table
 from gonio.studies.fit import (
     CUTOFF_DEG,
@@ -79,6 +80,9 @@ def cmd_fit(args) -> int:
             raise InputError("--run", "is for one model's fit: give it with --model, not --compare")
         if args.model or args.output:
             raise InputError("--compare", "fits every family and writes no material: give it without --model and -o")
+        input_file(args.table, "TABLE", "table")
+        if args.out:
+            output_folder(args.out, "--out", inputs=(args.table,))
         table = read_table(args.table)
         rows = compare_families(table, args.metric, args.channels, args.lobes, cutoff_deg=args.cutoff_deg,
                                 source=args.table)
@@ -91,12 +95,10 @@ def cmd_fit(args) -> int:
         raise InputError("--model", "name the model to fit (e.g. ggx-conductor), or give --compare")
     if not args.output:
         raise InputError("--output", "name the material file to write (-o FITTED.toml)")
-    if Path(args.output).suffix != ".toml":
-        raise InputError(args.output, "a material file ends in .toml")
-    if not Path(args.output).resolve().parent.is_dir():
-        raise InputError(args.output, "its folder does not exist; make it first")
-    if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
-        raise InputError(args.out, "is a file; --out names a folder for the pictures")
+    input_file(args.table, "TABLE", "table")
+    output_file(args.output, "--output", inputs=(args.table,), suffixes=(".toml",))
+    if args.out:  # every output checked before the fit, so that a refusal of the second leaves no first
+        output_folder(args.out, "--out", inputs=(args.table,))
     family = parse_model(args.model, args.lobes, args.masking)
     if args.truth:
         from gonio.physics.brdf import load_material

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from gonio.base.errors import GonioError, InputError
 from gonio.base.files import atomic_write
+from gonio.base.outputs import input_file, input_folder, output_file, output_folder
 from gonio.cli import export as export_cmd
 from gonio.physics.brdf import load_material, resolve_material
 from gonio.physics.table import FilledLayer, fill_nearest, filled_side_file, read_table, write_table
@@ -32,8 +33,9 @@ def register(sub) -> None:
         description="Decode every frame of a run (rawpy), merge each bracket (inverse-variance HDR), turn radiance "
         "into BRDF with the radiometric calibration and the rig's kinematics, and bin the samples into a table with "
         "a standard error per bin. Frames whose checksum fails are reported and skipped. A run that is not complete "
-        "(killed or stopped before its end, being written, frames missing or damaged) is reduced and its table marked "
-        "so (metadata 'complete': false, 'incomplete': why); the exit status is then 1 unless --allow-incomplete.",
+        "(killed or stopped before its end, being written, frames missing or damaged) is reported, its table is not "
+        "written and the exit status is 1; with --allow-incomplete its table is written, marked so (metadata "
+        "'complete': false, 'incomplete': why), and the exit status is 0.",
     )
     r.add_argument("run", metavar="RUN", nargs="+",
                    help="a run directory (gonio acquire --out); several (a material library) with -o a folder")
@@ -45,8 +47,9 @@ def register(sub) -> None:
                    "run manifest's calibrations, else RUN/calibration.json")
     r.add_argument("--rig", metavar="RIG", help="the rig file (default: the one the run's manifest names)")
     r.add_argument("--allow-incomplete", action="store_true",
-                   help="exit 0 for a run that is not complete (killed or stopped before its end, frames missing or "
-                   "damaged); its table says so either way, and without this the exit status is 1")
+                   help="write the table of a run that is not complete (killed or stopped before its end, frames "
+                   "missing or damaged), marked so, and exit 0; without this such a run's table is not written and "
+                   "the exit status is 1")
     r.add_argument("--dask", action="store_true",
                    help="reduce on a Dask cluster: the one at --scheduler, or else a LocalCluster on this machine; "
                    "needs pip install 'gonio[dask]'")
@@ -78,7 +81,7 @@ def register(sub) -> None:
     e.add_argument("--fill", choices=["nearest", "layer"], help="nearest: add a flagged, hole-filled layer (for "
                    "rgl-bsdf: fill the holes so, since a .bsdf cannot flag them); layer: rgl-bsdf with the table's "
                    "own filled layer. rgl-bsdf refuses a table with holes without it")
-    e.add_argument("--grid", type=export_cmd.grid, default=(16, 32), metavar="N_THETA_I,N",
+    e.add_argument("--grid", type=export_cmd.grid, default=None, metavar="N_THETA_I,N",
                    help="rgl-bsdf: incident elevations and the warped grid's size per elevation (default 16,32; the "
                    "error between nodes falls about 4 times each time N doubles, and the file grows 4 times)")
     e.add_argument("--rgb", action="store_true", help="rgl-bsdf: RGB values (the field Mitsuba's RGB variants read) "
@@ -202,9 +205,30 @@ def register(sub) -> None:
     cl.set_defaults(func=cmd_light)
 
     sh = csub.add_parser("show", help="print a calibration file", description="Print a calibration file: what was "
-                         "measured, each estimate with its uncertainty, and its inputs.")
+                         "measured, each estimate with its uncertainty, and its inputs, each frame checked against "
+                         "its recorded checksum (a changed one is refused as damage).")
     sh.add_argument("file", metavar="FILE", help="a calibration file")
+    sh.add_argument("--rig", metavar="RIG", help="refuse the file unless it is a calibration of this rig")
     sh.set_defaults(func=cmd_show)
+
+
+def _manifest_rig(run_arg: str, manifest: dict):
+    """The rig a run's manifest names, checked to be the file the run was measured with (its sha256): a rig
+    file since removed, or another file now at that path (a relative path read from another folder, an edited
+    rig), was reduced without a word."""
+    spec = manifest["rig"]["spec"]
+    try:
+        rig = load_rig(spec)
+    except InputError as e:
+        raise InputError(run_arg, f"its manifest names the rig {spec!r}, which cannot be read ({e.message}); give "
+                         "the rig the run was measured on with --rig FILE") from None
+    want = manifest["rig"].get("sha256")
+    if want and rig.sha256 != want and spec.startswith("sim:"):  # the bundled rig of another gonio version
+        print(f"note: {spec} is not the file the run was measured with (this gonio's bundled rig differs)")
+    elif want and rig.sha256 != want:
+        raise InputError(run_arg, f"its manifest names the rig {spec!r}, but that file is not the one the run was "
+                         "measured with (its sha256 differs); give the rig it was measured on with --rig FILE")
+    return rig
 
 
 def _reduce_inputs(run_arg: str, args):
@@ -216,7 +240,7 @@ def _reduce_inputs(run_arg: str, args):
     if not (run / "manifest.json").is_file():
         raise InputError(run_arg, "is not a run directory (no manifest.json)")
     manifest = read_manifest(run / "manifest.json")
-    rig = load_rig(args.rig or manifest["rig"]["spec"])
+    rig = load_rig(args.rig) if args.rig else _manifest_rig(run_arg, manifest)
     paths = list(args.calibration or [])
     if not paths:
         recorded, notes = recorded_calibrations(run, manifest)  # the run's own copies (it may have moved)
@@ -243,7 +267,13 @@ def cmd_reduce(args) -> int:
 
     if args.chunk_poses is not None and args.chunk_poses < 1:
         raise InputError("--chunk-poses", f"expected a number of poses >= 1, got {args.chunk_poses}")
-    runs = list(dict.fromkeys(args.run))
+    runs = list(args.run)
+    for r in runs:
+        input_folder(r, "RUN", "run directory")
+    twice = next((r for k, r in enumerate(runs) if any(Path(r).resolve() == Path(q).resolve() for q in runs[:k])),
+                 None)
+    if twice is not None:
+        raise InputError(twice, "is given twice; name each run once")
     if len(runs) > 1:
         outdir = Path(args.output)
         if (outdir.exists() and not outdir.is_dir()) or outdir.suffix in (".npz", ".binary", ".csv"):
@@ -251,10 +281,14 @@ def cmd_reduce(args) -> int:
         names = [Path(r).resolve().name for r in runs]
         if len(set(names)) != len(names):
             raise InputError(args.output, "two runs share a folder name; their tables would be one file")
+        output_folder(outdir, "--output", inputs=runs)
         outputs = [outdir / f"{n}.npz" for n in names]
+        for o in outputs:
+            if o.exists() and not o.is_file():
+                raise InputError(str(o), "is not a file; the run's table goes there: move it or choose another -o")
     else:
         format_of(args.output)
-        outputs = [Path(args.output)]
+        outputs = [output_file(args.output, "--output")]
     if args.scheduler and not args.dask:
         raise InputError("--scheduler", "is the address of a Dask scheduler: give --dask too")
     inputs = [_reduce_inputs(r, args) for r in runs]  # every input checked before any work
@@ -292,7 +326,9 @@ def cmd_reduce(args) -> int:
                         b.close()
             dt = time.perf_counter() - t1
             table.metadata["calibrations"] = cs.records
-            write_table(table, out)
+            write = rep["complete"] or args.allow_incomplete  # a partial table only when asked for (issue 30)
+            if write:
+                write_table(table, out)
             if len(runs) > 1:
                 print(f"{run}:")
             for p in rep["problems"]:
@@ -305,7 +341,8 @@ def cmd_reduce(args) -> int:
             kept = format_of(out) == "npz"  # the one format with metadata: a .binary or .csv cannot say it
             if not rep["complete"]:
                 print(f"incomplete run: {'; '.join(rep['incomplete'])}; "
-                      + ("the table says so (metadata 'incomplete')" if kept else
+                      + ("not written (--allow-incomplete writes it, marked)" if not write else
+                         "the table says so (metadata 'incomplete')" if kept else
                          f"a {out.suffix} table cannot say so (write .npz to keep the mark)"))
                 incomplete.append((run, rep, out, kept))
             print(coverage_line(rep["coverage_counts"]))
@@ -314,20 +351,20 @@ def cmd_reduce(args) -> int:
             # on a cluster the runs' tasks run together: a run's time is the wait for its last chunk
             what = " (waiting for its chunks on the cluster)" if args.dask else ""
             print(f"compute time {dt:.2f} s{what} ({rep['pixels'] / 1e6 / max(dt, 1e-9):.1f} MP/s, "
-                  f"{rep['frames'] / max(dt, 1e-9):.1f} frames/s); wrote {out}")
+                  f"{rep['frames'] / max(dt, 1e-9):.1f} frames/s)" + (f"; wrote {out}" if write else ""))
     if incomplete and not args.allow_incomplete:
         run, rep, out, kept = incomplete[0]
         more = f" (and {len(incomplete) - 1} more runs)" if len(incomplete) > 1 else ""
-        raise IncompleteRun(f"{run}: the run is incomplete: {'; '.join(rep['incomplete'])}{more}. {out} was "
-                            f"written{', marked incomplete' if kept else ''}; give --allow-incomplete to accept a "
-                            "partial table")
+        raise IncompleteRun(f"{run}: the run is incomplete: {'; '.join(rep['incomplete'])}{more}. Its table was not "
+                            f"written: gonio acquire --resume completes the run, or --allow-incomplete writes {out} "
+                            "as it is, marked incomplete")
     return 0
 
 
 class IncompleteRun(GonioError):
-    """``gonio reduce`` of a run that is not complete: the table is written,
-    marked so, and the exit status is 1 (a result, but not the whole one;
-    2 is kept for bad input) unless --allow-incomplete."""
+    """``gonio reduce`` of a run that is not complete: its table is not written (a partial table is written,
+    marked so, only with --allow-incomplete), and the exit status is 1 (the run can be completed; 2 is kept
+    for bad input)."""
 
     exit_status = 1
 
@@ -336,6 +373,7 @@ def cmd_export(args) -> int:
     fmt = args.format or export_cmd.FORMAT_OF_SUFFIX.get(Path(args.output).suffix.lower()) or format_of(args.output)
     if fmt in export_cmd.SUFFIX:
         return export_cmd.export_for_renderer(args, fmt)
+    export_cmd.only_for_bsdf(args, fmt)
     if args.fill == "layer":
         raise InputError("--fill", "layer is for --format rgl-bsdf; a table's filled layer is kept as it is")
     if not export_cmd.is_table(args.table):
@@ -344,6 +382,10 @@ def cmd_export(args) -> int:
     ext = {"merl": ".binary", "npz": ".npz", "csv": ".csv"}[fmt]
     if Path(args.output).suffix.lower() != ext:
         raise InputError(args.output, f"--format {fmt} writes {ext} files; give an output ending in {ext}")
+    input_file(args.table, "INPUT", "table")
+    output_file(args.output, "--output", inputs=(args.table,))
+    if args.fill and fmt == "csv":  # before the table is read and filled
+        raise InputError(args.output, "--fill is not written to CSV (it has no place for a flag); use .npz or .binary")
     table = read_table(args.table)
     if not args.fill:
         n = write_table(table, args.output)
@@ -353,8 +395,6 @@ def cmd_export(args) -> int:
                     "csv": "not written (a CSV cannot flag it)"}[fmt]
             print(f"note: {args.table} holds a filled layer: {kept}")
         return 0
-    if fmt == "csv":
-        raise InputError(args.output, "--fill is not written to CSV (it has no place for a flag); use .npz or .binary")
     vals, mask = fill_nearest(table)
     table.filled = FilledLayer(vals, mask, "nearest")
     write_table(table, args.output)  # the layer kept apart: .npz arrays, or a .binary's side file
@@ -371,8 +411,9 @@ def cmd_compare(args) -> int:
         raise InputError("--samples", f"expected 1 to 16 points per bin and axis, got {args.samples}")
     if args.samples != 1 and not args.material:
         raise InputError("--samples", "applies to --material only (a --reference table holds its own bin values)")
-    if args.json:
-        _output_folder(args.json)  # before the work, not after it
+    input_file(args.table, "TABLE", "table")
+    if args.json:  # before the work, not after it
+        output_file(args.json, "--json", inputs=(args.table, args.reference))
     table = read_table(args.table)
     if args.material:
         path = resolve_material(args.material)
@@ -398,7 +439,7 @@ def cmd_white_reference(args) -> int:
 
     if not 0 < args.albedo <= 1:
         raise InputError("--albedo", f"expected an albedo in (0, 1], got {args.albedo}")
-    _output_folder(args.output, makes_folders=True)
+    _output_folder(args.output)
     cal = measure_white_reference(load_rig(args.rig), args.albedo, Path(args.output), scene=args.scene)
     print(f"K (sensitivity × intensity) = R {cal.k_rgb[0]:.6g} ± {cal.k_stderr[0]:.2g}, G {cal.k_rgb[1]:.6g} ± "
           f"{cal.k_stderr[1]:.2g}, B {cal.k_rgb[2]:.6g} ± {cal.k_stderr[2]:.2g}; wrote {args.output}")
@@ -409,7 +450,7 @@ def cmd_radiometric(args) -> int:
     from gonio.calibration.radiometric import RadiometricOptions, radiometric
     from gonio.calibration.show import show_lines
 
-    _output_folder(args.output, makes_folders=True)
+    _output_folder(args.output)
     opts = RadiometricOptions(albedo=args.albedo, exposure_s=args.exposure, gains=tuple(args.gain or (1.0,)),
                               warmup_timeout_s=args.warmup_timeout, warmup_tolerance=args.warmup_tolerance,
                               linearity_tolerance=args.linearity_tolerance, camera_file=args.camera,
@@ -424,31 +465,20 @@ def cmd_radiometric(args) -> int:
 def cmd_show(args) -> int:
     from gonio.calibration.show import show_lines
 
-    for line in show_lines(args.file):
+    for line in show_lines(args.file, load_rig(args.rig) if args.rig else None):
         print(line)
     return 0
 
 
-def _output_folder(out: str, makes_folders: bool = False) -> None:
-    """Refuse an output path that cannot be written, before any work: a
-    folder in the file's place, a file in a folder's, a folder that does not
-    exist (``makes_folders``: the calibrations make the folders of their
-    output, and remove them again after a refusal — gonio.calibration.sidefiles
-    — so only an existing ancestor that is not a writable folder is refused)."""
-    p = Path(out)
-    if p.is_dir():
-        raise InputError(out, "is a folder; give the path of the file to write in it")
-    folder = p.parent if str(p.parent) else Path(".")
-    if not makes_folders and not folder.is_dir():
-        if folder.exists():
-            raise InputError(out, f"{str(folder)!r} is a file, not a folder; choose another output path")
-        raise InputError(out, f"the folder {str(folder)!r} does not exist")
-    while not folder.exists() and folder != folder.parent:
-        folder = folder.parent
-    if not folder.is_dir():
-        raise InputError(out, f"{str(folder)!r} is a file, not a folder; choose another output path")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise InputError(out, f"the folder {str(folder)!r} is not writable; choose another output path")
+def _output_folder(out: str) -> None:
+    """A calibration's outputs, checked before any capture: the document (its folder must exist, as for every
+    command's file output: gonio.base.outputs), and the side files beside it (``<stem>.frames/`` a folder)."""
+    p = output_file(out, "--output")
+    from gonio.calibration.sidefiles import SideFiles
+
+    frames = p.parent / SideFiles(p).frames_name
+    if frames.exists() and not frames.is_dir():
+        raise InputError(out, f"{str(frames)!r}, where its frames go, is a file; move it or choose another output")
 
 
 def _board_arguments(p) -> None:
@@ -477,7 +507,7 @@ def cmd_light(args) -> int:
     from gonio.calibration.light import calibrate_light
     from gonio.calibration.show import show_lines
 
-    _output_folder(args.output, makes_folders=True)
+    _output_folder(args.output)
     calibrate_light(load_rig(args.rig), Path(args.output), args.pose, camera_file=args.camera, scene=args.scene)
     for line in show_lines(args.output):
         print(line)
@@ -490,7 +520,7 @@ def cmd_pose(args) -> int:
     from gonio.calibration.show import show_lines
 
     board = _board(args)
-    _output_folder(args.output, makes_folders=True)
+    _output_folder(args.output)
     calibrate_pose(load_rig(args.rig), Path(args.output), board, camera_file=args.camera, images=args.images,
                    scene=args.scene)
     for line in show_lines(args.output):
@@ -503,10 +533,11 @@ def cmd_camera(args) -> int:
     from gonio.calibration.camera import calibrate_camera
     from gonio.calibration.show import show_lines
 
-    if not args.distance_tolerance_mm > 0:
-        raise InputError("--distance-tolerance-mm", f"expected a number > 0, got {args.distance_tolerance_mm}")
+    if not 0 < args.distance_tolerance_mm <= 1000:  # inf was taken, and blamed the output as damaged
+        raise InputError("--distance-tolerance-mm", f"expected a distance uncertainty in (0, 1000] mm, got "
+                         f"{args.distance_tolerance_mm}")
     board = _board(args)
-    _output_folder(args.output, makes_folders=True)
+    _output_folder(args.output)
     calibrate_camera(load_rig(args.rig), Path(args.output), board, images=args.images, scene=args.scene,
                      distance_tolerance_m=args.distance_tolerance_mm / 1e3)
     for line in show_lines(args.output):

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 
 from gonio.base.errors import InputError
+from gonio.base.outputs import output_file
 from gonio.cli import export as export_cmd
 
 
@@ -43,11 +45,10 @@ def _has_mitsuba() -> bool:
 def cmd_render(args) -> int:
     from gonio.studies.render import bsdf_file_plugin, measured_plugin, render_mitsuba, write_png
 
-    out = Path(args.output)
-    if out.suffix.lower() != ".png":
-        raise InputError(args.output, "gonio render writes a .png")
-    if not out.parent.is_dir():
-        raise InputError(args.output, "its folder does not exist; make it first")
+    out = output_file(args.output, "--output", inputs=(args.input,), suffixes=(".png",))
+    if args.scale is not None and not (math.isfinite(args.scale) and args.scale > 0):
+        raise InputError("--scale", f"a finite exposure factor above 0, got {args.scale!r} (leave it out to take "
+                         "it from the image)")
     if not 8 <= args.size <= 4096 or not 1 <= args.spp <= 1 << 16:
         raise InputError("--size" if not 8 <= args.size <= 4096 else "--spp", "--size 8 to 4096, --spp 1 to 65536")
     renderer = args.renderer or ("mitsuba" if _has_mitsuba() else "preview")

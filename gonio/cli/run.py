@@ -9,6 +9,7 @@ from gonio.acquisition.engine import AcquireOptions, acquire, dry_run
 from gonio.acquisition.planfile import read_plan, summary, write_plan
 from gonio.acquisition.planner import SCHEMES, PlanOptions, make_plan
 from gonio.base.errors import InputError
+from gonio.base.outputs import input_file, output_file, output_folder
 from gonio.base.progress import Phase
 from gonio.rigs.rigfile import load_rig
 
@@ -97,6 +98,7 @@ def register(sub) -> None:
 
 def cmd_plan(args) -> int:
     if args.show:
+        input_file(args.show, "--show", "plan")
         plan, _ = read_plan(args.show)
         print("\n".join(summary(plan)))
         return 0
@@ -105,9 +107,7 @@ def cmd_plan(args) -> int:
         raise InputError("gonio plan", f"needs {' and '.join(missing)} (or --show PLAN.json to print a plan)")
     if args.samples < 1 or not args.snr > 0:
         raise InputError("gonio plan", "--samples must be >= 1 and --snr > 0")
-    out = Path(args.output)
-    if str(out.parent) and not out.parent.is_dir():
-        raise InputError(args.output, f"the folder {str(out.parent)!r} does not exist")
+    out = output_file(args.output, "--output")
     if (args.max_blur != 0.5 or args.fly_range != "targets") and not args.fly:
         raise InputError("--max-blur" if args.max_blur != 0.5 else "--fly-range", "applies to fly scans only; add --fly")
     opt = PlanOptions(args.scheme, tuple(args.stride), args.samples, args.seed, args.snr, prior=args.prior,
@@ -134,6 +134,7 @@ def cmd_acquire(args) -> int:
         raise InputError("gonio acquire", "needs --plan PLAN.json (make one with gonio plan), or --adaptive")
     # the plan is checked before the rig is loaded, as the engine orders its checks (one plan parse more, ~30 ms
     # for a 7,614-pose plan): a user with both wrong hears about the plan first, as before
+    input_file(args.plan, "--plan", "plan")
     read_plan(args.plan)
     opt = AcquireOptions(load_rig(args.rig), args.plan, args.out, scene=args.scene, resume=args.resume,
                          repair_journal=args.repair_journal, quiet=args.quiet,
@@ -196,6 +197,11 @@ def _live_reduction(args, opt):
     from gonio.rigs.caldocs import load_calibrations
 
     format_of(args.reduce)
+    run_dir = Path(args.out).resolve()
+    if run_dir == Path(args.reduce).resolve().parent and not run_dir.exists():
+        output_folder(args.out, "--out")  # RUN/table.npz: the run makes the folder the table goes in
+    else:
+        output_file(args.reduce, "--reduce", inputs=(args.plan,))
     paths = list(args.calibration or ())
     if not paths and args.resume:
         from gonio.acquisition.rundir import read_manifest, recorded_calibrations

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import time
 from pathlib import Path
 
@@ -10,8 +11,10 @@ import numpy as np
 
 from gonio import __version__
 from gonio.base.errors import InputError
+from gonio.base.outputs import input_file, output_file
 from gonio.physics.brdf.material import bundled_materials, load_material, read_material_file, resolve_material
 from gonio.physics.table import (
+    MAX_TABLE_BINS,
     MERL_SHAPE,
     BRDFTable,
     coverage_counts,
@@ -121,6 +124,11 @@ def _write(table: BRDFTable, out: str) -> None:
 
 def cmd_analytic(args) -> int:
     format_of(args.output)  # reject an unknown extension before any work
+    output_file(args.output, "--output")
+    n = math.prod(args.resolution)
+    if n > MAX_TABLE_BINS:  # before anything is allocated (100000,100000,100000 asked for 144 PB)
+        raise InputError("--resolution", f"{','.join(map(str, args.resolution))} is {n:,} bins; a table holds at most "
+                         f"{MAX_TABLE_BINS:,} (MERL's 90,90,180 is 1,458,000)")
     if format_of(args.output) == "merl" and tuple(args.resolution) != MERL_SHAPE:
         raise InputError(args.output, f"a MERL .binary holds a {MERL_SHAPE} table; use .npz or .csv for {args.resolution}")
     path = resolve_material(args.material)
@@ -207,6 +215,7 @@ def _summary(table: BRDFTable, path=None) -> list[str]:
 
 
 def cmd_info(args) -> int:
+    input_file(args.file, "FILE", "table")
     table = read_table(args.file)
     print(f"file: {args.file} ({_FORMAT_NAMES[format_of(args.file)]})")
     if "bsdf" in table.metadata:  # the file's own fields and description, before the sampled table's summary
@@ -221,8 +230,8 @@ def cmd_info(args) -> int:
 
 def cmd_convert(args) -> int:
     format_of(args.output)
-    if Path(args.input).resolve() == Path(args.output).resolve():
-        raise InputError(args.output, "is the input file; give a different output path")
+    input_file(args.input, "IN", "table")
+    output_file(args.output, "OUT", inputs=(args.input,))
     table = read_table(args.input)
     _write(table, args.output)
     print(f"wrote {args.output} ({_FORMAT_NAMES[format_of(args.output)]}) from {args.input}")

@@ -29,9 +29,11 @@ def register(sub) -> None:
 
 
 def cmd_tradeoff(args) -> int:
+    from gonio.base.outputs import output_folder
     from gonio.rigs.rigfile import load_rig
     from gonio.studies.tradeoff import run_tradeoff
 
+    output_folder(args.out, "--out")
     rows = run_tradeoff(load_rig(args.rig), args.material, Path(args.out), args.quick, args.keep_runs, not args.quiet)
     best = min(rows, key=lambda r: r["filled_log_rms"]) if rows else None
     print(f"{len(rows)} settings measured; wrote {args.out}/tradeoff.csv, tradeoff.md, error_vs_rig_time.png, "

@@ -36,4 +36,12 @@ class BoardSpec:
             raise InputError("--board-dictionary", f"{self.dictionary!r} is not an OpenCV ArUco dictionary (e.g. "
                              "DICT_4X4_50, DICT_5X5_100)")
         d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
+        # a ChArUco board has a marker in every other square, each a different one of the dictionary's: a board
+        # with more (100000,100000 asked for 5e9) is not one OpenCV can detect (it failed with a SystemError after
+        # the whole capture), so it is refused here, before anything is captured or allocated
+        markers, have = self.squares_x * self.squares_y // 2, int(d.bytesList.shape[0])
+        if markers > have:
+            raise InputError("--board-squares", f"{self.squares_x},{self.squares_y} needs {markers:,} markers; "
+                             f"{self.dictionary} has {have}: use fewer squares or a larger dictionary (e.g. "
+                             "DICT_4X4_1000)")
         return cv2.aruco.CharucoBoard((self.squares_x, self.squares_y), self.square_m, self.marker_m, d)

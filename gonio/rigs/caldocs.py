@@ -47,10 +47,14 @@ def read_calibration_doc(path, kind: str | None = None) -> dict:
     (``kind`` None: any of :data:`CAL_KINDS`; files without a kind are
     radiometric, as the first version wrote them)."""
     name = str(path)
+    if Path(path).is_dir():  # IsADirectoryError from read_text otherwise (issue 30)
+        raise InputError(name, "is a folder; give the calibration file itself (a .json that gonio calibrate wrote)")
     try:
         doc = json.loads(Path(path).read_text())
     except FileNotFoundError:
         raise InputError(name, "no such calibration file") from None
+    except OSError as e:  # unreadable: a permission, a device, a broken disk
+        raise InputError(name, f"cannot be read ({e.strerror or e})") from None
     except ValueError as e:
         raise InputError(name, f"not valid JSON ({e})") from None
     if not isinstance(doc, dict) or doc.get("format") != CAL_FORMAT:
@@ -177,9 +181,18 @@ def validate_calibration_doc(name: str, doc: dict) -> None:
     {"radiometric": _check_radiometric, "camera": _check_camera, "pose": _check_pose}[doc["kind"]](c, doc)
 
 
+#: K's range (DN/s per unit f·cosθi/r²): the reduction divides signals of up to ~1e9 DN/s by K and their variances
+#: by K², so a K below 1e-100 (the fuzzer's 1e-308) overflows to inf there; real rigs' K lie within 1e-6 … 1e9.
+#: Either bound is 94 orders of magnitude past any rig's, so only damage or a typo meets it.
+K_RANGE = (1e-100, 1e100)
+
+
 def _check_radiometric(c: _Check, doc: dict) -> None:
-    c.vector(doc, "k_rgb", "k_rgb", 3, low=0, low_open=True)
-    c.vector(doc, "k_stderr", "k_stderr", 3, required=False, low=0)
+    for i, k in enumerate(c.vector(doc, "k_rgb", "k_rgb", 3, low=0, low_open=True)):
+        if not K_RANGE[0] <= k <= K_RANGE[1]:
+            c.fail(f"k_rgb[{i}]", f"expected K within {K_RANGE[0]:g} … {K_RANGE[1]:g} (a rig's K lies within 1e-6 … "
+                   f"1e9), got {_short(k)}")
+    c.vector(doc, "k_stderr", "k_stderr", 3, required=False, low=0, high=K_RANGE[1])
     c.field(doc, "reference_albedo", "reference_albedo", required=False, none=True, low=0, low_open=True, high=1)
     c.field(doc, "reference_exposure_s", "reference_exposure_s", required=False, none=True, low=0, low_open=True)
     d = c.table(doc, "dark", "dark", required=False, none=True)

@@ -202,13 +202,15 @@ def test_read_toml_names_the_byte(tmp_path):
 
 
 # ------------------------------------------------------------------ a calibration's output path
-def test_a_calibration_into_a_new_folder_makes_it_as_the_calibrations_do(tmp_path, capsys):
-    """The calibrations make their output's folders (and remove them after a
-    refusal: tests/cli/test_measure.py): `-o nodir/c.json` is written (it was
-    a FileNotFoundError traceback)."""
-    assert main(["calibrate", "white-reference", "--rig", GONIO4_320, "-o", str(tmp_path / "nodir" / "c.json")]) == 0
-    capsys.readouterr()
-    assert json.loads((tmp_path / "nodir" / "c.json").read_text())["kind"] == "radiometric"
+@pytest.mark.parametrize("kind", ["white-reference", "radiometric", "camera", "pose", "light"])
+def test_a_calibration_into_a_missing_folder_is_refused_before_the_capture(tmp_path, capsys, kind):
+    """One rule for every command's file output (issue 30, gonio.base.outputs): its folder must exist.
+    `calibrate white-reference -o missing/w.json` made the folder silently while `fit -o missing/f.toml`
+    refused; now every calibration refuses, naming the folder, before a frame is captured."""
+    code = main(["calibrate", kind, "--rig", GONIO4_320, "-o", str(tmp_path / "nodir" / "c.json")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "does not exist; make it first" in err, err
+    assert list(tmp_path.iterdir()) == []
 
 
 @pytest.mark.parametrize("where", ["a file in a folder's place", "a folder in the file's place"])

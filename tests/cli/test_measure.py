@@ -220,6 +220,7 @@ def test_sphere_calibrations_keep_an_ideal_rig_nominal(tmp_path, capsys):
     mirror sphere does not see, traded for the pose's −0.63 mm depth) and made
     a reduced table 17 % low."""
     cal = tmp_path / "cal"
+    cal.mkdir()
     assert main(["calibrate", "camera", "--rig", SPHERE_256, "-o", str(cal / "camera.json")]) == 0
     assert main(["calibrate", "pose", "--rig", SPHERE_256, "--camera", str(cal / "camera.json"),
                  "-o", str(cal / "stage.json")]) == 0
@@ -255,6 +256,7 @@ def test_white_reference_side_files_beside_it_and_relative_to_it(tmp_path, monke
 
     work = tmp_path / "work"
     work.mkdir()
+    (tmp_path / "cal").mkdir()
     monkeypatch.chdir(work)
     assert main(["calibrate", "white-reference", "--rig", SPHERE_256, "-o", "../cal/ref.json"]) == 0
     cal = tmp_path / "cal"
@@ -309,6 +311,7 @@ def test_a_refused_calibration_leaves_the_output_folder_as_it_was(tmp_path, caps
     from gonio.rigs.rigfile import load_rig
 
     cal = tmp_path / "cal"
+    cal.mkdir()
     assert main(["calibrate", "radiometric", "--rig", SPHERE_256, "-o", str(cal / "rad.json")]) == 0
     before = _tree(tmp_path)
     assert "cal/rad.frames" in before and "cal/rad-scene.toml" in before
@@ -319,9 +322,9 @@ def test_a_refused_calibration_leaves_the_output_folder_as_it_was(tmp_path, caps
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "not linear within the tolerance" in err and "--linearity-tolerance" in err
     assert _tree(tmp_path) == before
-    # a saturated reference, into a folder that did not exist: the folder is not made
+    # a saturated reference, to a new file: nothing is made
     assert main(["calibrate", "radiometric", "--rig", SPHERE_256, "--exposure", "1", "-o",
-                 str(tmp_path / "new" / "deeper" / "rad.json")]) == 2
+                 str(cal / "saturated.json")]) == 2
     assert "saturated" in capsys.readouterr().err
     assert _tree(tmp_path) == before
     # a light whose lamp is dead: no spot, refused, nothing left

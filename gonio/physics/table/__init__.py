@@ -1,6 +1,7 @@
 """Binned isotropic BRDF tables (MERL-compatible) and their file formats."""
 
 from gonio.physics.table.core import (
+    MAX_TABLE_BINS,
     MERL_SHAPE,
     REACHABLE_KEY,
     THETA_H_STEP_KEY,
@@ -37,6 +38,7 @@ from gonio.physics.table.formats import (
 __all__ = [
     "FORMATS",
     "MERL_SCALE",
+    "MAX_TABLE_BINS",
     "MERL_SHAPE",
     "REACHABLE_KEY",
     "VARIANCE_KEY",

@@ -58,12 +58,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gonio.base.errors import InputError
 from gonio.physics._jit import jit, pjit, threads
 from gonio.physics._jit import prange as _prange
 from gonio.physics.geometry import from_half_diff, to_half_diff
 
 __all__ = [
     "MERL_SHAPE",
+    "MAX_TABLE_BINS",
     "BRDFTable",
     "FilledLayer",
     "above_horizon",
@@ -86,10 +88,21 @@ _HALF_PI = 0.5 * math.pi
 _FIELDS = ("count", "sum_w", "sum_w2", "mean", "m2", "var_num")
 
 
+#: The most bins a table may have: 2²⁵ = 33.5 M, 23 × MERL's 1.46 M. A table holds six float64/int64 arrays
+#: of three channels (144 bytes a bin: 4.8 GB at the limit) and filling one from a material takes a few times
+#: that again, so a resolution past it would not fit a 24 GB machine; a typo such as 100000,100000,100000
+#: (10¹⁵ bins, 144 PB) is refused here, before anything is allocated, not by a MemoryError (issue 30).
+MAX_TABLE_BINS = 1 << 25
+
+
 def _check_shape(shape) -> tuple[int, int, int]:
     shape = tuple(int(n) for n in shape)
     if len(shape) != 3 or any(n < 1 for n in shape):
         raise ValueError(f"a table resolution is three positive bin counts (n_theta_h, n_theta_d, n_phi_d), got {shape}")
+    n = math.prod(shape)
+    if n > MAX_TABLE_BINS:
+        raise InputError("resolution", f"{','.join(map(str, shape))} is {n:,} bins ({n * 144 / 1e9:,.3g} GB of "
+                         f"statistics); a table holds at most {MAX_TABLE_BINS:,} bins (MERL's is 1,458,000)")
     return shape
 
 

@@ -477,8 +477,11 @@ def read_csv(path, shape=None) -> BRDFTable:
     src = {"source": f"csv:{Path(path).name}", "uncertainty": "propagated"}
     if not body.strip():
         if declared is None and shape is None:
-            raise InputError(name, "no resolution line and no rows to infer it from; add the line '"
-                             + CSV_SHAPE_LINE.format("NH", "ND", "NPHI") + "' before the header")
+            # a valid empty table (the header alone, as a table with no measured bin is written without a
+            # resolution line): no bin holds a value, so no resolution can be wrong; MERL's, the format's
+            # default, is taken and the metadata says so
+            src["resolution"] = "not recorded (no resolution line, no rows): MERL's 90x90x180 taken"
+            return BRDFTable(MERL_SHAPE, src)
         return BRDFTable(declared or tuple(shape), src)
     # An empty field (an unmeasured channel) becomes NaN for numpy's C parser;
     # a NaN where a value is required is caught by the checks below.

@@ -219,7 +219,8 @@ def test_bad_camera_command_arguments(tmp_path, capsys):
     for args, words in ((["--board-squares", "5"], "expected two integers X,Y"),
                         (["--board-squares", "2,5"], "at least 3 × 3 squares"),
                         (["--board-marker-mm", "12"], "markers smaller than squares"),
-                        (["--distance-tolerance-mm", "0"], "expected a number > 0")):
+                        (["--distance-tolerance-mm", "0"], "expected a distance uncertainty in (0, 1000] mm"),
+                        (["--distance-tolerance-mm", "inf"], "expected a distance uncertainty in (0, 1000] mm")):
         assert main(["calibrate", "camera", "--rig", GONIO4_320, "-o", str(tmp_path / "c.json"), *args]) == 2
         assert words in capsys.readouterr().err
     assert not (tmp_path / "c.json").exists()

@@ -1,8 +1,10 @@
 """`gonio reduce` of a run that is not complete (issue 15, item 6): killed
 before its `end` line, stopped, with frames missing or damaged, or with an
-empty journal. The table is written and says so in its metadata, the summary
-says so, and the exit status is 1 unless --allow-incomplete (it was 0, with at
-most a warning; an empty journal printed "median relative standard error nan %")."""
+empty journal. The summary says so and the exit status is 1, with nothing
+written (issue 30: a partial table was written before the stop); with
+--allow-incomplete the table is written, says so in its metadata, and the exit
+status is 0 (it was 0, with at most a warning; an empty journal printed
+"median relative standard error nan %")."""
 
 import json
 import os
@@ -76,12 +78,12 @@ def test_a_killed_run_is_reduced_but_says_it_is_incomplete(runs, tmp_path, capsy
     assert err.count("\n") == 1 and "Traceback" not in err
     assert "incomplete" in err and "no end entry" in err and "--allow-incomplete" in err and "--resume" in err
     assert "incomplete run: its journal has no end entry" in out and "4 poses finished" in out
-    meta = metadata(tmp_path / "t.npz")  # written: what was measured is kept, marked
-    assert meta["complete"] is False and "no end entry" in meta["incomplete"]
-    # accepted on request: exit 0, and the table still says it
+    assert "not written" in err and list(tmp_path.iterdir()) == []  # a refusal writes nothing
+    # accepted on request: exit 0, and the table says it
     code, out, err = reduce(capsys, runs / "killed", tmp_path / "u.npz", "--allow-incomplete")
     assert code == 0 and err == "" and "incomplete run" in out
-    assert metadata(tmp_path / "u.npz")["complete"] is False
+    meta = metadata(tmp_path / "u.npz")  # what was measured is kept, marked
+    assert meta["complete"] is False and "no end entry" in meta["incomplete"]
 
 
 def test_a_stopped_run_names_why_it_stopped(runs, tmp_path, capsys):
@@ -105,15 +107,18 @@ def test_a_finished_run_with_a_frame_missing_or_damaged_is_incomplete(runs, tmp_
     code, out, err = reduce(capsys, run, tmp_path / "t.binary")  # (the metadata's mark: the killed run's test)
     assert code == 1 and "1 journalled frame missing or damaged" in err and err.count("\n") == 1
     assert f"warning: frames/{victim.name}" in out and "incomplete run: 1 journalled frame" in out
-    assert "a .binary table cannot say so (write .npz to keep the mark)" in out
+    assert not (tmp_path / "t.binary").exists()
+    code, out, err = reduce(capsys, run, tmp_path / "t.binary", "--allow-incomplete")
+    assert code == 0 and "a .binary table cannot say so (write .npz to keep the mark)" in out
 
 
 def test_an_empty_journal_says_nothing_was_captured_not_nan(runs, tmp_path, capsys):
     run = copy(runs, tmp_path)
     (run / "journal.jsonl").write_text("")
     code, out, err = reduce(capsys, run, tmp_path / "t.npz")
-    assert code == 1 and "journal is empty" in err
+    assert code == 1 and "journal is empty" in err and not (tmp_path / "t.npz").exists()
     assert "nan" not in out.lower() and "reduced 0 frames of 0 poses" in out
+    assert reduce(capsys, run, tmp_path / "t.npz", "--allow-incomplete")[0] == 0
     t = read_table(tmp_path / "t.npz")
     assert t.metadata["complete"] is False and not np.any(t.count)
 
