@@ -171,3 +171,46 @@ def test_quadrature_integrates_the_projected_ndf(cls):
 
         ref = integrate.quad(f, 0, np.inf, limit=400, epsabs=1e-13)[0]
         assert np.sum(w * m[:, 2]) == pytest.approx(ref, abs=2e-5)
+
+
+# ---- Beckmann's D as the model evaluates it (the compiled kernel where numba is there), against closed forms
+# the code did not compute: a kernel checked only against the numpy path would pass a bug made in both
+
+def _beckmann_lambda(t, a):
+    """Smith's Λ for Beckmann, exact (Walter et al. 2007, with its erf; Heitz 2014, eq. 87):
+    Λ = (erf(ν) − 1)/2 + exp(−ν²)/(2ν√π), ν = 1/(α tan θ)."""
+    nu = 1.0 / (a * np.tan(t))
+    return 0.5 * (special.erf(nu) - 1.0) + np.exp(-nu * nu) / (2.0 * nu * np.sqrt(np.pi))
+
+
+@pytest.mark.parametrize("path", ["specular", "specular_numpy"])
+@pytest.mark.parametrize("a", [0.1, 0.3, 0.6])
+def test_the_model_s_beckmann_lobe_is_the_closed_form(path, a):
+    """D F G2 / (4 cos θi cos θo) of a Beckmann model with F = 1 (Schlick's F0 = 1), by ``path`` ("specular": the
+    compiled kernel when there), against D = exp(−tan²θh/α²) / (π α² cos⁴θh) (Walter et al. 2007, eq. 25) and
+    G2 = 1/(1 + Λi + Λo) written out here, on pairs out of the specular plane with θh up to 60°. A cos³ for the
+    cos⁴ is off by cos θh there (up to 2×)."""
+    from gonio.physics.brdf import load_material
+
+    m = load_material({"material": {"model": "microfacet", "ndf": "beckmann", "alpha": a, "fresnel": "schlick",
+                                    "f0": 1.0, "masking": "height-correlated"}})
+    rng = np.random.default_rng(7)
+    ti, to = rng.uniform(0.05, 1.3, 40), rng.uniform(0.05, 1.3, 40)
+    pi_, po = rng.uniform(0, 2 * np.pi, 40), rng.uniform(0, 2 * np.pi, 40)
+    wi = np.stack([np.sin(ti) * np.cos(pi_), np.sin(ti) * np.sin(pi_), np.cos(ti)], axis=-1)
+    wo = np.stack([np.sin(to) * np.cos(po), np.sin(to) * np.sin(po), np.cos(to)], axis=-1)
+    h = (wi + wo) / np.linalg.norm(wi + wo, axis=-1, keepdims=True)
+    keep = h[:, 2] > 0.5  # θh ≤ 60°
+    wi, wo, h, ti, to = wi[keep], wo[keep], h[keep], ti[keep], to[keep]
+    th = np.arccos(h[:, 2])
+    D = np.exp(-np.tan(th) ** 2 / a**2) / (np.pi * a * a * np.cos(th) ** 4)
+    G2 = 1.0 / (1.0 + _beckmann_lambda(ti, a) + _beckmann_lambda(to, a))
+    ref = D * G2 / (4.0 * np.cos(ti) * np.cos(to))
+    got = getattr(m, path)(wi, wo)
+    assert keep.sum() >= 15 and th.max() > 0.6
+    big = ref > 1e-12 * ref.max()
+    np.testing.assert_allclose(got[big], np.repeat(ref[big, None], 3, axis=1), rtol=1e-9)
+    # and normalised: ∫ D cos θ dω = 1 over the hemisphere by quadrature of the closed form itself, θ then 2π
+    val = integrate.quad(lambda t: np.exp(-np.tan(t) ** 2 / a**2) / (np.pi * a * a * np.cos(t) ** 3)
+                         * np.sin(t) * 2 * np.pi, 0, np.pi / 2, limit=200)[0]
+    assert val == pytest.approx(1.0, abs=1e-8)
