@@ -172,6 +172,8 @@ def test_the_stand_in_cancels_a_jog_on_a_hold_or_a_jog_cancel(how):
         assert link.exchange("$J=G91Y-20F600", 1.0) == "ok"
         clock.sleep(1.0)
         link.write(how.encode("latin-1"))
+        link.write(b"?")  # (read before the clock moves on)
+        assert link.read_line(1.0).startswith("<Jog|MPos:0.000,-9.000,")
         clock.sleep(0.25)
         link.write(b"?")
         assert link.read_line(1.0).startswith("<Idle|MPos:0.000,-10.000,")  # 9 units in 1 s, then v²/2a
