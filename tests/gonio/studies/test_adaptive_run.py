@@ -150,6 +150,15 @@ def test_out_naming_a_file_is_refused(tmp_path, capsys):
      '"options": {"target_error": 0.03}, "calibration": []}', "was acquired on rig 'sim:sphere'"),
     ('{"format": "gonio-adaptive", "version": 1, "rig": {"spec": "x", "name": "gonio4", "sha256": "RIG"}, '
      '"options": {"target_error": 0.03, "colour": 1}, "calibration": []}', "the settings are not gonio's"),
+    # issue 30 item 7: a damaged setting is named with what it must be, not "the settings are not gonio's"
+    ('{"format": "gonio-adaptive", "version": 1, "rig": {"spec": "x", "name": "gonio4", "sha256": "RIG"}, '
+     '"options": {"target_error": 0.03, "budget_s": "x"}, "calibration": []}',
+     "adaptive.json: options.budget_s: expected rig seconds > 0, or null (no budget), got 'x'"),
+    ('{"format": "gonio-adaptive", "version": 1, "rig": {"spec": "x", "name": "gonio4", "sha256": "RIG"}, '
+     '"options": {"target_error": 0.03, "pilot_stride": [1, 0, 2]}, "calibration": []}',
+     "options.pilot_stride: expected three merl-grid strides"),
+    ('{"format": "gonio-adaptive", "version": 1, "rig": {"spec": "x", "name": "gonio4", "sha256": "RIG"}, '
+     '"options": {"target_error": 0.03, "model": "phong"}, "calibration": []}', "options.model: unknown model"),
 ])
 def test_a_damaged_or_foreign_acquisition_is_refused_on_resume(tmp_path, capsys, manifest, message):
     """--resume reads adaptive.json before anything else: a damaged file, another format, another rig, unknown
