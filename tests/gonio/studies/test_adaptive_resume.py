@@ -118,7 +118,7 @@ def _kill_in_round_0_after_a_concurrent_resume_is_refused(out, scene, monkeypatc
 
 
 def _kill_in_round_1(out, scene, monkeypatch, capsys):
-    r = _cli(out, "--scene", str(scene), *SETTINGS, env={"GONIO_CRASH_AT": "frame-written:41"})  # round 0: 40
+    r = _cli(out, "--scene", str(scene), *SETTINGS, env={"GONIO_CRASH_AT": "frame-written:42"})  # round 0: 40
     assert r.returncode == -9, r.stderr
     assert [e["event"] for e in _events(out)][-1] == "planned" and _events(out)[-1]["round"] == 1
 
