@@ -33,6 +33,20 @@ limits.c, motion_control.c of github.com/gnea/grbl):
 - A motion line is answered ``ok`` when it is queued; the cycle starts after
   the next status poll, which still reports ``Idle`` at the old position (the
   window between a line's ``ok`` and GRBL's auto cycle start).
+- Jogging, ``$J=…`` (system.c, gcode.c, jog.c, protocol.c, serial.c; doc/markdown/jogging.md): accepted only
+  in Idle or Jog (``error:8``; ``$J`` without ``=``: ``error:3``); F required on every jog and not modal
+  (``error:22``); besides the axis words only G90/G91, G20/G21 and G53, for that jog alone (G0, G1, G4, M…:
+  ``error:16``; S, T, P: unused words, ``error:36``); with soft limits a target outside the machine travel is
+  ``error:15``, nothing moves and no alarm. The jog starts at once in the state ``Jog`` (jog_execute wakes the
+  steppers: no cycle-start window) on the same trapezoid as a G1 line, its rate capped by $11x; further jogs
+  queue behind it (each from rest here, where GRBL's planner joins them), a G91 jog from the last one's
+  target; the parser keeps its modes. G-code during a jog: ``error:9``. A jog cancel 0x85 (acted on only in
+  Jog) or a feed hold ``!`` during a jog decelerates it from its speed to rest at its acceleration (v/a
+  seconds, v²/2a further on), the report saying ``Jog`` meanwhile, then flushes the queued jogs and returns to
+  ``Idle`` with the position kept and the parser synced to it; ``~`` does not resume it. A soft reset before
+  the axes are at rest, decelerating or not, is a reset in motion: ALARM:3, the position lost. A feed hold
+  at rest is a completed hold, ``Hold:0``, until ``~`` or a reset (jogging.md: a hold sent after a jog ended
+  "inadvertently suspends" the board; GRBL then reads no line until the resume, the emulator still answers).
 - ``$$``, ``$N=value``, ``$I`` (``[VER:1.1h.20190825:…]``, ``[OPT:V,15,128]``),
   ``$X``, ``G90``/``G91``, ``G0``/``G1`` with a feed rate, ``G4``,
   ``M3 S…``/``M5`` (the PWM output a light may hang on), and the real-time
@@ -86,7 +100,8 @@ _VERSION_BUILD = "20190830"  # GRBL 1.1h's build date (grbl.h, GRBL_VERSION_BUIL
 class _Move:
     """One block from rest to rest along a straight line (GRBL's planner.c with no block after it): accelerate
     at ``accel`` (units/s²) to ``rate`` (units/s), cruise, decelerate to stop at the target; a triangle where the
-    block is too short to reach the rate. Positions in units from the switches; ``stopped``: a hold froze it."""
+    block is too short to reach the rate. Positions in units from the switches; ``stopped``: a hold froze it;
+    :meth:`decelerate`: a hold that ramps it down (a jog's cancel)."""
 
     def __init__(self, t0: float, start: dict, target: dict, rate: float, accel: float):
         self.t0, self.start, self.target = float(t0), dict(start), dict(target)
@@ -97,12 +112,28 @@ class _Move:
         self.v, self.a = v, a
         self.ramp = v / a if v > 0 else 0.0
         self.cruise = (self.length - v * self.ramp) / v if v > 0 else 0.0
-        self.end = self.t0 + 2.0 * self.ramp + self.cruise
+        self.duration = 2.0 * self.ramp + self.cruise  # the planned profile's
+        self.end = self.t0 + self.duration  # when it comes to rest (sooner after a deceleration)
         self.stopped = float("inf")
+        self.cut: tuple[float, float, float] | None = None  # (t, s, v) where a deceleration began
+
+    def decelerate(self, t: float) -> None:
+        """From machine time t, down from the speed there to rest at the block's acceleration (stepper.c's
+        RAMP_DECEL of a hold: ``v²/2a`` further on, ``v/a`` later), never past the target."""
+        if self.cut is not None or t >= self.end:
+            return
+        s, v = self.distance(t), self.speed(t)
+        self.cut = (max(t, self.t0), s, v)
+        self.end = self.cut[0] + (v / self.a if v > 0 else 0.0)
 
     def distance(self, t: float) -> float:
-        tau = min(t, self.stopped) - self.t0
-        total = self.end - self.t0
+        t = min(t, self.stopped)
+        if self.cut is not None and t >= self.cut[0]:
+            tc, s, v = self.cut
+            dt = min(t - tc, v / self.a if v > 0 else 0.0)
+            return min(self.length, s + v * dt - 0.5 * self.a * dt * dt)
+        tau = t - self.t0
+        total = self.duration
         if tau <= 0 or self.length == 0:
             return 0.0
         if tau >= total:
@@ -115,9 +146,13 @@ class _Move:
         return self.length - 0.5 * self.a * r * r
 
     def speed(self, t: float) -> float:
-        tau = min(t, self.stopped) - self.t0
-        total = self.end - self.t0
-        if tau <= 0 or tau >= total or t >= self.stopped:
+        if t >= self.stopped:
+            return 0.0
+        if self.cut is not None and t >= self.cut[0]:
+            return max(0.0, self.cut[2] - self.a * (t - self.cut[0]))
+        tau = t - self.t0
+        total = self.duration
+        if tau <= 0 or tau >= total:
             return 0.0
         return min(self.v, self.a * tau, self.a * (total - tau))
 
@@ -145,6 +180,8 @@ class GrblEmulator(PtyDevice):
         self.clock = clock  # machine time: the rig's clock, or (None) step_s per status poll
         self._t = 0.0  # machine time without a clock
         self.run: _Move | None = None  # the block being executed
+        self._jogs: list[tuple[dict, float]] = []  # jogs queued behind the running one: (machine target, rate)
+        self._jog_cancel = False  # a jog cancel (0x85, or a hold in Jog) is decelerating the jog
         self._past: list[_Move] = []  # the last few blocks run (the camera's truth over an exposure)
         self.settings = dict(DEFAULT_SETTINGS if settings is None else settings)
         self.axes = axes
@@ -331,16 +368,18 @@ class GrblEmulator(PtyDevice):
     def _now(self) -> float:
         return self.clock.now() if self.clock is not None else self._t
 
-    def _begin(self, now: float) -> None:
-        """Start the block to :attr:`target` from where the axes stand (at rest: a cycle start, a resume)."""
+    def _begin(self, now: float, target: dict | None = None, rate: float | None = None) -> None:
+        """Start the block to ``target`` (machine coordinates; default :attr:`target`) at ``rate`` (units/min;
+        default :attr:`rate`) from where the axes stand (at rest: a cycle start, a resume, a jog)."""
         start = dict(self.phys)
-        target = {a: self.target[a] + self.origin[a] for a in self.axes}
+        machine = self.target if target is None else target
+        target = {a: machine[a] + self.origin[a] for a in self.axes}
         d = {a: abs(target[a] - start[a]) for a in self.axes}
         norm = sum(v * v for v in d.values()) ** 0.5
         # limit_value_by_axis_maximum: the block's acceleration is the largest at which no axis exceeds its $12x
         accel = min((self._s(120 + _LETTERS.index(a), 1e9) * norm / d[a] for a in self.axes if d[a] > 0),
                     default=1e9)
-        self.run = _Move(now, start, target, self.rate / 60.0, accel)
+        self.run = _Move(now, start, target, (self.rate if rate is None else rate) / 60.0, accel)
         self._past = (self._past + [self.run])[-4:]
 
     def _halt(self, now: float) -> None:
@@ -350,16 +389,35 @@ class GrblEmulator(PtyDevice):
         if self.run is not None:
             self.run.stopped = now
             self.run = None
+        self._jogs = []  # the planner's queued jogs go with it
 
     def _sync(self, now: float) -> None:
-        """The axes where the running block has them at ``now``; at its end the machine is idle."""
-        if self.run is None:
-            return
-        self.phys.update(self.run.at(now))
-        if now >= self.run.end:
-            self.phys.update(self.run.target)
+        """The axes where the running block has them at ``now``; at its end the next queued jog starts (from
+        rest, where GRBL's planner would join the blocks), or the machine is idle. A jog that ends leaves the
+        parser at the jog's target; one cancelled, at where it stopped (protocol.c: plan_reset, gc_sync_position)."""
+        while self.run is not None:
+            self.phys.update(self.run.at(now))
+            if now < self.run.end:
+                return
+            end = self.run.end
+            self.phys.update(self.run.at(end))
             self.run = None
+            if self.state == "Jog" and self._jogs and not self._jog_cancel:
+                target, rate = self._jogs.pop(0)
+                self._begin(end, target, rate)
+                continue
+            if self.state == "Jog" and self._jog_cancel:
+                self.target = dict(self.mpos)
+            self._jogs, self._jog_cancel = [], False
             self.state = "Idle"
+
+    def _cancel_jog(self, now: float) -> None:
+        """A jog cancel, or a feed hold in Jog (protocol.c: a hold never takes JOG to HOLD; SUSPEND_JOG_CANCEL):
+        the jog decelerates to rest at its acceleration, the state staying Jog meanwhile, the queued jogs flushed."""
+        if self.state != "Jog" or self._jog_cancel or self.run is None:
+            return
+        self.run.decelerate(now)
+        self._jogs, self._jog_cancel = [], True
 
     def position_at(self, t: float) -> dict:
         """The physical position (units from the switches) at machine time ``t`` on the blocks run lately: the
@@ -392,7 +450,7 @@ class GrblEmulator(PtyDevice):
             if not self.held:
                 self._begin(now)
             return
-        if self.state != "Run" or self.held:
+        if self.state not in ("Run", "Jog") or self.held:
             return
         if self.hard_limit_at_move and self.moves == self.hard_limit_at_move:
             self.hard_limit_at_move = 0
@@ -403,7 +461,7 @@ class GrblEmulator(PtyDevice):
     def _report(self, state: str) -> str:
         pos = ",".join(f"{v:.3f}" for v in self.mpos.values())
         # FS: the real-time feed rate (st_get_realtime_rate), on the ramps too
-        feed = self.run.speed(self._now()) * 60.0 if state == "Run" and self.run is not None else 0.0
+        feed = self.run.speed(self._now()) * 60.0 if state in ("Run", "Jog") and self.run is not None else 0.0
         return f"<{state}|MPos:{pos}|FS:{feed:.0f},{self.spindle:.0f}>"
 
     def _status(self) -> str | None:
@@ -434,6 +492,11 @@ class GrblEmulator(PtyDevice):
             body = [f"${k}={v:.3f}" if v != int(v) or k >= 100 or k in (24, 25, 27) else f"${k}={int(v)}"
                     for k, v in sorted(self.settings.items())]
             return "\n".join(body + ["ok"])
+        if s.startswith("$J"):
+            # system.c: a jog only in Idle or Jog, and only as "$J="
+            if self.state not in ("Idle", "Jog"):
+                return "error:8"
+            return self._jog(s[3:]) if s[2:3] == "=" else "error:3"
         if s == "$I":
             return f"[VER:{self.version}.{_VERSION_BUILD}:{self.build_info}]\n[OPT:V,15,128]\nok"
         if s == "$X":
@@ -462,11 +525,13 @@ class GrblEmulator(PtyDevice):
             return "ok"
         if s.startswith("$"):
             return "error:3"
-        if self.state == "Alarm":
-            return "error:9"
+        if self.state in ("Alarm", "Jog"):
+            return "error:9"  # protocol.c: G-code is locked out in the alarm and jog states
         return self._gcode(s)
 
-    def _gcode(self, s: str) -> str | None:
+    @staticmethod
+    def _words(s: str) -> list | str:
+        """The words of a line, or the error its syntax earns."""
         words, i = [], 0
         while i < len(s):
             letter = s[i]
@@ -480,6 +545,71 @@ class GrblEmulator(PtyDevice):
             except ValueError:
                 return "error:2"
             i = j
+        return words
+
+    def _jog(self, body: str) -> str:
+        """``$J=…`` in Idle or Jog (gcode.c, jog.c of GRBL 1.1h): F required and not modal (error:22); besides
+        the axis words only G90/G91, G20/G21 and G53, for this jog alone (another command: error:16; an S, T or
+        P: unused, error:36); a target past the travel with soft limits on: error:15, nothing moves, no alarm.
+        The jog starts at once in the state Jog, or queues behind the running one; the parser keeps its modes
+        and takes the target as its position (a later G91 jog starts from it)."""
+        words = self._words(body)
+        if isinstance(words, str):
+            return words
+        absolute, machine, scale, feed, target, commands, unused = self.absolute, False, 1.0, None, {}, False, False
+        for letter, v in words:
+            if letter == "G" and v in (90.0, 91.0):
+                absolute = v == 90.0
+            elif letter == "G" and v in (20.0, 21.0):
+                scale = 25.4 if v == 20.0 else 1.0
+            elif letter == "G" and v == 53.0:
+                machine = True
+            elif (letter == "G" and v in (0.0, 1.0, 4.0)) or (letter == "M" and v in (3.0, 4.0, 5.0)):
+                commands = True  # a command GRBL knows but a jog may not carry
+            elif letter == "F":
+                feed = v
+            elif letter == "N":
+                pass
+            elif letter in "STP":
+                unused = True
+            elif letter in self.axes:
+                target[letter] = v
+            else:
+                return "error:20"
+        if feed is None:
+            return "error:22"
+        if unused and not any(k == "G" and v == 4.0 for k, v in words):
+            return "error:36"
+        if commands:
+            return "error:16"
+        new = dict(self.target)  # from the parser's position: the last jog's target while one is queued
+        for a, v in target.items():
+            v *= scale
+            new[a] = v if machine else (v + self.work_offset[a] if absolute else self.target[a] + v)
+        if self._s(20) == 1.0 and any(not -self._s(130 + _LETTERS.index(a), 1e9) <= new[a] <= 0.0
+                                      for a in self.axes):
+            return "error:15"  # jog.c: system_check_travel_limits, the jog ignored without an alarm
+        d = {a: abs(new[a] - self.target[a]) for a in self.axes}
+        if not any(d.values()):
+            return "ok"  # the planner drops an empty block: nothing runs
+        norm = sum(v * v for v in d.values()) ** 0.5
+        cap = min(self._s(110 + _LETTERS.index(a), 1e9) * norm / d[a] for a in self.axes if d[a] > 0)
+        rate = min(feed * scale, cap)
+        self.target = new
+        self.moves += 1
+        if self._jog_cancel:
+            return "ok"  # planned, and flushed with the rest when the cancelled jog comes to rest
+        if self.state == "Idle":
+            self.state = "Jog"  # jog_execute wakes the steppers itself: no cycle-start window
+            self._begin(self._now(), new, rate)
+        else:
+            self._jogs.append((new, rate))
+        return "ok"
+
+    def _gcode(self, s: str) -> str | None:
+        words = self._words(s)
+        if isinstance(words, str):
+            return words
         motion, target, machine = None, {}, False
         for letter, v in words:
             if letter == "G" and v in (90.0, 91.0):
@@ -556,16 +686,20 @@ class GrblEmulator(PtyDevice):
                     self._send(out)
             elif c == b"!":
                 self._sync(self._now())
-                if self.state == "Run" or self.queued:
+                if self.state == "Jog":
+                    self._cancel_jog(self._now())  # a hold cancels a jog: it decelerates, then Idle
+                elif self.state == "Run" or self.queued:
                     self._halt(self._now())  # the emulator holds at once (GRBL decelerates to Hold:0)
                     self.held = True
+                elif self.state == "Idle":
+                    self.state, self.held = "Run", True  # a hold at rest is complete at once: Hold:0
             elif c == b"~":
                 if self.held and self.state == "Run" and not self.queued:
-                    self._begin(self._now())  # the rest of the block, from rest
+                    self._begin(self._now())  # the rest of the block, from rest (none: Idle at the next look)
                 self.held = False
             elif c == b"\x85":
-                if self.state == "Jog":
-                    self.state, self.target = "Idle", dict(self.mpos)
+                self._sync(self._now())
+                self._cancel_jog(self._now())  # serial.c: only in Jog
             elif c == b"\n":
                 line = self._buf.decode("ascii", "replace").rstrip("\r")
                 self._buf = b""

@@ -256,3 +256,135 @@ def test_on_the_rigs_clock_the_board_moves_in_rig_time_polled_or_not():
             assert emu.position_at(clock.now())["X"] == pytest.approx(-37.5)
         finally:
             link.close()
+
+
+# ------------------------------------------------------------ jogging (GRBL 1.1's $J=)
+# From GRBL 1.1h (github.com/gnea/grbl): system.c runs $J= only in Idle or Jog (error:8); gcode.c requires its F
+# (error:22, not modal), allows only G90/G91, G20/G21 and G53 besides the axis words (error:16; an S or T is an
+# unused word, error:36), leaves the parser's modes alone and keeps only the target as the parser's position;
+# jog.c refuses a target past the travel with error:15 and no alarm, and starts the motion at once in the state
+# Jog (no auto cycle start); protocol.c keeps G-code out while jogging (error:9), takes a feed hold or a jog
+# cancel (serial.c: 0x85 only in Jog) as a deceleration to rest that stays Jog and then flushes the planner and
+# returns to Idle with the parser at the position (SUSPEND_JOG_CANCEL); mc_reset during the jog or its
+# deceleration is ALARM:3. doc/markdown/jogging.md: jogs queue in sequence; a feed hold at Idle suspends the board.
+
+JOG_SETTINGS = {0: 10, 20: 0, 22: 0, 100: 88.889, 101: 88.889, 102: 88.889, 110: 1800.0, 111: 1200.0,
+                112: 1200.0, 120: 50.0, 121: 50.0, 122: 50.0, 130: 360.0, 131: 340.0, 132: 10.0}
+
+
+@pytest.fixture
+def jog_board():
+    """A board on a virtual clock, not homed, soft limits off: machine time is the clock's."""
+    from drivers.clock import VirtualClock
+
+    clock = VirtualClock()
+    with GrblEmulator(settings=JOG_SETTINGS, clock=clock) as emu:
+        link = SerialLink(emu.port, name="grbl")
+        link.open()
+        link.write(b"\x18")
+        assert [link.read_line(2.0) for _ in range(2)] == ["", BANNER]
+        yield emu, link, clock
+        link.close()
+
+
+def _poll(link) -> str:
+    link.write(b"?")
+    return link.read_line(2.0)
+
+
+def test_a_jog_runs_at_once_in_the_jog_state_on_the_trapezoid_and_leaves_the_parser_alone(jog_board):
+    emu, link, clock = jog_board
+    assert link.exchange("$J=G91X-20F600", 2.0) == "ok"
+    assert _poll(link) == "<Jog|MPos:0.000,0.000,0.000|FS:0,0>"  # running at once (no cycle-start window)
+    clock.sleep(0.5)  # the ramp: 0.2 s at 50 units/s² over 1 unit, then 10 units/s
+    assert _poll(link) == "<Jog|MPos:-4.000,0.000,0.000|FS:600,0>"
+    assert link.exchange("G1X0F100", 2.0) == "error:9"  # G-code is locked out while jogging
+    assert link.exchange("$J=G91X-5F600", 2.0) == "ok"  # queued: from the first jog's target
+    clock.sleep(10.0)
+    assert _poll(link) == "<Idle|MPos:-25.000,0.000,0.000|FS:0,0>"
+    assert link.exchange("G1X-1", 2.0) == "error:22"  # the jogs' F was not modal
+    assert link.exchange("G1X-1F6000", 2.0) == "ok"  # and their G91 not either: X-1 is absolute
+    _poll(link)
+    clock.sleep(5.0)
+    assert _poll(link).startswith("<Idle|MPos:-1.000,0.000,0.000")
+    assert link.exchange("$J=G91Y-40F99999", 2.0) == "ok"  # capped by $111: 20 units/s, after a 0.4 s ramp
+    clock.sleep(1.0)
+    assert _poll(link) == "<Jog|MPos:-1.000,-16.000,0.000|FS:1200,0>"
+    assert link.exchange("$J=G91Y-1S100F600", 2.0) == "error:36"  # an S is an unused word in a jog
+    clock.sleep(5.0)
+    assert _poll(link).startswith("<Idle|MPos:-1.000,-40.000,")
+    for refused, code in (("$J=X-2", 22), ("$J=G0X-2F100", 16), ("$J=G4P1X-2F100", 16), ("$J=M3X-2F100", 16),
+                          ("$JX-2F100", 3)):
+        assert link.exchange(refused, 2.0) == f"error:{code}", refused
+    assert emu.lines[-1] == "$JX-2F100"
+
+
+@pytest.mark.parametrize("stop", [b"\x85", b"!"])
+def test_a_jog_cancel_or_a_feed_hold_decelerates_the_jog_to_idle_and_keeps_the_position(jog_board, stop):
+    emu, link, clock = jog_board
+    assert link.exchange("$J=G91X-20F600", 2.0) == "ok"
+    assert link.exchange("$J=G91X-5F600", 2.0) == "ok"  # queued behind it: flushed by the cancel
+    clock.sleep(1.0)  # 1 unit of ramp, 8 at 10 units/s
+    link.write(stop + b"?")  # (the report shows the stop was taken before the clock moves on)
+    assert link.read_line(2.0) == "<Jog|MPos:-9.000,0.000,0.000|FS:600,0>"  # still Jog, not Hold
+    clock.sleep(0.1)  # down the ramp at 50 units/s²: 10·0.1 − 25·0.01
+    assert _poll(link) == "<Jog|MPos:-9.750,0.000,0.000|FS:300,0>"
+    link.write(b"~")  # a cycle start does not resume a jog being cancelled
+    clock.sleep(0.1)  # at rest after v/a = 0.2 s, v²/2a = 1 unit on
+    assert _poll(link) == "<Idle|MPos:-10.000,0.000,0.000|FS:0,0>"
+    clock.sleep(5.0)
+    assert _poll(link) == "<Idle|MPos:-10.000,0.000,0.000|FS:0,0>" and emu.physical("X") == pytest.approx(-10.0)
+    assert link.exchange("$J=G91X1F600", 2.0) == "ok"  # from where it stopped (the parser synced to it)
+    clock.sleep(2.0)
+    assert _poll(link).startswith("<Idle|MPos:-9.000,")
+    link.write(b"\x18")  # at rest: the reset keeps the position, no alarm
+    assert [link.read_line(2.0) for _ in range(2)] == ["", BANNER]
+    assert _poll(link).startswith("<Idle|MPos:-9.000,")
+
+
+def test_a_jog_cancel_outside_a_jog_does_nothing_and_a_feed_hold_at_idle_suspends(jog_board):
+    emu, link, clock = jog_board
+    assert link.exchange("G1X-100F600", 2.0) == "ok"
+    _poll(link)
+    clock.sleep(1.0)
+    link.write(b"\x85?")  # serial.c: 0x85 acts only in Jog
+    assert link.read_line(2.0).startswith("<Run|")
+    assert link.exchange("$J=G91X1F100", 2.0) == "error:8"  # no jog during a cycle
+    clock.sleep(20.0)
+    assert _poll(link).startswith("<Idle|MPos:-100.000,")
+    link.write(b"!?")  # a hold at Idle: a completed hold (jogging.md: "inadvertently suspending Grbl")
+    assert link.read_line(2.0).startswith("<Hold:0|MPos:-100.000,")
+    assert link.exchange("$J=G91X1F100", 2.0) == "error:8"
+    link.write(b"~?")
+    assert link.read_line(2.0).startswith("<Idle|MPos:-100.000,")
+    assert link.exchange("$J=G91X1F100", 2.0) == "ok"
+
+
+def test_a_reset_during_a_jog_or_its_deceleration_is_alarm_3_and_loses_the_position(jog_board):
+    emu, link, clock = jog_board
+    for cancel in (b"", b"\x85"):
+        assert link.exchange("$J=G91X-20F600", 2.0) == "ok"
+        clock.sleep(1.0)
+        if cancel:
+            link.write(cancel + b"?")
+            assert link.read_line(2.0).startswith("<Jog|")
+            clock.sleep(0.1)  # still decelerating
+        link.write(b"\x18")
+        assert [link.read_line(2.0) for _ in range(4)] == ["ALARM:3", "", BANNER, LOCK]
+        assert not emu.homed
+        assert link.exchange("$J=G91X1F600", 2.0) == "error:8"  # the alarm lock
+        link.write_line("$X")
+        assert _until_ok(link) == (["[MSG:Caution: Unlocked]"], "ok")
+
+
+def test_a_jog_past_the_travel_is_refused_without_an_alarm(board):
+    """Soft limits on ($20=1, after homing): machine space is [-$13x, 0]; jog.c answers error:15 and moves
+    nothing, where a G1 line to the same target would be ALARM:2."""
+    emu, link = board
+    _homed(link)
+    assert link.exchange("$J=G90G53X10F600", 2.0) == "error:15"
+    assert link.exchange("$J=G91X-400F600", 2.0) == "error:15"
+    assert _poll(link).startswith("<Idle|MPos:-1.000,-1.000,-1.000")  # no alarm, nothing moved
+    assert link.exchange("$J=G53X-100F600", 2.0) == "ok"
+    assert _poll(link).startswith("<Jog|")
+    assert emu.homed and emu.state == "Jog"
