@@ -565,15 +565,32 @@ class GrblController:
     def hold(self) -> None:
         self._write(REALTIME["hold"])
 
+    def stop_timeout(self) -> float:
+        """How long a feed hold may take to bring the axes to rest: GRBL decelerates a block at its
+        acceleration, which no axis's $12x is exceeded by, from at most its rate, capped by each axis's $11x —
+        so within the slowest axis's ($11x / 60) / $12x seconds; doubled, plus a second, and never under 10 s
+        (without the settings: 10 s)."""
+        st = self.settings
+        spans = [st[110 + i] / 60.0 / st[120 + i] for i in range(len(AXIS_LETTERS))
+                 if st.get(110 + i, 0.0) > 0 and st.get(120 + i, 0.0) > 0]
+        return max(10.0, 2.0 * max(spans, default=0.0) + 1.0)
+
     def stop(self) -> None:
-        """Stop now, keeping the position: feed hold, wait until the hold is
-        complete (Hold:0), then a soft reset to drop the rest of the move
-        (GRBL keeps its position through a reset in a completed hold)."""
+        """Stop now, keeping the position: feed hold, wait until the axes are
+        at rest (a cycle's hold complete, Hold:0; a jog, which GRBL 1.1
+        cancels on a hold, back in Idle), then a soft reset to drop the rest
+        of the move (GRBL keeps its position through a reset at rest; one
+        while the axes still decelerate is a reset in motion, ALARM:3). The
+        wait is scaled to the board's own deceleration (:meth:`stop_timeout`);
+        past it the reset stops the axes anyway, and the position is lost."""
         self.sweep = None
         self.hold()
-        for _ in range(50):
+        deadline = self.clock.now() + self.stop_timeout()
+        while True:
             st = self.poll()
             if st.state not in ("Run", "Jog") and not (st.state == "Hold" and st.substate != 0):
+                break
+            if self.clock.now() >= deadline:
                 break
             self.clock.sleep(self.poll_s)
         self.reset("a stop")

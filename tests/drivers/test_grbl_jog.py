@@ -49,3 +49,24 @@ def test_a_stop_during_a_jog_keeps_the_position(jogging):
     clock.sleep(1.0)
     assert stage.positions()["yaw"] == pytest.approx(here, abs=2e-3)  # at rest
     assert stage.move({"yaw": here + 5.0})["yaw"] == pytest.approx(here + 5.0, abs=0.012)
+
+
+def test_a_stop_waits_as_long_as_the_board_takes_to_decelerate():
+    """A heavy arm's gentle acceleration ($120 = 0.5 deg/s²): a jog at 10 deg/s takes v/a = 20 s to come to
+    rest after the hold, 100 deg on. The stop waits that long (its wait scaled by the board's own $11x/$12x, not
+    a fixed count of polls), so the reset that follows finds the axes at rest: no ALARM:3, still homed."""
+    clock = VirtualClock()
+    with GrblEmulator(settings={**SETTINGS, 120: 0.5}, clock=clock) as emu:
+        stage = GrblStage(GrblController(emu.port, clock=clock, timeout_s=2.0), SPECS)
+        stage.connect()
+        stage.home()
+        start = stage.positions()["yaw"]
+        stage.ctl.command("$J=G91 X-300 F600")
+        clock.sleep(22.0)  # 20 s of ramp (100 deg), 2 s at 10 deg/s
+        assert stage.ctl.poll().state == "Jog"
+        t0 = clock.now()
+        stage.stop()
+        assert 20.0 <= clock.now() - t0 < 25.0  # the deceleration, and a poll or two
+        assert emu.state == "Idle" and emu.homed and stage.ctl.alarm is None and stage.is_homed
+        assert stage.positions()["yaw"] == pytest.approx(start - 220.0, abs=2e-3)  # 120 deg, and v²/2a = 100
+        stage.close()
