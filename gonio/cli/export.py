@@ -42,8 +42,10 @@ def grid(text: str) -> tuple[int, int]:
         a, b = (int(x) for x in text.split(","))
     except ValueError:
         a = b = 0
-    if not (2 <= a <= 256 and 2 <= b <= 512):
-        raise argparse.ArgumentTypeError(f"expected N_THETA_I,N: 2 to 256 incident elevations and a 2 to 512 grid, "
+    # N ≥ 3: a 2 × 2 grid's nodes are its corners, where the visible normals' density is 0 (θm = 0 and the
+    # horizon), so its warp is 0/0
+    if not (2 <= a <= 256 and 3 <= b <= 512):
+        raise argparse.ArgumentTypeError(f"expected N_THETA_I,N: 2 to 256 incident elevations and a 3 to 512 grid, "
                                          f"got {text!r}")
     return a, b
 

@@ -26,8 +26,17 @@ from gonio.cli import tradeoff as tradeoff_cmd
 EXIT_INPUT = 2
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser, whose usage errors are one line, as every other bad input is (issue 30): argparse
+    prints the whole usage block before its error, which buries the line that says what is wrong. The block
+    stays a --help away."""
+
+    def error(self, message: str):
+        self.exit(EXIT_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="gonio",
         description="BRDF acquisition and gonioreflectometer control: analytic models, "
         "measured BRDF tables and their formats.",

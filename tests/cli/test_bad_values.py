@@ -20,10 +20,13 @@ def listing(folder):
 
 
 def refused(capsys, argv, *words):
-    code = main([str(a) for a in argv])
+    try:
+        code = main([str(a) for a in argv])
+    except SystemExit as e:  # argparse's usage error (one line: gonio.cli.main._Parser)
+        code = e.code
     out, err = capsys.readouterr()
     assert code == 2, (argv, out, err)
-    assert err.count("\n") == 1 and err.startswith("gonio: error: ") and "Traceback" not in err, err
+    assert err.count("\n") == 1 and err.startswith("gonio") and ": error: " in err and "Traceback" not in err, err
     for w in words:
         assert w in err, (w, err)
     return err
@@ -185,3 +188,26 @@ def test_a_header_only_csv_is_a_valid_empty_table(tmp_path, capsys):
     assert t.shape == (90, 90, 180) and not t.measured.any() and "not recorded" in t.metadata["resolution"]
     assert main(["table", "info", str(p)]) == 0
     assert "R: no measured bins" in capsys.readouterr().out
+
+
+def test_a_bsdf_grid_without_a_node_in_the_lobe_is_refused_not_nan(tmp_path, capsys):
+    """The fuzz module's find: `--grid 2,2` (the parser's smallest) put every node where the visible normals
+    have no density, and the warp's normalisation divided by zero (a RuntimeWarning traceback; with warnings
+    off, a file of NaN). N ≥ 3 now, and a grid whose nodes all miss a lobe is refused by name."""
+    refused(capsys, ["export", "gold-ggx", "--format", "rgl-bsdf", "--grid", "2,2", "-o", tmp_path / "g.bsdf"],
+            "--grid", "3 to 512")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_density_without_mass_at_the_nodes_is_refused_by_name(monkeypatch):
+    """The guard behind the parser's N ≥ 3: should the visible normals miss every node (forced here), the
+    export names --grid instead of dividing by zero."""
+    import numpy as np
+
+    from gonio.base.errors import InputError
+    from gonio.physics.table import rgl
+
+    monkeypatch.setattr(rgl, "vndf_density", lambda D, u, ti, s, n: (np.zeros((n, n)), None))
+    with pytest.raises(InputError, match="--grid: the 3 × 3 grid at θi = 0.0° has no node"):
+        rgl.build_bsdf(lambda wi, wo: np.full(np.broadcast_shapes(np.shape(wi), np.shape(wo)), 0.3), "x",
+                       n_theta_i=2, n=3)

@@ -73,7 +73,7 @@ COMMANDS = [
      ".npz", [("gonio.reduction.distributed", "client_for")]),
     ("export -o", ["export", "{t}", "--format", "csv", "-o", "{out}"], "file", ".csv",
      [("gonio.cli.measure", "read_table")]),
-    ("export rgl-bsdf -o", ["export", "gold-ggx", "--format", "rgl-bsdf", "--grid", "2,2", "-o", "{out}"], "file",
+    ("export rgl-bsdf -o", ["export", "gold-ggx", "--format", "rgl-bsdf", "--grid", "2,3", "-o", "{out}"], "file",
      ".bsdf", [("gonio.cli.export", "write_bsdf")]),
     ("export mitsuba -o", ["export", "gold-ggx", "--format", "mitsuba", "-o", "{out}"], "file", ".xml",
      [("gonio.cli.export", "mitsuba_xml")]),

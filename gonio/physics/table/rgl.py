@@ -278,6 +278,14 @@ def build_bsdf(f_eval, description: str, n_theta_i: int = 16, n: int = 32, n_ndf
         sig_i = float(np.interp(_theta2u(ti), u_nodes, sig32.astype(np.float64)))
         dens, _ = vndf_density(D32.astype(np.float64), u_nodes, float(ti), sig_i, n)
         vndf[0, t] = dens
+        if not np.any(dens > 0):
+            # the warp (and Mitsuba's Marginal2D reading the file) normalises by the density's integral over
+            # the nodes: with every node where the visible normals have no density (a 2 × 2 grid's corners, or
+            # a lobe narrower than a cell), that is 0/0 and the file would hold NaN
+            from gonio.base.errors import InputError
+
+            raise InputError("--grid", f"the {n} × {n} grid at θi = {math.degrees(ti):.1f}° has no node where the "
+                             "BRDF's visible normals have any density (a lobe narrower than a cell): use a finer grid")
         um, vm = warp(dens.astype(np.float32), xs, ys)
         mm = _sph(_u2theta(um), 2.0 * math.pi * vm - math.pi)
         wo = 2.0 * (mm @ wi)[:, None] * mm - wi
