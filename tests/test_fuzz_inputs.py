@@ -1,4 +1,6 @@
-"""Fuzzed inputs to every ``gonio`` command that reads a file (issue 15, "keep the campaign").
+"""Fuzzed inputs to every ``gonio`` command that reads a file (issue 15, "keep the campaign"), and to the
+commands added since — fit, export in every format, render, fly plans, adaptive acquisition, reduce --dask,
+tradeoff, every calibrate kind — with their numbers and options too (issue 30).
 
 Each strategy starts from a valid document of its kind (a bundled material, rig or
 scene file; a plan, a calibration, a table and a run directory made once for the
@@ -102,14 +104,27 @@ def _escaped(e: BaseException) -> Escaped:
     return status
 
 
+class WorkStarted(BaseException):
+    """Raised in place of a command's work (a fit, a capture, a rig opened) by the tests of the commands whose
+    valid inputs would take minutes: reaching it means every input was accepted, so the rule checked is that a
+    bad one is refused *before* the work. A BaseException, so that no ``except Exception`` swallows it."""
+
+
+#: the status of an example whose inputs were all accepted and whose work then started (WorkStarted)
+WORK = "work started"
+
+
 def run_cli(argv: list[str]) -> tuple[object, str, str]:
-    """(status, stdout, stderr); status is an :class:`Escaped` for an exception that escaped main."""
+    """(status, stdout, stderr); status is an :class:`Escaped` for an exception that escaped main, WORK for
+    a :class:`WorkStarted`."""
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         try:
             status = main([str(a) for a in argv])
-        except SystemExit as e:  # argparse: not expected with the fixed arguments used here
-            status = f"SystemExit({e.code})"
+        except SystemExit as e:  # argparse's usage error: exit 2 and one line, as any bad input
+            status = e.code if e.code == 2 else f"SystemExit({e.code})"
+        except WorkStarted:
+            status = WORK
         except BaseException as e:  # noqa: BLE001 - an escaping exception is the failure being looked for
             status = _escaped(e)
     return status, out.getvalue(), err.getvalue()
@@ -131,7 +146,8 @@ def check(argv, *, workdir: Path, inputs, outputs, no_create: bool = False, docu
     context = f"gonio {' '.join(map(str, argv))}\nstatus: {status}\nstderr:\n{err}\nstdout (tail):\n{out[-2000:]}"
     if document is not None:
         context += f"\ndocument ({len(document)} bytes): {document[:1500]!r}"
-    assert status in (0, 2), f"escaped {getattr(status, 'kind', None)} via {getattr(status, 'frames', None)}\n" + context
+    assert status in (0, 2, WORK), (f"escaped {getattr(status, 'kind', None)} via {getattr(status, 'frames', None)}\n"
+                                    + context)
     assert "Traceback" not in err and "Traceback" not in out, context
     after_inputs = {}
     for p in inputs:
@@ -350,6 +366,9 @@ def assets(tmp_path_factory):
         ["table", "analytic", "--material", "gold-ggx", "--resolution", "9,9,18", "-o", d / "t.npz"],
         ["table", "convert", d / "t.npz", d / "t.csv"],
         ["acquire", "--rig", GONIO4_320, "--plan", d / "plan.json", "--out", d / "run", "--quiet"],
+        ["plan", "--rig", GONIO4_320, "--fly", "--stride", "60,60,90", "-o", d / "fly.json"],
+        ["calibrate", "camera", "--rig", GONIO4_320, "-o", d / "camera.json"],
+        ["calibrate", "pose", "--rig", GONIO4_320, "--camera", d / "camera.json", "-o", d / "pose.json"],
     ]
     for argv in made:
         status, _, err = run_cli(argv)
@@ -625,6 +644,202 @@ def test_acquire_resume_run_files(assets, data, name):
         (run / name).write_bytes(doc)
         check(["acquire", "--rig", GONIO4_320, "--plan", run / "plan.json", "--out", run, "--resume", "--quiet"],
               workdir=d, inputs=[], outputs=[], allowed=(".lock",), document=doc)
+
+
+# ----------------------------------------------------------------------------------------------
+# the commands added since (issue 30): fit, export (every format), render, fly plans, adaptive acquisition,
+# reduce --dask, tradeoff and every calibrate kind. A command whose valid inputs would take minutes has its work
+# replaced by WorkStarted: an example then either is refused (2, nothing written) or reaches the work.
+
+#: option values a user may type by mistake: not numbers, NaN and the infinities, zero, negative, huge, tiny
+BAD_NUMBERS = ["x", "", "nan", "-nan", "inf", "-inf", "0", "-0", "-1", "1e308", "-1e308", "1e-308", "1e400", "0x10",
+               "1,2", "2.5", "100000000"]
+
+
+def _start_work(monkeypatch, *targets):
+    """Replace each (module, attribute) by a function raising WorkStarted."""
+    import importlib
+
+    def started(*_a, **_k):
+        raise WorkStarted()
+
+    for mod, attr in targets:
+        monkeypatch.setattr(importlib.import_module(mod), attr, started)
+
+
+def _no_rig(monkeypatch):
+    """Opening the simulated rig is the start of a capture's work (every calibrate kind, acquire, tradeoff)."""
+    _start_work(monkeypatch, ("simulator.backend", "create"))
+
+
+@st.composite
+def a_table(draw, assets):
+    src = draw(st.sampled_from(["npz", "csv", "good"]))
+    if src == "good":
+        return "t.npz", (assets / "t.npz").read_bytes()
+    if src == "npz":
+        return "t.npz", draw(mutated_npz(_npz_arrays(assets / "t.npz")))
+    return "t.csv", draw(mutated_csv((assets / "t.csv").read_bytes()))
+
+
+@fuzz_settings(20)
+@given(data=st.data())
+def test_fit(assets, data, monkeypatch):
+    _start_work(monkeypatch, ("gonio.cli.fit", "fit_table"), ("gonio.cli.fit", "compare_families"))
+    name, doc = data.draw(a_table(assets))
+    extra = data.draw(st.lists(st.sampled_from([
+        ["--cutoff-deg", data.draw(st.sampled_from(BAD_NUMBERS + ["80"]))],
+        ["--bound", data.draw(st.sampled_from(["alpha=0:1", "alpha=1:0", "alpha=nan:1", "alpha=-1:inf", "foo=0:1",
+                                               "alpha=", "alpha", "=0:1", "alpha=0:1:2", "eta=0.5:0.4",
+                                               "diffuse=0:1"]))],
+        ["--lobes", "2"], ["--metric", "chi2"], ["--channels", "luminance"], ["--truth", "gold-ggxx"],
+        ["--out", "pics"], ["--compare"], ["--model", "ggx-nothing"], ["--model", "beckmann-conductor+diffuse"],
+    ]), max_size=3))
+    with example_dir() as d:
+        f = _write(d, name, doc)
+        argv = ["fit", f, "--model", "ggx-conductor", "-o", d / "f.toml"]
+        for opt, *value in extra:
+            argv += [opt] + [str(d / v) if opt == "--out" else v for v in value]
+        check(argv, workdir=d, inputs=[f], outputs=[d / "f.toml", d / "pics"], document=doc)
+
+
+@fuzz_settings(20)
+@given(doc=toml_docs(MATERIALS), fmt=st.sampled_from(["mitsuba", "mitsuba-dict", "pbrt", "rgl-bsdf"]),
+       extra=st.sampled_from([[], ["--rgb"], ["--grid", "2,3"], ["--fill", "nearest"], ["--grid", "2,2"]]))
+def test_export_material(assets, doc, fmt, extra):
+    from gonio.cli.export import SUFFIX
+
+    name, data = doc
+    if fmt == "rgl-bsdf" and "--grid" not in extra:
+        extra = extra + ["--grid", "2,3"]  # the smallest file: the default grid takes seconds
+    with example_dir() as d:
+        f = _write(d, name, data)
+        out = d / ("out" + SUFFIX[fmt])
+        check(["export", f, "--format", fmt, "-o", out, *extra], workdir=d, inputs=[f], outputs=[out], document=data)
+
+
+@fuzz_settings(20)
+@given(data=st.data(), fmt=st.sampled_from(["merl", "npz", "csv", "rgl-bsdf"]),
+       extra=st.sampled_from([[], ["--fill", "nearest"], ["--fill", "layer"], ["--rgb"], ["--grid", "2,3"]]))
+def test_export_table(assets, data, fmt, extra):
+    name, doc = data.draw(a_table(assets))
+    ext = {"merl": ".binary", "npz": ".npz", "csv": ".csv", "rgl-bsdf": ".bsdf"}[fmt]
+    if fmt == "rgl-bsdf" and "--grid" not in extra:
+        extra = extra + ["--grid", "2,3"]
+    with example_dir() as d:
+        f = _write(d, name, doc)
+        out = d / ("out" + ext)
+        check(["export", f, "--format", fmt, "-o", out, *extra], workdir=d, inputs=[f],
+              outputs=[out, Path(str(out) + ".filled.npz")], document=doc)
+
+
+@fuzz_settings(20)
+@given(data=st.data())
+def test_render(assets, data):
+    what = data.draw(st.sampled_from(["material", "table", "options"]))
+    extra = data.draw(st.lists(st.sampled_from([["--scale"], ["--size"], ["--spp"]]), max_size=2))
+    with example_dir() as d:
+        if what == "material":
+            name, doc = data.draw(toml_docs(MATERIALS))
+        elif what == "table":
+            name, doc = data.draw(a_table(assets))
+        else:
+            name, doc = "gold.toml", (DATA / "materials" / "gold-ggx.toml").read_bytes()
+        f = _write(d, name, doc)
+        argv = ["render", f, "--renderer", "preview", "-o", d / "s.png", "--fill", "nearest"] if what == "table" \
+            else ["render", f, "--renderer", "preview", "-o", d / "s.png"]
+        sizes = {"--size": "16"}
+        for (opt,) in extra:
+            sizes[opt] = data.draw(st.sampled_from(BAD_NUMBERS + ["16", "1"]))
+        for opt, v in sizes.items():
+            argv += [opt, v]
+        check(argv, workdir=d, inputs=[f], outputs=[d / "s.png"], document=doc)
+
+
+@fuzz_settings(20)
+@given(data=st.data(), command=st.sampled_from(["show", "dry-run"]))
+def test_fly_plan(assets, data, command):
+    doc = data.draw(mutated((assets / "fly.json").read_bytes(), "json"))
+    with example_dir() as d:
+        f = _write(d, "fly.json", doc)
+        out = d / "run"
+        argv = (["plan", "--show", f] if command == "show" else
+                ["acquire", "--rig", GONIO4_320, "--plan", f, "--out", out, "--dry-run", "--quiet"])
+        check(argv, workdir=d, inputs=[f], outputs=[out], no_create=True, document=doc)
+
+
+@fuzz_settings(25)
+@given(data=st.data())
+def test_acquire_adaptive(assets, data, monkeypatch):
+    _no_rig(monkeypatch)
+    opts = {"--target-error": "0.05", "--budget": "60", "--min-gain": "0.05"}
+    for opt in data.draw(st.lists(st.sampled_from(sorted(opts)), min_size=1, max_size=2, unique=True)):
+        opts[opt] = data.draw(st.sampled_from(BAD_NUMBERS))
+    extra = data.draw(st.sampled_from([[], ["--model", "ggx-nothing"], ["--model", "ggx-conductor"], ["--resume"],
+                                       ["--plan", "p.json"], ["--dry-run"], ["--calibration", "cal.json"]]))
+    with example_dir() as d:
+        cal = _write(d, "cal.json", data.draw(mutated((assets / "cal.json").read_bytes(), "json")))
+        argv = ["acquire", "--adaptive", "--rig", GONIO4_320, "--out", d / "ad", "--quiet"]
+        for k, v in opts.items():
+            argv += [k, v]
+        argv += [str(d / e) if e.endswith(".json") else e for e in extra]
+        check(argv, workdir=d, inputs=[cal], outputs=[d / "ad"], allowed=(".lock",))
+
+
+@fuzz_settings(4)  # a LocalCluster an example (3 s)
+@given(data=st.data())
+def test_reduce_dask(assets, data):
+    name = data.draw(st.sampled_from(["manifest.json", "journal.jsonl"]))
+    raw = (assets / "run" / name).read_bytes()
+    doc = data.draw(mutated(raw, "json" if name.endswith(".json") else "jsonl"))
+    with example_dir() as d:
+        run = d / "run"
+        shutil.copytree(assets / "run", run)
+        (run / name).write_bytes(doc)
+        out = d / "table.binary"
+        check(["reduce", run, "-o", out, "--calibration", assets / "cal.json", "--quiet", "--dask"],
+              workdir=d, inputs=[run], outputs=[out], document=doc)
+
+
+@fuzz_settings(15)
+@given(doc=toml_docs(MATERIALS), out=st.sampled_from(["new", "file", "nested/new"]))
+def test_tradeoff(assets, doc, out, monkeypatch):
+    _no_rig(monkeypatch)
+    name, data = doc
+    with example_dir() as d:
+        f = _write(d, name, data)
+        (d / "file").write_text("mine")
+        check(["tradeoff", "--rig", "sim:gonio4", "--material", f, "--out", d / out, "--quiet"], workdir=d,
+              inputs=[f, d / "file"], outputs=[] if out == "file" else [d / out], document=data)
+
+
+CALIBRATE_OPTIONS = {
+    "white-reference": ["--albedo"],
+    "radiometric": ["--albedo", "--exposure", "--gain", "--warmup-timeout", "--warmup-tolerance",
+                    "--linearity-tolerance"],
+    "camera": ["--distance-tolerance-mm", "--board-square-mm", "--board-marker-mm", "--board-squares"],
+    "pose": ["--board-square-mm", "--board-marker-mm", "--board-squares"],
+    "light": [],
+}
+
+
+@fuzz_settings(40)
+@given(data=st.data(), kind=st.sampled_from(sorted(CALIBRATE_OPTIONS)))
+def test_calibrate(assets, data, kind, monkeypatch):
+    """Every calibrate kind, its numbers and the calibrations it reads (--camera, --pose) mutated."""
+    _no_rig(monkeypatch)
+    with example_dir() as d:
+        argv = ["calibrate", kind, "--rig", GONIO4_320, "-o", d / "c.json"]
+        for opt in data.draw(st.lists(st.sampled_from(CALIBRATE_OPTIONS[kind] or ["-"]), max_size=2, unique=True)):
+            if opt != "-":
+                argv += [opt, data.draw(st.sampled_from(BAD_NUMBERS + ["5,5", "100000,100000", "3,x"]))]
+        inputs = []
+        if kind in ("radiometric", "pose", "light"):
+            src = data.draw(st.sampled_from(["camera.json", "pose.json", "cal.json"]))
+            f = _write(d, "in-" + src, data.draw(mutated((assets / src).read_bytes(), "json")))
+            argv += [data.draw(st.sampled_from(["--camera", "--pose"]) if kind != "pose" else st.just("--camera")), f]
+            inputs.append(f)
+        check(argv, workdir=d, inputs=inputs, outputs=[d / "c.json", d / "c.frames", d / "c-scene.toml"])
 
 
 # ----------------------------------------------------------------------------------------------

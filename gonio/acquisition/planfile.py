@@ -189,6 +189,18 @@ def _check_estimate(name: str, e: dict, where: str) -> None:
         if not ok:
             what = "an integer" if key in ("poses", "frames") else "a finite number"
             raise InputError(name, f"expected {what} >= 0, got {v!r}", field=f"{where}.{key}")
+    if e.get("sweeps"):  # a fly plan's summary reads its sweeps, blur and cruise (a fuzzed plan lost blur_deg)
+        if not _count(e["sweeps"]):
+            raise InputError(name, f"expected an integer >= 0, got {e['sweeps']!r}", field=f"{where}.sweeps")
+        blur = e.get("blur_deg")
+        if not isinstance(blur, dict):
+            raise InputError(name, f"expected the sweeps' blur per axis, got {blur!r}", field=f"{where}.blur_deg")
+        for axis in ("theta_h", "theta_d", "phi_d"):
+            if not (_finite(blur.get(axis)) and blur[axis] >= 0):
+                raise InputError(name, f"expected a finite number >= 0, got {blur.get(axis)!r}",
+                                 field=f"{where}.blur_deg.{axis}")
+        if "cruise_s" in e and not (_finite(e["cruise_s"]) and e["cruise_s"] >= 0):
+            raise InputError(name, f"expected a finite number >= 0, got {e['cruise_s']!r}", field=f"{where}.cruise_s")
 
 
 def check_plan_against_rig(plan: dict, rig: RigFile, source: str) -> None:
