@@ -136,6 +136,7 @@ def cmd_acquire(args) -> int:
     # for a 7,614-pose plan): a user with both wrong hears about the plan first, as before
     input_file(args.plan, "--plan", "plan")
     read_plan(args.plan)
+    output_folder(args.out, "--out", inputs=(args.plan,))  # before the rig is opened (a file in its place)
     opt = AcquireOptions(load_rig(args.rig), args.plan, args.out, scene=args.scene, resume=args.resume,
                          repair_journal=args.repair_journal, quiet=args.quiet,
                          calibration=tuple(args.calibration or ()))
@@ -232,6 +233,7 @@ def _cmd_adaptive(args) -> int:
     elif args.budget is not None or args.model is not None or args.min_gain != 0.05:
         raise InputError("--resume", "continues the acquisition with the settings it was started with; leave out "
                          "--budget, --model and --min-gain (or give --target-error and them as they were)")
+    output_folder(args.out, "--out")  # before the rig is opened
     rig = load_rig(args.rig)
     run_adaptive(rig, args.out, opt, scene=args.scene, calibration=tuple(args.calibration or ()),
                  resume=args.resume, quiet=args.quiet, say=print)

@@ -91,6 +91,14 @@ COMMANDS = [
      [("gonio.studies.tradeoff", "run_tradeoff")]),
     ("demo --out", ["demo", "--rig", GONIO4_320, "--quick", "--out", "{out}"], "folder", "",
      [("gonio.studies.demo", "run_demo")]),
+    ("acquire --out", ["acquire", "--rig", GONIO4_320, "--plan", "{p}", "--out", "{out}", "--quiet"], "folder", "",
+     [("simulator.backend", "create")]),
+    ("acquire --dry-run --out", ["acquire", "--rig", GONIO4_320, "--plan", "{p}", "--out", "{out}", "--dry-run"],
+     "folder", "", []),
+    ("acquire --reduce", ["acquire", "--rig", GONIO4_320, "--plan", "{p}", "--out", "{ok}/run", "--calibration",
+                          "{w}", "--reduce", "{out}", "--quiet"], "file", ".npz", [("simulator.backend", "create")]),
+    ("acquire --adaptive --out", ["acquire", "--adaptive", "--rig", GONIO4_320, "--target-error", "0.05", "--out",
+                                  "{out}", "--quiet"], "folder", "", [("simulator.backend", "create")]),
     ("reduce RUN RUN2 -o DIR", ["reduce", "{run}", "{run2}", "--calibration", "{w}", "--quiet", "-o", "{out}"],
      "folder", "", [("gonio.reduction.reducer", "reduce_run")]),
 ]
@@ -140,7 +148,7 @@ def test_an_output_that_cannot_be_written_is_refused_before_the_work(assets, tmp
         monkeypatch.setattr("gonio.base.outputs.os.access", access)
     before = listing(tmp_path)
     words = {"t": assets / "t.npz", "run": assets / "run", "run2": tmp_path / "run2", "w": assets / "w.json",
-             "ok": ws / "ok", "out": out}
+             "ok": ws / "ok", "out": out, "p": assets / "p.json"}
     code = main([a.format(**{k: str(v) for k, v in words.items()}) for a in argv])
     err = capsys.readouterr().err
     assert code == 2, err
