@@ -1,7 +1,30 @@
-"""Fault campaign (issue 15): gonio's run safety under kills, interrupts, damage, bad input and full disks.
+"""Fault campaign (issues 15, 30): gonio's run safety under kills, interrupts, damage, bad input and full disks,
+for stop-and-go, fly (continuous sweep) and adaptive acquisitions.
 
-    python benchmarks/fault_campaign.py [--seed 15] [--kills 40] [--sigints 4] [--fuzz-scale 2] [--workers 2]
+    python benchmarks/fault_campaign.py [--quick] [--modes stop,fly,adaptive,input] [--only CATEGORY,...]
+                                        [--seed 15] [--kills 40] [--sigints 4] [--fuzz-scale 2] [--fly-kills 16]
+                                        [--fly-sigints 7] [--ad-kills 8] [--ad-sigints 7] [--workers 2]
                                         [--json PATH] [--keep DIR]
+
+``--quick`` takes small counts of every category; ``--modes`` and ``--only`` (e.g. ``--only fly-kill,ad-damage``)
+choose what runs. Modes beside the stop-and-go one of issue 15 (below):
+
+* fly: ``gonio plan --fly`` on tests/data/rigs/sphere-256.toml (the fly tests' plan cut to 24 frames in 9 sweeps),
+  its white reference, run and reduced table; kill -9 at random crash points (and again in the resume), SIGINT at
+  crash points and in a sweep's run-up (a hooked gonio: ``HOOK``), on-disk damage (the stop-and-go list and the
+  sweep fields of a frame line) through ``acquire --resume`` and ``reduce``, full and read-only disk. A resumed fly
+  run must be the uninterrupted one bit for bit: raw frames, journalled positions (start and end), reduced table.
+* adaptive: ``gonio acquire --adaptive`` on tests/data/rigs/gonio4-320.toml (gold-ggx, the resume tests'
+  settings: a 21-pose pilot and one 2-pose round); kill -9 anywhere in any round (crash points count over the
+  process), SIGINT between rounds, in a round, in a fit, a choice, a reduction; damage of a finished acquisition
+  (each must be repaired to the reference, a second resume writing nothing, or refused in one line naming it,
+  nothing written); full disks of several sizes. A resumed acquisition must make the same choices (every planned,
+  measured, fitted event's decisions, the stop) and give the same round plans, tables, materials and frames.
+* input: bad input to fit, export (every format), render, plan --fly, acquire --adaptive, reduce --dask, tradeoff
+  and every calibrate kind (outputs in missing or read-only folders or where a folder is, NaN/inf/negative
+  numbers, folders for files, calibrations of the wrong kind, options that do not apply).
+
+The stop-and-go mode (issue 15):
 
 Makes one reference run (sim:gonio4, a 6-pose plan whose poses take adaptive extra exposures, a white
 reference calibration) and then, each case in its own folder, through the CLI in subprocesses:
@@ -910,7 +933,8 @@ class AdRef:
                 "--quiet", "--resume"]
 
 
-def ad_verify(case: Case, ref: AdRef, out: Path, what="the resumed acquisition", kind="lost_frames") -> bool:
+def ad_verify(case: Case, ref: AdRef, out: Path, what="the resumed acquisition", kind="lost_frames",
+              exact: bool = False) -> bool:
     """The acquisition makes the uninterrupted one's choices and results: every planned/measured/fitted event's
     decision keys, one stop for the same reason, every round's plan (poses, order), material, table statistics and
     frames (their raw data, each file its journalled checksum), the final table and material, the calibration;
@@ -955,7 +979,15 @@ def ad_verify(case: Case, ref: AdRef, out: Path, what="the resumed acquisition",
             case.fail(kind, f"{what}: round {k}: {type(e).__name__}: {str(e)[:200]}")
     for name, data in ref.files.items():
         p = out / name
-        if not p.is_file() or p.read_bytes() != data:
+        if name == "calibration.json" and not exact:  # measured again (a kill before the first round): its date
+            try:  # and frames' metadata differ, its K must not
+                ka, kb = (json.loads(x) for x in (data, p.read_bytes()))
+                same = (ka["k_rgb"], ka.get("k_stderr")) == (kb["k_rgb"], kb.get("k_stderr"))
+            except Exception:  # noqa: BLE001
+                same = False
+            if not same:
+                case.fail(kind, f"{what}: calibration.json's K missing or not the uninterrupted one's")
+        elif not p.is_file() or p.read_bytes() != data:
             case.fail(kind, f"{what}: {name} missing or not the uninterrupted one's")
     try:
         if table_of(out / "table.npz") != ref.table:
@@ -1122,7 +1154,7 @@ def ad_damage_resume(ref: AdRef, d: Path, name: str, spec) -> Case:
     if r.returncode == 0:
         case.notes.append("(repaired)" if "repaired" in r.stdout or "removed" in r.stdout else
                           "(exit 0, nothing said repaired)")
-        if not ad_verify(case, ref, out, "the resumed acquisition", kind="accepted"):
+        if not ad_verify(case, ref, out, "the resumed acquisition", kind="accepted", exact=True):
             return case
         again = snapshot(d)
         r2 = run(case, ref.resume_cmd(out))
