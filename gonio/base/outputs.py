@@ -91,7 +91,7 @@ def output_folder(path, option: str | None = None, *, inputs=()) -> Path:
     if not src:
         raise InputError("<empty path>", "an output folder needs a path", field=option)
     if p.exists() and not p.is_dir():
-        raise InputError(src, "is a file; this option names a folder to write in", field=option)
+        raise InputError(src, f"is a file; {option or 'this option'} names a folder to write in", field=option)
     anc = _nearest_existing(p)
     if not anc.is_dir():
         raise InputError(src, f"{str(anc)!r} is a file, not a folder; choose another output folder", field=option)
