@@ -1484,8 +1484,9 @@ def bad_inputs_new(inp: Inputs, d: Path, group: str, why_not) -> list:
         if r.returncode not in ok_exits:
             case.fail("wrong_exit", f"exit {r.returncode}, expected {' or '.join(map(str, ok_exits))}")
         lines = r.stderr.strip("\n").splitlines()
-        if opt.get("usage") and lines and lines[0].startswith("usage:") and re.match(r"gonio \S+: error: ", lines[-1]):
-            pass  # argparse's own refusal of a value its type does not take
+        if opt.get("usage") and lines and re.match(r"gonio \S+: error: ", lines[-1]) and (
+                len(lines) == 1 or lines[0].startswith("usage:")):
+            pass  # argparse's own refusal of a value its type does not take (gonio's parser: one line)
         else:
             one_line(case, r, name)
         after = snapshot(d)
