@@ -41,8 +41,16 @@ def test_demo_writes_everything_and_reports_honest_errors(demo, capsys):
 
 
 @pytest.mark.slow
-def test_demo_on_gonio4(tmp_path, capsys):
+def test_demo_on_gonio4(tmp_path, capsys, monkeypatch):
+    import gonio.studies.demo as demo_mod
+
+    # the quick demo's plan on gonio4 (every 18th bin per axis) made coarser, every 30th (21 poses): what is
+    # checked is that the figures printed are those on disk, not what the density buys
+    real = demo_mod.PlanOptions
+    monkeypatch.setattr(demo_mod, "PlanOptions", lambda scheme, stride, **k: real(
+        scheme, stride=(30, 30, 60) if tuple(stride) == (18, 18, 36) else stride, **k))
     assert main(["demo", "--out", str(tmp_path / "g"), "--rig", GONIO4_320, "--quick", "--quiet"]) == 0
+    assert len(json.loads((tmp_path / "g" / "plan.json").read_text())["poses"]) == 21
     out = capsys.readouterr().out
     assert "rig time" in out and "coverage" in out and "z-scores" in out
     # the printed figures are those of report.json and of the run on disk (a check for three words passed a

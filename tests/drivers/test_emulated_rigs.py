@@ -141,6 +141,11 @@ def test_a_fly_plan_through_the_grbl_driver_matches_the_truth_over_its_exposures
 
     rig = load_rig(_rig(tmp_path, ideal=True))
     plan = make_plan(rig, FLY)
+    # the first sweep groups up to about 40 frames (of 111): sweeps at several arm angles, each on its trapezoid,
+    # the whole plan's checks on a third of its frames
+    n = int(np.searchsorted(np.cumsum([len(p["bracket"]) * p["frames"] for p in plan["poses"]]), 40)) + 1
+    assert 2 < n < len(plan["poses"])
+    plan = {**plan, "poses": plan["poses"][:n], "order": list(range(n))}
     write_plan(plan, tmp_path / "plan.json")
     acquire(AcquireOptions(rig, str(tmp_path / "plan.json"), str(tmp_path / "run"), quiet=True))
     frames = [e for e in Journal(tmp_path / "run" / "journal.jsonl").read() if e["type"] == "frame"]

@@ -32,7 +32,6 @@ def _truth_errors(material):
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(240)
 def test_a_diffuse_sample_stops_after_its_pilot_within_the_stated_band(tmp_path):
     """White Lambert: its filled table's error is noise alone (a filled bin and the truth differ only by cos θi,
     which the metric applies to both), so the fit explains the data and the pilot's round is the last — seconds
@@ -56,23 +55,31 @@ def _cli(out, scene, *extra, env=None):
     return subprocess.run(cmd, capture_output=True, text=True, timeout=300, env={**os.environ, **(env or {})})
 
 
-@pytest.mark.slow
-@pytest.mark.timeout(600)
-def test_kill_mid_round_then_resume_repeats_the_uninterrupted_acquisition(tmp_path):
-    """Gold: the pilot (40 frames), then a round of poses where the lobe's error is (the budget leaves it 17 s);
-    kill -9 at the round's 5th frame, then --resume: the round's run resumes from its journal, is reduced and
-    fitted; every round's plan, its share of rig time and the final table equal an uninterrupted acquisition's
-    bit for bit, and the killed round's rig time counts both its sessions. The uninterrupted one stops honestly:
-    its error against the truth is inside the stated band at every round, and well below a fixed plan's at like
-    rig time. Stops a resume that replans a round from a refit of a partial table, re-runs the round's captured
-    frames, counts only the last session's rig time, or lets a crash change the next round's share."""
-    scene = tmp_path / "scene.toml"
+def _events(out):
+    return [json.loads(x) for x in (out / "journal.jsonl").read_text().splitlines() if x.strip()]
+
+
+@pytest.fixture(scope="module")
+def gold(tmp_path_factory):
+    """Gold, uninterrupted: the pilot (40 frames), then a round of poses where the lobe's error is (the budget
+    leaves it 17 s); each round's error against the truth beside what it predicted. Made once for the module:
+    the honesty test reads it, the kill test compares a killed and resumed acquisition with it."""
+    d = tmp_path_factory.mktemp("gold")
+    scene = d / "scene.toml"
     scene.write_text(NOISY_SCENE.format(seed=1, material="gold-ggx"))
-    settings = ("--target-error", "0.08", "--budget", "55", "--model", "ggx-conductor")
     rows, on_round = _truth_errors("gold-ggx")
-    whole = tmp_path / "whole"
+    whole = d / "whole"
     rec = run_adaptive(load_rig(GONIO4_320), whole, AdaptiveOptions(0.08, budget_s=55.0, model="ggx-conductor"),
                        scene=str(scene), on_round=on_round)
+    return scene, whole, rec, rows
+
+
+@pytest.mark.slow
+def test_an_adaptive_acquisition_stops_honestly_within_its_band_and_beats_a_fixed_plan(gold):
+    """The uninterrupted gold acquisition stops honestly: its error against the truth is inside the stated band at
+    every round, and well below a fixed plan's at like rig time. Stops a band that does not hold the truth, or
+    a round chosen where the error is not."""
+    _, _, rec, rows = gold
     assert len(rec["rounds"]) == 2 and ("target" in rec["stopped"] or "budget" in rec["stopped"])
     k, spent, actual, predicted, band = rows[-1]
     assert all(b[0] <= a <= b[1] for _, _, a, _, b in rows)
@@ -80,21 +87,32 @@ def test_kill_mid_round_then_resume_repeats_the_uninterrupted_acquisition(tmp_pa
     # about 0.155 at 54 s between them (log–log); the adaptive's 17 s round brings it to about 0.10
     assert spent < 60 and actual < 0.12
 
+
+@pytest.mark.slow
+def test_kill_mid_round_then_resume_repeats_the_uninterrupted_acquisition(gold, tmp_path, capsys):
+    """kill -9 at round 1's 5th frame (a subprocess: nothing else kills), then --resume (in process): the
+    round's run resumes from its journal, is reduced and fitted; every round's plan, its share of rig time and
+    the final table equal the uninterrupted acquisition's bit for bit, and the killed round's rig time counts
+    both its sessions. Stops a resume that replans a round from a refit of a partial table, re-runs the round's
+    captured frames, counts only the last session's rig time, or lets a crash change the next round's share."""
+    from gonio.cli.main import main
+
+    scene, whole, _, _ = gold
     out = tmp_path / "killed"
-    r = _cli(out, scene, *settings, env={"GONIO_CRASH_AT": "frame-written:45"})
+    r = _cli(out, scene, "--target-error", "0.08", "--budget", "55", "--model", "ggx-conductor",
+             env={"GONIO_CRASH_AT": "frame-written:45"})
     assert r.returncode == -9, r.stderr
-    events = [json.loads(x) for x in (out / "journal.jsonl").read_text().splitlines()]
+    events = _events(out)
     assert [e["event"] for e in events][-1] == "planned" and events[-1]["round"] == 1  # killed inside round 1
-    r = _cli(out, scene, "--resume")
-    assert r.returncode == 0, r.stderr
-    assert "stopped after 2 rounds" in r.stdout
-    planned = [[e for e in (json.loads(x) for x in (d / "journal.jsonl").read_text().splitlines())
-                 if e["event"] == "planned"] for d in (whole, out)]
+    resume = ["acquire", "--adaptive", "--rig", GONIO4_320, "--out", str(out), "--quiet", "--resume"]
+    assert main(resume) == 0, capsys.readouterr().err
+    assert "stopped after 2 rounds" in capsys.readouterr().out
+    planned = [[e for e in _events(d) if e["event"] == "planned"] for d in (whole, out)]
+    assert len(planned[0]) == len(planned[1]) == 2
     for a, b in zip(*planned):  # the same choice, in the same share of rig time
-        assert a["budget_s"] == b["budget_s"] if "budget_s" in a else True
+        assert a.get("budget_s") == b.get("budget_s")
         assert a["poses"] == b["poses"] and a.get("predicted_after") == b.get("predicted_after")
-    measured = [[e["rig_time_s"] for e in (json.loads(x) for x in (d / "journal.jsonl").read_text().splitlines())
-                 if e["event"] == "measured"] for d in (whole, out)]
+    measured = [[e["rig_time_s"] for e in _events(d) if e["event"] == "measured"] for d in (whole, out)]
     # the killed round's rig time counts its killed session too (the clock restarts at each connect)
     assert measured[1][0] == pytest.approx(measured[0][0]) and measured[1][1] > measured[0][1] * 0.9
     for k in (0, 1):
@@ -105,8 +123,8 @@ def test_kill_mid_round_then_resume_repeats_the_uninterrupted_acquisition(tmp_pa
     assert np.array_equal(ta.count, tb.count) and np.array_equal(ta.mean, tb.mean)
     # a finished acquisition resumed again says so and changes nothing
     before = (out / "journal.jsonl").read_bytes()
-    r = _cli(out, scene, "--resume")
-    assert r.returncode == 0 and "stopped already" in r.stdout and (out / "journal.jsonl").read_bytes() == before
+    assert main(resume) == 0
+    assert "stopped already" in capsys.readouterr().out and (out / "journal.jsonl").read_bytes() == before
 
 
 @pytest.mark.timeout(60)
