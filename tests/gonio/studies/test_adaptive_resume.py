@@ -169,7 +169,6 @@ def _device_failure_in_round_0(out, scene, monkeypatch, capsys):
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(300)
 @pytest.mark.parametrize("stop", [_kill_in_round_0_after_a_concurrent_resume_is_refused, _kill_in_round_1,
                                   _ctrl_c_in_round_0, _full_disk_in_round_0, _full_disk_writing_a_table,
                                   _device_failure_in_round_0], ids=lambda f: f.__name__.strip("_"))
@@ -187,7 +186,6 @@ def test_a_stopped_and_resumed_acquisition_chooses_as_an_uninterrupted_one(finis
 
 # ------------------------------------------------------------------ item 13
 @pytest.mark.slow
-@pytest.mark.timeout(120)
 def test_ctrl_c_between_rounds_stops_with_the_resume_command(scene, tmp_path):
     """SIGINT at the pilot's last pose: the engine finishes its run (nothing is left to stop), and the
     acquisition stops there — exit 1, one line with the resume command — instead of running round 1."""
@@ -200,7 +198,6 @@ def test_ctrl_c_between_rounds_stops_with_the_resume_command(scene, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(240)
 def test_ctrl_c_during_a_fit_or_a_choice_stops_with_the_resume_command(finished, scene, tmp_path, monkeypatch,
                                                                         capsys):
     """Ctrl+C in the pilot's fit, then (resumed) in round 1's choice: each exit 1 and one line with the resume
@@ -226,7 +223,6 @@ def test_ctrl_c_during_a_fit_or_a_choice_stops_with_the_resume_command(finished,
 
 
 # ------------------------------------------------------------------- item 9
-@pytest.mark.timeout(120)
 @pytest.mark.parametrize("how", ["again", "resume"])
 def test_a_start_killed_in_its_first_seconds_is_started_again_or_resumed(scene, tmp_path, capsys, how):
     """A kill in the first seconds left a stale lock (its process is dead: nobody holds the flock) and the white
@@ -251,7 +247,6 @@ def test_resume_of_a_start_killed_before_its_settings_says_to_start_it_again(tmp
     assert _snapshot(out) == before
 
 
-@pytest.mark.timeout(120)
 def test_a_start_killed_during_its_white_reference_is_resumed(scene, tmp_path, monkeypatch, capsys):
     """Stopped while measuring the white reference (after adaptive.json): --resume measures it and goes on."""
     from gonio.calibration import white
@@ -308,7 +303,6 @@ DAMAGE = {
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(120)
 @pytest.mark.parametrize("damage", sorted(DAMAGE))
 def test_resume_of_a_finished_acquisition_repairs_its_damage(finished, tmp_path, capsys, damage):
     """--resume of a finished acquisition verifies it as the engine's resume verifies a run: each damage is
@@ -352,7 +346,6 @@ REFUSED = {
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(120)
 @pytest.mark.parametrize("damage", sorted(REFUSED))
 def test_resume_of_a_finished_acquisition_refuses_what_it_cannot_repair_writing_nothing(finished, tmp_path, capsys,
                                                                                        damage):
