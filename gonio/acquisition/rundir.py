@@ -234,6 +234,18 @@ def _entry_problem(e) -> str | None:
         for key in ("exposure_s", "saturated_fraction", "max_signal_dn"):
             if not _is_num(e.get(key)):
                 return f"frame {key} must be a finite number, got {e.get(key)!r}"
+        stamps = ("positions", "positions_end") if "sweep" in e else ("positions",)
+        for key in stamps:  # the reducer's geometry: a fly frame's start and end, a frame at rest its one reading
+            v = e.get(key)
+            if key in e or key == "positions_end":
+                if not (isinstance(v, dict) and v and all(isinstance(a, str) and _is_num(x) for a, x in v.items())):
+                    return f"frame {key} must map each axis to a finite position, got {v!r}"
+        if "sweep" in e:  # a fly frame: which exposure of the bracket, which frame of the sweep
+            sw = e["sweep"]
+            if not (isinstance(sw, dict) and _is_int(sw.get("exposure")) and _is_int(sw.get("frame"))):
+                return f"frame sweep must be {{exposure, frame}} (integers >= 0), got {sw!r}"
+            if set(e["positions_end"]) != set(e["positions"]):
+                return "frame positions_end must name the axes its positions name"
     elif kind == "pose_done":
         if not _is_int(e.get("pose")):
             return f"pose_done pose must be an integer >= 0, got {e.get('pose')!r}"

@@ -473,7 +473,9 @@ def cmd_show(args) -> int:
 def _output_folder(out: str) -> None:
     """A calibration's outputs, checked before any capture: the document (its folder must exist, as for every
     command's file output: gonio.base.outputs), and the side files beside it (``<stem>.frames/`` a folder)."""
-    p = output_file(out, "--output")
+    # a calibration is a .json document: another name could be that of its own side files (-o adir.frames wrote
+    # its frames where the document goes, then failed with IsADirectoryError and left them)
+    p = output_file(out, "--output", suffixes=(".json",))
     from gonio.calibration.sidefiles import SideFiles
 
     frames = p.parent / SideFiles(p).frames_name

@@ -28,7 +28,7 @@ def register(sub) -> None:
     p.add_argument("--sampled", action="store_true", help="a material through a sampled .bsdf (gonio's model "
                    "exactly) rather than its Mitsuba plugins")
     p.add_argument("--size", type=int, default=256, metavar="PIXELS", help="image width and height (default 256)")
-    p.add_argument("--spp", type=int, default=64, metavar="N", help="Mitsuba's samples per pixel (default 64)")
+    p.add_argument("--spp", type=int, default=None, metavar="N", help="Mitsuba's samples per pixel (default 64)")
     p.add_argument("--scale", type=float, default=None, metavar="S", help="exposure: radiance times S before the "
                    "tone curve (default: from the image; give the same S to pictures meant side by side)")
     p.set_defaults(func=cmd_render)
@@ -49,13 +49,21 @@ def cmd_render(args) -> int:
     if args.scale is not None and not (math.isfinite(args.scale) and args.scale > 0):
         raise InputError("--scale", f"a finite exposure factor above 0, got {args.scale!r} (leave it out to take "
                          "it from the image)")
-    if not 8 <= args.size <= 4096 or not 1 <= args.spp <= 1 << 16:
+    spp = 64 if args.spp is None else args.spp
+    if not 8 <= args.size <= 4096 or not 1 <= spp <= 1 << 16:
         raise InputError("--size" if not 8 <= args.size <= 4096 else "--spp", "--size 8 to 4096, --spp 1 to 65536")
     renderer = args.renderer or ("mitsuba" if _has_mitsuba() else "preview")
     if renderer == "mitsuba" and not _has_mitsuba():
         raise InputError("--renderer", "mitsuba is not installed: pip install 'gonio[render]', or --renderer preview")
     src = args.input
     is_bsdf = Path(src).suffix.lower() == ".bsdf"
+    # options that do nothing for this input or renderer are refused, not ignored (issue 30)
+    if renderer == "preview" and (args.spp is not None or args.sampled):
+        raise InputError("--spp" if args.spp is not None else "--sampled", "is for --renderer mitsuba; the preview "
+                         "evaluates gonio's model itself, once a pixel: leave it out")
+    if args.sampled and (export_cmd.is_table(src) or is_bsdf):
+        raise InputError("--sampled", f"is for a material; {Path(src).name} is rendered from its samples already: "
+                         "leave it out")
     if renderer == "preview" and is_bsdf:
         raise InputError(src, "the preview reads tables and materials; a .bsdf file renders with --renderer mitsuba")
     t0 = time.perf_counter()
@@ -79,7 +87,7 @@ def cmd_render(args) -> int:
             for n in notes:
                 print(f"note: {n}")
     if renderer == "mitsuba":
-        img = render_mitsuba(plugin, args.size, args.spp, spectral)
+        img = render_mitsuba(plugin, args.size, spp, spectral)
     else:
         from gonio.studies.fitplots import render_sphere
 
@@ -88,5 +96,5 @@ def cmd_render(args) -> int:
         keep.cleanup()
     scale = write_png(img, out, args.scale)
     print(f"wrote {out}: {what}, {renderer}, {args.size}² "
-          f"{f'{args.spp} spp, ' if renderer == 'mitsuba' else ''}in {time.perf_counter() - t0:.1f} s (scale {scale:.4g})")
+          f"{f'{spp} spp, ' if renderer == 'mitsuba' else ''}in {time.perf_counter() - t0:.1f} s (scale {scale:.4g})")
     return 0

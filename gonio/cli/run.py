@@ -98,6 +98,10 @@ def register(sub) -> None:
 
 def cmd_plan(args) -> int:
     if args.show:
+        given = [f for f, v in (("--rig", args.rig), ("-o", args.output), ("--fly", args.fly),
+                                ("--prior", args.prior), ("--no-optimise", args.no_optimise)) if v]
+        if given:  # they shape a new plan; --show prints one that exists (--fly was silently ignored)
+            raise InputError(given[0], "does nothing with --show, which prints an existing plan: leave it out")
         input_file(args.show, "--show", "plan")
         plan, _ = read_plan(args.show)
         print("\n".join(summary(plan)))

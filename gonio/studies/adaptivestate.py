@@ -51,15 +51,20 @@ def merged_table(out: Path, n: int):
     return table
 
 
-def reseeded(scene: Path, path: Path, k: int) -> Path:
-    """A copy of a simulated scene with its seed moved by ``k`` (and a relative material made absolute)."""
+def reseeded_bytes(scene: Path, k: int) -> bytes:
+    """A simulated scene with its seed moved by ``k`` (and a relative material made absolute), as a file."""
     doc = read_toml(scene, "scene")
     sc = doc.setdefault("scene", {})
     sc["seed"] = int(sc.get("seed", 1)) + k
     m = sc.get("material")
     if isinstance(m, str) and (scene.parent / m).is_file():
         sc["material"] = str((scene.parent / m).resolve())
-    atomic_write(path, dumps_toml(doc).encode())
+    return dumps_toml(doc).encode()
+
+
+def reseeded(scene: Path, path: Path, k: int) -> Path:
+    """:func:`reseeded_bytes` written to ``path``."""
+    atomic_write(path, reseeded_bytes(scene, k))
     return path
 
 

@@ -211,3 +211,26 @@ def test_a_density_without_mass_at_the_nodes_is_refused_by_name(monkeypatch):
     with pytest.raises(InputError, match="--grid: the 3 × 3 grid at θi = 0.0° has no node"):
         rgl.build_bsdf(lambda wi, wo: np.full(np.broadcast_shapes(np.shape(wi), np.shape(wo)), 0.3), "x",
                        n_theta_i=2, n=3)
+
+
+@pytest.mark.parametrize("argv,option", [
+    (["render", "{t}", "--renderer", "preview", "--sampled", "--fill", "nearest"], "--sampled"),
+    (["render", "gold-ggx", "--renderer", "preview", "--sampled"], "--sampled"),
+    (["render", "gold-ggx", "--renderer", "preview", "--spp", "8"], "--spp"),
+    (["plan", "--show", "{p}", "--fly"], "--fly"),
+    (["plan", "--show", "{p}", "--rig", GONIO4_320], "--rig"),
+], ids=["render --sampled a table", "render --sampled preview", "render --spp preview", "plan --show --fly",
+        "plan --show --rig"])
+def test_more_options_that_do_nothing_are_refused(assets, tmp_path, capsys, argv, option):
+    """The fault campaign's finds: each was accepted (exit 0) and ignored."""
+    out = ["-o", str(tmp_path / "x.png")] if argv[0] == "render" else []
+    refused(capsys, [a.format(t=assets / "t.npz", p=assets / "p.json") for a in argv] + out, option)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_calibration_named_like_its_own_frames_folder_is_refused(tmp_path, capsys):
+    """`-o DIR/adir.frames` staged its frames into adir.frames/, then an IsADirectoryError traceback when the
+    document was moved onto that name, and left the frames and the scene behind."""
+    refused(capsys, ["calibrate", "white-reference", "--rig", GONIO4_320, "-o", tmp_path / "adir.frames"],
+            "ends in .json")
+    assert list(tmp_path.iterdir()) == []

@@ -39,3 +39,35 @@ def test_damage_before_the_last_line_is_refused_even_with_repair(tmp_path):
         with pytest.raises(InputError, match=r"line 3 is not valid JSON; the journal is damaged"):
             j.read(repair=repair)
     assert j.path.read_bytes() == before and not j.path.with_suffix(".jsonl.bak").exists()
+
+
+FLY = {"type": "frame", "pose": 0, "exposure": 0, "file": "frames/p00000_e00.dng", "sha256": "a" * 64,
+       "data_sha256": "b" * 64, "exposure_s": 0.01, "saturated_fraction": 0.0, "max_signal_dn": 100,
+       "rig_time_s": 1.0, "positions": {"light": 10.0, "yaw": 0.0}, "positions_end": {"light": 10.5, "yaw": 0.0},
+       "rig_time_end_s": 1.01, "sweep": {"exposure": 0, "frame": 3}, "late_s": 0.0}
+
+
+def _edit(change):
+    e = json.loads(json.dumps(FLY))
+    change(e)
+    return e
+
+
+@pytest.mark.parametrize("damage,words", [
+    (lambda e: e.pop("positions_end"), "frame positions_end must map each axis"),
+    (lambda e: e.update(sweep="x"), "frame sweep must be {exposure, frame}"),
+    (lambda e: e["sweep"].update(frame=-1), "frame sweep must be {exposure, frame}"),
+    (lambda e: e["positions_end"].update(light=float("nan")), "frame positions_end must map each axis"),
+    (lambda e: e["positions"].update(light="10"), "frame positions must map each axis"),
+    (lambda e: e["positions_end"].pop("yaw"), "frame positions_end must name the axes its positions name"),
+], ids=["no positions_end", "sweep a string", "a negative frame", "a NaN end", "a string position", "an axis lost"])
+def test_a_damaged_fly_frame_line_is_refused_naming_it(tmp_path, damage, words):
+    """The fault campaign's find: a fly frame line without positions_end was a KeyError traceback in
+    gonio reduce (the reducer's geometry reads both stamps) and was accepted by acquire --resume, as was a
+    sweep of "x". The journal's reader refuses them, for every reader at once."""
+    path = tmp_path / "journal.jsonl"
+    path.write_text(json.dumps(GOOD[0]) + "\n" + json.dumps(FLY) + "\n")
+    assert Journal(path).read()[1] == FLY
+    path.write_text(json.dumps(GOOD[0]) + "\n" + json.dumps(_edit(damage)) + "\n")
+    with pytest.raises(InputError, match=r"line 2: " + words.replace("{", r"\{").replace("}", r"\}")):
+        Journal(path).read()
