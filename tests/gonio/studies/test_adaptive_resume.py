@@ -299,6 +299,9 @@ DAMAGE = {
     "round materials swapped": lambda out: _swap(out / "round-00" / "material.toml", out / "round-01" / "material.toml"),
     "calibration K changed": lambda out: _edit_k(out / "calibration.json"),
     "temporaries left": _temporaries,
+    # the fault campaign's find: a round's scene reseeded after the round was kept without a word
+    "a round's scene reseeded": lambda out: (out / "round-01" / "scene.toml").write_text(
+        (out / "round-01" / "scene.toml").read_text().replace("seed = ", "seed = 9", 1)),
 }
 
 
@@ -323,6 +326,7 @@ def test_resume_of_a_finished_acquisition_repairs_its_damage(finished, tmp_path,
         assert frames.keys() == last_frames(Journal(rw / "run" / "journal.jsonl").read()).keys()
         assert all(frame_problem(rd / "run", e) is None for e in frames.values())
         assert (rd / "material.toml").read_bytes() == (rw / "material.toml").read_bytes()
+        assert (rd / "scene.toml").read_bytes() == (rw / "scene.toml").read_bytes()
         pa, pb = (json.loads((d / "plan.json").read_bytes()) for d in (rd, rw))
         assert {**pa, "created": 0} == {**pb, "created": 0}
         assert table_digest(read_table(rd / "table.npz")) == table_digest(read_table(rw / "table.npz"))
