@@ -18,6 +18,7 @@ from gonio.rigs.rigfile import load_rig
 from gonio.studies.adaptiverun import AdaptiveOptions, run_adaptive
 from gonio.studies.compare import material_table
 from gonio.studies.tradeoff import measured_and_filled
+from tests.gonio.studies.adaptive_cases import assert_same_choices
 from tests.helpers import GONIO4_320, NOISY_SCENE
 
 
@@ -94,7 +95,8 @@ def test_kill_mid_round_then_resume_repeats_the_uninterrupted_acquisition(gold, 
     round's run resumes from its journal, is reduced and fitted; every round's plan, its share of rig time and
     the final table equal the uninterrupted acquisition's bit for bit, and the killed round's rig time counts
     both its sessions. Stops a resume that replans a round from a refit of a partial table, re-runs the round's
-    captured frames, counts only the last session's rig time, or lets a crash change the next round's share."""
+    captured frames, counts only the last session's rig time, or lets a crash change the next round's share or
+    the stop reason's seconds."""
     from gonio.cli.main import main
 
     scene, whole, _, _ = gold
@@ -121,6 +123,10 @@ def test_kill_mid_round_then_resume_repeats_the_uninterrupted_acquisition(gold, 
         assert a["poses"] == b["poses"] and a["scheme"] == b["scheme"]
     ta, tb = read_table(whole / "table.npz"), read_table(out / "table.npz")
     assert np.array_equal(ta.count, tb.count) and np.array_equal(ta.mean, tb.mean)
+    # and every other decision (the fits, the counted rig time, the stop reason's seconds, each round's model):
+    # this is the kill -9 in round 1 of a process that started the acquisition (test_adaptive_resume.py's
+    # stacked stops kill round 1 of a resumed one)
+    assert_same_choices(whole, out)
     # a finished acquisition resumed again says so and changes nothing
     before = (out / "journal.jsonl").read_bytes()
     assert main(resume) == 0
