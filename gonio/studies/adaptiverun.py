@@ -61,8 +61,8 @@ from gonio.studies.adaptivestate import (
     plan_ok,
     read_events,
     read_manifest,
+    check_round_scene,
     reseeded,
-    reseeded_bytes,
     rig_time_counted,
     rig_time_spent,
     rounds_of,
@@ -345,24 +345,6 @@ def _acquire_round(rig, out: Path, k: int, man: dict, calibrations: list[str], q
                          f"{out} --resume") from None
 
 
-def _check_round_scene(rd: Path, run: Path, man: dict, k: int, notes: list[str]) -> None:
-    """A round's scene (simulated rigs: the acquisition's, reseeded for the round) as its run recorded it
-    (sha256 in the run's manifest): changed after the round, it is made again from the acquisition's scene
-    when that gives it back, and refused otherwise (the fault campaign found a reseeded round-01/scene.toml
-    kept without a word)."""
-    recorded = ((json_or_none(run / "manifest.json") or {}).get("scene") or {})
-    want = recorded.get("sha256") if isinstance(recorded, dict) else None
-    path = rd / "scene.toml"
-    if not man.get("scene") or want is None or file_sha(path) == want:
-        return
-    data = reseeded_bytes(Path(man["scene"]), k)
-    if hashlib.sha256(data).hexdigest() != want:
-        raise InputError(str(path), f"{'is missing' if not path.exists() else 'changed'} since round {k} was "
-                         "measured with it, and the acquisition's scene no longer gives it back; restore it")
-    atomic_write(path, data)
-    notes.append(f"repaired {path}: made again from the acquisition's scene (checksum as its run recorded it)")
-
-
 def _verify(rig, out: Path, opt: AdaptiveOptions, man: dict, events: list[dict], quiet: bool) -> list[str]:
     """Check an acquisition's files against its journal before resuming it (a finished one included), and
     repair what can be made again exactly: frames re-taken by the engine (seeded: the same pixels), tables
@@ -448,7 +430,7 @@ def _verify(rig, out: Path, opt: AdaptiveOptions, man: dict, events: list[dict],
         if "measured" not in r:
             break
         m = r["measured"]
-        _check_round_scene(rd, run, man, k, notes)
+        check_round_scene(rd, run, man, k, notes)
         why = run_problem(run)
         retaken = why is not None
         if retaken:

@@ -339,3 +339,20 @@ def rig_time_counted(rounds: list[dict]) -> float:
     before it was counted: its clock)."""
     return sum(x["measured"].get("counted_s", x["measured"]["rig_time_s"]) for x in rounds)
 
+
+def check_round_scene(rd: Path, run: Path, man: dict, k: int, notes: list[str]) -> None:
+    """A round's scene (simulated rigs: the acquisition's, reseeded for the round) as its run recorded it
+    (sha256 in the run's manifest): changed after the round, it is made again from the acquisition's scene
+    when that gives it back, and refused otherwise (the fault campaign found a reseeded round-01/scene.toml
+    kept without a word)."""
+    recorded = ((json_or_none(run / "manifest.json") or {}).get("scene") or {})
+    want = recorded.get("sha256") if isinstance(recorded, dict) else None
+    path = rd / "scene.toml"
+    if not man.get("scene") or want is None or file_sha(path) == want:
+        return
+    data = reseeded_bytes(Path(man["scene"]), k)
+    if hashlib.sha256(data).hexdigest() != want:
+        raise InputError(str(path), f"{'is missing' if not path.exists() else 'changed'} since round {k} was "
+                         "measured with it, and the acquisition's scene no longer gives it back; restore it")
+    atomic_write(path, data)
+    notes.append(f"repaired {path}: made again from the acquisition's scene (checksum as its run recorded it)")
