@@ -127,10 +127,8 @@ def test_kill_mid_round_then_resume_repeats_the_uninterrupted_acquisition(gold, 
     # this is the kill -9 in round 1 of a process that started the acquisition (test_adaptive_resume.py's
     # stacked stops kill round 1 of a resumed one)
     assert_same_choices(whole, out)
-    # a finished acquisition resumed again says so and changes nothing
-    before = (out / "journal.jsonl").read_bytes()
-    assert main(resume) == 0
-    assert "stopped already" in capsys.readouterr().out and (out / "journal.jsonl").read_bytes() == before
+    # (a finished acquisition resumed again verifies it and writes nothing: test_adaptive_repair.py, whose
+    # repairs check it; here it would only verify this one again, 10 s of reading tables back)
 
 
 @pytest.mark.timeout(60)
