@@ -13,7 +13,10 @@ file's sha256 (and the sha256 of the raw pixel data, the run's digest), a
 ``pose_done`` entry closes a pose, ``session``, ``stopped`` and ``end`` entries
 say when and why the engine started and stopped. A frame counts only when its
 file is there and matches its checksum (:func:`frame_problem`), for the engine
-resuming a run and for the reducer alike.
+resuming a run and for the reducer alike. Each line carries the CRC-32 of its
+own content (``crc32``, decision 0039): a number changed in a line that still
+parses — a flipped bit, a hand edit of a fly frame's positions — is refused
+with the line named, not reduced as geometry nobody measured.
 
 The manifest's ``calibration`` list records each calibration by ``kind``,
 ``sha256``, ``date``, the file given (``file``, absolute) and the run's copy
@@ -30,6 +33,7 @@ import math
 import os
 import re
 import socket
+import zlib
 from concurrent.futures import ThreadPoolExecutor
 from datetime import UTC, datetime
 from pathlib import Path
@@ -37,9 +41,9 @@ from pathlib import Path
 from gonio.base.errors import InputError
 from gonio.base.files import atomic_write, new_file_mode, sha256_file
 
-__all__ = ["LOCK_FILE", "RUN_FORMAT", "RUN_VERSION", "Journal", "RunLock", "calibration_copy", "frame_file",
-           "frame_problem", "last_frames", "lock_holder", "lock_run", "read_manifest", "recorded_calibrations",
-           "remove_stale_temporaries", "run_digest", "run_frames", "write_json"]
+__all__ = ["LINE_CRC", "LOCK_FILE", "RUN_FORMAT", "RUN_VERSION", "Journal", "RunLock", "calibration_copy",
+           "frame_file", "frame_problem", "last_frames", "line_crc", "lock_holder", "lock_run", "read_manifest",
+           "recorded_calibrations", "remove_stale_temporaries", "run_digest", "run_frames", "write_json"]
 
 RUN_FORMAT = "gonio-run"
 RUN_VERSION = 1
@@ -255,8 +259,21 @@ def _entry_problem(e) -> str | None:
     return None
 
 
+#: the key of a journal line's own checksum (decision 0039)
+LINE_CRC = "crc32"
+
+
+def line_crc(entry: dict) -> str:
+    """The CRC-32 of a journal entry's canonical JSON (sorted keys, its own checksum left out), 8 hex digits. JSON
+    reads back every float it wrote exactly (Python writes the shortest repr that round-trips), so the checksum
+    of a line read back is the checksum it was written with."""
+    body = {k: v for k, v in entry.items() if k != LINE_CRC}
+    return f"{zlib.crc32(json.dumps(body, sort_keys=True).encode()):08x}"
+
+
 class Journal:
-    """The append-only run journal: one JSON object per line, fsynced."""
+    """The append-only run journal: one JSON object per line, fsynced, each with its own checksum (``crc32``;
+    a line without one, from a journal written before decision 0039, is read as it is)."""
 
     def __init__(self, path: Path):
         self.path = path
@@ -292,11 +309,18 @@ class Journal:
             why = _entry_problem(entry)
             if why is not None:
                 raise InputError(str(self.path), f"line {n}: {why}; the journal is damaged (or was edited)")
+            if LINE_CRC in entry:
+                crc = entry.pop(LINE_CRC)
+                if crc != line_crc(entry):
+                    raise InputError(str(self.path), f"line {n}: its content does not match its checksum "
+                                     f"({LINE_CRC} {crc!r}): the journal is damaged (or was edited); restore the "
+                                     "line from a copy of the run, or delete it (a deleted frame line's frame is "
+                                     "captured again by --resume)")
             entries.append(entry)
         return entries
 
     def append(self, entry: dict) -> None:
-        line = (json.dumps(entry, sort_keys=True) + "\n").encode()
+        line = (json.dumps({**entry, LINE_CRC: line_crc(entry)}, sort_keys=True) + "\n").encode()
         # One write of a whole line, then fsync: a crash leaves the line
         # whole or absent (only power loss can cut it, which read() reports).
         fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)

@@ -102,7 +102,7 @@ def test_every_appended_journal_line_is_fsynced_before_append_returns(tmp_path, 
         mine = [s for s in synced[before:] if s[0] == ino]
         assert mine and mine[-1][1] == size, (k, synced[before:], size)
     lines = path.read_bytes().splitlines()
-    assert [json.loads(x) for x in lines] == entries
+    assert [{k: v for k, v in json.loads(x).items() if k != "crc32"} for x in lines] == entries  # one line each
 
 
 # ------------------------------------------------------------------ engine: adaptive exposures

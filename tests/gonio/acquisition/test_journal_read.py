@@ -71,3 +71,45 @@ def test_a_damaged_fly_frame_line_is_refused_naming_it(tmp_path, damage, words):
     path.write_text(json.dumps(GOOD[0]) + "\n" + json.dumps(_edit(damage)) + "\n")
     with pytest.raises(InputError, match=r"line 2: " + words.replace("{", r"\{").replace("}", r"\}")):
         Journal(path).read()
+
+
+def test_each_line_carries_a_checksum_of_its_content_and_reads_back_as_written(tmp_path):
+    """Journal.append writes each line's CRC-32 beside it and read gives the entries back without it, floats bit
+    for bit (shortest-repr JSON round-trips); a line without one (a journal from before decision 0039) is read
+    as it is. Stops a checksum over text the reader does not rebuild (unsorted keys, the checksum included):
+    every line of every run would be refused."""
+    j = Journal(tmp_path / "journal.jsonl")
+    entries = [GOOD[0], {**FLY, "positions": {"light": 0.1 + 0.2, "yaw": -1e-300}, "note": "ŝ"}, GOOD[1]]
+    for e in entries:
+        j.append(e)
+    assert all('"crc32": ' in line for line in j.path.read_text().splitlines())
+    assert j.read() == entries
+    with open(j.path, "a") as f:
+        f.write(json.dumps(GOOD[1]) + "\n")  # no checksum
+    assert j.read() == [*entries, GOOD[1]]
+
+
+@pytest.mark.parametrize("edit", [
+    lambda e: e["positions"].update(light=e["positions"]["light"] + 1.0),   # the fault campaign's hand edit
+    lambda e: e["positions_end"].update(light=10.500000000000002),         # one ulp: a flipped low bit
+    lambda e: e.update(exposure_s=0.02),
+    lambda e: e.update(crc32="00000000"),
+], ids=["a position moved 1 deg", "an end moved 1 ulp", "an exposure changed", "the checksum changed"])
+def test_a_line_whose_content_no_longer_matches_its_checksum_is_refused_naming_it(tmp_path, edit):
+    """The fault campaign's last find (issue 30): a fly frame's journalled positions moved by 1° by hand were
+    accepted by --resume and would have been reduced as geometry nobody measured; the frame's file checksum
+    cannot see it (the positions are not in the file). Every reader of the journal refuses the line, naming it
+    and how to go on; nothing is written."""
+    j = Journal(tmp_path / "journal.jsonl")
+    j.append(GOOD[0])
+    j.append(FLY)
+    lines = j.path.read_text().splitlines()
+    e = json.loads(lines[1])
+    edit(e)
+    j.path.write_text(lines[0] + "\n" + json.dumps(e, sort_keys=True) + "\n")
+    before = j.path.read_bytes()
+    for repair in (False, True):
+        with pytest.raises(InputError, match=r"line 2: its content does not match its checksum .*delete it \(a "
+                                             r"deleted frame line's frame is captured again by --resume\)"):
+            j.read(repair=repair)
+    assert j.path.read_bytes() == before and not j.path.with_suffix(".jsonl.bak").exists()
