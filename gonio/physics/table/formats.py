@@ -244,7 +244,7 @@ def write_merl(table: BRDFTable, path) -> int:
     _, _, _, fill = _merl_layers(table)
     if fill.any():
         buf = io.BytesIO()
-        np.savez_compressed(
+        savez(
             buf,
             format=np.array(SIDE_FORMAT),
             version=np.array(1),
@@ -260,6 +260,22 @@ def write_merl(table: BRDFTable, path) -> int:
 
 
 # ------------------------------------------------------------------------ NPZ
+#: zlib level of a table's arrays: level 1 writes a 90×90×180 table 2.8 times and reads it 4 times faster than
+#: numpy's savez_compressed (level 6: 2.0 s → 0.7 s, 1.1 s → 0.3 s on the CI machine), for a file twice the size
+#: (1.4 MB for 0.7 MB of a sparse table; a full one's floats hardly compress at any level). A table is written
+#: at each adaptive round and live reduction step, where the rig waits on it (decision 0040).
+NPZ_ZLIB_LEVEL = 1
+
+
+def savez(buf, **arrays) -> None:
+    """``np.savez_compressed`` at :data:`NPZ_ZLIB_LEVEL`: the same archive (``NAME.npy`` members, zip64),
+    which ``np.load`` reads; no pickle."""
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED, compresslevel=NPZ_ZLIB_LEVEL) as zf:
+        for name, a in arrays.items():
+            with zf.open(name + ".npy", "w", force_zip64=True) as f:
+                np.lib.format.write_array(f, np.asanyarray(a), allow_pickle=False)
+
+
 def write_npz(table: BRDFTable, path, extra: dict | None = None) -> int:
     """Write every statistic and the metadata; ``extra`` arrays (e.g. a flagged
     filled layer) are stored beside them under their own names."""
@@ -274,7 +290,7 @@ def write_npz(table: BRDFTable, path, extra: dict | None = None) -> int:
     arrays.update(extra or {})
     meta = json.dumps(table.metadata, sort_keys=True)
     buf = io.BytesIO()
-    np.savez_compressed(
+    savez(
         buf,
         format=np.array(NPZ_FORMAT),
         version=np.array(NPZ_VERSION),
