@@ -84,6 +84,10 @@ COARSE_BINS = 4_000
 MEDIUM_BINS = 60_000
 #: below this many bins a fit's evaluations run on one thread
 SERIAL_BINS = 20_000
+#: the starts of the coarse grid whose cost at the start is lowest are the ones optimised (decision 0040): a
+#: start's cost is one evaluation, its optimisation ~180; on the test rigs' tables and the bundled materials
+#: the best of the screened starts is the best of them all (benchmarks/bench_fit.py --screen)
+SCREENED_STARTS = 6
 #: the most reweighting rounds of a χ² fit whose variances follow the means (module docstring): two suffice
 #: on both test rigs, the second moving no parameter by 0.01 of its standard error
 REWEIGHT_ROUNDS = 4
@@ -533,6 +537,13 @@ def _fit(table, family, metric, channels, bounds, cutoff_deg, source, data, x0=N
         return run(fam, lay, full, data, x0 if r is None else r.x, True, 200 if r is None else 40)
 
     def best_of(fam, lay, starts):
+        if SCREENED_STARTS and len(starts) > SCREENED_STARTS:
+            with serial() if sub.f.shape[0] < SERIAL_BINS else contextlib.nullcontext():
+                # a start whose model is not finite on the subsample is the last to be kept
+                at = [float(np.sum(coarse(_predict(fam, lay, x0, sub)) ** 2)) for x0 in starts]
+            at = [c if math.isfinite(c) else math.inf for c in at]
+            keep = sorted(sorted(range(len(starts)), key=lambda i: (at[i], i))[:SCREENED_STARTS])
+            starts = [starts[i] for i in keep]
         return min((run(fam, lay, coarse, sub, x0, False, 30) for x0 in starts), key=lambda r: (r.cost, tuple(r.x)))
 
     if x0 is not None:  # a refit near a known optimum (fit_with_run's rounds): the refinement alone

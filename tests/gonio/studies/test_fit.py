@@ -399,3 +399,26 @@ def test_the_two_lobe_covariance_is_the_gauss_newton_one_after_the_lobes_are_swa
     np.testing.assert_allclose(r.se, se, rtol=0.02)
     np.testing.assert_allclose(r.corr, cov / np.outer(se, se), atol=0.02)
     assert abs(r.corr[0, 3]) > 0.3  # w is correlated with α: a sign error shows
+
+
+def test_only_the_starts_nearest_the_table_are_optimised(monkeypatch):
+    """Decision 0040: of a conductor's 18 grid starts, the SCREENED_STARTS whose cost at the start is lowest are
+    optimised. Gold's lobe (α 0.2) is nowhere near the grid's α 0.03: none of those six is kept, and the fit
+    still lands on gold. Stops a screen that keeps the worst starts (the exact-table tests above pass even
+    then), or one that keeps them all (the cost it was made to save)."""
+    from gonio.studies import fit as fitmod
+
+    coarse = []
+    real = fitmod._lsq
+
+    def recording(fun, x0, lo, hi, tight, most):
+        if not tight:  # the coarse pass, one call per start optimised
+            coarse.append(np.array(x0))
+        return real(fun, x0, lo, hi, tight, most)
+
+    monkeypatch.setattr(fitmod, "_lsq", recording)
+    table = BRDFTable.from_material(load_material("gold-ggx"), SHAPE)
+    r = fit_table(table, parse_model("ggx-conductor", 1), "log")
+    assert r.starts == 18 and len(coarse) == fitmod.SCREENED_STARTS == 6
+    assert all(x[0] >= 0.1 for x in coarse), [x[0] for x in coarse]  # α is the first parameter
+    assert dict(zip(r.names, r.x))["alpha"] == pytest.approx(0.2, rel=1e-6)
