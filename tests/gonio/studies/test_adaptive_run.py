@@ -4,12 +4,6 @@ uninterrupted acquisition, and bad settings are refused in one line."""
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
-
-import numpy as np
 import pytest
 
 from gonio.physics.brdf import load_material
@@ -18,7 +12,7 @@ from gonio.rigs.rigfile import load_rig
 from gonio.studies.adaptiverun import AdaptiveOptions, run_adaptive
 from gonio.studies.compare import material_table
 from gonio.studies.tradeoff import measured_and_filled
-from tests.gonio.studies.adaptive_cases import assert_same_choices
+from tests.gonio.studies.adaptive_cases import SETTINGS, assert_same_choices, cli, events, main
 from tests.helpers import GONIO4_320, NOISY_SCENE
 
 
@@ -50,82 +44,65 @@ def test_a_diffuse_sample_stops_after_its_pilot_within_the_stated_band(tmp_path)
     assert (tmp_path / "out" / "table.npz").is_file() and (tmp_path / "out" / "material.toml").is_file()
 
 
-def _cli(out, scene, *extra, env=None):
-    cmd = [sys.executable, "-P", "-m", "gonio", "acquire", "--adaptive", "--rig", GONIO4_320, "--out", str(out),
-           "--scene", str(scene), "--quiet", *extra]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=300, env={**os.environ, **(env or {})})
-
-
-def _events(out):
-    return [json.loads(x) for x in (out / "journal.jsonl").read_text().splitlines() if x.strip()]
-
-
-@pytest.fixture(scope="module")
-def gold(tmp_path_factory):
-    """Gold, uninterrupted: the pilot (40 frames), then a round of poses where the lobe's error is (the budget
-    leaves it 17 s); each round's error against the truth beside what it predicted. Made once for the module:
-    the honesty test reads it, the kill test compares a killed and resumed acquisition with it."""
-    d = tmp_path_factory.mktemp("gold")
-    scene = d / "scene.toml"
-    scene.write_text(NOISY_SCENE.format(seed=1, material="gold-ggx"))
-    rows, on_round = _truth_errors("gold-ggx")
-    whole = d / "whole"
-    rec = run_adaptive(load_rig(GONIO4_320), whole, AdaptiveOptions(0.08, budget_s=55.0, model="ggx-conductor"),
-                       scene=str(scene), on_round=on_round)
-    return scene, whole, rec, rows
+def _rounds_against_the_truth(out, material):
+    """Each round's (counted rig time, error of its merged table against the truth, the error it predicted and
+    its band), read back from an acquisition's folder: round 0's merged table is round-00/table.npz, the last
+    round's is table.npz (the reference has two rounds)."""
+    truth = load_material(material)
+    fitted = {e["round"]: e for e in events(out) if e["event"] == "fitted"}
+    counted = {e["round"]: e["counted_s"] for e in events(out) if e["event"] == "measured"}
+    assert sorted(fitted) == [0, 1]
+    rows = []
+    for k, path in ((0, out / "round-00" / "table.npz"), (1, out / "table.npz")):
+        table = read_table(path)
+        _, mf = measured_and_filled(table, material_table(truth, table.shape))
+        rows.append((sum(counted[j] for j in range(k + 1)), mf["log_rms"], fitted[k]["predicted"], fitted[k]["band"]))
+    return rows
 
 
 @pytest.mark.slow
-def test_an_adaptive_acquisition_stops_honestly_within_its_band_and_beats_a_fixed_plan(gold):
-    """The uninterrupted gold acquisition stops honestly: its error against the truth is inside the stated band at
-    every round, and well below a fixed plan's at like rig time. Stops a band that does not hold the truth, or
-    a round chosen where the error is not."""
-    _, _, rec, rows = gold
-    assert len(rec["rounds"]) == 2 and ("target" in rec["stopped"] or "budget" in rec["stopped"])
-    k, spent, actual, predicted, band = rows[-1]
-    assert all(b[0] <= a <= b[1] for _, _, a, _, b in rows)
-    # fixed merl-grid on this rig and scene (bench_adaptive): 0.199 at 37 s (30,30,60), 0.088 at 129 s (18,18,36),
-    # about 0.155 at 54 s between them (log–log); the adaptive's 17 s round brings it to about 0.10
-    assert spent < 60 and actual < 0.12
+def test_an_adaptive_acquisition_stops_honestly_within_its_band_and_beats_a_fixed_plan(adaptive_reference):
+    """The uninterrupted gold acquisition (the session's reference, conftest.py) stops honestly: its error
+    against the truth is inside the stated band at every round, and well below a fixed plan's at like rig
+    time. Stops a band that does not hold the truth, or a round chosen where the error is not."""
+    out = adaptive_reference()
+    rows = _rounds_against_the_truth(out, "gold-ggx")
+    assert all(band[0] <= actual <= band[1] for _, actual, _, band in rows), rows
+    spent, actual, _, _ = rows[-1]
+    # fixed merl-grid on this rig and scene (bench_adaptive): 0.199 at 37 s (30,30,60), 0.155 at 54 s (log–log
+    # between it and 0.088 at 129 s), so about 0.175 at the reference's 45 s; its 7 s round brings the pilot's
+    # 0.199 (the pilot is a fixed plan) to 0.145
+    assert rows[0][1] > 0.18 and spent < 50 and actual < 0.16
 
 
 @pytest.mark.slow
-def test_kill_mid_round_then_resume_repeats_the_uninterrupted_acquisition(gold, tmp_path, capsys):
-    """kill -9 at round 1's 5th frame (a subprocess: nothing else kills), then --resume (in process): the
+def test_kill_mid_round_then_resume_repeats_the_uninterrupted_acquisition(adaptive_reference, adaptive_scene, tmp_path,
+                                                                          capsys):
+    """kill -9 at round 1's first frame (a subprocess: nothing else kills), then --resume (in process): the
     round's run resumes from its journal, is reduced and fitted; every round's plan, its share of rig time and
     the final table equal the uninterrupted acquisition's bit for bit, and the killed round's rig time counts
     both its sessions. Stops a resume that replans a round from a refit of a partial table, re-runs the round's
     captured frames, counts only the last session's rig time, or lets a crash change the next round's share or
     the stop reason's seconds."""
-    from gonio.cli.main import main
-
-    scene, whole, _, _ = gold
     out = tmp_path / "killed"
-    r = _cli(out, scene, "--target-error", "0.08", "--budget", "55", "--model", "ggx-conductor",
-             env={"GONIO_CRASH_AT": "frame-written:45"})
+    r = cli(out, "--scene", str(adaptive_scene), *SETTINGS, env={"GONIO_CRASH_AT": "frame-written:41"})
     assert r.returncode == -9, r.stderr
-    events = _events(out)
-    assert [e["event"] for e in events][-1] == "planned" and events[-1]["round"] == 1  # killed inside round 1
-    resume = ["acquire", "--adaptive", "--rig", GONIO4_320, "--out", str(out), "--quiet", "--resume"]
-    assert main(resume) == 0, capsys.readouterr().err
+    evs = events(out)
+    assert [e["event"] for e in evs][-1] == "planned" and evs[-1]["round"] == 1  # killed inside round 1
+    # killed between writing round 1's first frame and journalling it: a frame on disk the journal does not
+    # count, taken again by the resume
+    run1 = out / "round-01" / "run"
+    assert len(list((run1 / "frames").glob("*.dng"))) == 1
+    assert not any('"frame"' in line for line in (run1 / "journal.jsonl").read_text().splitlines())
+    assert main("--out", str(out), "--resume") == 0, capsys.readouterr().err
     assert "stopped after 2 rounds" in capsys.readouterr().out
-    planned = [[e for e in _events(d) if e["event"] == "planned"] for d in (whole, out)]
-    assert len(planned[0]) == len(planned[1]) == 2
-    for a, b in zip(*planned):  # the same choice, in the same share of rig time
-        assert a.get("budget_s") == b.get("budget_s")
-        assert a["poses"] == b["poses"] and a.get("predicted_after") == b.get("predicted_after")
-    measured = [[e["rig_time_s"] for e in _events(d) if e["event"] == "measured"] for d in (whole, out)]
+    whole = adaptive_reference()
+    measured = [[e["rig_time_s"] for e in events(d) if e["event"] == "measured"] for d in (whole, out)]
     # the killed round's rig time counts its killed session too (the clock restarts at each connect)
     assert measured[1][0] == pytest.approx(measured[0][0]) and measured[1][1] > measured[0][1] * 0.9
-    for k in (0, 1):
-        a = json.loads((whole / f"round-0{k}" / "plan.json").read_text())
-        b = json.loads((out / f"round-0{k}" / "plan.json").read_text())
-        assert a["poses"] == b["poses"] and a["scheme"] == b["scheme"]
-    ta, tb = read_table(whole / "table.npz"), read_table(out / "table.npz")
-    assert np.array_equal(ta.count, tb.count) and np.array_equal(ta.mean, tb.mean)
-    # and every other decision (the fits, the counted rig time, the stop reason's seconds, each round's model):
-    # this is the kill -9 in round 1 of a process that started the acquisition (test_adaptive_resume.py's
-    # stacked stops kill round 1 of a resumed one)
+    # every decision (the plans and their shares of rig time, the fits, the counted rig time, the stop reason's
+    # seconds, each round's model) and the final table: this is the kill -9 in round 1 of a process that
+    # started the acquisition (test_adaptive_resume.py's stacked stops kill round 1 of a resumed one)
     assert_same_choices(whole, out)
     # (a finished acquisition resumed again verifies it and writes nothing: test_adaptive_repair.py, whose
     # repairs check it; here it would only verify this one again, 10 s of reading tables back)
