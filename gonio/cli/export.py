@@ -18,6 +18,7 @@ from gonio.base.files import atomic_write
 from gonio.base.outputs import output_file
 from gonio.physics.brdf.material import load_material, read_material_file, resolve_material
 from gonio.physics.brdf.mitsuba import NoEquivalent, mitsuba_dict, mitsuba_xml
+from gonio.physics.brdf.models import isotropic_gap
 from gonio.physics.brdf.pbrt import pbrt_material
 from gonio.physics.table import BRDFTable, above_horizon, fill_nearest, read_table
 from gonio.physics.table.formats import FORMATS
@@ -122,6 +123,21 @@ def brdf_source(source: str, fill: str | None):
     return model.eval, f"material {Path(path).name}", model
 
 
+def refuse_anisotropic(source: str, model) -> None:
+    """An anisotropic material (αx ≠ αy, either lobe) has no isotropic .bsdf, which stores one incident azimuth:
+    refused, with the size of what the file would get wrong (isotropic_gap), not written as an approximation."""
+    lobes = [getattr(model, "distribution", None), getattr(model, "second", None)]
+    aniso = [d for d in lobes if d is not None and not d.isotropic]
+    if not aniso:
+        return
+    gap = isotropic_gap(model)
+    d = aniso[0]
+    raise InputError(source, f"is anisotropic (alpha_x {d.alpha_x:g}, alpha_y {d.alpha_y:g}); gonio writes isotropic "
+                     f".bsdf files (one incident azimuth), which would differ from it by a median {gap['median']:.0%} "
+                     f"(p99 {gap['p99']:.0%}) over direction pairs with theta_i, theta_o <= 70 deg: export it with "
+                     "--format mitsuba or --format pbrt (alpha_u/alpha_v, uroughness/vroughness)")
+
+
 def export_for_renderer(args, fmt: str) -> int:
     """gonio export INPUT --format mitsuba|mitsuba-dict|rgl-bsdf -o OUT (module docstring)."""
     source = args.table
@@ -162,6 +178,7 @@ def export_for_renderer(args, fmt: str) -> int:
                          f"most {MAX_SAMPLES:,} (e.g. 32,256 or 128,128)")
     t0 = time.perf_counter()
     f_eval, what, model = brdf_source(source, args.fill)
+    refuse_anisotropic(source, model)
     what += ", sampled" if model is not None else ""
     desc = f"gonio {__version__} export: {what}; {n_theta} incident elevations, {n}x{n} warped grid"
     size = write_bsdf(out, f_eval, desc, n_theta_i=n_theta, n=n, rgb=args.rgb)

@@ -31,7 +31,7 @@ from gonio.physics.brdf.microfacet import GGX, Beckmann, MicrofacetDistribution
 from gonio.physics.brdf.multiscatter import KullaConty
 from gonio.physics.geometry import dot, half_vector
 
-__all__ = ["Fresnel", "Lambert", "Microfacet"]
+__all__ = ["Fresnel", "Lambert", "Microfacet", "isotropic_gap"]
 
 
 def _rgb(v, name: str) -> np.ndarray:
@@ -217,3 +217,39 @@ class Microfacet:
             added = True
         # the specular term is already clamped to the largest finite value; a sum may pass it
         return np.minimum(out, huge(dt)).astype(dt, copy=False) if added else out
+
+
+#: Rec. 709 luminance weights, for one number per pair out of a model's RGB
+_LUMA = np.array([0.2126, 0.7152, 0.0722])
+
+
+def isotropic_gap(model, pairs: int = 5_000, max_theta_deg: float = 70.0, seed: int = 0) -> dict:
+    """How far ``model`` is from its isotropic version, the one a file that stores a single incident azimuth
+    holds (an isotropic RGL ``.bsdf``: Dupuy & Jakob 2018, §6; MERL's tables): at ``pairs`` direction pairs drawn
+    uniformly in solid angle with θi, θo ≤ ``max_theta_deg`` (seeded), the relative difference of the
+    luminance of f(ωi, ωo) and of f at the pair turned about the normal so that ωi has azimuth 0 — which is f
+    itself for every pair exactly when the model is isotropic. Returns {"median", "p99"} (fractions) and
+    ``pairs``. Pairs whose value is 0 (below the horizon: none here) are left out, so no 0/0 is taken."""
+    rng = np.random.default_rng(seed)
+    cmax = math.cos(math.radians(max_theta_deg))
+
+    def directions():
+        z = rng.uniform(cmax, 1.0, pairs)  # uniform in solid angle on the cap: z uniform (Archimedes)
+        phi = rng.uniform(0.0, 2.0 * math.pi, pairs)
+        s = np.sqrt(1.0 - z * z)
+        return np.stack([s * np.cos(phi), s * np.sin(phi), z], axis=-1), phi
+
+    wi, phi_i = directions()
+    wo, _ = directions()
+    c, s = np.cos(-phi_i), np.sin(-phi_i)
+
+    def turn(w):  # about z by −φi: ωi onto the x–z plane, ωo with it (their relative azimuth kept)
+        return np.stack([c * w[:, 0] - s * w[:, 1], s * w[:, 0] + c * w[:, 1], w[:, 2]], axis=-1)
+
+    f = np.asarray(model.eval(wi, wo), dtype=np.float64) @ _LUMA
+    g = np.asarray(model.eval(turn(wi), turn(wo)), dtype=np.float64) @ _LUMA
+    ok = f > 0
+    rel = np.abs(g[ok] - f[ok]) / f[ok]
+    if not rel.size:
+        return {"median": 0.0, "p99": 0.0, "pairs": 0}
+    return {"median": float(np.median(rel)), "p99": float(np.quantile(rel, 0.99)), "pairs": int(rel.size)}
