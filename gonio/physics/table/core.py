@@ -1,45 +1,10 @@
 """Isotropic BRDF tables in half/difference angles, with per-bin statistics.
 
-The bins are those of the MERL database (Matusik et al. 2003), at any
-resolution (n_θh, n_θd, n_φd), MERL's being (90, 90, 180):
-
-* θh ∈ [0, π/2] with the square-root mapping: bin i starts at (i/n_θh)² π/2,
-  so bins are dense near the specular peak;
-* θd ∈ [0, π/2], linear: bin j starts at j (π/2)/n_θd;
-* φd ∈ [0, π), linear, after the reciprocity fold (φd < 0 → φd + π):
-  bin k starts at k π/n_φd.
-
-What a bin holds (docs/decisions/0021-one-bin-convention.md): the average
-of the BRDF over the bin, which is what a measurement gives (the mean of the
-pixels that fell in it). The angle a bin stands for — in the CSV's angle
-columns, in plots, as the node of trilinear lookup, where an analytic table is
-evaluated by default — is its centre in index space: θh = ((i + ½)/n_θh)² π/2,
-θd = (j + ½)(π/2)/n_θd, φd = (k + ½)π/n_φd; the value there is the bin average
-to second order in the bin's width (the midpoint rule), and a small
-Gauss–Legendre rule per bin (:meth:`BRDFTable.from_material`, ``samples``)
-gives the average itself.
-
-The bin of an angle is MERL's reader's (BRDFRead.cpp, Matusik et al. 2003),
-with its operations in its order, so that a direction on a bin's edge falls
-where every MERL tool puts it: θh index = floor(sqrt(θh/(π/2)·n·n)),
-θd index = floor(θd/(π/2)·n), φd: φd < 0 → φd + π, then floor(φd/π·n); each
-clamped to its range (φd = π therefore lands in the last bin, as MERL's
-reader has it; any finite φd is first brought into [-π, π] mod 2π).
-A centre is half a bin from both edges, so index → centre → index is the
-identity for every bin, through direction vectors too, with no offset.
-
-The bins a table can hold are those with some pair of directions above the
-surface (:func:`above_horizon`): the one denominator of every coverage.
-
-Statistics. Per bin and channel a table keeps the sample count, the sum of
-weights W, the sum of squared weights W2, the weighted mean, the weighted sum
-of squared deviations M2, and the propagated variance numerator
-V = Σ wᵢ² σᵢ² of samples that carry their own variance σᵢ². Batches are
-accumulated and tables merged with the exact pairwise update of Chan, Golub &
-LeVeque ("Algorithms for Computing the Sample Variance", 1983; weighted form
-of D. H. D. West, CACM 22(9), 1979), so a table built from parts equals one
-built at once up to rounding. A bin with count 0 is unmeasured in that
-channel: its mean is not a value and is never exported as one.
+The bins (their edges, centres, the horizon, the measure; MERL's conventions) are
+:mod:`gonio.physics.table.bins`'s, the per-bin statistics and their exact
+merge :mod:`gonio.physics.table.stats`'s, the coverage and the filled layer
+:mod:`gonio.physics.table.coverage`'s; this module is the table, and
+re-exports their names.
 
 The standard error of a bin's mean is the propagated one, sqrt(V)/W, where
 the samples carried variances (a measurement: the noise of each pixel's
@@ -52,16 +17,37 @@ uncertainty of the mean.
 
 from __future__ import annotations
 
-import functools
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
-from gonio.base.errors import InputError
-from gonio.physics._jit import jit, pjit, threads
-from gonio.physics._jit import prange as _prange
-from gonio.physics.geometry import from_half_diff, to_half_diff
+from gonio.physics._jit import threads
+from gonio.physics.geometry import to_half_diff
+from gonio.physics.table.bins import (  # noqa: F401 - the names a table's users imported from here
+    _HALF_PI,
+    MAX_TABLE_BINS,
+    MERL_SHAPE,
+    _check_shape,
+    above_horizon,
+    bin_angles,
+    bin_edges,
+    bin_index,
+    bin_measure,
+    bin_values,
+    reachable_bins,
+)
+from gonio.physics.table.coverage import (  # noqa: F401
+    REACHABLE_KEY,
+    THETA_H_STEP_KEY,
+    VARIANCE_KEY,
+    VARIANCE_SHOT,
+    FilledLayer,
+    coverage_counts,
+    fill_nearest,
+    negative_means,
+    reachable_coverage,
+)
+from gonio.physics.table.stats import _BAD_UNIT, _FIELDS, _accumulate, _accumulate_unit, _merge, _Stats  # noqa: F401
 
 __all__ = [
     "MERL_SHAPE",
@@ -79,498 +65,11 @@ __all__ = [
     "reachable_coverage",
     "REACHABLE_KEY",
     "THETA_H_STEP_KEY",
+    "VARIANCE_KEY",
+    "VARIANCE_SHOT",
     "fill_nearest",
     "negative_means",
 ]
-
-MERL_SHAPE = (90, 90, 180)
-_HALF_PI = 0.5 * math.pi
-_FIELDS = ("count", "sum_w", "sum_w2", "mean", "m2", "var_num")
-
-
-#: The most bins a table may have: 2²⁵ = 33.5 M, 23 × MERL's 1.46 M. A table holds six float64/int64 arrays
-#: of three channels (144 bytes a bin: 4.8 GB at the limit) and filling one from a material takes a few times
-#: that again, so a resolution past it would not fit a 24 GB machine; a typo such as 100000,100000,100000
-#: (10¹⁵ bins, 144 PB) is refused here, before anything is allocated, not by a MemoryError (issue 30).
-MAX_TABLE_BINS = 1 << 25
-
-
-def _check_shape(shape) -> tuple[int, int, int]:
-    shape = tuple(int(n) for n in shape)
-    if len(shape) != 3 or any(n < 1 for n in shape):
-        raise ValueError(f"a table resolution is three positive bin counts (n_theta_h, n_theta_d, n_phi_d), got {shape}")
-    n = math.prod(shape)
-    if n > MAX_TABLE_BINS:
-        raise InputError("resolution", f"{','.join(map(str, shape))} is {n:,} bins ({n * 144 / 1e9:,.3g} GB of "
-                         f"statistics); a table holds at most {MAX_TABLE_BINS:,} bins (MERL's is 1,458,000)")
-    return shape
-
-
-def bin_index(theta_h, theta_d, phi_d, shape=MERL_SHAPE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Bin indices (i, j, k) of half/difference angles (radians): those MERL's
-    reader gives (BRDFRead.cpp: theta_half_index, theta_diff_index,
-    phi_diff_index), edges included; see the module docstring.
-
-    >>> [int(x) for x in bin_index(0.0, np.pi / 4, -0.1)]
-    [0, 45, 174]
-    """
-    nh, nd, nphi = _check_shape(shape)
-    # Clamped and folded before scaling, so that any finite angle gives a
-    # valid index (an unclamped 1e308 would overflow the integer cast).
-    # Clipping leaves an angle already in range bit for bit as it is.
-    th = np.clip(np.asarray(theta_h, dtype=np.float64), 0.0, _HALF_PI)
-    td = np.clip(np.asarray(theta_d, dtype=np.float64), 0.0, _HALF_PI)
-    pd = np.asarray(phi_d, dtype=np.float64)
-    # MERL's fold is for φd in [-π, π] (what atan2 returns); any other finite
-    # φd is first brought there (mod 2π), which leaves in-range values exact.
-    pd = np.where(np.abs(pd) <= math.pi, pd, np.mod(pd + math.pi, 2.0 * math.pi) - math.pi)
-    pd = np.where(pd < 0.0, pd + math.pi, pd)  # reciprocity: φd → φd + π
-    # MERL's operations in MERL's order: θh/(π/2)·n·n, then the square root.
-    # sqrt(θh/(π/2))·n is the same number in exact arithmetic but rounds
-    # differently, and on an edge that decides the bin.
-    i = np.floor(np.sqrt(th / _HALF_PI * nh * nh)).astype(np.intp)
-    j = np.floor(td / _HALF_PI * nd).astype(np.intp)
-    k = np.floor(pd / math.pi * nphi).astype(np.intp)
-    return np.clip(i, 0, nh - 1), np.clip(j, 0, nd - 1), np.clip(k, 0, nphi - 1)
-
-
-def bin_edges(shape=MERL_SHAPE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The bins' edges (θh, θd, φd), radians, as three 1-D arrays of n + 1
-    values: bin i of θh spans [edges[i], edges[i + 1])."""
-    nh, nd, nphi = _check_shape(shape)
-    return (
-        (np.arange(nh + 1) / nh) ** 2 * _HALF_PI,
-        np.arange(nd + 1) * (_HALF_PI / nd),
-        np.arange(nphi + 1) * (math.pi / nphi),
-    )
-
-
-def bin_angles(shape=MERL_SHAPE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The angles the bins stand for — their centres in index space — as three
-    1-D arrays (θh, θd, φd), radians: ((i + ½)/n)² π/2, (j + ½)(π/2)/n,
-    (k + ½)π/n. See the module docstring."""
-    nh, nd, nphi = _check_shape(shape)
-    return (
-        ((np.arange(nh) + 0.5) / nh) ** 2 * _HALF_PI,
-        (np.arange(nd) + 0.5) * (_HALF_PI / nd),
-        (np.arange(nphi) + 0.5) * (math.pi / nphi),
-    )
-
-
-def above_horizon(shape=MERL_SHAPE) -> np.ndarray:
-    """Boolean mask of shape ``shape`` (read-only, computed once per shape):
-    the bins a table can hold — those holding some pair of directions both
-    above the surface. A measurement's pixels can reach each of them, an
-    analytic table fills each of them, and they are the one denominator of
-    every coverage gonio prints. See :func:`_above_horizon`."""
-    return _above_horizon(tuple(int(n) for n in shape))
-
-
-@functools.lru_cache(maxsize=8)
-def _above_horizon(shape) -> np.ndarray:
-    """The mask of :func:`above_horizon`. With φh = 0 (isotropy),
-    cos θi = cos θh cos θd - sin θh sin θd cos φd and
-    cos θo = cos θh cos θd + sin θh sin θd cos φd (the z components of
-    :func:`gonio.physics.geometry.from_half_diff`), so the lower of the two is
-    cos θh cos θd - sin θh sin θd |cos φd|. On [0, π/2] it falls as θh or θd
-    grows, so its largest value in a bin is at the bin's lowest θh and θd and
-    at the φd of the bin nearest 90°: the bin holds a pair above the surface
-    exactly when that value is > 0.
-    """
-    eh, ed, ep = bin_edges(shape)
-    lo, hi = ep[:-1], ep[1:]
-    c = np.where((lo <= _HALF_PI) & (hi >= _HALF_PI), 0.0, np.minimum(np.abs(np.cos(lo)), np.abs(np.cos(hi))))
-    th, td = eh[:-1][:, None, None], ed[:-1][None, :, None]
-    mask = np.cos(th) * np.cos(td) - np.sin(th) * np.sin(td) * c[None, None, :] > 0
-    mask.setflags(write=False)  # shared by every caller: nobody may change it
-    return mask
-
-
-def _highest_pair(shape, i, j, k) -> tuple[np.ndarray, np.ndarray]:
-    """The pair (wi, wo) of bins (i, j, k) that is highest above the surface
-    (see :func:`_above_horizon`): at the bin's lowest θh and θd and its φd
-    nearest 90°. A point of the bin's closure, used where no quadrature point
-    of a bin cut by the horizon lies above it."""
-    eh, ed, ep = bin_edges(shape)
-    return from_half_diff(eh[i], ed[j], np.clip(_HALF_PI, ep[k], ep[k + 1]))
-
-
-def _bin_quadrature(material, shape, i, j, k, n) -> tuple[np.ndarray, np.ndarray]:
-    """The n³-point average of ``material`` over bins (i, j, k) (broadcasting
-    index arrays) by the pair measure, over the points with both directions
-    above the surface: (values (..., 3), whether any point was above)."""
-    nh, nd, nphi = shape
-    x, w = np.polynomial.legendre.leggauss(n)
-    nodes, weights = 0.5 * (x + 1.0), 0.5 * w  # on [0, 1]
-    i, j, k = (np.asarray(a) for a in (i, j, k))
-    lead = np.broadcast_shapes(i.shape, j.shape, k.shape)
-    acc = np.zeros(lead + (3,))
-    wsum = np.zeros(lead)
-    for ta, wa in zip(nodes, weights):
-        u = i + ta
-        th = (u / nh) ** 2 * _HALF_PI
-        jac_h = wa * np.sin(th) * u  # ∝ sin θh dθh/du
-        for tb, wb in zip(nodes, weights):
-            td = (j + tb) * (_HALF_PI / nd)
-            jac = jac_h * (wb * np.sin(td) * np.cos(td))
-            for tc, wc in zip(nodes, weights):
-                wi, wo = from_half_diff(th, td, (k + tc) * (math.pi / nphi))
-                ok = (wi[..., 2] > 0) & (wo[..., 2] > 0)
-                wgt = np.where(ok, jac * wc, 0.0)
-                acc += wgt[..., None] * np.where(ok[..., None], material.eval(wi, wo), 0.0)
-                wsum += wgt
-    has = wsum > 0
-    return acc / np.where(has, wsum, 1.0)[..., None], has
-
-
-#: quadrature points per axis in the bins cut by the horizon whose centre is
-#: below it, where ``samples`` = 1 has no centre value to take (2: 8 points)
-_CUT_SAMPLES = 2
-
-
-def bin_values(material, shape=MERL_SHAPE, samples: int = 1, chunk: int = 1 << 18) -> np.ndarray:
-    """What each bin holds for an analytic material (φh = 0; isotropic),
-    shape shape + (3,), 1/sr; 0 in the bins no pair above the surface reaches
-    (not :func:`above_horizon`).
-
-    A bin's value is the BRDF's average over the bin (what a measurement
-    gives; docs/decisions/0021). ``samples`` = 1 (the default) takes the value
-    at the bin's centre, the midpoint rule: the average to second order in the
-    bin's width, one evaluation per bin. ``samples`` = n > 1 averages n³
-    points per bin, the n-point Gauss–Legendre rule in each of the three index
-    coordinates (u = sqrt(θh/(π/2))·n_θh, θd, φd), weighted by the pair measure
-    dωi dωo = 4 sin θh sin θd cos θd dθh dθd dφd dφh (Rusinkiewicz 1998;
-    dθh = (π/2)·2u/n_θh² du): exact for a BRDF that is a polynomial of degree
-    2n - 1 in them across the bin. Points with a direction on or below the
-    surface are left out of the average, as a measurement has no pixels there.
-    A bin cut by the horizon whose centre lies below it (about 1.6 % of
-    MERL's) is averaged over its part above with max(n, 2)³ points, and where
-    none of them is above, takes the value of its pair highest above the
-    surface.
-    """
-    nh, nd, nphi = _check_shape(shape)
-    shape = (nh, nd, nphi)
-    samples = int(samples)
-    if samples < 1:
-        raise ValueError(f"samples is the number of quadrature points per bin and axis, >= 1; got {samples}")
-    up = above_horizon(shape)
-    out = np.zeros(shape + (3,))
-    redo = np.zeros(shape, dtype=bool)  # bins of `up` without a value yet
-    rows = max(1, chunk // (nd * nphi))
-    J = np.arange(nd)[None, :, None]
-    K = np.arange(nphi)[None, None, :]
-    for a in range(0, nh, rows):
-        I = np.arange(a, min(nh, a + rows))[:, None, None]
-        if samples == 1:
-            wi, wo = from_half_diff(((I + 0.5) / nh) ** 2 * _HALF_PI, (J + 0.5) * (_HALF_PI / nd),
-                                    (K + 0.5) * (math.pi / nphi))
-            out[a : a + I.shape[0]] = material.eval(wi, wo)
-            has = (wi[..., 2] > 0) & (wo[..., 2] > 0)
-        else:
-            out[a : a + I.shape[0]], has = _bin_quadrature(material, shape, I, J, K, samples)
-        redo[a : a + I.shape[0]] = ~has
-    redo &= up
-    if redo.any():
-        ii, jj, kk = np.nonzero(redo)
-        if samples == 1:
-            vals, has = _bin_quadrature(material, shape, ii, jj, kk, _CUT_SAMPLES)
-            out[ii, jj, kk] = vals
-            ii, jj, kk = ii[~has], jj[~has], kk[~has]
-        if ii.size:
-            out[ii, jj, kk] = material.eval(*_highest_pair(shape, ii, jj, kk))
-    return np.where(up[..., None], out, 0.0)
-
-
-@functools.lru_cache(maxsize=8)
-def _bin_measure(shape) -> np.ndarray:
-    nh, nd, nphi = shape
-    th, td, _ = bin_angles(shape)
-    i = np.arange(nh)
-    dth = (((i + 1) / nh) ** 2 - (i / nh) ** 2) * _HALF_PI
-    w = (np.sin(th) * dth)[:, None, None] * (np.sin(td) * np.cos(td))[None, :, None] * (_HALF_PI / nd) * (math.pi / nphi)
-    w = np.ascontiguousarray(np.broadcast_to(w, shape))
-    w.setflags(write=False)
-    return w
-
-
-def bin_measure(shape=MERL_SHAPE) -> np.ndarray:
-    """Each bin's share of the (ωi, ωo) measure, shape ``shape`` (read-only, cached):
-    dωi dωo = 4 cos θd dωh dωd = 4 sin θh cos θd sin θd dθh dφh dθd dφd
-    (Rusinkiewicz 1998, "A new change of variables for efficient BRDF
-    representation", §3), taken at the bin's centre and times its extent
-    (θh's from MERL's squared edges); the constant 4 · 2π of φh is left out."""
-    return _bin_measure(_check_shape(shape))
-
-
-#: a table's metadata key for the θd range its rig reaches, [low, high] degrees
-REACHABLE_KEY = "reachable_theta_d_deg"
-#: and for how far θh moves from one pixel to the next on it, degrees
-THETA_H_STEP_KEY = "theta_h_step_deg"
-#: a table's metadata key for how its samples' variances were formed; VARIANCE_SHOT: each sample's variance is
-#: the noise model's at its own measured signal (photon shot noise), so a bin's variance follows its mean
-VARIANCE_KEY = "variance_model"
-VARIANCE_SHOT = "shot-noise at the measured signal"
-
-
-def reachable_bins(shape, theta_d_deg) -> np.ndarray:
-    """The bins a rig can reach, shape ``shape``: above the horizon
-    (:func:`above_horizon`) and with a θd interval that meets the rig's range
-    ``theta_d_deg`` = (low, high), degrees. θd is half the angle between the
-    light and the camera seen from the sample, which a rig's arm travel and
-    its light–camera separation bound (:meth:`gonio.rigs.kinematics.RigModel.theta_d_range`)."""
-    lo, hi = (math.radians(float(x)) for x in theta_d_deg)
-    _, ed, _ = bin_edges(shape)
-    meets = (ed[1:] > lo) & (ed[:-1] < hi)  # the open bin meets the closed range: a bin touching it at a point does not
-    return above_horizon(shape) & meets[None, :, None]
-
-
-def _reachable_range(metadata):
-    """The metadata's θd range when it is one ([low, high], 0 ≤ low ≤ high ≤ 90, finite), else None: the key is
-    a report's aid, so a table whose metadata lacks it, or mangles it, is read as before (no reachable block)."""
-    r = metadata.get(REACHABLE_KEY) if isinstance(metadata, dict) else None
-    if (isinstance(r, list) and len(r) == 2 and all(isinstance(x, int | float) and not isinstance(x, bool)
-                                                    and math.isfinite(x) for x in r) and 0 <= r[0] <= r[1] <= 90):
-        return float(r[0]), float(r[1])
-    return None
-
-
-def coverage_counts(table) -> dict:
-    """What a table holds of the bins it is expected to hold (:func:`above_horizon`):
-    ``bins`` (their number), ``all_channels`` (of them, measured in every
-    channel), ``per_channel`` (three counts), ``outside`` (measured bins that
-    no pair above the surface reaches — a table filled by hand or by rounding
-    at the horizon; not counted), ``filled`` (bins of a filled layer, not
-    measured: not counted) and ``fraction`` (all_channels / bins, 0 for an
-    empty mask)."""
-    up = above_horizon(table.shape)
-    meas = table.measured
-    full = np.all(meas, axis=-1)
-    n = int(np.count_nonzero(up))
-    all_ch = int(np.count_nonzero(full & up))
-    filled = 0
-    if table.filled is not None:
-        filled = int(np.count_nonzero(np.any(table.filled.mask & ~meas, axis=-1)))
-    out = {
-        "bins": n,
-        "all_channels": all_ch,
-        "per_channel": [int(np.count_nonzero(meas[..., c] & up)) for c in range(meas.shape[-1])],
-        "outside": int(np.count_nonzero(np.any(meas, axis=-1) & ~up)),
-        "filled": filled,
-        "fraction": all_ch / n if n else 0.0,
-    }
-    rng = _reachable_range(table.metadata)
-    if rng is not None and np.any(reachable_bins(table.shape, rng)):  # a range that meets no bin: no block
-        step = table.metadata.get(THETA_H_STEP_KEY)
-        ok = isinstance(step, int | float) and not isinstance(step, bool) and math.isfinite(step) and step > 0
-        out["reachable"] = reachable_coverage(table, rng, float(step) if ok else None)
-    return out
-
-
-def reachable_coverage(table, theta_d_deg, theta_h_step_deg: float | None = None) -> dict:
-    """Coverage of the bins a rig reaches (:func:`reachable_bins`): ``theta_d_deg``,
-    ``bins``, ``per_channel`` and ``all_channels`` (counts of them measured),
-    and the same as fractions of the measure (:func:`bin_measure`):
-    ``weighted_per_channel``, ``weighted_all_channels`` — a bin near the
-    specular peak (small θh) weighs little, one at grazing θd little too.
-
-    With ``theta_h_step_deg`` (how far θh moves from one pixel to the next,
-    :meth:`theta_h_step_deg` of the rig models in :mod:`gonio.rigs.kinematics`) also
-    ``theta_h_step_deg`` and ``finer_than_a_pixel``: the reachable bins
-    narrower in θh than that step (MERL's θh bins near 0 are a few hundredths
-    of a degree) — a pixel straddles several of them, so most get no pixel of
-    their own at this resolution — and ``finer_than_a_pixel_measured``: how
-    many of those some pixel fell in anyway."""
-    reach = reachable_bins(table.shape, theta_d_deg)
-    meas = table.measured
-    w = bin_measure(table.shape)
-    total = float(np.sum(w[reach]))
-    frac = (lambda m: float(np.sum(w[m & reach]) / total)) if total > 0 else (lambda m: 0.0)
-    full = np.all(meas, axis=-1)
-    out = {"theta_d_deg": [float(x) for x in theta_d_deg], "bins": int(np.count_nonzero(reach)),
-           "per_channel": [int(np.count_nonzero(meas[..., c] & reach)) for c in range(meas.shape[-1])],
-           "all_channels": int(np.count_nonzero(full & reach)),
-           "weighted_per_channel": [frac(meas[..., c]) for c in range(meas.shape[-1])],
-           "weighted_all_channels": frac(full)}
-    if theta_h_step_deg is not None:
-        eh, _, _ = bin_edges(table.shape)
-        fine = (np.diff(eh) < math.radians(theta_h_step_deg))[:, None, None] & reach
-        out |= {"theta_h_step_deg": float(theta_h_step_deg), "finer_than_a_pixel": int(np.count_nonzero(fine)),
-                "finer_than_a_pixel_measured": int(np.count_nonzero(fine & np.any(meas, axis=-1)))}
-    return out
-
-
-def negative_means(table) -> list[dict]:
-    """Where a table's measured means are below 0, per channel (a list of three
-    dicts), and how far below 0 in standard errors.
-
-    A BRDF is never negative, but the mean of noisy samples of a BRDF near 0
-    can be. Each dict: ``n`` (bins with a negative mean), ``measured``
-    (measured bins of the channel); where n > 0 also: of the negative ones,
-    ``within`` (z = mean / standard error ≥ -2: noise about a dark bin),
-    ``between`` (-3 ≤ z < -2), ``beyond`` (z < -3: not noise alone),
-    ``no_error`` (no standard error to judge by), ``min_z``, ``samples``
-    ([min, max] per bin), the index ranges ``i``, ``j``, ``k`` ([min, max]),
-    the angle ranges ``theta_h_deg``, ``theta_d_deg``, ``phi_d_deg`` ([low edge
-    of the first bin, high edge of the last], degrees), and ``lowest`` (the
-    most negative bin: ``bin``, ``angles_deg`` of its centre, ``mean``,
-    ``std_error``).
-    """
-    eh, ed, ep = (np.degrees(e) for e in bin_edges(table.shape))
-    ch, cd, cp = (np.degrees(a) for a in bin_angles(table.shape))
-    out = []
-    for c in range(table.channels):
-        m = table.measured[..., c]
-        neg = m & (table.mean[..., c] < 0)
-        d = {"n": int(np.count_nonzero(neg)), "measured": int(np.count_nonzero(m))}
-        if d["n"]:
-            i, j, kk = np.nonzero(neg)
-            v = table.mean[..., c][neg]
-            se = table.std_error(where=(i, j, kk, np.full(i.shape, c)))
-            has = se > 0
-            z = np.where(has, v / np.where(has, se, 1.0), 0.0)
-            a = int(np.argmin(v))
-            cnt = table.count[..., c][neg]
-            d.update(
-                within=int(np.count_nonzero(has & (z >= -2.0))),
-                between=int(np.count_nonzero(has & (z < -2.0) & (z >= -3.0))),
-                beyond=int(np.count_nonzero(has & (z < -3.0))),
-                no_error=int(np.count_nonzero(~has)),
-                min_z=float(np.min(z[has])) if has.any() else None,
-                samples=[int(cnt.min()), int(cnt.max())],
-                i=[int(i.min()), int(i.max())], j=[int(j.min()), int(j.max())], k=[int(kk.min()), int(kk.max())],
-                theta_h_deg=[float(eh[i.min()]), float(eh[i.max() + 1])],
-                theta_d_deg=[float(ed[j.min()]), float(ed[j.max() + 1])],
-                phi_d_deg=[float(ep[kk.min()]), float(ep[kk.max() + 1])],
-                lowest={"bin": [int(i[a]), int(j[a]), int(kk[a])],
-                        "angles_deg": [float(ch[i[a]]), float(cd[j[a]]), float(cp[kk[a]])],
-                        "mean": float(v[a]), "std_error": float(se[a])},
-            )
-        out.append(d)
-    return out
-
-
-def fill_nearest(table) -> tuple[np.ndarray, np.ndarray]:
-    """A hole-filled layer: (values, mask) of shape shape + (3,), where each
-    unmeasured bin above the horizon takes the value of its nearest measured
-    bin (Euclidean in index space, per channel). The table is not changed:
-    filled values are a separate, flagged layer, never measured ones."""
-    from scipy import ndimage
-
-    up = above_horizon(table.shape)
-    vals = np.zeros_like(table.mean)
-    mask = np.zeros(table.mean.shape, dtype=bool)
-    for c in range(table.channels):
-        meas = table.measured[..., c]
-        if not meas.any():
-            continue
-        idx = ndimage.distance_transform_edt(~meas, return_distances=False, return_indices=True)
-        hole = up & ~meas
-        vals[..., c] = np.where(hole, table.mean[..., c][tuple(idx)], 0.0)
-        mask[..., c] = hole
-    return vals, mask
-
-
-@dataclass(frozen=True)
-class FilledLayer:
-    """Estimates for unmeasured bins (e.g. :func:`fill_nearest`), kept apart
-    from the statistics: a filled bin is never measured, never counted in a
-    coverage and never compared. ``values`` and ``mask`` have the table's
-    shape + (3,); ``method`` names how the values were made."""
-
-    values: np.ndarray
-    mask: np.ndarray
-    method: str = "nearest"
-
-
-@dataclass(frozen=True)
-class _Stats:
-    """Per-bin statistics of a batch or a table, flattened to 1-D over the bins touched."""
-
-    count: np.ndarray
-    sum_w: np.ndarray
-    sum_w2: np.ndarray
-    mean: np.ndarray
-    m2: np.ndarray
-    var_num: np.ndarray
-
-
-def _merge(a: _Stats, b: _Stats) -> _Stats:
-    """Exact pairwise merge (Chan et al. 1983, weighted): bins with W = 0 stay empty."""
-    w = a.sum_w + b.sum_w
-    has = w > 0
-    ws = np.where(has, w, 1.0)
-    delta = b.mean - a.mean
-    mean = np.where(has, a.mean + delta * (b.sum_w / ws), 0.0)
-    m2 = np.where(has, a.m2 + b.m2 + delta * delta * (a.sum_w * b.sum_w / ws), 0.0)
-    return _Stats(a.count + b.count, w, a.sum_w2 + b.sum_w2, mean, m2, a.var_num + b.var_num)
-
-
-def _accumulate_py(flat, w, x, var, count, sum_w, sum_w2, mean, m2, var_num):  # pragma: no cover - compiled
-    """Add samples one at a time, in order, with West's weighted update
-    (D. H. D. West, CACM 22(9), 1979): W' = W + w, δ = x - mean,
-    mean += δ w / W', M2 += W δ (δ w / W'). Equal to the batch form followed
-    by the pairwise merge up to rounding, in O(n) and without a sort. Every
-    w > 0 here (the caller drops zero weights), so W' > 0."""
-    for s in range(flat.shape[0]):
-        b = flat[s]
-        ws = w[s]
-        w_old = sum_w[b]
-        w_new = w_old + ws
-        d = x[s] - mean[b]
-        r = d * ws / w_new
-        mean[b] += r
-        m2[b] += w_old * d * r
-        sum_w[b] = w_new
-        sum_w2[b] += ws * ws
-        var_num[b] += ws * ws * var[s]
-        count[b] += 1
-
-
-_accumulate = jit(_accumulate_py)
-
-
-def _accumulate_unit_py(flat, x, var, count, sum_w, sum_w2, mean, m2, var_num, parts):  # pragma: no cover
-    """:func:`_accumulate_py` for unit weights, skipping samples with ``flat`` < 0, in parallel: part p of
-    ``parts`` updates only the entries in its p-th contiguous range, each in the samples' order, so every
-    entry sees its samples in the same order as the serial loop, and the result is that loop's bit for bit
-    (W' = W + 1; δ w / W' = δ / W'). Each part reads all samples (a sequential scan) and writes its own
-    range of the table (random access): two cores halve the part that costs. Returns −1 (nothing added)
-    if an index is out of range or a value or variance is not finite (or a variance negative), else the
-    number of samples added."""
-    total = count.shape[0]
-    n = flat.shape[0]
-    bad = 0
-    added = 0
-    for s in range(n):  # checked before anything is written: a bad batch leaves the table as it was
-        b = flat[s]
-        ok = (b < total) & np.isfinite(x[s]) & np.isfinite(var[s]) & (var[s] >= 0.0)
-        bad += (b >= 0) & ~ok
-        added += b >= 0
-    if bad:
-        return -1
-    span = (total + parts - 1) // parts
-    for part in _prange(parts):
-        lo = part * span
-        hi = min(total, lo + span)
-        for s in range(n):
-            b = flat[s]
-            if b < lo or b >= hi:
-                continue
-            w_new = sum_w[b] + 1.0
-            d = x[s] - mean[b]
-            r = d * 1.0 / w_new
-            mean[b] += r
-            m2[b] += sum_w[b] * d * r
-            sum_w[b] = w_new
-            sum_w2[b] += 1.0
-            var_num[b] += 1.0 * 1.0 * var[s]
-            count[b] += 1
-    return added
-
-
-_accumulate_unit = pjit(_accumulate_unit_py)
-_BAD_UNIT = ("samples not added: a bin index out of range for a table of shape {shape}, a value that is not finite "
-             "or a variance that is not finite and non-negative")
 
 
 class BRDFTable:
