@@ -136,7 +136,9 @@ def test_ctrl_c_in_round_0_then_kill_9_in_round_1_then_resumed_chooses_as_uninte
         adaptive_reference, adaptive_scene, tmp_path, capsys):
     """Ctrl+C at the pilot's 10th frame (exit 1, one line with the resume command); resumed, killed -9 at round
     1's 2nd frame; resumed again, the acquisition equals the uninterrupted one: a killed round's run resumes
-    from its journal, and its killed session's rig time does not change the stop reason."""
+    from its journal, and its killed session's rig time does not change the stop reason. Stops a resume that
+    replans a round from a refit of a partial table, re-runs the round's captured frames, counts only the last
+    session's rig time, or lets a crash change the next round's share or the stop reason's seconds."""
     out = tmp_path / "ad"
     r = cli(out, "--scene", str(adaptive_scene), *SETTINGS, env={"GONIO_CRASH_AT": "frame-written:10:INT"})
     assert r.returncode == 1 and resume_command(out) in one_line(r.stderr)
@@ -148,4 +150,10 @@ def test_ctrl_c_in_round_0_then_kill_9_in_round_1_then_resumed_chooses_as_uninte
     assert [e["event"] for e in events(out)][-1] == "planned" and events(out)[-1]["round"] == 1
     assert _journalled_frames(out, 1) == 1
     assert main("--out", str(out), "--resume") == 0, capsys.readouterr().err
-    assert_same_choices(adaptive_reference(), out)
+    assert "stopped after 2 rounds" in capsys.readouterr().out
+    whole = adaptive_reference()
+    assert_same_choices(whole, out)
+    # the killed round's rig time counts its killed session too (the clock restarts at each connect): a resume
+    # that counted only its last session would measure round 1 at about half the uninterrupted one's
+    measured = [[e["rig_time_s"] for e in events(d) if e["event"] == "measured"] for d in (whole, out)]
+    assert measured[1][1] > measured[0][1] * 0.9

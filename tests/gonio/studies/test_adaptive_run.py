@@ -1,6 +1,7 @@
 """gonio acquire --adaptive end to end on the gonio4 test rig (issue 20; decision 0036): the stopping rule is
-honest against the truth, a diffuse sample stops after its pilot, kill -9 mid-round then --resume repeats an
-uninterrupted acquisition, and bad settings are refused in one line."""
+honest against the truth, a diffuse sample stops after its pilot, and bad settings are refused in one line.
+Stopped and resumed acquisitions: test_adaptive_resume.py (kill -9 mid-round among them), test_adaptive_repair.py,
+test_adaptive_interrupt.py."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from gonio.rigs.rigfile import load_rig
 from gonio.studies.adaptiverun import AdaptiveOptions, run_adaptive
 from gonio.studies.compare import material_table
 from gonio.studies.tradeoff import measured_and_filled
-from tests.gonio.studies.adaptive_cases import SETTINGS, assert_same_choices, cli, events, main
+from tests.gonio.studies.adaptive_cases import events
 from tests.helpers import GONIO4_320, NOISY_SCENE
 
 
@@ -73,39 +74,6 @@ def test_an_adaptive_acquisition_stops_honestly_within_its_band_and_beats_a_fixe
     # between it and 0.088 at 129 s), so about 0.175 at the reference's 45 s; its 7 s round brings the pilot's
     # 0.199 (the pilot is a fixed plan) to 0.145
     assert rows[0][1] > 0.18 and spent < 50 and actual < 0.16
-
-
-@pytest.mark.slow
-def test_kill_mid_round_then_resume_repeats_the_uninterrupted_acquisition(adaptive_reference, adaptive_scene, tmp_path,
-                                                                          capsys):
-    """kill -9 at round 1's first frame (a subprocess: nothing else kills), then --resume (in process): the
-    round's run resumes from its journal, is reduced and fitted; every round's plan, its share of rig time and
-    the final table equal the uninterrupted acquisition's bit for bit, and the killed round's rig time counts
-    both its sessions. Stops a resume that replans a round from a refit of a partial table, re-runs the round's
-    captured frames, counts only the last session's rig time, or lets a crash change the next round's share or
-    the stop reason's seconds."""
-    out = tmp_path / "killed"
-    r = cli(out, "--scene", str(adaptive_scene), *SETTINGS, env={"GONIO_CRASH_AT": "frame-written:41"})
-    assert r.returncode == -9, r.stderr
-    evs = events(out)
-    assert [e["event"] for e in evs][-1] == "planned" and evs[-1]["round"] == 1  # killed inside round 1
-    # killed between writing round 1's first frame and journalling it: a frame on disk the journal does not
-    # count, taken again by the resume
-    run1 = out / "round-01" / "run"
-    assert len(list((run1 / "frames").glob("*.dng"))) == 1
-    assert not any('"frame"' in line for line in (run1 / "journal.jsonl").read_text().splitlines())
-    assert main("--out", str(out), "--resume") == 0, capsys.readouterr().err
-    assert "stopped after 2 rounds" in capsys.readouterr().out
-    whole = adaptive_reference()
-    measured = [[e["rig_time_s"] for e in events(d) if e["event"] == "measured"] for d in (whole, out)]
-    # the killed round's rig time counts its killed session too (the clock restarts at each connect)
-    assert measured[1][0] == pytest.approx(measured[0][0]) and measured[1][1] > measured[0][1] * 0.9
-    # every decision (the plans and their shares of rig time, the fits, the counted rig time, the stop reason's
-    # seconds, each round's model) and the final table: this is the kill -9 in round 1 of a process that
-    # started the acquisition (test_adaptive_resume.py's stacked stops kill round 1 of a resumed one)
-    assert_same_choices(whole, out)
-    # (a finished acquisition resumed again verifies it and writes nothing: test_adaptive_repair.py, whose
-    # repairs check it; here it would only verify this one again, 10 s of reading tables back)
 
 
 @pytest.mark.timeout(60)
