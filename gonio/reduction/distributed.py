@@ -60,16 +60,29 @@ def _chunk_task(run, *args):
     of statistics, of which a chunk of a few poses fills a few percent (sending it whole made two local
     workers slower than one process). A worker that cannot see the run's frames says so by name: read_raw's
     ValueError would report every frame as undecodable and return an empty table."""
+    entries = args[3]
+
+    def missing():
+        return [e["file"] for es in entries.values() for e in es if not (Path(run) / e["file"]).is_file()]
+
+    if not Path(run).is_dir() or missing():
+        raise _cannot_see(run, missing())
+    try:
+        table, counts = reduce_chunk(run, *args)
+    except FileNotFoundError:  # a frame there at the check and gone in the middle of its read
+        raise _cannot_see(run, missing()) from None
+    if counts["problems"] and missing():  # gone before its read: reported as undecodable, skipped
+        raise _cannot_see(run, missing())
+    return table.shape, table.metadata, *table.entries(), counts
+
+
+def _cannot_see(run, missing: list[str]) -> RuntimeError:
     import socket
 
-    entries = args[3]
-    missing = [e["file"] for es in entries.values() for e in es if not (Path(run) / e["file"]).is_file()]
-    if not Path(run).is_dir() or missing:
-        raise RuntimeError(f"worker {socket.gethostname()} cannot see {run}"
-                           + (f"/{missing[0]} (and {len(missing) - 1} more frames)" if missing else "")
-                           + ": the runs must be at the same path on every worker (a shared file system)")
-    table, counts = reduce_chunk(run, *args)
-    return table.shape, table.metadata, *table.entries(), counts
+    return RuntimeError(f"worker {socket.gethostname()} cannot see {run}"
+                        + (f"/{missing[0]}" if missing else "")
+                        + (f" (and {len(missing) - 1} more frames)" if len(missing) > 1 else "")
+                        + ": the runs must be at the same path on every worker (a shared file system)")
 
 
 def _merge_sparse(results):

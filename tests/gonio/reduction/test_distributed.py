@@ -124,3 +124,28 @@ def test_a_worker_that_cannot_see_the_run_says_so(runs, client, tmp_path):
     shutil.rmtree(moved / "frames")  # as a worker without the client's file system sees it
     with pytest.raises(TaskFailed, match=r"cannot see .*the same path on every worker"):
         gather_run(client, handles[0])
+
+
+def test_a_frame_gone_between_the_workers_check_and_its_read_is_reported_as_unseen(runs, tmp_path, monkeypatch):
+    """The race the test above can run into (a task already past its check when the frames go): the raw
+    FileNotFoundError of a frame read was reported instead of what it means. In process, deterministic."""
+    import shutil
+
+    from gonio.acquisition.rundir import run_frames
+    from gonio.reduction import distributed as dd
+    from gonio.reduction.reducer import chunks_of
+
+    _, ((run, rig), _) = runs
+    moved = tmp_path / "elsewhere"
+    shutil.copytree(run, moved)
+    real = dd.reduce_chunk
+
+    def vanishing(r, *args):
+        shutil.rmtree(moved / "frames")
+        return real(r, *args)
+
+    monkeypatch.setattr(dd, "reduce_chunk", vanishing)
+    job = dd.RunJob(moved, rig, _cal(run, rig))
+    chunk = chunks_of(run_frames(moved)[0], 2)[0]
+    with pytest.raises(RuntimeError, match=r"cannot see .*/frames/p\d+_e\d+\.dng .*: the runs must be at the same path"):
+        dd._chunk_task(str(moved), job.rig, job.cal, job.noise, chunk, job.shape, job.camera, job.stage)
