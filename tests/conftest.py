@@ -2,6 +2,7 @@
 
 import importlib
 import json
+import os
 from importlib.metadata import distributions
 from pathlib import Path
 
@@ -9,6 +10,13 @@ import numpy as np
 import pytest
 
 PACKAGES = ("gonio", "drivers", "simulator")
+
+# The suite runs one pytest-xdist worker per core, and numba's parallel loops a thread per core in each: on two
+# cores, four threads. OpenMP's threads spin after each parallel loop (its default wait policy), on cycles the
+# other worker needs; sleeping instead took a fifth off the suite's heavy modules (decision 0041). Set here, in
+# the controller's conftest, before the workers and the tests' subprocesses start: they inherit it. A policy
+# set outside the suite wins.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
 def _installed(root: Path) -> tuple[bool, bool]:
