@@ -17,6 +17,12 @@ PACKAGES = ("gonio", "drivers", "simulator")
 # the controller's conftest, before the workers and the tests' subprocesses start: they inherit it. A policy
 # set outside the suite wins.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+# glibc gives a freed array of more than 32 MB (one statistic of a MERL-size table is 35 MB) back to the system,
+# and the next one is faulted in and zeroed again: a fifth of the suite's CPU was the kernel's. The workers keep
+# up to 1 GiB of freed memory for reuse instead (decision 0041; the same setting-outside-wins rule).
+for _name, _value in (("MALLOC_MMAP_THRESHOLD_", 2**30), ("MALLOC_TRIM_THRESHOLD_", 2**30),
+                      ("MALLOC_TOP_PAD_", 2**27)):
+    os.environ.setdefault(_name, str(_value))
 
 
 def _installed(root: Path) -> tuple[bool, bool]:
