@@ -78,9 +78,23 @@ def pytest_addoption(parser):
 
 
 def pytest_collection_modifyitems(config, items):
+    _longest_first(items)
     if config.getoption("--rig-port"):
         return
     skip = pytest.mark.skip(reason="needs a real controller: give --rig-port")
     for item in items:
         if "hardware" in item.keywords:
             item.add_marker(skip)
+
+
+def _longest_first(items) -> None:
+    """The modules with the most end-to-end (slow-marked) tests first, the others after in their order: xdist
+    deals whole modules to the workers (--dist loadscope) in this order, and the heaviest dealt last kept one
+    worker busy while the other had nothing left (the longest-first rule of scheduling). Every worker sorts
+    the same collection the same way, as xdist requires."""
+    modules: dict[str, list] = {}
+    for item in items:
+        modules.setdefault(item.nodeid.split("::")[0], []).append(item)
+    weight = {m: sum("slow" in i.keywords for i in its) for m, its in modules.items()}
+    order = sorted(modules, key=lambda m: -weight[m])  # stable: ties keep the collection's order
+    items[:] = [i for m in order for i in modules[m]]
