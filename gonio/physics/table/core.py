@@ -53,6 +53,7 @@ __all__ = [
     "MERL_SHAPE",
     "MAX_TABLE_BINS",
     "BRDFTable",
+    "BinnedStatistics",
     "FilledLayer",
     "above_horizon",
     "bin_angles",
@@ -72,14 +73,11 @@ __all__ = [
 ]
 
 
-class BRDFTable:
-    """An isotropic half/difference BRDF table with per-bin statistics, RGB.
-
-    Parameters
-    ----------
-    shape : (n_θh, n_θd, n_φd), MERL's (90, 90, 180) by default
-    metadata : a JSON-serialisable dict recorded with the table (its source,
-        the material, the software version, …)
+class BinnedStatistics:
+    """Per-bin statistics over a grid of bins of any number of axes, RGB: what the isotropic table
+    (:class:`BRDFTable`) and the anisotropic one (:class:`gonio.physics.table.aniso.AnisoTable`) share — the
+    accumulation, the exact merge, the standard errors, the coverage. A subclass gives the bins: ``_check``
+    (the shape, checked) and the angles a bin index stands for.
 
     Attributes
     ----------
@@ -89,8 +87,12 @@ class BRDFTable:
 
     channels = 3
 
-    def __init__(self, shape=MERL_SHAPE, metadata: dict | None = None):
-        self.shape = _check_shape(shape)
+    @staticmethod
+    def _check(shape) -> tuple:  # pragma: no cover - every table class gives its own
+        raise NotImplementedError
+
+    def __init__(self, shape, metadata: dict | None = None):
+        self.shape = self._check(shape)
         full = self.shape + (self.channels,)
         self.count = np.zeros(full, dtype=np.int64)
         self.sum_w = np.zeros(full)
@@ -99,10 +101,6 @@ class BRDFTable:
         self.m2 = np.zeros(full)
         self.var_num = np.zeros(full)
         self.metadata = dict(metadata or {})
-        # Set by the MERL reader: the stored values the table was read from,
-        # written back verbatim while the table still holds exactly their values
-        # (see gonio.physics.table.formats and docs/decisions/0004).
-        self._merl_stored: np.ndarray | None = None
         #: a flagged layer of estimates for unmeasured bins (FilledLayer), or None
         self.filled: FilledLayer | None = None
 
@@ -176,11 +174,10 @@ class BRDFTable:
         for f in _FIELDS:
             getattr(self, f).reshape(-1)[flat_idx] = getattr(s, f)
 
-    def copy(self) -> BRDFTable:
-        t = BRDFTable(self.shape, self.metadata)
+    def copy(self):
+        t = type(self)(self.shape, self.metadata)
         for f in _FIELDS:
             getattr(t, f)[...] = getattr(self, f)
-        t._merl_stored = self._merl_stored  # never written to; the writer checks it still applies
         t.filled = self.filled  # frozen, its arrays never written to
         return t
 
@@ -190,13 +187,16 @@ class BRDFTable:
 
         Parameters
         ----------
-        index : (i, j, k) integer arrays of shape (n,), e.g. from :func:`bin_index`
+        index : one integer array of shape (n,) per axis of the bins, e.g. (i, j, k) from :func:`bin_index`
         values : (n, 3) BRDF samples in 1/sr
         weights : (n,) or (n, 3) non-negative weights (1 by default); a
             weight of 0 leaves the sample out (e.g. a saturated channel)
         variances : (n,) or (n, 3) variance of each sample, if known
         """
-        i, j, k = (np.asarray(a, dtype=np.intp).reshape(-1) for a in index)
+        idx = [np.asarray(a, dtype=np.intp).reshape(-1) for a in index]
+        if len(idx) != len(self.shape):
+            raise ValueError(f"{len(idx)} index arrays for a table of {len(self.shape)} bin axes")
+        i = idx[0]
         values = np.asarray(values, dtype=np.float64).reshape(len(i), self.channels)
         if not np.all(np.isfinite(values)):
             raise ValueError("sample values must be finite")
@@ -209,11 +209,13 @@ class BRDFTable:
             np.asarray(variances, dtype=np.float64).reshape(n, -1), (n, self.channels))
         if not np.all(np.isfinite(var) & (var >= 0)):
             raise ValueError("sample variances must be finite and non-negative")
-        nh, nd, nphi = self.shape
-        if n and (i.min() < 0 or i.max() >= nh or j.min() < 0 or j.max() >= nd or k.min() < 0 or k.max() >= nphi):
+        if n and any(a.min() < 0 or a.max() >= m for a, m in zip(idx, self.shape)):
             raise ValueError(f"bin indices out of range for a table of shape {self.shape}")
         keep = w > 0
-        flat = ((i * nd + j) * nphi + k)[:, None] * self.channels + np.arange(self.channels)
+        b = idx[0]
+        for a, m in zip(idx[1:], self.shape[1:]):  # C order, as the isotropic ((i n_θd + j) n_φd + k)
+            b = b * m + a
+        flat = b[:, None] * self.channels + np.arange(self.channels)
         flat, values, w, var = flat[keep], values[keep], w[keep], var[keep]
         if flat.size == 0:
             return
@@ -281,11 +283,13 @@ class BRDFTable:
             raise ValueError(_BAD_UNIT.format(shape=self.shape))
         return int(n)
 
-    def merge(self, other: BRDFTable) -> BRDFTable:
-        """A new table holding the samples of both (exact merge); shapes must match."""
+    def merge(self, other):
+        """A new table holding the samples of both (exact merge); kinds and shapes must match."""
+        if type(other) is not type(self):
+            raise ValueError(f"cannot merge a {type(self).__name__} and a {type(other).__name__}")
         if other.shape != self.shape:
             raise ValueError(f"cannot merge tables of shapes {self.shape} and {other.shape}")
-        out = BRDFTable(self.shape, self.metadata)
+        out = type(self)(self.shape, self.metadata)
         merged = _merge(self._stats(), other._stats())
         out._set_stats(slice(None), merged)
         return out
@@ -311,6 +315,37 @@ class BRDFTable:
         mine = _Stats(*(getattr(self, f).reshape(-1)[idx] for f in _FIELDS))
         other = _Stats(*(np.asarray(stats[f]) for f in _FIELDS))
         self._set_stats(idx, _merge(mine, other))
+
+
+
+class BRDFTable(BinnedStatistics):
+    """An isotropic half/difference BRDF table with per-bin statistics, RGB.
+
+    Parameters
+    ----------
+    shape : (n_θh, n_θd, n_φd), MERL's (90, 90, 180) by default
+    metadata : a JSON-serialisable dict recorded with the table (its source,
+        the material, the software version, …)
+
+    Attributes
+    ----------
+    count, sum_w, sum_w2, mean, m2, var_num : arrays of shape shape + (3,)
+        See the module docstring. ``mean`` is meaningful only where ``measured``.
+    """
+
+    _check = staticmethod(_check_shape)
+
+    def __init__(self, shape=MERL_SHAPE, metadata: dict | None = None):
+        super().__init__(shape, metadata)
+        # Set by the MERL reader: the stored values the table was read from,
+        # written back verbatim while the table still holds exactly their values
+        # (see gonio.physics.table.formats and docs/decisions/0004).
+        self._merl_stored: np.ndarray | None = None
+
+    def copy(self) -> BRDFTable:
+        t = super().copy()
+        t._merl_stored = self._merl_stored  # never written to; the writer checks it still applies
+        return t
 
     # ------------------------------------------------------- analytic fill
     @classmethod

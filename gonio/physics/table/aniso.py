@@ -1,0 +1,131 @@
+"""The anisotropic BRDF table: per-bin statistics over (θh, φh, θd, φd) (issue 31).
+
+The bins are :mod:`gonio.physics.table.anisobins`'s (the isotropic ones with the half vector's azimuth φh over
+its whole circle); the statistics, their exact merge (so chunks, live reduction and Dask merge as the
+isotropic table's do), the standard errors and the coverage are :class:`gonio.physics.table.core.
+BinnedStatistics`'s, the same code as the isotropic table's. What a bin holds is the BRDF's average over it
+(decision 0021), as in the isotropic table.
+
+Not here yet (issue 31): files (NPZ, CSV), the isotropy check, the default resolution and its decision note.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from gonio.physics.geometry import from_half_diff, to_half_diff
+from gonio.physics.table.anisobins import (above_horizon4, bin_angles4, bin_edges4, bin_index4, bin_measure4,
+                                           check_shape4)
+from gonio.physics.table.core import BinnedStatistics
+
+__all__ = ["AnisoTable"]
+
+_HALF_PI = 0.5 * math.pi
+_TWO_PI = 2.0 * math.pi
+
+
+class AnisoTable(BinnedStatistics):
+    """An anisotropic half/difference BRDF table with per-bin statistics, RGB.
+
+    Parameters
+    ----------
+    shape : (n_θh, n_φh, n_θd, n_φd)
+    metadata : a JSON-serialisable dict recorded with the table
+
+    Attributes
+    ----------
+    count, sum_w, sum_w2, mean, m2, var_num : arrays of shape shape + (3,)
+        As the isotropic table's (:mod:`gonio.physics.table.core`).
+    """
+
+    _check = staticmethod(check_shape4)
+
+    def __init__(self, shape, metadata: dict | None = None):
+        super().__init__(shape, metadata)
+
+    def coverage_weighted(self, mask: np.ndarray | None = None) -> np.ndarray:
+        """Per channel, the share of the bins ``mask`` selects (default: those above the horizon) that are
+        measured, weighted by the bins' measure (:func:`.anisobins.bin_measure4`), shape (3,)."""
+        w = np.where(above_horizon4(self.shape) if mask is None else mask, bin_measure4(self.shape), 0.0)
+        total = float(w.sum())
+        if total <= 0:  # guard: an empty mask has no share to take
+            return np.zeros(self.channels)
+        return np.tensordot(w, self.measured, axes=w.ndim) / total
+
+    # ------------------------------------------------------- analytic fill
+    @classmethod
+    def from_material(cls, material, shape, metadata: dict | None = None, chunk: int = 1 << 18):
+        """A table of ``material.eval`` at every bin's centre (the midpoint rule: the bin average to second order
+        in its width), one exact sample a bin (standard error 0), over the bins above the horizon. A bin cut by
+        the horizon whose centre lies below it takes the value of its pair highest above the surface (lowest θh
+        and θd, φd nearest 90°, its centre's φh), as the isotropic table's fallback does."""
+        t = cls(shape, metadata)
+        nh, nph, nd, npd = t.shape
+        th, ph, td, pd = bin_angles4(t.shape)
+        eh, _, ed, ep = bin_edges4(t.shape)
+        up = above_horizon4(t.shape)
+        rows = max(1, chunk // (nph * nd * npd))
+        for a in range(0, nh, rows):
+            sl = slice(a, min(nh, a + rows))
+            T, P, D, F = np.meshgrid(th[sl], ph, td, pd, indexing="ij")
+            wi, wo = from_half_diff(T, D, F, P)
+            below = ~((wi[..., 2] > 0) & (wo[..., 2] > 0)) & up[sl]
+            if below.any():  # the cut bins: their highest pair
+                ii, ll, jj, kk = np.nonzero(below)
+                hi_wi, hi_wo = from_half_diff(eh[ii + a], ed[jj], np.clip(_HALF_PI, ep[kk], ep[kk + 1]), ph[ll])
+                wi[ii, ll, jj, kk], wo[ii, ll, jj, kk] = hi_wi, hi_wo
+            t.mean[sl] = np.where(up[sl][..., None], material.eval(wi, wo), 0.0)
+        t.metadata = {"source": "analytic", "uncertainty": "none", "bin_value": "bin centre", **(metadata or {})}
+        upc = up[..., None]
+        t.count[...] = upc
+        t.sum_w[...] = upc
+        t.sum_w2[...] = upc
+        return t
+
+    # --------------------------------------------------------------- lookup
+    def lookup(self, wi, wo, method: str = "nearest") -> tuple[np.ndarray, np.ndarray]:
+        """Table values at direction pairs, as the isotropic table's lookup: ``method`` "nearest" (the bin the
+        pair falls in) or "linear" (quadrilinear between the bins' centres; φh and φd periodic; only measured
+        neighbours count, their weights renormalised). Returns (values (..., 3) in 1/sr, 0 below the surface
+        and where nothing is known; valid (..., 3), False where no measured bin supplies a value)."""
+        wi, wo = np.broadcast_arrays(np.asarray(wi, dtype=np.float64), np.asarray(wo, dtype=np.float64))
+        lead = wi.shape[:-1]
+        above = (wi[..., 2] > 0) & (wo[..., 2] > 0)
+        th, ph, td, pd = to_half_diff(wi, wo)
+        measured = self.measured
+        if method == "nearest":
+            idx = bin_index4(th, ph, td, pd, self.shape)
+            vals, valid = self.mean[idx], measured[idx]
+        elif method == "linear":
+            nh, nph, nd, npd = self.shape
+            # index-space positions where bin n's centre is at n; θh and θd hold their end bins' values beyond
+            # the outer centres, φh and φd wrap (φd after the reciprocity fold, as the bins have it)
+            u = np.clip(np.sqrt(np.clip(th, 0, _HALF_PI) / _HALF_PI) * nh - 0.5, 0, nh - 1)
+            p = np.mod(np.mod(ph, _TWO_PI) / _TWO_PI * nph - 0.5, nph)
+            v = np.clip(np.clip(td, 0, _HALF_PI) / _HALF_PI * nd - 0.5, 0, nd - 1)
+            x = np.mod(np.mod(pd, math.pi) / math.pi * npd - 0.5, npd)
+            i0 = np.minimum(np.floor(u).astype(np.intp), max(nh - 2, 0))
+            j0 = np.minimum(np.floor(v).astype(np.intp), max(nd - 2, 0))
+            l0, k0 = np.floor(p).astype(np.intp) % nph, np.floor(x).astype(np.intp) % npd
+            fu, fp, fv, fx = u - i0, p - np.floor(p), v - j0, x - np.floor(x)
+            acc = np.zeros(lead + (self.channels,))
+            wsum = np.zeros(lead + (self.channels,))
+            for di, wu in ((0, 1 - fu), (1, fu)):
+                ii = np.minimum(i0 + di, nh - 1)
+                for dl, wp in ((0, 1 - fp), (1, fp)):
+                    ll = (l0 + dl) % nph
+                    for dj, wv in ((0, 1 - fv), (1, fv)):
+                        jj = np.minimum(j0 + dj, nd - 1)
+                        for dk, wx in ((0, 1 - fx), (1, fx)):
+                            kk = (k0 + dk) % npd
+                            wgt = (wu * wp * wv * wx)[..., None] * measured[ii, ll, jj, kk]
+                            acc += wgt * self.mean[ii, ll, jj, kk]
+                            wsum += wgt
+            valid = wsum > 1e-12  # guard: all sixteen neighbours unmeasured (or of zero weight): no value
+            vals = np.where(valid, acc / np.where(valid, wsum, 1.0), 0.0)
+        else:
+            raise ValueError(f"unknown lookup method {method!r}; expected 'nearest' or 'linear'")
+        vals = np.where(valid & above[..., None], vals, 0.0)
+        return vals, valid | ~above[..., None]
