@@ -155,12 +155,13 @@ def run(case: Case, cmd, env=None, timeout=180, check_traceback=True):
     return r
 
 
-def snapshot(root: Path) -> dict:
-    """Every path under root with its content's hash (a folder as 'dir'); a run's .lock by name only."""
+def snapshot(root: Path, locks: bool = False) -> dict:
+    """Every path under root with its content's hash (a folder as 'dir'); a run's .lock by name only (a refused
+    command may rewrite who last held it), or by its content too with ``locks``."""
     out = {}
     for p in sorted(Path(root).rglob("*")):
         rel = str(p.relative_to(root))
-        if p.name == ".lock":
+        if p.name == ".lock" and not locks:
             out[rel] = "lock"
         elif p.is_symlink():
             out[rel] = "link"
@@ -1145,10 +1146,10 @@ def ad_damage_resume(ref: AdRef, d: Path, name: str, spec) -> Case:
     case = Case(ref.prefix + "damage → --resume", name)
     out = d / "ad"
     shutil.copytree(ref.out, out, symlinks=True)
-    pristine = snapshot(d)
+    pristine = snapshot(d, locks=True)
     damage(out)
     before = snapshot(d)
-    if before == pristine:
+    if snapshot(d, locks=True) == pristine:  # a stale lock's damage is its content: the acquisition leaves its .lock
         raise RuntimeError(f"the damage {name!r} changed nothing (the campaign's mistake)")
     r = run(case, ref.resume_cmd(out), timeout=400)
     if r.returncode == 0:
