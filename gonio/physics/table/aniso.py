@@ -6,7 +6,12 @@ isotropic table's do), the standard errors and the coverage are :class:`gonio.ph
 BinnedStatistics`'s, the same code as the isotropic table's. What a bin holds is the BRDF's average over it
 (decision 0021), as in the isotropic table.
 
-Not here yet (issue 31): files (NPZ, CSV), the isotropy check, the default resolution and its decision note.
+How far a table is from isotropic (:meth:`AnisoTable.isotropy`): an isotropic BRDF does not depend on φh, so
+at each (θh, θd, φd) and channel the bins along φh hold one value up to their standard errors; the χ² of their
+spread about its inverse-variance weighted mean, over every such row, is that of a χ² variable of Σ (n − 1)
+degrees of freedom for an isotropic sample.
+
+Not here yet (issue 31): files (NPZ, CSV), the default resolution and its decision note.
 """
 
 from __future__ import annotations
@@ -14,6 +19,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from scipy import special
 
 from gonio.physics.geometry import from_half_diff, to_half_diff
 from gonio.physics.table.anisobins import (above_horizon4, bin_angles4, bin_edges4, bin_index4, bin_measure4,
@@ -53,6 +60,43 @@ class AnisoTable(BinnedStatistics):
         if total <= 0:  # guard: an empty mask has no share to take
             return np.zeros(self.channels)
         return np.tensordot(w, self.measured, axes=w.ndim) / total
+
+    def isotropy(self) -> dict:
+        """How far the table is from isotropic: its variation along φh, beside its standard errors.
+
+        Over the rows (θh, θd, φd, channel) with at least two measured φh bins whose standard error is > 0:
+        ``chi2_per_dof``, Σ (m − m̄)²/σ² over the rows' bins divided by Σ (n − 1), m̄ the row's inverse-variance
+        weighted mean (1 for an isotropic sample whose errors are honest, ≫ 1 where the material is
+        anisotropic), and ``p_value``, the chance of a χ² at least that large from an isotropic sample. Both are
+        None where no row can be tested (an analytic table has no errors). ``relative_rms``: the size of the
+        variation, sqrt(Σ w (m − m̄ᵤ)² / Σ w m̄ᵤ²) over the rows with two or more measured bins, w the bins'
+        measure and m̄ᵤ the row's mean weighted by it (0 for an isotropic analytic table, up to rounding).
+        ``rows`` and ``dof``: the rows tested and their degrees of freedom."""
+        meas = self.measured
+        m = np.where(meas, self.mean, 0.0)
+        w = np.where(meas, bin_measure4(self.shape)[..., None], 0.0)
+        n_meas = meas.sum(axis=1)
+        row = n_meas >= 2
+        wsum = w.sum(axis=1)
+        mu = np.where(row, (w * m).sum(axis=1) / np.where(row, wsum, 1.0), 0.0)
+        dev2 = np.where(meas, (m - mu[:, None]) ** 2, 0.0)
+        num = float(np.sum(np.where(row[:, None], w * dev2, 0.0)))
+        den = float(np.sum(np.where(row, wsum * mu * mu, 0.0)))
+        rel = math.sqrt(num / den) if den > 0 else 0.0  # guard: no row of two bins, or every mean 0
+        se = self.std_error()
+        ok = meas & (se > 0)
+        inv = np.where(ok, 1.0 / np.where(ok, se, 1.0) ** 2, 0.0)
+        n = ok.sum(axis=1)
+        tested = n >= 2
+        W = inv.sum(axis=1)
+        mbar = np.where(tested, (inv * m).sum(axis=1) / np.where(tested, W, 1.0), 0.0)
+        chi2 = float(np.sum(np.where(tested[:, None], inv * (m - mbar[:, None]) ** 2, 0.0)))
+        dof = int(np.sum(np.where(tested, n - 1, 0)))
+        out = {"rows": int(tested.sum()), "dof": dof, "chi2_per_dof": None, "p_value": None, "relative_rms": rel}
+        if dof:
+            out["chi2_per_dof"] = chi2 / dof
+            out["p_value"] = float(special.gammaincc(0.5 * dof, 0.5 * chi2))  # the χ² survival function
+        return out
 
     # ------------------------------------------------------- analytic fill
     @classmethod

@@ -137,3 +137,42 @@ def test_the_coverage_is_weighted_by_the_bins_measure_per_channel():
     m = np.where(up, bin_measure4(SHAPE), 0.0)
     assert t2.coverage_weighted()[0] == pytest.approx(m[0].sum() / m.sum(), rel=1e-12)
     assert t2.coverage_weighted()[0] < np.count_nonzero(up[0]) / np.count_nonzero(up)
+
+
+def _noisy(material, rng, k=6, sigma=0.05, shape=SHAPE, more=0):
+    """k samples a bin at its centre's value with a relative noise σ, each carrying its variance; ``more``
+    samples again in the second half of the φh circle (errors there √(k + more)/√k times smaller)."""
+    truth = AnisoTable.from_material(material, shape)
+    up = above_horizon4(shape)
+    t = AnisoTable(shape)
+    for s in range(k + more):
+        idx = np.nonzero(up if s < k else up & (np.arange(shape[1]) >= shape[1] // 2)[None, :, None, None])
+        f = truth.mean[idx]
+        t.add(idx, f * (1 + sigma * rng.standard_normal(f.shape)), variances=(sigma * f) ** 2)
+    return t
+
+
+def test_an_isotropic_sample_is_found_isotropic_within_its_errors_and_an_anisotropic_one_is_not():
+    """χ²/dof of the φh variation is 1 ± 0.05 for a noisy isotropic table (8 φh bins a row: a dof of n rather
+    than n - 1 reads 0.875, an error taken as σ rather than σ² reads far off) and huge for brushed-metal GGX;
+    the relative RMS is the size of the variation, not of the noise."""
+    rng = np.random.default_rng(3)
+    iso = _noisy(ISO, rng).isotropy()
+    assert iso["rows"] > 1000 and iso["dof"] == 7 * iso["rows"]
+    assert iso["chi2_per_dof"] == pytest.approx(1.0, abs=0.05) and iso["p_value"] > 1e-3
+    assert iso["relative_rms"] < 0.05
+    # errors 5 times smaller on half the circle: the row's mean must weigh them (an unweighted mean reads ~7)
+    uneq = _noisy(ISO, rng, k=1, more=24).isotropy()
+    assert uneq["chi2_per_dof"] == pytest.approx(1.0, abs=0.08)
+    an = _noisy(ANISO, rng).isotropy()
+    assert an["chi2_per_dof"] > 100 and an["p_value"] < 1e-12 and an["relative_rms"] > 0.3
+
+
+def test_an_analytic_table_has_no_errors_to_test_but_its_variation_is_measured():
+    iso = AnisoTable.from_material(ISO, SHAPE).isotropy()
+    assert iso["rows"] == 0 and iso["chi2_per_dof"] is None and iso["p_value"] is None
+    assert iso["relative_rms"] < 1e-12
+    an = AnisoTable.from_material(ANISO, SHAPE).isotropy()
+    assert an["relative_rms"] > 0.3
+    assert AnisoTable(SHAPE).isotropy() == {"rows": 0, "dof": 0, "chi2_per_dof": None, "p_value": None,
+                                           "relative_rms": 0.0}
