@@ -11,7 +11,9 @@ at each (θh, θd, φd) and channel the bins along φh hold one value up to thei
 spread about its inverse-variance weighted mean, over every such row, is that of a χ² variable of Σ (n − 1)
 degrees of freedom for an isotropic sample.
 
-Not here yet (issue 31): files (NPZ, CSV), the default resolution and its decision note.
+Files: NPZ (:func:`gonio.physics.table.formats.write_npz`, :func:`~gonio.physics.table.formats.read_aniso_npz`;
+the isotropic readers refuse it by name). Not here yet (issue 31): CSV, the default resolution and its decision
+note, the commands that read it.
 """
 
 from __future__ import annotations

@@ -56,6 +56,7 @@ import numpy as np
 
 from gonio.base.errors import InputError
 from gonio.base.files import atomic_write
+from gonio.physics.table.aniso import AnisoTable
 from gonio.physics.table.core import MERL_SHAPE, BRDFTable, FilledLayer, bin_angles
 
 __all__ = [
@@ -63,6 +64,7 @@ __all__ = [
     "MERL_SCALE",
     "filled_side_file",
     "read_csv",
+    "read_aniso_npz",
     "read_merl",
     "read_npz",
     "read_table",
@@ -76,6 +78,8 @@ MERL_SCALE = np.array([1.0 / 1500.0, 1.15 / 1500.0, 1.66 / 1500.0])
 _MERL_N = int(np.prod(MERL_SHAPE))
 _MERL_SIZE = 12 + 3 * _MERL_N * 8
 NPZ_FORMAT = "gonio-brdf-table"
+#: an anisotropic table's (gonio.physics.table.aniso): the same archive, four bin counts in ``shape``
+ANISO_NPZ_FORMAT = "gonio-aniso-brdf-table"
 NPZ_VERSION = 1
 _STAT_FIELDS = BRDFTable.STATISTICS
 FORMATS = {".binary": "merl", ".npz": "npz", ".csv": "csv", ".bsdf": "rgl-bsdf"}
@@ -276,9 +280,10 @@ def savez(buf, **arrays) -> None:
                 np.lib.format.write_array(f, np.asanyarray(a), allow_pickle=False)
 
 
-def write_npz(table: BRDFTable, path, extra: dict | None = None) -> int:
+def write_npz(table: BRDFTable | AnisoTable, path, extra: dict | None = None) -> int:
     """Write every statistic and the metadata; ``extra`` arrays (e.g. a flagged
-    filled layer) are stored beside them under their own names."""
+    filled layer) are stored beside them under their own names. An anisotropic
+    table is written as :data:`ANISO_NPZ_FORMAT` (read by :func:`read_aniso_npz`)."""
     arrays = {f: getattr(table, f) for f in _STAT_FIELDS}
     if table.filled is not None:
         fill = table.filled.mask & ~table.measured
@@ -292,7 +297,7 @@ def write_npz(table: BRDFTable, path, extra: dict | None = None) -> int:
     buf = io.BytesIO()
     savez(
         buf,
-        format=np.array(NPZ_FORMAT),
+        format=np.array(ANISO_NPZ_FORMAT if isinstance(table, AnisoTable) else NPZ_FORMAT),
         version=np.array(NPZ_VERSION),
         shape=np.array(table.shape, dtype=np.int64),
         metadata=np.array(meta),
@@ -303,6 +308,17 @@ def write_npz(table: BRDFTable, path, extra: dict | None = None) -> int:
 
 
 def read_npz(path) -> BRDFTable:
+    """An isotropic table's NPZ file; an anisotropic one is refused by name (the commands that read tables
+    read isotropic ones: :func:`read_aniso_npz` reads it)."""
+    return _read_npz(path, BRDFTable)
+
+
+def read_aniso_npz(path) -> AnisoTable:
+    """An anisotropic table's NPZ file (:data:`ANISO_NPZ_FORMAT`), checked as :func:`read_npz` checks one."""
+    return _read_npz(path, AnisoTable)
+
+
+def _read_npz(path, kind):
     data = _read_bytes(path)
     name = str(path)
     try:
@@ -327,12 +343,17 @@ def read_npz(path) -> BRDFTable:
     except (ValueError, TypeError, json.JSONDecodeError, zipfile.BadZipFile, zlib.error, OSError, EOFError) as e:
         # an archive whose index reads but one of whose members is damaged (its header or its compressed data)
         raise InputError(name, f"malformed gonio table ({e})") from None
-    if fmt != NPZ_FORMAT:
-        raise InputError(name, f"format {fmt!r}, expected {NPZ_FORMAT!r}", field="format")
+    want, axes = (ANISO_NPZ_FORMAT, 4) if kind is AnisoTable else (NPZ_FORMAT, 3)
+    if fmt == ANISO_NPZ_FORMAT and kind is BRDFTable:
+        raise InputError(name, "an anisotropic table (four bin axes): this command reads isotropic tables; "
+                         "gonio.physics.table.formats.read_aniso_npz reads it", field="format")
+    if fmt != want:
+        raise InputError(name, f"format {fmt!r}, expected {want!r}", field="format")
     if version != NPZ_VERSION:
         raise InputError(name, f"version {version}, this gonio reads version {NPZ_VERSION}", field="version")
-    if len(shape) != 3 or min(shape) < 1 or not isinstance(meta, dict):
-        raise InputError(name, f"shape {shape} is not three positive bin counts", field="shape")
+    words = {3: "three", 4: "four"}[axes]
+    if len(shape) != axes or min(shape) < 1 or not isinstance(meta, dict):
+        raise InputError(name, f"shape {shape} is not {words} positive bin counts", field="shape")
     # Every check on the arrays comes before the table is allocated: the stored
     # arrays must already have the stated shape, so a damaged ``shape`` (10^13
     # bins) is refused here rather than by a MemoryError.
@@ -368,9 +389,11 @@ def read_npz(path) -> BRDFTable:
     if (w2 > w * w * (1 + 1e-9) + MIN_TABLE_WEIGHT**2).any() or (w2 < 0).any():
         raise InputError(name, "holds a sum of squared weights above the squared sum of weights (or below 0): not the "
                          "sums of one set of non-negative weights", field="sum_w2")
-    t = BRDFTable(shape, meta)
+    t = kind(shape, meta)
     for f, a in arrays.items():
         getattr(t, f)[...] = a
+    if layer and kind is AnisoTable:
+        raise InputError(name, "an anisotropic table with a filled layer: gonio writes none", field="filled_mask")
     if layer:
         mask, vals = layer.get("filled_mask"), layer.get("filled_mean")
         if mask is None or vals is None:
