@@ -23,7 +23,7 @@ from gonio.physics.table import (
     read_table,
     write_table,
 )
-from gonio.physics.table.formats import format_of
+from gonio.physics.table.formats import ANISO_NPZ_FORMAT, format_of, npz_format, read_aniso_npz
 from gonio.studies.compare import coverage_line, negative_mean_lines
 
 _FORMAT_NAMES = {"merl": "MERL .binary", "npz": "gonio .npz", "csv": "gonio .csv",
@@ -214,8 +214,36 @@ def _summary(table: BRDFTable, path=None) -> list[str]:
     return lines
 
 
+def _aniso_lines(table) -> list[str]:
+    """``table info`` of an anisotropic table: its bins, source, coverage and how far it is from isotropic."""
+    nh, nph, nd, npd = table.shape
+    md = table.metadata
+    cov = table.coverage_weighted()
+    iso = table.isotropy()
+    lines = [f"anisotropic: {nh} θh × {nph} φh × {nd} θd × {npd} φd bins ({math.prod(table.shape):,}; φh over "
+             "the whole circle)",
+             f"source: {md.get('source', 'unknown')}; standard errors: {md.get('uncertainty', 'unknown')}",
+             "coverage of the bins above the horizon, weighted by their measure: "
+             + ", ".join(f"{n} {100 * c:.2f} %" for n, c in zip("RGB", cov)),
+             f"samples: {int(table.count.sum()):,}"]
+    text = f"isotropy: variation along φh {100 * iso['relative_rms']:.3g} % (relative RMS)"
+    if iso["chi2_per_dof"] is None:
+        text += "; no standard errors to judge it by"
+    else:
+        verdict = ("consistent with an isotropic material" if iso["p_value"] > 0.01
+                   else "anisotropic beyond its standard errors")
+        text += (f"; χ²/dof {iso['chi2_per_dof']:.3g} over {iso['rows']:,} rows of φh bins (p = "
+                 f"{iso['p_value']:.2g}): {verdict}")
+    return lines + [text]
+
+
 def cmd_info(args) -> int:
     input_file(args.file, "FILE", "table")
+    if format_of(args.file) == "npz" and npz_format(args.file) == ANISO_NPZ_FORMAT:
+        print(f"file: {args.file} ({_FORMAT_NAMES['npz']}, anisotropic)")
+        for line in _aniso_lines(read_aniso_npz(args.file)):
+            print(line)
+        return 0
     table = read_table(args.file)
     print(f"file: {args.file} ({_FORMAT_NAMES[format_of(args.file)]})")
     if "bsdf" in table.metadata:  # the file's own fields and description, before the sampled table's summary

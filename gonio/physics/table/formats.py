@@ -63,6 +63,7 @@ __all__ = [
     "FORMATS",
     "MERL_SCALE",
     "filled_side_file",
+    "npz_format",
     "read_csv",
     "read_aniso_npz",
     "read_merl",
@@ -305,6 +306,18 @@ def write_npz(table: BRDFTable | AnisoTable, path, extra: dict | None = None) ->
     )
     atomic_write(path, lambda f: f.write(buf.getvalue()))
     return 0
+
+
+def npz_format(path) -> str | None:
+    """The ``format`` field of a gonio NPZ file, read alone (a MERL-size table need not be read to know its
+    kind); None where the file is not a readable archive holding one (the reader says what is wrong)."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            with z.open("format.npy") as f:
+                a = np.lib.format.read_array(f, allow_pickle=False)
+        return str(a[()]) if a.dtype.kind == "U" and a.ndim == 0 else None
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile, zlib.error, EOFError):
+        return None
 
 
 def read_npz(path) -> BRDFTable:

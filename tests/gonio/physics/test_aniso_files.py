@@ -1,4 +1,4 @@
-"""An anisotropic table's NPZ file (issue 31): a bit-for-bit round trip, and the isotropic readers (the commands'
+"""An anisotropic table's NPZ file (issue 31): a bit-for-bit round trip, `gonio table info` of it, and the isotropic readers (the commands'
 read_table) refusing it by name rather than misreading four axes as three."""
 
 import io
@@ -46,10 +46,11 @@ def test_the_isotropic_readers_refuse_it_by_name_and_the_anisotropic_reader_refu
     for read in (read_npz, read_table):
         with pytest.raises(InputError, match="anisotropic table"):
             read(tmp_path / "a.npz")
-    assert main(["table", "info", str(tmp_path / "a.npz")]) == 2
+    # a command that reads isotropic tables says so in one line (compare, with a table beside it)
+    write_npz(BRDFTable((6, 5, 10)), tmp_path / "i.npz")
+    assert main(["compare", str(tmp_path / "a.npz"), "--reference", str(tmp_path / "i.npz")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "anisotropic table" in err and "Traceback" not in err
-    write_npz(BRDFTable((6, 5, 10)), tmp_path / "i.npz")
     with pytest.raises(InputError, match="expected 'gonio-aniso-brdf-table'"):
         read_aniso_npz(tmp_path / "i.npz")
 
@@ -65,3 +66,35 @@ def test_an_anisotropic_file_whose_shape_is_damaged_is_refused_naming_the_shape(
         (tmp_path / "b.npz").write_bytes(buf.getvalue())
         with pytest.raises(InputError, match=what):
             read_aniso_npz(tmp_path / "b.npz")
+
+
+def _noisy(material, rng, shape=(8, 8, 6, 12), k=5, sigma=0.05):
+    truth = AnisoTable.from_material(material, shape)
+    idx = np.nonzero(above_horizon4(shape))
+    f = truth.mean[idx]
+    t = AnisoTable(shape, {"source": "simulated", "uncertainty": "propagated"})
+    for _ in range(k):
+        t.add(idx, f * (1 + sigma * rng.standard_normal(f.shape)), variances=(sigma * f) ** 2)
+    return t
+
+
+def test_table_info_describes_an_anisotropic_table_and_judges_its_isotropy(tmp_path, capsys):
+    """The figures printed are the table's own (coverage by measure, samples, isotropy), and the verdict
+    follows the p-value: an isotropic material's noisy table is consistent with isotropy, brushed GGX's not."""
+    from gonio.physics.brdf.microfacet import GGX
+    from gonio.physics.brdf.models import Fresnel, Microfacet
+
+    gold = Fresnel("conductor", eta=np.array([0.18, 0.42, 1.37]), k=np.array([3.42, 2.35, 1.77]))
+    rng = np.random.default_rng(9)
+    for name, alphas, verdict in (("iso", (0.3, 0.3), "consistent with an isotropic material"),
+                                  ("aniso", (0.1, 0.45), "anisotropic beyond its standard errors")):
+        t = _noisy(Microfacet(GGX(*alphas), gold), rng)
+        write_npz(t, tmp_path / f"{name}.npz")
+        assert main(["table", "info", str(tmp_path / f"{name}.npz")]) == 0
+        out = capsys.readouterr().out
+        iso = t.isotropy()
+        assert "anisotropic: 8 θh × 8 φh × 6 θd × 12 φd bins (4,608" in out
+        assert f"samples: {int(t.count.sum()):,}" in out
+        cov = t.coverage_weighted()
+        assert f"R {100 * cov[0]:.2f} %, G {100 * cov[1]:.2f} %, B {100 * cov[2]:.2f} %" in out
+        assert f"χ²/dof {iso['chi2_per_dof']:.3g} over {iso['rows']:,} rows" in out and verdict in out
