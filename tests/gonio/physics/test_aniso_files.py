@@ -1,5 +1,5 @@
-"""An anisotropic table's NPZ file (issue 31): a bit-for-bit round trip, `gonio table info` of it, and the isotropic readers (the commands'
-read_table) refusing it by name rather than misreading four axes as three."""
+"""An anisotropic table's NPZ file (issue 31): a bit-for-bit round trip, `gonio table info` of it, and the
+isotropic readers (the commands' read_table) refusing it by name rather than misreading four axes as three."""
 
 import io
 import zipfile
