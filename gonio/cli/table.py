@@ -240,8 +240,9 @@ def _aniso_lines(table) -> list[str]:
 def cmd_info(args) -> int:
     input_file(args.file, "FILE", "table")
     if format_of(args.file) == "npz" and npz_format(args.file) == ANISO_NPZ_FORMAT:
+        lines = _aniso_lines(read_aniso_npz(args.file))  # read (and refused if damaged) before anything is printed
         print(f"file: {args.file} ({_FORMAT_NAMES['npz']}, anisotropic)")
-        for line in _aniso_lines(read_aniso_npz(args.file)):
+        for line in lines:
             print(line)
         return 0
     table = read_table(args.file)

@@ -51,9 +51,6 @@ class AnisoTable(BinnedStatistics):
 
     _check = staticmethod(check_shape4)
 
-    def __init__(self, shape, metadata: dict | None = None):
-        super().__init__(shape, metadata)
-
     def coverage_weighted(self, mask: np.ndarray | None = None) -> np.ndarray:
         """Per channel, the share of the bins ``mask`` selects (default: those above the horizon) that are
         measured, weighted by the bins' measure (:func:`.anisobins.bin_measure4`), shape (3,)."""

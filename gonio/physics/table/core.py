@@ -87,9 +87,8 @@ class BinnedStatistics:
 
     channels = 3
 
-    @staticmethod
-    def _check(shape) -> tuple:  # pragma: no cover - every table class gives its own
-        raise NotImplementedError
+    #: the shape check of the table's bins (shape -> the checked tuple), set by each table class
+    _check = None
 
     def __init__(self, shape, metadata: dict | None = None):
         self.shape = self._check(shape)

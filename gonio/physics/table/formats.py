@@ -343,8 +343,19 @@ def _read_npz(path, kind):
     missing = sorted(need - files)
     if missing:
         raise InputError(name, f"not a gonio table: missing arrays {missing}")
+    malformed = (ValueError, TypeError, json.JSONDecodeError, zipfile.BadZipFile, zlib.error, OSError, EOFError)
     try:
         fmt = str(z["format"][()])
+    except malformed as e:
+        raise InputError(name, f"malformed gonio table ({e})") from None
+    # the kind first: an anisotropic table is refused before its arrays are decompressed
+    want, axes = (ANISO_NPZ_FORMAT, 4) if kind is AnisoTable else (NPZ_FORMAT, 3)
+    if fmt == ANISO_NPZ_FORMAT and kind is BRDFTable:
+        raise InputError(name, "an anisotropic table (four bin axes): this command reads isotropic tables "
+                         "(gonio table info reads it; read_aniso_npz in Python)", field="format")
+    if fmt != want:
+        raise InputError(name, f"format {fmt!r}, expected {want!r}", field="format")
+    try:
         for key in ("version", "shape"):  # integers: int() of a complex or float array casts with a warning or not at all
             if z[key].dtype.kind not in "iu":
                 raise ValueError(f"{key} holds {z[key].dtype} values, expected integers")
@@ -353,15 +364,9 @@ def _read_npz(path, kind):
         meta = json.loads(str(z["metadata"][()]))
         arrays = {f: z[f] for f in _STAT_FIELDS}
         layer = {k: z[k] for k in ("filled_mean", "filled_mask", "filled_method") if k in files}
-    except (ValueError, TypeError, json.JSONDecodeError, zipfile.BadZipFile, zlib.error, OSError, EOFError) as e:
+    except malformed as e:
         # an archive whose index reads but one of whose members is damaged (its header or its compressed data)
         raise InputError(name, f"malformed gonio table ({e})") from None
-    want, axes = (ANISO_NPZ_FORMAT, 4) if kind is AnisoTable else (NPZ_FORMAT, 3)
-    if fmt == ANISO_NPZ_FORMAT and kind is BRDFTable:
-        raise InputError(name, "an anisotropic table (four bin axes): this command reads isotropic tables; "
-                         "gonio.physics.table.formats.read_aniso_npz reads it", field="format")
-    if fmt != want:
-        raise InputError(name, f"format {fmt!r}, expected {want!r}", field="format")
     if version != NPZ_VERSION:
         raise InputError(name, f"version {version}, this gonio reads version {NPZ_VERSION}", field="version")
     words = {3: "three", 4: "four"}[axes]

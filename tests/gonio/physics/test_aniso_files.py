@@ -55,7 +55,7 @@ def test_the_isotropic_readers_refuse_it_by_name_and_the_anisotropic_reader_refu
         read_aniso_npz(tmp_path / "i.npz")
 
 
-def test_an_anisotropic_file_whose_shape_is_damaged_is_refused_naming_the_shape(tmp_path):
+def test_an_anisotropic_file_whose_shape_is_damaged_is_refused_naming_the_shape(tmp_path, capsys):
     t = _table(np.random.default_rng(4))
     write_npz(t, tmp_path / "a.npz")
     with zipfile.ZipFile(tmp_path / "a.npz") as z:
@@ -66,6 +66,10 @@ def test_an_anisotropic_file_whose_shape_is_damaged_is_refused_naming_the_shape(
         (tmp_path / "b.npz").write_bytes(buf.getvalue())
         with pytest.raises(InputError, match=what):
             read_aniso_npz(tmp_path / "b.npz")
+        # table info: one line on stderr, nothing on stdout (its first line was printed before the read)
+        assert main(["table", "info", str(tmp_path / "b.npz")]) == 2
+        out, err = capsys.readouterr()
+        assert out == "" and err.count("\n") == 1 and what.split()[0] in err
 
 
 def _noisy(material, rng, shape=(8, 8, 6, 12), k=5, sigma=0.05):
