@@ -97,6 +97,14 @@ def read_plan(path) -> tuple[dict, bytes]:
     for key in ("spec", "name"):
         if not isinstance(plan["rig"].get(key), str):
             raise InputError(name, f"expected a string, got {plan['rig'].get(key)!r}", field=f"rig.{key}")
+    aniso = plan["scheme"].get("anisotropic", False)
+    if not isinstance(aniso, bool):
+        raise InputError(name, f"expected true or false, got {aniso!r}", field="scheme.anisotropic")
+    if aniso:
+        t = plan["scheme"].get("table")
+        if not (isinstance(t, list) and len(t) == 4 and all(_count(n) and n >= 1 for n in t)):
+            raise InputError(name, f"an anisotropic plan names its table's four bin counts, got {t!r}",
+                             field="scheme.table")
     if not isinstance(plan["scheme"].get("name"), str):
         raise InputError(name, f"expected a string, got {plan['scheme'].get('name')!r}", field="scheme.name")
     if isinstance(plan["n_targets"], bool) or plan["n_targets"] < 0:
@@ -246,6 +254,9 @@ def summary(plan: dict) -> list[str]:
         f"{u['total_s'] - e['total_s']:.1f} s of {u['total_s']:.1f} s "
         f"({u['moving_s'] + u['settling_s']:.1f} s → {e['moving_s'] + e['settling_s']:.1f} s of motion)",
     ]
+    if plan["scheme"].get("anisotropic"):
+        lines.insert(1, "anisotropic: targets in (θh, φh, θd, φd), reduced into a "
+                     f"{' × '.join(map(str, plan['scheme']['table']))} table (θh, φh, θd, φd)")
     if e.get("sweeps"):
         b = e["blur_deg"]
         lines.append(f"fly scan: {e['sweeps']:,} sweeps of {len(plan['poses']):,} groups; blur per frame at most "
@@ -260,6 +271,11 @@ def summary(plan: dict) -> list[str]:
     if is_generic_prior(plan):
         lines.append("  note: the exposures and rig time are estimated for a generic material (a grey plastic); give "
                      "the sample's material with --prior M (a material file or bundled name) for a better estimate")
+    an = plan["exposure"].get("prior_anisotropic")
+    if isinstance(an, dict) and not plan["scheme"].get("anisotropic"):
+        lines.append(f"  note: the prior is anisotropic (alpha_x {an.get('alpha_x')}, alpha_y {an.get('alpha_y')}): an "
+                     "isotropic plan's table averages its variation with the half vector's azimuth away; plan with "
+                     "--anisotropic on a rig that turns its sample (sim:gonio4)")
     if plan["exposure"].get("pixels_out_of_range"):
         lines.append(f"  note: {plan['exposure']['pixels_out_of_range']} predicted pixels need exposures outside "
                      "the camera's range")

@@ -48,7 +48,8 @@ from gonio.acquisition.ordering import estimate, move_time_bound, order_poses
 from gonio.acquisition.planfile import GENERIC_PRIOR, PLAN_FORMAT, PLAN_VERSION
 from gonio.base.errors import InputError
 from gonio.base.tomlfile import read_toml
-from gonio.physics.brdf import load_material, resolve_material
+from gonio.physics.brdf import anisotropic_lobe, load_material, resolve_material
+from gonio.physics.table.anisobins import ANISO_SHAPE, bin_angles4, check_shape4
 from gonio.physics.table.core import MERL_SHAPE
 from gonio.rigs.kinematics import Gonio4, Sphere, Unreachable
 from gonio.rigs.rigfile import RigFile
@@ -64,6 +65,7 @@ __all__ = [
     "predicted_radiance",
     "group_unreachable",
     "plan_targets",
+    "plan_table_shape",
     "max_snr",
 ]
 
@@ -116,8 +118,15 @@ class PlanOptions:
     #: vndf-warped: the isotropic NDF the targets follow, at VNDF_NODES elevations evenly in u = √(2θ/π); None:
     #: the prior's, from its retro-reflection (gonio.physics.table.rgl.retro_ndf), when the plan is made
     ndf: tuple | None = None
-    #: listed: the targets, ((θh, θd, φd) in radians, ...), each in the reciprocity domain
+    #: listed: the targets, ((θh, θd, φd) in radians, ...), each in the reciprocity domain; anisotropic plans'
+    #: (θh, θd, φd, φh), φh in [0, 2π)
     targets: tuple | None = None
+    #: an anisotropic plan (issue 31): the targets carry the half vector's azimuth φh, which the sample's spin
+    #: sets (a rig whose sample cannot turn relative to the light and camera is refused); its merl-grid is the
+    #: anisotropic table's bins (``table``), ``stride`` four strides (θh, φh, θd, φd) over them
+    anisotropic: bool = False
+    #: the anisotropic table the plan is made for, (n_θh, n_φh, n_θd, n_φd); None: ANISO_SHAPE (decision 0042)
+    table: tuple | None = None
 
     def __post_init__(self):
         """Refuse settings no plan can be made of (one InputError naming the option and its bound);
@@ -130,16 +139,31 @@ class PlanOptions:
 
         if self.scheme not in ALL_SCHEMES:
             raise InputError("--scheme", f"unknown scheme {self.scheme!r}; expected one of: {', '.join(SCHEMES)}")
+        if not isinstance(self.anisotropic, bool):
+            raise InputError("anisotropic", f"expected true or false, got {self.anisotropic!r}")
+        if self.table is not None and not self.anisotropic:
+            raise InputError("table", "an isotropic plan's grid is MERL's; a table resolution is for --anisotropic")
+        width = 4 if self.anisotropic else 3
         if self.scheme == "listed":
             t = np.asarray(self.targets if self.targets is not None else (), dtype=np.float64)
-            if t.ndim != 2 or t.shape[1] != 3 or not len(t) or not np.all(np.isfinite(t)):
-                raise InputError("targets", "a listed scheme needs one or more (θh, θd, φd) triples of finite radians")
+            what = "(θh, θd, φd, φh) quadruples" if self.anisotropic else "(θh, θd, φd) triples"
+            if t.ndim != 2 or t.shape[1] != width or not len(t) or not np.all(np.isfinite(t)):
+                raise InputError("targets", f"a listed scheme needs one or more {what} of finite radians")
             if len(t) > MAX_SAMPLES:
                 raise InputError("targets", f"at most {MAX_SAMPLES:,} targets, got {len(t):,}")
             if np.any(t < 0) or np.any(t[:, :2] > HALF_PI) or np.any(t[:, 2] > math.pi):
                 raise InputError("targets", "targets lie in θh, θd ∈ [0, π/2], φd ∈ [0, π] (the reciprocity domain)")
+            if self.anisotropic and np.any(t[:, 3] >= 2.0 * math.pi):
+                raise InputError("targets", "an anisotropic target's φh lies in [0, 2π)")
         st = tuple(self.stride)
-        if len(st) != 3 or not all(integer(x) and 1 <= x <= n for x, n in zip(st, MERL_SHAPE)):
+        if self.anisotropic:
+            grid = self.table_shape()
+            # only merl-grid reads the stride: the isotropic default stands for the other schemes
+            read = self.scheme == "merl-grid" or len(st) == 4
+            if read and not (len(st) == 4 and all(integer(x) and 1 <= x <= n for x, n in zip(st, grid))):
+                raise InputError("--stride", f"an anisotropic plan takes four strides θh,φh,θd,φd from 1 to the table's "
+                                 f"bin counts {grid}, got {self.stride!r}")
+        elif len(st) != 3 or not all(integer(x) and 1 <= x <= n for x, n in zip(st, MERL_SHAPE)):
             raise InputError("--stride", f"expected three integers from 1 to MERL's bin counts {MERL_SHAPE}, got {self.stride!r}")
         if not (integer(self.samples) and 1 <= self.samples <= MAX_SAMPLES):
             raise InputError("--samples", f"expected an integer from 1 to {MAX_SAMPLES:,}, got {self.samples!r} "
@@ -161,11 +185,20 @@ class PlanOptions:
             raise InputError("--fly-range", f"expected targets or full, got {self.fly_range!r}")
         if not (integer(self.repeats) and 1 <= self.repeats <= MAX_REPEATS):
             raise InputError("repeats", f"expected an integer from 1 to {MAX_REPEATS}, got {self.repeats!r}")
+        if self.anisotropic and self.fly:
+            raise InputError("--fly", "an anisotropic plan is stop-and-go in this version: a fly sweep of the light "
+                             "arm moves φh as well, which its blur bound does not yet hold; leave out --fly")
+
+    def table_shape(self) -> tuple[int, int, int, int]:
+        """An anisotropic plan's table, (n_θh, n_φh, n_θd, n_φd), checked."""
+        return check_shape4(ANISO_SHAPE if self.table is None else self.table)
 
 
 # --------------------------------------------------------------------- targets
 def targets_for(opt: PlanOptions) -> np.ndarray:
-    """(n, 3) targets (θh, θd, φd) in radians for a scheme."""
+    """(n, 3) targets (θh, θd, φd) in radians for a scheme; (n, 4), (θh, θd, φd, φh), for an anisotropic one."""
+    if opt.anisotropic:
+        return _aniso_targets(opt)
     if opt.scheme == "vndf-warped":
         return _vndf_targets(opt)
     if opt.scheme == "listed":
@@ -186,6 +219,59 @@ def targets_for(opt: PlanOptions) -> np.ndarray:
         power = 3.0 if opt.scheme == "specular-dense" else 1.0
         return np.stack((HALF_PI * u[:, 0] ** power, HALF_PI * u[:, 1], math.pi * u[:, 2]), axis=1)
     raise InputError("--scheme", f"unknown scheme {opt.scheme!r}; expected one of: {', '.join(SCHEMES)}")
+
+
+def _aniso_targets(opt: PlanOptions) -> np.ndarray:
+    """An anisotropic scheme's (n, 4) targets (θh, θd, φd, φh): merl-grid, the anisotropic table's bin centres
+    (:func:`gonio.physics.table.anisobins.bin_angles4`) every stride-th per axis, the first at half a stride; uniform
+    and specular-dense, a four-dimensional scrambled Halton sequence with φh = 2π u (and θh as the isotropic
+    scheme's)."""
+    if opt.scheme == "listed":
+        return np.asarray(opt.targets, dtype=np.float64).reshape(-1, 4)
+    if opt.scheme == "merl-grid":
+        shape = opt.table_shape()
+        picks = [np.arange(s // 2, n, s) for s, n in zip(opt.stride, shape)]
+        I, L, J, K = (a.ravel() for a in np.meshgrid(*picks, indexing="ij"))
+        return _inside_bins(shape, I, L, J, K)
+    if opt.scheme in ("uniform", "specular-dense"):
+        u = qmc.Halton(d=4, scramble=True, seed=opt.seed).random(opt.samples)
+        power = 3.0 if opt.scheme == "specular-dense" else 1.0
+        return np.stack((HALF_PI * u[:, 0] ** power, HALF_PI * u[:, 1], math.pi * u[:, 2], 2.0 * math.pi * u[:, 3]),
+                        axis=1)
+    raise InputError("--scheme", f"{opt.scheme} has no anisotropic form in this version; with --anisotropic use "
+                     "merl-grid, uniform or specular-dense")
+
+
+#: how high above the sample's horizon a target pulled into a cut bin puts the light and the camera: a frame spans
+#: a few degrees of elevation about its centre (the sample's size over the distances), which stay in the bin
+INSIDE_ELEVATION = math.radians(3.0)
+
+
+def _inside_bins(shape, I, L, J, K) -> np.ndarray:
+    """Targets (θh, θd, φd, φh) in the bins (I, L, J, K) of an anisotropic table: each bin's centre, or for a bin
+    the horizon cuts whose centre lies below it (at coarse resolutions a third of the bins above the horizon;
+    their centres' targets were unreachable and the bins empty), the point nearest the centre on the way to its
+    highest pair (lowest θh and θd, φd nearest 90°: anisobins' fallback) that puts both directions
+    :data:`INSIDE_ELEVATION` above the horizon, or the highest pair itself (inset by 1 % of the bin) where none
+    does."""
+    from gonio.physics.geometry import from_half_diff
+    from gonio.physics.table.anisobins import bin_edges4
+
+    th, ph, td, pd = (c[ix] for c, ix in zip(bin_angles4(shape), (I, L, J, K)))
+    eh, _, ed, ep = bin_edges4(shape)
+    inset = 0.01
+    hi_th = eh[I] + inset * (eh[I + 1] - eh[I])
+    hi_td = ed[J] + inset * (ed[J + 1] - ed[J])
+    hi_pd = np.clip(HALF_PI, ep[K] + inset * (ep[K + 1] - ep[K]), ep[K + 1] - inset * (ep[K + 1] - ep[K]))
+    t = np.linspace(0.0, 1.0, 33)[:, None]
+    cand = [c + t * (h - c) for c, h in ((th, hi_th), (td, hi_td), (pd, hi_pd))]
+    wi, wo = (np.asarray(x) for x in from_half_diff(cand[0], cand[1], cand[2], np.broadcast_to(ph, cand[0].shape)))
+    ok = np.minimum(wi[..., 2], wo[..., 2]) >= math.sin(INSIDE_ELEVATION)
+    first = np.where(ok.any(axis=0), np.argmax(ok, axis=0), t.size - 1)
+    centre_up = np.minimum(wi[0, :, 2], wo[0, :, 2]) > 0  # a centre above the horizon stays the target
+    first = np.where(centre_up, 0, first)
+    n = np.arange(th.size)
+    return np.stack((cand[0][first, n], cand[1][first, n], cand[2][first, n], ph), axis=1)
 
 
 #: vndf-warped: the NDF's nodes, and the highest incident elevation (the rigs' reach ends before grazing)
@@ -226,14 +312,37 @@ def prior_ndf(prior) -> tuple:
 def _poses_gonio4(model: Gonio4, targets):
     poses, unreachable = [], []
     current = model.home_pose()
-    for n, (th, td, pd) in enumerate(targets):
+    for n, t in enumerate(targets):
+        th, td, pd = t[:3]
         try:
             pose = model.inverse(th, td, pd, None, current=current)
+            if len(t) > 3:  # an anisotropic target: its φh set by the spin alone
+                pose = _spun(model, pose, float(t[3]))
         except Unreachable as e:
             unreachable.append({"target": n, "reason": str(e)})
             continue
         poses.append({"targets": [n], "axes": pose})
     return poses, unreachable
+
+
+def _spun(model: Gonio4, pose: dict, phi_h: float) -> dict:
+    """``pose`` (an isotropic target's: the branch of its (θh, θd, φd), spin left where it was) with the spin turned
+    so that the half vector's azimuth is ``phi_h``. Only the spin differs between the targets of one (θh, θd, φd):
+    each frame then sees the same pattern of (θh, θd, φd) about its centre, turned in φh, so that the φh bins of a
+    row are sampled alike (choosing a pose per 4D target, the nearest move picked the other side of the camera for
+    some φh, and an isotropic plastic's table varied 4 % along φh, χ²/dof 1,600). Turning the sample by δ about
+    its normal turns the local frame's directions by −δ: φh falls by δ."""
+    spin = model.role("sample_spin")
+    ph0 = model.forward({**model.home_pose(), **pose})[3]
+    want = pose[spin.name] + math.degrees(ph0 - phi_h)
+    for k in (0, -1, 1, -2, 2):  # the turn of 360° that the spin's limits hold
+        s = want + 360.0 * k
+        if spin.min <= s <= spin.max:
+            out = {**pose, spin.name: s}
+            model.check_pose({**model.home_pose(), **out})
+            return out
+    raise Unreachable(f"φh = {math.degrees(phi_h):.2f} deg needs the spin at {want:.2f} deg (mod 360), beyond its "
+                      f"limits [{spin.min:g}, {spin.max:g}] deg")
 
 
 def _poses_sphere(model: Sphere, targets, opt: PlanOptions):
@@ -288,12 +397,23 @@ def make_plan(rig: RigFile, opt: PlanOptions, progress=None) -> dict:
                          f"full scale less the headroom ({rig.white_level - rig.black_level:g} DN × "
                          f"{rig.radiometry.electrons_per_dn / opt.gain:g} e-/DN, read noise {rig.radiometry.read_noise_e:g} e-); "
                          "ask for at most that")
+    if opt.anisotropic and not isinstance(rig.model, Gonio4):
+        raise InputError("--anisotropic", f"{rig.name} cannot turn its sample relative to the light and camera, so "
+                         "every frame sees one half-vector azimuth φh per (θh, θd, φd); measure anisotropic samples "
+                         "on a rig with a sample spin axis (sim:gonio4)")
     prior, prior_doc = _prior(opt)
-    if opt.scheme == "vndf-warped" and opt.ndf is None:
+    if opt.scheme == "vndf-warped" and opt.ndf is None and not opt.anisotropic:
         opt = replace(opt, ndf=prior_ndf(prior))
     targets = targets_for(opt)
-    if opt.fly:
-        return _fly_plan(rig, opt, targets, prior, prior_doc)
+    plan = _fly_plan(rig, opt, targets, prior, prior_doc) if opt.fly else _stop_and_go(rig, opt, targets, prior,
+                                                                                         prior_doc, progress)
+    lobe = None if opt.anisotropic else anisotropic_lobe(prior)
+    if lobe is not None:  # an isotropic plan of an anisotropic prior: its summary says what the table folds away
+        plan["exposure"]["prior_anisotropic"] = {"alpha_x": float(lobe.alpha_x), "alpha_y": float(lobe.alpha_y)}
+    return plan
+
+
+def _stop_and_go(rig: RigFile, opt: PlanOptions, targets, prior, prior_doc, progress) -> dict:
     if isinstance(rig.model, Gonio4):
         poses, unreachable = _poses_gonio4(rig.model, targets)
     else:
@@ -326,6 +446,8 @@ def _plan_doc(rig, opt, targets, prior_doc, unserved, unreachable, poses, order,
         scheme["ndf"] = list(opt.ndf)
     if opt.scheme == "listed":
         scheme["targets"] = [[float(x) for x in t] for t in targets]
+    if opt.anisotropic:  # the reducer bins the run into this table (gonio.reduction.reducer.run_table_shape)
+        scheme.update(anisotropic=True, table=list(opt.table_shape()))
     if opt.fly:
         scheme.update(fly=True, max_blur_deg=opt.max_blur, fly_range=opt.fly_range)
     return {
@@ -425,12 +547,26 @@ def group_unreachable(items: list[dict]) -> dict:
     return out
 
 
+def plan_table_shape(plan: dict, source: str = "plan") -> tuple[int, ...]:
+    """The table a plan's run is reduced into: an anisotropic plan's ``scheme.table`` (checked), else MERL's."""
+    sc = plan.get("scheme", {})
+    if sc.get("anisotropic", False) is not True:
+        return MERL_SHAPE
+    try:
+        return check_shape4(sc.get("table"))
+    except InputError as e:
+        raise InputError(source, f"its anisotropic table: {e.message}", field="scheme.table") from None
+
+
 def plan_targets(plan: dict) -> np.ndarray:
     """The plan's targets (n, 3), regenerated from its scheme (deterministic)."""
     sc = plan["scheme"]
     ndf = tuple(sc["ndf"]) if sc.get("ndf") is not None else None
     listed = tuple(map(tuple, sc["targets"])) if sc.get("targets") is not None else None
-    t = targets_for(PlanOptions(sc["name"], tuple(sc["stride"]), sc["samples"], sc["seed"], ndf=ndf, targets=listed))
+    aniso = sc.get("anisotropic", False) is True
+    table = tuple(sc["table"]) if aniso and sc.get("table") is not None else None
+    t = targets_for(PlanOptions(sc["name"], tuple(sc["stride"]), sc["samples"], sc["seed"], ndf=ndf, targets=listed,
+                                anisotropic=aniso, table=table))
     if len(t) != plan["n_targets"]:
         raise InputError("plan", f"the scheme gives {len(t)} targets, the plan says {plan['n_targets']}")
     return t

@@ -16,7 +16,7 @@ from gonio import __version__
 from gonio.base.errors import InputError
 from gonio.base.files import atomic_write
 from gonio.base.outputs import output_file
-from gonio.physics.brdf.material import load_material, read_material_file, resolve_material
+from gonio.physics.brdf.material import anisotropic_lobe, load_material, read_material_file, resolve_material
 from gonio.physics.brdf.mitsuba import NoEquivalent, mitsuba_dict, mitsuba_xml
 from gonio.physics.brdf.models import isotropic_gap
 from gonio.physics.brdf.pbrt import pbrt_material
@@ -126,12 +126,10 @@ def brdf_source(source: str, fill: str | None):
 def refuse_anisotropic(source: str, model) -> None:
     """An anisotropic material (αx ≠ αy, either lobe) has no isotropic .bsdf, which stores one incident azimuth:
     refused, with the size of what the file would get wrong (isotropic_gap), not written as an approximation."""
-    lobes = [getattr(model, "distribution", None), getattr(model, "second", None)]
-    aniso = [d for d in lobes if d is not None and not d.isotropic]
-    if not aniso:
+    d = anisotropic_lobe(model)
+    if d is None:
         return
     gap = isotropic_gap(model)
-    d = aniso[0]
     raise InputError(source, f"is anisotropic (alpha_x {d.alpha_x:g}, alpha_y {d.alpha_y:g}); gonio writes isotropic "
                      f".bsdf files (one incident azimuth), which would differ from it by a median {gap['median']:.0%} "
                      f"(p99 {gap['p99']:.0%}) over direction pairs with theta_i, theta_o <= 70 deg: export it with "

@@ -11,16 +11,28 @@ from gonio.acquisition.planner import SCHEMES, PlanOptions, make_plan
 from gonio.base.errors import InputError
 from gonio.base.outputs import input_file, output_file, output_folder
 from gonio.base.progress import Phase
+from gonio.physics.table.anisobins import ANISO_SHAPE
 from gonio.rigs.rigfile import load_rig
 
 
-def _stride(text: str) -> tuple[int, int, int]:
+def _stride(text: str) -> tuple[int, ...]:
     try:
         parts = tuple(int(x) for x in text.split(","))
     except ValueError:
         parts = ()
-    if len(parts) != 3 or min(parts) < 1:
-        raise argparse.ArgumentTypeError(f"expected three positive strides θh,θd,φd in MERL bins (e.g. 4,4,8), got {text!r}")
+    if len(parts) not in (3, 4) or min(parts) < 1:
+        raise argparse.ArgumentTypeError(f"expected three positive strides θh,θd,φd in MERL bins (e.g. 4,4,8), or "
+                                         f"with --anisotropic four θh,φh,θd,φd in its table's bins, got {text!r}")
+    return parts
+
+
+def _resolution4(text: str) -> tuple[int, int, int, int]:
+    try:
+        parts = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        parts = ()
+    if len(parts) != 4 or min(parts) < 1:
+        raise argparse.ArgumentTypeError(f"expected four positive bin counts θh,φh,θd,φd (e.g. 8,8,8,8), got {text!r}")
     return parts
 
 
@@ -33,8 +45,15 @@ def register(sub) -> None:
     )
     p.add_argument("--rig", metavar="RIG", help="a rig file, or sim:gonio4 / sim:sphere")
     p.add_argument("--scheme", choices=SCHEMES, default="merl-grid", help="target scheme (default merl-grid)")
-    p.add_argument("--stride", type=_stride, default=(8, 8, 16), metavar="H,D,P",
-                   help="merl-grid: take every H-th θh, D-th θd, P-th φd MERL bin (default 8,8,16)")
+    p.add_argument("--stride", type=_stride, default=None, metavar="H,D,P",
+                   help="merl-grid: take every H-th θh, D-th θd, P-th φd MERL bin (default 8,8,16); with "
+                   "--anisotropic four strides H,PH,D,P over its table's bins (default 1,1,1,1)")
+    p.add_argument("--anisotropic", action="store_true", help="an anisotropic plan: targets in (θh, φh, θd, φd), "
+                   "the sample's spin setting φh (a rig that turns its sample: sim:gonio4); reduced into a 4D table "
+                   "(issue 31; decision 0042)")
+    p.add_argument("--resolution", type=_resolution4, default=None, metavar="NH,NPH,ND,NPD",
+                   help="with --anisotropic: the 4D table's bins of θh, φh, θd, φd (default "
+                   f"{','.join(map(str, ANISO_SHAPE))}; decision 0042)")
     p.add_argument("--samples", type=int, default=512, metavar="N", help="uniform / specular-dense / vndf-warped: targets (default 512; vndf-warped: about that many, an n × n "
                    "grid per incident elevation, warped by the prior's NDF)")
     p.add_argument("--seed", type=int, default=0, help="seed of the low-discrepancy sequence (default 0)")
@@ -99,6 +118,7 @@ def register(sub) -> None:
 def cmd_plan(args) -> int:
     if args.show:
         given = [f for f, v in (("--rig", args.rig), ("-o", args.output), ("--fly", args.fly),
+                                ("--anisotropic", args.anisotropic),
                                 ("--prior", args.prior), ("--no-optimise", args.no_optimise)) if v]
         if given:  # they shape a new plan; --show prints one that exists (--fly was silently ignored)
             raise InputError(given[0], "does nothing with --show, which prints an existing plan: leave it out")
@@ -114,9 +134,16 @@ def cmd_plan(args) -> int:
     out = output_file(args.output, "--output")
     if (args.max_blur != 0.5 or args.fly_range != "targets") and not args.fly:
         raise InputError("--max-blur" if args.max_blur != 0.5 else "--fly-range", "applies to fly scans only; add --fly")
-    opt = PlanOptions(args.scheme, tuple(args.stride), args.samples, args.seed, args.snr, prior=args.prior,
+    if args.resolution is not None and not args.anisotropic:
+        raise InputError("--resolution", "is the 4D table of an anisotropic plan; add --anisotropic")
+    stride = args.stride or ((1, 1, 1, 1) if args.anisotropic else (8, 8, 16))
+    if len(stride) != (4 if args.anisotropic else 3):
+        raise InputError("--stride", "an anisotropic plan takes four strides H,PH,D,P (θh, φh, θd, φd)"
+                         if args.anisotropic else "takes three strides H,D,P (four with --anisotropic)")
+    opt = PlanOptions(args.scheme, tuple(stride), args.samples, args.seed, args.snr, prior=args.prior,
                       optimise=not args.no_optimise, fly=args.fly, max_blur=args.max_blur,
-                      fly_range=args.fly_range)
+                      fly_range=args.fly_range, anisotropic=args.anisotropic,
+                      table=tuple(args.resolution) if args.resolution else None)
     rig = load_rig(args.rig)
     # a bar on a terminal only (no closing line: the summary printed below is this command's record in a log)
     with Phase("plan", unit="pose") as ph:
@@ -218,7 +245,14 @@ def _live_reduction(args, opt):
     if cs is None or cs.radiometric is None:
         raise InputError("--reduce", "needs a radiometric calibration: give --calibration FILE (gonio calibrate "
                          "white-reference or radiometric)")
-    return LiveReduction(opt.rig, cs.radiometric, camera=cs.camera, stage=cs.stage)
+    from gonio.acquisition.planner import plan_table_shape
+
+    # the plan's table: an anisotropic plan's 4D one (issue 31), else MERL's
+    shape = plan_table_shape(read_plan(args.plan)[0], args.plan)
+    if format_of(args.reduce) != "npz" and len(shape) == 4:
+        raise InputError(args.reduce, "an anisotropic run's table is written as .npz (or .csv): a MERL .binary "
+                         "holds isotropic tables only")
+    return LiveReduction(opt.rig, cs.radiometric, camera=cs.camera, stage=cs.stage, shape=shape)
 
 
 def _cmd_adaptive(args) -> int:

@@ -14,7 +14,7 @@ from gonio.physics.brdf.fresnel import (
     hemispherical_average,
     schlick_f0,
 )
-from gonio.physics.brdf.material import bundled_materials, load_material, resolve_material
+from gonio.physics.brdf.material import anisotropic_lobe, bundled_materials, load_material, resolve_material
 from gonio.physics.brdf.microfacet import ALPHA_MIN, GGX, Beckmann, MicrofacetDistribution, distribution
 from gonio.physics.brdf.models import Fresnel, Lambert, Microfacet
 from gonio.physics.brdf.multiscatter import AlbedoTable, KullaConty, single_scatter_albedo
@@ -29,6 +29,7 @@ __all__ = [
     "Lambert",
     "Microfacet",
     "MicrofacetDistribution",
+    "anisotropic_lobe",
     "bundled_materials",
     "distribution",
     "fresnel_conductor",

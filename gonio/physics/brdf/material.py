@@ -39,7 +39,8 @@ from gonio.physics.brdf.fresnel import schlick_f0
 from gonio.physics.brdf.microfacet import ALPHA_MIN, distribution
 from gonio.physics.brdf.models import Fresnel, Lambert, Microfacet
 
-__all__ = ["load_material", "read_material_file", "bundled_materials", "resolve_material", "ALPHA_MAX"]
+__all__ = ["anisotropic_lobe", "load_material", "read_material_file", "bundled_materials", "resolve_material",
+           "ALPHA_MAX"]
 
 #: Widest microfacet width accepted; beyond it the surface is no longer a
 #: height field a microfacet model describes (slopes of 10 mean facets at 84°).
@@ -53,6 +54,13 @@ _KEYS = {
     "lambert": _COMMON | {"diffuse"},
 }
 _FRESNEL_KINDS = ["conductor", "dielectric", "schlick"]
+
+
+def anisotropic_lobe(model):
+    """The first microfacet distribution of a loaded material whose widths differ (αx ≠ αy: the material depends
+    on the half vector's azimuth φh), or None for an isotropic material (either lobe of a two-lobe model)."""
+    lobes = [getattr(model, "distribution", None), getattr(model, "second", None)]
+    return next((d for d in lobes if d is not None and not d.isotropic), None)
 
 
 def bundled_materials() -> dict[str, Path]:

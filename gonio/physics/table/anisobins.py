@@ -27,9 +27,12 @@ import numpy as np
 from gonio.base.errors import InputError
 from gonio.physics.table.bins import MAX_TABLE_BINS, above_horizon, bin_angles, bin_edges, bin_index, bin_measure
 
-__all__ = ["above_horizon4", "bin_angles4", "bin_edges4", "bin_index4", "bin_measure4", "check_shape4"]
+__all__ = ["ANISO_SHAPE", "above_horizon4", "bin_angles4", "bin_edges4", "bin_index4", "bin_measure4", "check_shape4"]
 
 _TWO_PI = 2.0 * math.pi
+
+#: the default anisotropic table, (n_θh, n_φh, n_θd, n_φd): why these counts, decision 0042
+ANISO_SHAPE = (16, 16, 16, 16)
 
 
 def check_shape4(shape) -> tuple[int, int, int, int]:
