@@ -14,8 +14,8 @@ from gonio.base.files import atomic_write
 from gonio.base.outputs import input_file, input_folder, output_file, output_folder
 from gonio.cli import export as export_cmd
 from gonio.physics.brdf import load_material, resolve_material
-from gonio.physics.table import FilledLayer, fill_nearest, filled_side_file, read_table, write_table
-from gonio.physics.table.formats import format_of
+from gonio.physics.table import FilledLayer, fill_nearest, filled_side_file, write_table
+from gonio.physics.table.formats import format_of, read_any_table
 from gonio.rigs.rigfile import load_rig
 from gonio.studies.compare import (
     compare,
@@ -333,6 +333,8 @@ def cmd_reduce(args) -> int:
                 print(f"{run}:")
             for p in rep["problems"]:
                 print(f"warning: {p}")
+            if len(table.shape) == 3:
+                _warn_anisotropic_sample(run)
             se = rep["median_relative_stderr"]
             print(f"reduced {rep['frames']:,} frames of {rep['poses']:,} poses: {rep['samples']:,} samples into "
                   f"{rep['bins_filled']:,} bins; "
@@ -361,6 +363,27 @@ def cmd_reduce(args) -> int:
     return 0
 
 
+def _warn_anisotropic_sample(run: Path) -> None:
+    """An isotropic reduction of a run whose simulated scene renders an anisotropic material: the table averages the
+    material's variation with φh away (what the run cannot show: its plan fixed no φh). A real rig's run names no
+    material, so only a simulated one is checked; its plan's summary said so before it ran, when its prior was."""
+    from gonio.acquisition.rundir import read_manifest
+    from gonio.physics.brdf import anisotropic_lobe
+    from gonio.rigs.scenes import scene_material
+
+    scene = (read_manifest(run / "manifest.json").get("scene") or {}).get("path")
+    if not scene or not Path(scene).is_file():
+        return
+    try:
+        lobe = anisotropic_lobe(scene_material(Path(scene))[0])
+    except InputError:  # a scene changed since: the run's own reduction is not the place to report it
+        return
+    if lobe is not None:
+        print(f"warning: the run's scene renders an anisotropic material (alpha_x {lobe.alpha_x:g}, alpha_y "
+              f"{lobe.alpha_y:g}); this isotropic table averages its variation with the half vector's azimuth φh "
+              "away: measure it with gonio plan --anisotropic (sim:gonio4)")
+
+
 class IncompleteRun(GonioError):
     """``gonio reduce`` of a run that is not complete: its table is not written (a partial table is written,
     marked so, only with --allow-incomplete), and the exit status is 1 (the run can be completed; 2 is kept
@@ -386,7 +409,11 @@ def cmd_export(args) -> int:
     output_file(args.output, "--output", inputs=(args.table,))
     if args.fill and fmt == "csv":  # before the table is read and filled
         raise InputError(args.output, "--fill is not written to CSV (it has no place for a flag); use .npz or .binary")
-    table = read_table(args.table)
+    table = read_any_table(args.table)
+    if len(table.shape) == 4 and (fmt == "merl" or args.fill):
+        raise InputError(args.table, "is an anisotropic table (four bin axes): "
+                         + ("a MERL .binary holds isotropic tables; write .npz or .csv" if fmt == "merl" else
+                            "--fill writes no layer for it (nearest filling across φh would hide the anisotropy)"))
     if not args.fill:
         n = write_table(table, args.output)
         print(f"wrote {args.output}" + (f" ({n} negative means written as 0)" if n else ""))
@@ -414,14 +441,14 @@ def cmd_compare(args) -> int:
     input_file(args.table, "TABLE", "table")
     if args.json:  # before the work, not after it
         output_file(args.json, "--json", inputs=(args.table, args.reference))
-    table = read_table(args.table)
+    table = read_any_table(args.table)  # either kind: an anisotropic table is compared in 4D
     if args.material:
         path = resolve_material(args.material)
         ref, ref_meas = material_table(load_material(path), table.shape, samples=args.samples), None
         what = (f"the material's average over each bin ({args.samples}³ points)" if args.samples > 1
                 else "the material at each bin's centre")
     else:
-        other = read_table(args.reference)
+        other = read_any_table(args.reference)
         if other.shape != table.shape:
             raise InputError(args.reference, f"resolution {other.shape} differs from the table's {table.shape}")
         ref, ref_meas = other.mean, other.measured

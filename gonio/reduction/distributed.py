@@ -27,9 +27,9 @@ from pathlib import Path
 
 from gonio.acquisition.rundir import run_frames
 from gonio.base.errors import GonioError, InputError
-from gonio.physics.table import MERL_SHAPE, BRDFTable
 from gonio.reduction.hdr import NoiseModel
-from gonio.reduction.reducer import add_counts, chunks_of, finish, new_counts, reduce_chunk, run_incomplete
+from gonio.reduction.reducer import (add_counts, chunks_of, finish, new_counts, new_table, reduce_chunk, run_incomplete,
+                                     run_table_shape)
 
 __all__ = ["RunJob", "TaskFailed", "client_for", "gather_run", "reduce_runs_dask", "submit_runs"]
 
@@ -42,10 +42,11 @@ class RunJob:
     """One run to reduce: its directory, rig, radiometric calibration and
     geometric calibrations (as :func:`gonio.reduction.reducer.reduce_run`)."""
 
-    def __init__(self, run, rig, cal, camera=None, stage=None, noise: NoiseModel | None = None, shape=MERL_SHAPE):
+    def __init__(self, run, rig, cal, camera=None, stage=None, noise: NoiseModel | None = None, shape=None):
         self.run, self.rig, self.cal, self.camera, self.stage = Path(run), rig, cal, camera, stage
         self.noise = noise or NoiseModel(rig.radiometry.electrons_per_dn, rig.radiometry.read_noise_e)
-        self.shape = tuple(shape)
+        # the run's own table (an anisotropic plan's 4D one, else MERL's), read on the client
+        self.shape = run_table_shape(self.run) if shape is None else tuple(shape)
 
 
 #: a table's statistics (:class:`gonio.physics.table.BRDFTable`)
@@ -91,7 +92,7 @@ def _merge_sparse(results):
     table, counts = None, new_counts()
     for shape, metadata, idx, stats, c in results:
         if table is None:
-            table = BRDFTable(shape, metadata)
+            table = new_table(shape, metadata)
         table.merge_entries(idx, stats)  # into the empty table: the first chunk's exactly
         add_counts(counts, c)
     return table, counts

@@ -61,6 +61,7 @@ else:  # pragma: no cover - the reducer takes its numpy path
 _HALF_PI = 0.5 * math.pi
 _INV_HALF_PI = 1.0 / _HALF_PI
 _INV_PI = 1.0 / math.pi
+_TWO_PI = 2.0 * math.pi
 _EPS = float(np.finfo(np.float64).eps)
 #: pixels per parallel block: large enough to amortise scheduling, small enough to balance two cores
 _BLOCK = 1024
@@ -124,7 +125,7 @@ def _atan2(y, x):  # pragma: no cover - compiled
 
 @_inline
 def _angles(wi0, wi1, wi2, wo0, wo1, wo2):  # pragma: no cover - compiled
-    """(θh, θd, φd) of a pair: geometry.half_vector's and to_half_diff's operations, their guards as
+    """(θh, θd, φd, φh) of a pair: geometry.half_vector's and to_half_diff's operations, their guards as
     selects (within a few ulps of them: tested)."""
     s0 = wi0 + wo0
     s1 = wi1 + wo1
@@ -166,14 +167,16 @@ def _angles(wi0, wi1, wi2, wo0, wo1, wo2):  # pragma: no cover - compiled
     zd = rho * x1 + hz * wi2
     td = _atan2(math.sqrt(xd * xd + y1 * y1), zd)
     pd = _atan2(y1, xd)
-    return th, td, pd
+    ph = 0.0 if pole else _atan2(hy, hx)
+    return th, td, pd, ph
 
 
 @_inline
-def _bin(wi0, wi1, wi2, wo0, wo1, wo2, nh, nd, nphi):  # pragma: no cover - compiled
+def _bin(wi0, wi1, wi2, wo0, wo1, wo2, nh, nph, nd, nphi):  # pragma: no cover - compiled
     """The flat bin (i nd + j) nphi + k of a pair above the surface: its angles (:func:`_angles`), then
-    bin_index's operations (MERL's order)."""
-    th, td, pd = _angles(wi0, wi1, wi2, wo0, wo1, wo2)
+    bin_index's operations (MERL's order); with nph > 0 an anisotropic table's ((i nph + l) nd + j) nphi + k,
+    l the φh bin as anisobins.bin_index4 takes it (φh mod 2π, a division, then the floor)."""
+    th, td, pd, ph = _angles(wi0, wi1, wi2, wo0, wo1, wo2)
     th = min(max(th, 0.0), _HALF_PI)
     td = min(max(td, 0.0), _HALF_PI)
     pd = pd + math.pi if pd < 0.0 else pd  # reciprocity fold, φd → φd + π (atan2 is in [−π, π])
@@ -181,7 +184,9 @@ def _bin(wi0, wi1, wi2, wo0, wo1, wo2, nh, nd, nphi):  # pragma: no cover - comp
     i = min(max(math.floor(math.sqrt(th * _INV_HALF_PI * nh * nh)), 0.0), nh - 1.0)
     j = min(max(math.floor(td * _INV_HALF_PI * nd), 0.0), nd - 1.0)
     kk = min(max(math.floor(pd * _INV_PI * nphi), 0.0), nphi - 1.0)
-    return (i * nd + j) * nphi + kk
+    ph = ph + _TWO_PI if ph < 0.0 else ph  # np.mod(φh, 2π) of atan2's [−π, π]
+    l = min(max(math.floor(ph / _TWO_PI * nph), 0.0), nph - 1.0) if nph > 0 else 0.0
+    return ((i * max(nph, 1) + l) * nd + j) * nphi + kk
 
 
 @_inline
@@ -217,7 +222,7 @@ def _merge_block(raws, pix, site, lo, m, scale, tg, k, rn2, white, black, est, h
 
 
 @_inline
-def _finish(q, lo, wi0, wi1, wi2, wo0, wo1, wo2, r2, site, Ks, chan, have, wsum, acc, nh, nd, nphi,
+def _finish(q, lo, wi0, wi1, wi2, wo0, wo1, wo2, r2, site, Ks, chan, have, wsum, acc, nh, nph, nd, nphi,
             flat, f, var):  # pragma: no cover - compiled
     """Pixel lo + q's sample: f = rate r² / (K_c cos θi), its variance, its flat entry (−1: no sample)."""
     ok = (wi2 > 0.0) & (wo2 > 0.0) & (have[q] > 0.0) & (wsum[q] > 0.0)
@@ -226,14 +231,14 @@ def _finish(q, lo, wi0, wi1, wi2, wo0, wo1, wo2, r2, site, Ks, chan, have, wsum,
     ig = r2 / ((Ks[st] * wi2) if ok else 1.0)  # 1 / (K_c · cos θi / r²)
     f[lo + q] = (acc[q] * iws) * ig if ok else 0.0
     var[lo + q] = iws * (ig * ig) if ok else 0.0
-    b = _bin(wi0, wi1, wi2, wo0, wo1, wo2, nh, nd, nphi)
+    b = _bin(wi0, wi1, wi2, wo0, wo1, wo2, nh, nph, nd, nphi)
     flat[lo + q] = np.int64(b * 3.0 + chan[st]) if ok else -1
 
 
 # The two kernels repeat their block scaffold (buffers, bounds, merge): the same lines as an inline function
 # returning the buffers ran 60 % slower (measured), numba no longer keeping them local to the block.
 @_par
-def _light_kernel(raws, pix, site, scale, tg, k, rn2, white, black, G, lp, Ks, chan, nh, nd, nphi,
+def _light_kernel(raws, pix, site, scale, tg, k, rn2, white, black, G, lp, Ks, chan, nh, nph, nd, nphi,
                   flat, f, var):  # pragma: no cover - compiled
     """G (15, n): surface point, local frame (tx, ty, n: world vectors) and wo (local) per pixel."""
     n = pix.shape[0]
@@ -260,11 +265,11 @@ def _light_kernel(raws, pix, site, scale, tg, k, rn2, white, black, G, lp, Ks, c
             wi1 = l0 * G[6, i] + l1 * G[7, i] + l2 * G[8, i]
             wi2 = l0 * G[9, i] + l1 * G[10, i] + l2 * G[11, i]
             _finish(q, lo, wi0, wi1, wi2, G[12, i], G[13, i], G[14, i], r * r, site, Ks, chan, have, wsum, acc,
-                    nh, nd, nphi, flat, f, var)
+                    nh, nph, nd, nphi, flat, f, var)
 
 
 @_par
-def _direction_kernel(raws, pix, site, scale, tg, k, rn2, white, black, G, Ks, chan, nh, nd, nphi,
+def _direction_kernel(raws, pix, site, scale, tg, k, rn2, white, black, G, Ks, chan, nh, nph, nd, nphi,
                       flat, f, var):  # pragma: no cover - compiled
     """G (7, n): wi, wo (local) and the light's distance per pixel."""
     n = pix.shape[0]
@@ -280,7 +285,7 @@ def _direction_kernel(raws, pix, site, scale, tg, k, rn2, white, black, G, Ks, c
         for q in range(m):
             i = lo + q
             _finish(q, lo, G[0, i], G[1, i], G[2, i], G[3, i], G[4, i], G[5, i], G[6, i] * G[6, i], site, Ks,
-                    chan, have, wsum, acc, nh, nd, nphi, flat, f, var)
+                    chan, have, wsum, acc, nh, nph, nd, nphi, flat, f, var)
 
 
 # ---------------------------------------------------------------------------------------- public
@@ -312,20 +317,31 @@ def samples_from_light(bracket, pix, site, cfa, G, light_position, K, shape):
     flat, f, var = _outputs(len(pix))
     _light_kernel(*_common(bracket, pix, site), np.ascontiguousarray(G, dtype=np.float64),
                   np.asarray(light_position, dtype=np.float64).reshape(3), *_channels(cfa, K),
-                  *(int(n) for n in shape), flat, f, var)
+                  *_dims(shape), flat, f, var)
     return flat, f, var
 
 
 def samples_from_directions(bracket, pix, site, cfa, wi, wo, light_distance, K, shape):
     """As :func:`samples_from_light`, with (wi, wo) (n, 3) in the local frame and the light's distance
-    (n,) given per pixel (any rig's ``pixel_geometry`` at the pixels)."""
+    (n,) given per pixel (any rig's ``pixel_geometry`` at the pixels). ``shape``: the table's, isotropic
+    (three bin counts) or anisotropic (four, :mod:`gonio.physics.table.anisobins`; the local frame's x is the
+    tangent φh is measured from)."""
     flat, f, var = _outputs(len(pix))
     G = np.empty((7, len(pix)))
     G[0:3] = np.asarray(wi, dtype=np.float64).reshape(-1, 3).T
     G[3:6] = np.asarray(wo, dtype=np.float64).reshape(-1, 3).T
     G[6] = np.asarray(light_distance, dtype=np.float64).reshape(-1)
-    _direction_kernel(*_common(bracket, pix, site), G, *_channels(cfa, K), *(int(n) for n in shape), flat, f, var)
+    _direction_kernel(*_common(bracket, pix, site), G, *_channels(cfa, K), *_dims(shape), flat, f, var)
     return flat, f, var
+
+
+def _dims(shape):
+    """The kernels' (n_θh, n_φh, n_θd, n_φd) of a table's shape: an isotropic table's n_φh is 0 (no φh axis)."""
+    shape = tuple(int(n) for n in shape)
+    if len(shape) == 4:
+        return shape
+    nh, nd, nphi = shape
+    return nh, 0, nd, nphi
 
 
 def _outputs(n):

@@ -23,7 +23,7 @@ from pathlib import Path
 from gonio.acquisition.rundir import run_frames
 from gonio.physics.table import MERL_SHAPE, BRDFTable
 from gonio.reduction.hdr import NoiseModel
-from gonio.reduction.reducer import add_counts, finish, new_counts, reduce_chunk, run_incomplete
+from gonio.reduction.reducer import add_counts, finish, new_counts, new_table, reduce_chunk, run_incomplete
 
 __all__ = ["LiveReduction"]
 
@@ -44,7 +44,7 @@ class LiveReduction:
         idx, stats = table.entries()
         packed = (idx, stats, counts, table.metadata)
         if self._running is None:
-            self._running = BRDFTable(self.shape, table.metadata)
+            self._running = new_table(self.shape, table.metadata)
         if int(pose) in self._poses:
             self._stale = True
         else:
@@ -72,7 +72,7 @@ class LiveReduction:
         return f"{int(m.sum()):,} bins in all channels"
 
     def _merged(self) -> tuple[BRDFTable, dict]:
-        table = BRDFTable(self.shape, next(iter(self._poses.values()))[3] if self._poses else {})
+        table = new_table(self.shape, next(iter(self._poses.values()))[3] if self._poses else {})
         counts = new_counts()
         for pose in sorted(self._poses):  # pose order, as reduce_run's chunks
             idx, stats, c, _ = self._poses[pose]
@@ -87,6 +87,6 @@ class LiveReduction:
         by_pose, problems = run_frames(run)
         table, counts = self._merged()
         if not self._poses:
-            table = BRDFTable(self.shape, reduce_chunk(run, self.rig, self.cal, self.noise, {}, self.shape,
+            table = new_table(self.shape, reduce_chunk(run, self.rig, self.cal, self.noise, {}, self.shape,
                                                       self.camera, self.stage)[0].metadata)
         return table, finish(run, table, counts, len(self._poses), problems, run_incomplete(run))

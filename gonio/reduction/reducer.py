@@ -48,13 +48,15 @@ from gonio.physics.table import (
     coverage_counts,
     negative_means,
 )
+from gonio.physics.table.aniso import AnisoTable
+from gonio.physics.table.anisobins import bin_index4
 from gonio.reduction import fused
 from gonio.reduction.hdr import NoiseModel, merge_bracket
 from gonio.rigs.caldocs import Calibration
 from gonio.rigs.kinematics import Sphere
 from gonio.rigs.rigfile import RigFile
 
-__all__ = ["PoseGeometry", "add_counts", "add_samples", "chunks_of", "exposure_average_correction", "finish", "frame_units", "placed_geometry", "placement", "unit_pose", "merge_chunks", "new_counts", "pose_samples", "reduce_chunk", "reduce_run",
+__all__ = ["PoseGeometry", "new_table", "run_table_shape", "add_counts", "add_samples", "chunks_of", "exposure_average_correction", "finish", "frame_units", "placed_geometry", "placement", "unit_pose", "merge_chunks", "new_counts", "pose_samples", "reduce_chunk", "reduce_run",
            "run_incomplete"]
 
 
@@ -76,7 +78,7 @@ def pose_samples(rig: RigFile, frames: list[Frame], cal: Calibration, noise: Noi
     """
     pose = dict(frames[0].positions) if pose is None else pose
     full_pose = {**rig.model.home_pose(), **pose}
-    g = placed_geometry(rig.model, rig.camera if camera is None else camera, stage, full_pose)
+    g = placed_geometry(rig.model, rig.camera if camera is None else camera, stage, full_pose, disc=len(shape) == 4)
     rate, var, valid = merge_bracket(frames, noise)
     inside = g.hit
     if erode:
@@ -87,9 +89,10 @@ def pose_samples(rig: RigFile, frames: list[Frame], cal: Calibration, noise: Noi
     geom = g.wi[..., 2][mask] / g.light_distance[mask] ** 2  # cos θi / r²
     f = rate[mask] / (K * geom)
     v = var[mask] / (K * geom) ** 2
-    th, _, td, pd = to_half_diff(g.wi[mask], g.wo[mask])
-    return {"mask": mask, "index": bin_index(th, td, pd, shape), "channel": ch, "f": f, "var": v, "geometry": g,
-            "rate": rate[mask]}
+    th, ph, td, pd = to_half_diff(g.wi[mask], g.wo[mask])
+    # an anisotropic table's four bin axes (φh from the sample's tangent, its local x), or the isotropic three
+    index = bin_index4(th, ph, td, pd, shape) if len(shape) == 4 else bin_index(th, td, pd, shape)
+    return {"mask": mask, "index": index, "channel": ch, "f": f, "var": v, "geometry": g, "rate": rate[mask]}
 
 
 def placement(model, stage, full_pose):
@@ -101,10 +104,13 @@ def placement(model, stage, full_pose):
             np.asarray(stage.offset_m, dtype=np.float64), getattr(stage, "light_offset_m", None))
 
 
-def placed_geometry(model, camera, stage, full_pose, window=None):
-    """The rig's pixel geometry at ``full_pose``, placed by :func:`placement`."""
+def placed_geometry(model, camera, stage, full_pose, window=None, disc: bool = False):
+    """The rig's pixel geometry at ``full_pose``, placed by :func:`placement`. ``disc``: a flat sample's inscribed
+    disc only (an anisotropic table's pixels: :meth:`gonio.rigs.kinematics.Gonio4.pixel_geometry`)."""
     pose_g, rotation, offset, light = placement(model, stage, full_pose)
-    return model.pixel_geometry(pose_g, camera, rotation=rotation, offset=offset, light_offset=light, window=window)
+    extra = {"disc": True} if disc else {}
+    return model.pixel_geometry(pose_g, camera, rotation=rotation, offset=offset, light_offset=light, window=window,
+                                **extra)
 
 
 class PoseGeometry:
@@ -156,7 +162,9 @@ class PoseGeometry:
         margin = max(2, self.erode + 1)
         pose_g, rotation, offset, light = placement(model, self.stage, full_pose)
         win = model.sample_window(pose_g, self.cam, rotation=rotation, offset=offset, margin=margin)
-        g = model.pixel_geometry(pose_g, self.cam, rotation=rotation, offset=offset, light_offset=light, window=win)
+        extra = {"disc": True} if len(shape) == 4 else {}  # an anisotropic table: the sample's disc (decision 0042)
+        g = model.pixel_geometry(pose_g, self.cam, rotation=rotation, offset=offset, light_offset=light, window=win,
+                                 **extra)
         ys, xs = np.nonzero(self._inside(g.hit))
         self._last = (full_pose, g, ys, xs, win)
         pix, site = fused.pixels(ys + win[0], xs + win[2], width)
@@ -231,8 +239,13 @@ def add_samples(table: BRDFTable, s) -> int:
 
 
 # ------------------------------------------------------------------- per run
-def _table(run: Path, rig: RigFile, cal: Calibration, shape, camera) -> BRDFTable:
-    return BRDFTable(shape, {"source": f"run:{run.name}", "uncertainty": "propagated", "rig": rig.name,
+def new_table(shape, metadata: dict | None = None) -> BRDFTable | AnisoTable:
+    """An empty table of ``shape``: anisotropic for four bin counts, isotropic for three."""
+    return (AnisoTable if len(tuple(shape)) == 4 else BRDFTable)(shape, metadata)
+
+
+def _table(run: Path, rig: RigFile, cal: Calibration, shape, camera) -> BRDFTable | AnisoTable:
+    return new_table(shape, {"source": f"run:{run.name}", "uncertainty": "propagated", "rig": rig.name,
                              "calibration": cal.source, "gonio_version": __version__,
                              VARIANCE_KEY: VARIANCE_SHOT,  # each pixel's variance at its own merged rate (hdr)
                              # what the rig can reach and resolve, for every later coverage report
@@ -400,9 +413,22 @@ def finish(run, table: BRDFTable, counts: dict, n_poses: int, problems: list[str
             "problems": problems, "complete": not incomplete, "incomplete": incomplete}
 
 
+def run_table_shape(run) -> tuple[int, ...]:
+    """The table a run is reduced into: an anisotropic plan's (its ``scheme.table``, four bin counts; issue 31), or
+    MERL's. Read from the run's own plan.json; a run without one (or an isotropic plan) is MERL's."""
+    from gonio.acquisition.planfile import read_plan
+    from gonio.acquisition.planner import plan_table_shape
+
+    path = Path(run) / "plan.json"
+    if not path.is_file():
+        return MERL_SHAPE
+    plan, _ = read_plan(path)
+    return plan_table_shape(plan, str(path))
+
+
 def reduce_run(run, rig: RigFile, cal: Calibration, noise: NoiseModel | None = None, poses=None,
-               shape=MERL_SHAPE, progress=None, camera=None, stage=None,
-               chunk_poses: int | None = None) -> tuple[BRDFTable, dict]:
+               shape=None, progress=None, camera=None, stage=None,
+               chunk_poses: int | None = None) -> tuple[BRDFTable | AnisoTable, dict]:
     """Reduce a run directory (optionally only ``poses``) to a table; returns
     (table, report). Damaged or unreadable frames are reported and skipped.
     ``progress``, if given, is called once with the number of poses and
@@ -410,8 +436,10 @@ def reduce_run(run, rig: RigFile, cal: Calibration, noise: NoiseModel | None = N
     ``camera`` and ``stage``: a geometric calibration (see pose_samples).
     ``chunk_poses``: reduce the poses that many at a time, each chunk into a
     table of its own, merged in order — what ``gonio reduce --dask`` does with
-    the same chunks, bit for bit (None: one chunk, the whole run)."""
+    the same chunks, bit for bit (None: one chunk, the whole run). ``shape``: the table's bins; None: the
+    run's own (:func:`run_table_shape`: an anisotropic plan's 4D table, else MERL's)."""
     run = Path(run)
+    shape = run_table_shape(run) if shape is None else tuple(shape)
     noise = noise or NoiseModel(rig.radiometry.electrons_per_dn, rig.radiometry.read_noise_e)
     by_pose, problems = run_frames(run)
     incomplete = run_incomplete(run)

@@ -549,8 +549,13 @@ class Gonio4(RigModel):
         return offset + xy @ R[:, :2].T
 
     def pixel_geometry(self, pose, camera: CameraModel, rotation=None, offset=np.zeros(3),
-                       light_offset=None, window=None) -> PixelGeometry:
+                       light_offset=None, window=None, disc: bool = False) -> PixelGeometry:
         """Per pixel: ray–plane intersection with the sample square, and its geometry.
+
+        ``disc``: the pixels that see the disc inscribed in the square only. The disc turns into itself under the
+        spin, so frames of one (θh, θd, φd) at different spins see the same directions, turned in φh: what an
+        anisotropic table needs of them (decision 0042; the square's corners, turned 45°, sampled another part of
+        its bins, and an isotropic plastic read 4 % anisotropic).
 
         ``rotation`` and ``offset`` override the sample's true orientation and
         position (the simulator's misalignment effect, or a calibration); by
@@ -572,6 +577,8 @@ class Gonio4(RigModel):
         local = (p - offset) @ R
         half = 0.5 * self.sample_size
         hit = ok & (t > 0) & (np.abs(local[..., 0]) <= half) & (np.abs(local[..., 1]) <= half)
+        if disc:
+            hit &= local[..., 0] ** 2 + local[..., 1] ** 2 <= half * half
         lp = self.light_position(pose, light_offset)
         to_l = lp - p
         r_l = np.sqrt(dot(to_l, to_l))

@@ -10,21 +10,23 @@ import numpy as np
 
 from drivers.raw import read_raw
 from gonio.acquisition.rundir import run_frames
-from gonio.physics.table import MERL_SHAPE
 from gonio.reduction import fused
-from gonio.reduction.reducer import PoseGeometry, frame_units, pose_samples, unit_pose
+from gonio.reduction.reducer import PoseGeometry, frame_units, pose_samples, run_table_shape, unit_pose
 
 __all__ = ["truth_as_measured"]
 
 
-def truth_as_measured(run: Path, rig, material, cal, noise, progress=None, at=None) -> tuple[np.ndarray, np.ndarray]:
+def truth_as_measured(run: Path, rig, material, cal, noise, progress=None, at=None,
+                      shape=None) -> tuple[np.ndarray, np.ndarray]:
     """The true material averaged over exactly the pixels the reducer put in
     each bin (the simulator's ground truth for a run): (values, bins present).
     ``progress``: as :func:`gonio.reduction.reducer.reduce_run` takes it (per pose). ``at``: for a fly
     scan's frames, the truth at that fraction of each unit's longest exposure (0: its start, 1: its end) at the
-    pixels and bins the reducer took at mid-exposure; None: at mid-exposure."""
-    sums = np.zeros(MERL_SHAPE + (3,))
-    counts = np.zeros(MERL_SHAPE + (3,))
+    pixels and bins the reducer took at mid-exposure; None: at mid-exposure. ``shape``: the table's bins; None:
+    the run's own (:func:`gonio.reduction.reducer.run_table_shape`: an anisotropic plan's 4D table, else MERL's)."""
+    shape = run_table_shape(run) if shape is None else tuple(shape)
+    sums = np.zeros(shape + (3,))
+    counts = np.zeros(shape + (3,))
     by_pose, _ = run_frames(run)
     step = progress(len(by_pose)) if progress is not None else None
     geometry = PoseGeometry(rig, None, None, erode=1) if fused.AVAILABLE else None
@@ -34,7 +36,7 @@ def truth_as_measured(run: Path, rig, material, cal, noise, progress=None, at=No
         frames = [read_raw(run / e["file"]) for e in es]
         if geometry is not None:  # the reducer's compiled pass: its pixels, bins and channels
             pose = dict(frames[0].positions) if mid is None else mid
-            flat, _, _ = geometry.samples(frames, pose, cal, MERL_SHAPE, fused.bracket_params(frames, noise))
+            flat, _, _ = geometry.samples(frames, pose, cal, shape, fused.bracket_params(frames, noise))
             if mid is not None and at is not None:  # the same pixels, at another instant of the exposure
                 pose = _instant(es, at)
             wi, wo = geometry.directions(pose)
@@ -44,15 +46,14 @@ def truth_as_measured(run: Path, rig, material, cal, noise, progress=None, at=No
             sums.reshape(-1)[:] += np.bincount(flat, f, sums.size)
             counts.reshape(-1)[:] += np.bincount(flat, None, counts.size)
         else:
-            s = pose_samples(rig, frames, cal, noise, pose=mid)
+            s = pose_samples(rig, frames, cal, noise, pose=mid, shape=shape)
             if mid is not None and at is not None:  # the same pixels, at another instant of the exposure
                 s = {**s, "geometry": rig.model.pixel_geometry({**rig.model.home_pose(), **_instant(es, at)},
                                                                rig.camera)}
             g, mask = s["geometry"], s["mask"]
             f = material.eval(g.wi[mask], g.wo[mask])[np.arange(s["channel"].size), s["channel"]]
-            i, j, k = s["index"]
-            np.add.at(sums, (i, j, k, s["channel"]), f)
-            np.add.at(counts, (i, j, k, s["channel"]), 1)
+            np.add.at(sums, (*s["index"], s["channel"]), f)
+            np.add.at(counts, (*s["index"], s["channel"]), 1)
         if step is not None and last[p] == n:
             step(1)
     has = counts > 0

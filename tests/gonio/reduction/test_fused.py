@@ -23,6 +23,7 @@ from gonio.acquisition.planner import PlanOptions, make_plan
 from gonio.acquisition.rundir import Journal
 from gonio.physics.geometry import to_half_diff
 from gonio.physics.table import MERL_SHAPE, BRDFTable, bin_index
+from gonio.physics.table.anisobins import bin_index4
 from gonio.reduction import fused, reducer
 from gonio.reduction.hdr import NoiseModel, merge_bracket
 from gonio.rigs.caldocs import Calibration, StageGeometry
@@ -189,7 +190,7 @@ def _vector_atan2(y, x):
 
 
 def _bins(wi, wo, shape=MERL_SHAPE):
-    return np.array([int(fused._bin(*a, *b, *shape)) for a, b in zip(wi, wo)])
+    return np.array([int(fused._bin(*a, *b, *fused._dims(shape))) for a, b in zip(wi, wo)])
 
 
 def test_the_bin_of_a_pair_is_bin_index_s_on_hard_pairs():
@@ -211,6 +212,27 @@ def test_the_bin_of_a_pair_is_bin_index_s_on_hard_pairs():
         np.testing.assert_array_equal(_bins(wi, wo, shape), (i * shape[1] + j) * shape[2] + k)
 
 
+def test_the_anisotropic_bin_of_a_pair_is_bin_index4_s_on_hard_pairs():
+    """The 4D bin (issue 31): φh's bin as bin_index4 takes it, in C order (θh, φh, θd, φd). Hard pairs: the pole
+    (φh 0), h in the x–z plane on either side (φh 0 and ±π: atan2's signed zero), φh a rounding step below 0
+    (mod 2π rounds to 2π: the last bin), and random pairs, on two shapes. Fails with φh taken in (−π, π] unshifted,
+    with the φh and θd axes swapped in the flat index, or with the isotropic bin (φh dropped)."""
+    from gonio.physics.geometry import from_half_diff
+
+    wi = hemisphere(4000, seed=21)
+    wo = hemisphere(4000, seed=22)
+    hi, ho = from_half_diff(np.array([0.0, 0.3, 0.3, 0.3, 0.4]), np.array([0.2, 0.2, 0.2, 0.2, 0.3]),
+                            np.array([0.5, 0.5, 0.5, 0.5, 1.0]), np.array([1.0, 0.0, math.pi, -math.pi, -1e-17]))
+    wi = np.concatenate([wi, np.asarray(hi)])
+    wo = np.concatenate([wo, np.asarray(ho)])
+    for shape in ((16, 16, 16, 16), (7, 5, 9, 11)):
+        th, ph, td, pd = to_half_diff(wi, wo)
+        i, l, j, k = bin_index4(th, ph, td, pd, shape)
+        want = ((i * shape[1] + l) * shape[2] + j) * shape[3] + k
+        np.testing.assert_array_equal(_bins(wi, wo, shape), want)
+    assert len(np.unique(l)) == shape[1]  # every φh bin met: the φh axis is in the index
+
+
 def test_the_angles_are_to_half_diff_s_to_a_few_ulps_up_to_grazing_theta_d():
     """Near θd = 90° the half vector is the direction of a vanishing sum, and without its projection
     perpendicular to wi − wo (geometry.half_vector) its tilt, eps / cos θd, reaches 1e-9 rad here."""
@@ -223,8 +245,12 @@ def test_the_angles_are_to_half_diff_s_to_a_few_ulps_up_to_grazing_theta_d():
     pd = rng.uniform(-math.pi, math.pi, n)
     wi, wo = from_half_diff(th, td, pd, rng.uniform(-math.pi, math.pi, n))
     ref_th, _, ref_td, ref_pd = to_half_diff(wi, wo)
+    ref_ph = to_half_diff(wi, wo)[1]
     got = np.array([fused._angles(*a, *b) for a, b in zip(wi, wo)])
     np.testing.assert_allclose(got[:, 0], ref_th, rtol=0, atol=1e-13)
+    # φh (issue 31): ill-conditioned near θh = 0 only (an error of eps/θh)
+    dph = np.abs(np.angle(np.exp(1j * (got[:, 3] - ref_ph))))
+    assert np.all(dph <= 1e-13 + 1e-15 / np.maximum(ref_th, 1e-300))
     np.testing.assert_allclose(got[:, 1], ref_td, rtol=0, atol=1e-13)
     # φd: ill-conditioned near θh = 0 and θd = 0, an error of eps/θ there (to_half_diff's docstring); ±π
     # are one angle

@@ -1,0 +1,130 @@
+"""Reducing an anisotropic run (issue 31): the plan's 4D table, honest errors against the simulator's truth over the
+same pixels, the compiled and numpy paths alike, live reduction and Dask's chunks the same table, and an isotropic
+material measured anisotropically flat in φh within its errors."""
+
+import numpy as np
+import pytest
+
+from gonio.acquisition.engine import AcquireOptions, acquire
+from gonio.acquisition.planfile import write_plan
+from gonio.acquisition.planner import PlanOptions, make_plan
+from gonio.acquisition.rundir import run_frames
+from gonio.physics.brdf import load_material, resolve_material
+from gonio.base.tomlfile import read_toml
+from gonio.physics.table.aniso import AnisoTable
+from gonio.reduction import fused, reducer
+from gonio.reduction.hdr import NoiseModel
+from gonio.rigs.caldocs import Calibration
+from gonio.rigs.rigfile import load_rig
+from gonio.studies.truth import truth_as_measured
+from tests.helpers import GONIO4_320, NOISY_SCENE
+
+pytestmark = pytest.mark.slow
+
+CAL = Calibration((3.0e5, 3.5e5, 2.5e5))
+RUNS = {"brushed": ("brushed-aluminium", (4, 6, 4, 4), (1, 1, 2, 2)),
+        "plastic": ("plastic-beckmann", (4, 8, 4, 4), (2, 1, 2, 2))}
+
+
+def _material(name):
+    return load_material(read_toml(resolve_material(name), "material"), name=name)
+
+
+@pytest.fixture(scope="module", params=list(RUNS))
+def a_run(request, tmp_path_factory):
+    material, shape, stride = RUNS[request.param]
+    tmp = tmp_path_factory.mktemp("aniso")
+    rig = load_rig(GONIO4_320)
+    opt = PlanOptions("merl-grid", stride=stride, prior=material, anisotropic=True, table=shape)
+    write_plan(make_plan(rig, opt), tmp / "plan.json")
+    (tmp / "scene.toml").write_text(NOISY_SCENE.format(seed=5, material=material))
+    acquire(AcquireOptions(rig, str(tmp / "plan.json"), str(tmp / "run"), scene=str(tmp / "scene.toml"), quiet=True))
+    return request.param, rig, tmp / "run", shape
+
+
+def test_the_run_reduces_into_its_plan_s_table_with_honest_errors(a_run):
+    """z = (mean − truth over the same pixels) / standard error has σ 1 ± 0.1: fails with a variance left
+    unpropagated (σ ≫ 1), a φh bin taken from the wrong axis (truth and table binned apart: |z| ≫ 1), or the
+    table made in MERL's bins."""
+    name, rig, run, shape = a_run
+    table, rep = reducer.reduce_run(run, rig, CAL)
+    assert isinstance(table, AnisoTable) and table.shape == shape and rep["complete"]
+    truth, has = truth_as_measured(run, rig, _material(RUNS[name][0]), CAL, NoiseModel())
+    m = table.measured
+    np.testing.assert_array_equal(m, has)
+    se = table.std_error()
+    z = ((table.mean - truth) / np.where(m, se, 1.0))[m & (se > 0)]
+    assert z.size > 150
+    assert abs(np.std(z) - 1.0) < 0.1 and abs(np.mean(z)) < 0.2
+
+
+def test_the_compiled_pass_is_the_numpy_reducer_s_in_4d(a_run, monkeypatch):
+    _, rig, run, _ = a_run
+    a, ra = reducer.reduce_run(run, rig, CAL)
+    monkeypatch.setattr(fused, "AVAILABLE", False)
+    b, rb = reducer.reduce_run(run, rig, CAL)
+    assert ra["samples"] == rb["samples"] > 1000
+    np.testing.assert_array_equal(a.count, b.count)
+    m = b.count > 0
+    assert np.max(np.abs(a.mean[m] - b.mean[m]) / (np.abs(b.mean[m]) + b.std_error()[m])) < 1e-9
+
+
+def test_live_reduction_and_dask_chunks_give_reduce_s_table(a_run):
+    """The live table (acquire --reduce) and Dask's sparse chunks, merged, are reduce's in chunks of one pose, bit
+    for bit: fails where either makes an isotropic table of a 4D run (the shape read from the plan)."""
+    from gonio.reduction.distributed import RunJob, _chunk_task, _merge_sparse
+    from gonio.reduction.live import LiveReduction
+    from gonio.reduction.reducer import chunks_of
+
+    _, rig, run, shape = a_run
+    ref, _ = reducer.reduce_run(run, rig, CAL, chunk_poses=1)
+    live = LiveReduction(rig, CAL, shape=reducer.run_table_shape(run))
+    by_pose, _ = run_frames(run)
+    for p in sorted(by_pose):
+        live.add_pose(run, p, by_pose[p])
+    got, _ = live.result(run)
+    job = RunJob(run, rig, CAL)
+    assert job.shape == shape
+    chunks = [_chunk_task(str(run), job.rig, job.cal, job.noise, c, job.shape, None, None)
+              for c in chunks_of(by_pose, 3)]
+    dask_like, _ = _merge_sparse(chunks)
+    ref3, _ = reducer.reduce_run(run, rig, CAL, chunk_poses=3)
+    for t, r in ((got, ref), (dask_like, ref3)):
+        assert isinstance(t, AnisoTable)
+        for f in AnisoTable.STATISTICS:
+            np.testing.assert_array_equal(getattr(t, f), getattr(r, f))
+
+
+def test_an_isotropic_material_measured_anisotropically_is_flat_in_phi_h(a_run):
+    """Within its standard errors (χ²/dof ≈ 1, p > 0.01), and the brushed metal is not: fails where the frames of
+    a row see different parts of their bins (the square's corners turned: 4 % and χ²/dof 1,600 for the plastic)."""
+    name, rig, run, _ = a_run
+    table, _ = reducer.reduce_run(run, rig, CAL)
+    iso = table.isotropy()
+    if name == "plastic":
+        assert iso["rows"] >= 20 and iso["p_value"] > 0.01 and 0.6 < iso["chi2_per_dof"] < 1.5
+        assert iso["relative_rms"] < 0.005
+    else:
+        assert iso["p_value"] < 1e-6 and iso["relative_rms"] > 0.05
+
+
+def test_an_isotropic_plan_and_reduction_of_an_anisotropic_sample_say_what_they_fold_away(tmp_path, capsys):
+    """The plan's summary (from its prior) and `gonio reduce` (from the run's simulated scene) warn; an isotropic
+    scene's run does not. Fails where the check looks at the wrong lobe or at the table instead of the sample."""
+    from gonio.cli.main import main
+
+    cal = ["--calibration", str(tmp_path / "cal.json")]
+    assert main(["calibrate", "white-reference", "--rig", GONIO4_320, "-o", str(tmp_path / "cal.json")]) == 0
+    for material, warned in (("brushed-aluminium", True), ("gold-ggx", False)):
+        d = tmp_path / material
+        d.mkdir()
+        (d / "scene.toml").write_text(NOISY_SCENE.format(seed=5, material=material))
+        assert main(["plan", "--rig", GONIO4_320, "--stride", "45,45,90", "--prior", material,
+                     "-o", str(d / "plan.json")]) == 0
+        assert ("the prior is anisotropic (alpha_x 0.35, alpha_y 0.08)" in capsys.readouterr().out) is warned
+        assert main(["acquire", "--rig", GONIO4_320, "--plan", str(d / "plan.json"), "--scene", str(d / "scene.toml"),
+                     "--out", str(d / "run"), "--quiet"]) == 0
+        capsys.readouterr()
+        assert main(["reduce", str(d / "run"), *cal, "-o", str(d / "t.npz"), "--quiet"]) == 0
+        out = capsys.readouterr().out
+        assert ("warning: the run's scene renders an anisotropic material" in out) is warned
