@@ -23,7 +23,7 @@ from gonio.physics.table import (
     read_table,
     write_table,
 )
-from gonio.physics.table.formats import ANISO_NPZ_FORMAT, format_of, npz_format, read_aniso_npz
+from gonio.physics.table.formats import format_of, is_anisotropic_file, read_any_table
 from gonio.studies.compare import coverage_line, negative_mean_lines
 
 _FORMAT_NAMES = {"merl": "MERL .binary", "npz": "gonio .npz", "csv": "gonio .csv",
@@ -225,6 +225,7 @@ def _aniso_lines(table) -> list[str]:
              f"source: {md.get('source', 'unknown')}; standard errors: {md.get('uncertainty', 'unknown')}",
              "coverage of the bins above the horizon, weighted by their measure: "
              + ", ".join(f"{n} {100 * c:.2f} %" for n, c in zip("RGB", cov)),
+             *coverage_line(coverage_counts(table)).split("\n"),
              f"samples: {int(table.count.sum()):,}"]
     text = f"isotropy: variation along φh {100 * iso['relative_rms']:.3g} % (relative RMS)"
     if iso["chi2_per_dof"] is None:
@@ -239,9 +240,9 @@ def _aniso_lines(table) -> list[str]:
 
 def cmd_info(args) -> int:
     input_file(args.file, "FILE", "table")
-    if format_of(args.file) == "npz" and npz_format(args.file) == ANISO_NPZ_FORMAT:
-        lines = _aniso_lines(read_aniso_npz(args.file))  # read (and refused if damaged) before anything is printed
-        print(f"file: {args.file} ({_FORMAT_NAMES['npz']}, anisotropic)")
+    if is_anisotropic_file(args.file):
+        lines = _aniso_lines(read_any_table(args.file))  # read (and refused if damaged) before anything is printed
+        print(f"file: {args.file} ({_FORMAT_NAMES[format_of(args.file)]}, anisotropic)")
         for line in lines:
             print(line)
         return 0
@@ -261,7 +262,10 @@ def cmd_convert(args) -> int:
     format_of(args.output)
     input_file(args.input, "IN", "table")
     output_file(args.output, "OUT", inputs=(args.input,))
-    table = read_table(args.input)
+    table = read_any_table(args.input)  # an anisotropic table converts between .npz and .csv
+    if len(table.shape) == 4 and format_of(args.output) == "merl":
+        raise InputError(args.input, "is an anisotropic table (four bin axes): a MERL .binary holds isotropic "
+                         "tables; write .npz or .csv")
     _write(table, args.output)
     print(f"wrote {args.output} ({_FORMAT_NAMES[format_of(args.output)]}) from {args.input}")
     return 0

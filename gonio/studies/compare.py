@@ -36,6 +36,8 @@ import math
 import numpy as np
 
 from gonio.physics.table import BRDFTable, above_horizon, bin_angles, bin_measure, bin_values, coverage_counts
+from gonio.physics.table.aniso import AnisoTable
+from gonio.physics.table.anisobins import above_horizon4, bin_measure4
 
 __all__ = ["COVERAGE_DENOMINATOR", "cos_theta_i", "bin_centres", "bin_weights", "compare", "coverage_line", "material_table",
            "metrics_json", "negative_mean_lines", "report_lines"]
@@ -54,7 +56,10 @@ def bin_centres(shape):
 
 def bin_weights(shape) -> np.ndarray:
     """Each bin's share of the (wi, wo) measure, shape ``shape`` (read-only, cached):
-    :func:`gonio.physics.table.bin_measure`."""
+    :func:`gonio.physics.table.bin_measure`, or an anisotropic table's (four bin counts)
+    :func:`gonio.physics.table.anisobins.bin_measure4`."""
+    if len(tuple(shape)) == 4:
+        return bin_measure4(tuple(shape))
     return bin_measure(tuple(shape))
 
 
@@ -77,7 +82,9 @@ def _cos_i(shape) -> np.ndarray:
     """cos θi of every bin where its value is taken — the centre, or for a bin
     cut by the horizon with its centre below it, over its part above —
     shape shape + (1,), in [0, 1] (read-only, cached)."""
-    c = np.ascontiguousarray(bin_values(_CosThetaI(), tuple(shape))[..., :1])
+    values = (AnisoTable.from_material(_CosThetaI(), shape).mean if len(shape) == 4
+              else bin_values(_CosThetaI(), tuple(shape)))
+    c = np.ascontiguousarray(values[..., :1])
     c.setflags(write=False)
     return c
 
@@ -86,15 +93,19 @@ def material_table(material, shape, samples: int = 1) -> np.ndarray:
     """What each bin of a table of ``shape`` holds for the material, shape
     shape + (3,): :func:`gonio.physics.table.bin_values`, the very values of
     ``gonio table analytic`` (see the module docstring); 0 in the bins whose
-    centre is below the horizon (never compared)."""
+    centre is below the horizon (never compared). An anisotropic table's (four bin counts):
+    :meth:`gonio.physics.table.aniso.AnisoTable.from_material`'s values, the same rule over φh too."""
+    if len(tuple(shape)) == 4:
+        return AnisoTable.from_material(material, tuple(shape), samples=samples).mean
     return bin_values(material, tuple(shape), samples=samples)
 
 
-def compare(table: BRDFTable, reference: np.ndarray, reference_measured: np.ndarray | None = None) -> dict:
-    """Metrics of ``table`` against reference values (shape shape + (3,))."""
+def compare(table: BRDFTable | AnisoTable, reference: np.ndarray, reference_measured: np.ndarray | None = None) -> dict:
+    """Metrics of ``table`` against reference values (shape shape + (3,)); either kind of table, the reference
+    binned as it is (an anisotropic table's in 4D)."""
     shape = tuple(table.shape)
     cos_i = _cos_i(shape)
-    up = above_horizon(shape)
+    up = above_horizon4(shape) if len(shape) == 4 else above_horizon(shape)
     both = table.measured & up[..., None]
     if reference_measured is not None:
         both &= reference_measured

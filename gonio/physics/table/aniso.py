@@ -99,11 +99,21 @@ class AnisoTable(BinnedStatistics):
 
     # ------------------------------------------------------- analytic fill
     @classmethod
-    def from_material(cls, material, shape, metadata: dict | None = None, chunk: int = 1 << 18):
+    def from_material(cls, material, shape, metadata: dict | None = None, chunk: int = 1 << 18, samples: int = 1):
         """A table of ``material.eval`` at every bin's centre (the midpoint rule: the bin average to second order
         in its width), one exact sample a bin (standard error 0), over the bins above the horizon. A bin cut by
         the horizon whose centre lies below it takes the value of its pair highest above the surface (lowest θh
-        and θd, φd nearest 90°, its centre's φh), as the isotropic table's fallback does."""
+        and θd, φd nearest 90°, its centre's φh), as the isotropic table's fallback does.
+
+        ``samples`` = n > 1: each bin the BRDF's average over it (decision 0021), n⁴ Gauss–Legendre points in
+        (u = sqrt(θh/(π/2))·n_θh, φh, θd, φd) weighted by the pair measure, over the points above the surface
+        (:func:`gonio.physics.table.bins._bin_quadrature`, the isotropic table's rule with φh's axis); a bin
+        with no point above takes its highest pair as above."""
+        samples = int(samples)
+        if samples < 1:
+            raise ValueError(f"samples is the number of quadrature points per bin and axis, >= 1; got {samples}")
+        if samples > 1:
+            return cls._averaged(material, shape, metadata, samples, chunk)
         t = cls(shape, metadata)
         nh, nph, nd, npd = t.shape
         th, ph, td, pd = bin_angles4(t.shape)
@@ -121,6 +131,29 @@ class AnisoTable(BinnedStatistics):
                 wi[ii, ll, jj, kk], wo[ii, ll, jj, kk] = hi_wi, hi_wo
             t.mean[sl] = np.where(up[sl][..., None], material.eval(wi, wo), 0.0)
         t.metadata = {"source": "analytic", "uncertainty": "none", "bin_value": "bin centre", **(metadata or {})}
+        upc = up[..., None]
+        t.count[...] = upc
+        t.sum_w[...] = upc
+        t.sum_w2[...] = upc
+        return t
+
+    @classmethod
+    def _averaged(cls, material, shape, metadata, samples, chunk):
+        from gonio.physics.table.bins import _bin_quadrature
+
+        centre = cls.from_material(material, shape)  # the highest-pair fallback of bins with no point above
+        t = cls(shape, metadata)
+        up = above_horizon4(t.shape)
+        ii, ll, jj, kk = np.nonzero(up)
+        step = max(1, chunk // samples**4)
+        iso = (t.shape[0], t.shape[2], t.shape[3])
+        for a in range(0, ii.size, step):
+            sl = slice(a, a + step)
+            vals, has = _bin_quadrature(material, iso, ii[sl], jj[sl], kk[sl], samples, l=ll[sl], n_phi_h=t.shape[1])
+            idx = (ii[sl], ll[sl], jj[sl], kk[sl])
+            t.mean[idx] = np.where(has[:, None], vals, centre.mean[idx])
+        t.metadata = {"source": "analytic", "uncertainty": "none",
+                      "bin_value": f"bin average ({samples}^4 Gauss-Legendre points)", **(metadata or {})}
         upc = up[..., None]
         t.count[...] = upc
         t.sum_w[...] = upc

@@ -57,6 +57,21 @@ _HALF_PI = 0.5 * math.pi
 MAX_TABLE_BINS = 1 << 25
 
 
+#: The largest magnitude a table's value (a mean, a standard error, a weight or one of its sums) may have.
+#: The brightest real BRDF peaks are about 1e6 1/sr; the limit keeps every later product of two of them (a
+#: variance, Σw², a median's midpoint) a finite float64, where a stored 1e308 overflowed `table info`.
+MAX_TABLE_VALUE = 1e100
+#: and the smallest non-zero weight: a standard error divides by the weight squared
+MIN_TABLE_WEIGHT = 1e-100
+
+
+def check_magnitude(name, a, what: str, field: str | None = None) -> None:
+    """Refuse values beyond :data:`MAX_TABLE_VALUE` read from a table file (one InputError naming ``what``)."""
+    if a.size and float(np.max(np.abs(a))) > MAX_TABLE_VALUE:
+        raise InputError(name, f"{what} beyond ±{MAX_TABLE_VALUE:g}: not a BRDF table's values (real peaks are "
+                         "about 1e6 1/sr)", field=field)
+
+
 def _check_shape(shape) -> tuple[int, int, int]:
     shape = tuple(int(n) for n in shape)
     if len(shape) != 3 or any(n < 1 for n in shape):
@@ -157,15 +172,20 @@ def _highest_pair(shape, i, j, k) -> tuple[np.ndarray, np.ndarray]:
     return from_half_diff(eh[i], ed[j], np.clip(_HALF_PI, ep[k], ep[k + 1]))
 
 
-def _bin_quadrature(material, shape, i, j, k, n) -> tuple[np.ndarray, np.ndarray]:
+def _bin_quadrature(material, shape, i, j, k, n, l=None, n_phi_h: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """The n³-point average of ``material`` over bins (i, j, k) (broadcasting
     index arrays) by the pair measure, over the points with both directions
-    above the surface: (values (..., 3), whether any point was above)."""
+    above the surface: (values (..., 3), whether any point was above). With
+    ``l`` (φh bin indices of an anisotropic table of ``n_phi_h`` bins over 2π;
+    gonio.physics.table.anisobins) the n⁴-point average over (θh, φh, θd, φd) bins
+    (i, l, j, k); the measure does not depend on φh."""
     nh, nd, nphi = shape
     x, w = np.polynomial.legendre.leggauss(n)
     nodes, weights = 0.5 * (x + 1.0), 0.5 * w  # on [0, 1]
     i, j, k = (np.asarray(a) for a in (i, j, k))
-    lead = np.broadcast_shapes(i.shape, j.shape, k.shape)
+    lead = np.broadcast_shapes(i.shape, j.shape, k.shape, np.shape(0 if l is None else l))
+    phis = [(0.0, 1.0)] if l is None else [((np.asarray(l) + td) * (2.0 * math.pi / n_phi_h), wd)
+                                            for td, wd in zip(nodes, weights)]
     acc = np.zeros(lead + (3,))
     wsum = np.zeros(lead)
     for ta, wa in zip(nodes, weights):
@@ -176,11 +196,12 @@ def _bin_quadrature(material, shape, i, j, k, n) -> tuple[np.ndarray, np.ndarray
             td = (j + tb) * (_HALF_PI / nd)
             jac = jac_h * (wb * np.sin(td) * np.cos(td))
             for tc, wc in zip(nodes, weights):
-                wi, wo = from_half_diff(th, td, (k + tc) * (math.pi / nphi))
-                ok = (wi[..., 2] > 0) & (wo[..., 2] > 0)
-                wgt = np.where(ok, jac * wc, 0.0)
-                acc += wgt[..., None] * np.where(ok[..., None], material.eval(wi, wo), 0.0)
-                wsum += wgt
+                for ph, wd in phis:
+                    wi, wo = from_half_diff(th, td, (k + tc) * (math.pi / nphi), ph)
+                    ok = (wi[..., 2] > 0) & (wo[..., 2] > 0)
+                    wgt = np.where(ok, jac * (wc * wd), 0.0)
+                    acc += wgt[..., None] * np.where(ok[..., None], material.eval(wi, wo), 0.0)
+                    wsum += wgt
     has = wsum > 0
     return acc / np.where(has, wsum, 1.0)[..., None], has
 

@@ -24,6 +24,37 @@ VARIANCE_KEY = "variance_model"
 VARIANCE_SHOT = "shot-noise at the measured signal"
 
 
+def _up(shape) -> np.ndarray:
+    """The bins above the horizon of either kind of table: an anisotropic one's (four axes) are the isotropic
+    bins' at every φh (:func:`gonio.physics.table.anisobins.above_horizon4`)."""
+    if len(shape) == 4:
+        from gonio.physics.table.anisobins import above_horizon4
+
+        return above_horizon4(shape)
+    return above_horizon(shape)
+
+
+def _reach(shape, theta_d_deg) -> np.ndarray:
+    """:func:`reachable_bins` of either kind: a rig that turns the sample reaches every φh of a bin it reaches."""
+    if len(shape) == 4:
+        nh, nph, nd, npd = shape
+        return np.broadcast_to(reachable_bins((nh, nd, npd), theta_d_deg)[:, None], tuple(shape))
+    return reachable_bins(shape, theta_d_deg)
+
+
+def _measure(shape) -> np.ndarray:
+    if len(shape) == 4:
+        from gonio.physics.table.anisobins import bin_measure4
+
+        return bin_measure4(shape)
+    return bin_measure(shape)
+
+
+def _iso_shape(shape) -> tuple:
+    """The θh, θd, φd bin counts of either kind of table."""
+    return (shape[0], shape[2], shape[3]) if len(shape) == 4 else tuple(shape)
+
+
 def _reachable_range(metadata):
     """The metadata's θd range when it is one ([low, high], 0 ≤ low ≤ high ≤ 90, finite), else None: the key is
     a report's aid, so a table whose metadata lacks it, or mangles it, is read as before (no reachable block)."""
@@ -42,7 +73,7 @@ def coverage_counts(table) -> dict:
     at the horizon; not counted), ``filled`` (bins of a filled layer, not
     measured: not counted) and ``fraction`` (all_channels / bins, 0 for an
     empty mask)."""
-    up = above_horizon(table.shape)
+    up = _up(table.shape)
     meas = table.measured
     full = np.all(meas, axis=-1)
     n = int(np.count_nonzero(up))
@@ -59,7 +90,7 @@ def coverage_counts(table) -> dict:
         "fraction": all_ch / n if n else 0.0,
     }
     rng = _reachable_range(table.metadata)
-    if rng is not None and np.any(reachable_bins(table.shape, rng)):  # a range that meets no bin: no block
+    if rng is not None and np.any(reachable_bins(_iso_shape(table.shape), rng)):  # a range that meets no bin: no block
         step = table.metadata.get(THETA_H_STEP_KEY)
         ok = isinstance(step, int | float) and not isinstance(step, bool) and math.isfinite(step) and step > 0
         out["reachable"] = reachable_coverage(table, rng, float(step) if ok else None)
@@ -80,9 +111,9 @@ def reachable_coverage(table, theta_d_deg, theta_h_step_deg: float | None = None
     of a degree) — a pixel straddles several of them, so most get no pixel of
     their own at this resolution — and ``finer_than_a_pixel_measured``: how
     many of those some pixel fell in anyway."""
-    reach = reachable_bins(table.shape, theta_d_deg)
+    reach = _reach(table.shape, theta_d_deg)
     meas = table.measured
-    w = bin_measure(table.shape)
+    w = _measure(table.shape)
     total = float(np.sum(w[reach]))
     frac = (lambda m: float(np.sum(w[m & reach]) / total)) if total > 0 else (lambda m: 0.0)
     full = np.all(meas, axis=-1)
@@ -92,8 +123,9 @@ def reachable_coverage(table, theta_d_deg, theta_h_step_deg: float | None = None
            "weighted_per_channel": [frac(meas[..., c]) for c in range(meas.shape[-1])],
            "weighted_all_channels": frac(full)}
     if theta_h_step_deg is not None:
-        eh, _, _ = bin_edges(table.shape)
-        fine = (np.diff(eh) < math.radians(theta_h_step_deg))[:, None, None] & reach
+        eh, _, _ = bin_edges(_iso_shape(table.shape))
+        narrow = np.diff(eh) < math.radians(theta_h_step_deg)
+        fine = narrow.reshape((-1,) + (1,) * (len(table.shape) - 1)) & reach
         out |= {"theta_h_step_deg": float(theta_h_step_deg), "finer_than_a_pixel": int(np.count_nonzero(fine)),
                 "finer_than_a_pixel_measured": int(np.count_nonzero(fine & np.any(meas, axis=-1)))}
     return out
@@ -113,19 +145,23 @@ def negative_means(table) -> list[dict]:
     the angle ranges ``theta_h_deg``, ``theta_d_deg``, ``phi_d_deg`` ([low edge
     of the first bin, high edge of the last], degrees), and ``lowest`` (the
     most negative bin: ``bin``, ``angles_deg`` of its centre, ``mean``,
-    ``std_error``).
+    ``std_error``). An anisotropic table's (four axes) also gives ``l`` and ``phi_h_deg``, its lowest bin four
+    indices (i, l, j, k) and ``phi_h_deg`` of its centre.
     """
-    eh, ed, ep = (np.degrees(e) for e in bin_edges(table.shape))
-    ch, cd, cp = (np.degrees(a) for a in bin_angles(table.shape))
+    aniso = len(table.shape) == 4
+    eh, ed, ep = (np.degrees(e) for e in bin_edges(_iso_shape(table.shape)))
+    ch, cd, cp = (np.degrees(a) for a in bin_angles(_iso_shape(table.shape)))
+    nph = table.shape[1] if aniso else 1
     out = []
     for c in range(table.channels):
         m = table.measured[..., c]
         neg = m & (table.mean[..., c] < 0)
         d = {"n": int(np.count_nonzero(neg)), "measured": int(np.count_nonzero(m))}
         if d["n"]:
-            i, j, kk = np.nonzero(neg)
+            nz = np.nonzero(neg)
+            i, j, kk = (nz[0], nz[2], nz[3]) if aniso else nz
             v = table.mean[..., c][neg]
-            se = table.std_error(where=(i, j, kk, np.full(i.shape, c)))
+            se = table.std_error(where=(*nz, np.full(i.shape, c)))
             has = se > 0
             z = np.where(has, v / np.where(has, se, 1.0), 0.0)
             a = int(np.argmin(v))
@@ -141,10 +177,15 @@ def negative_means(table) -> list[dict]:
                 theta_h_deg=[float(eh[i.min()]), float(eh[i.max() + 1])],
                 theta_d_deg=[float(ed[j.min()]), float(ed[j.max() + 1])],
                 phi_d_deg=[float(ep[kk.min()]), float(ep[kk.max() + 1])],
-                lowest={"bin": [int(i[a]), int(j[a]), int(kk[a])],
+                lowest={"bin": [int(x[a]) for x in nz],
                         "angles_deg": [float(ch[i[a]]), float(cd[j[a]]), float(cp[kk[a]])],
                         "mean": float(v[a]), "std_error": float(se[a])},
             )
+            if aniso:
+                ll = nz[1]
+                d.update(l=[int(ll.min()), int(ll.max())],
+                         phi_h_deg=[360.0 * ll.min() / nph, 360.0 * (ll.max() + 1) / nph])
+                d["lowest"]["phi_h_deg"] = 360.0 * (ll[a] + 0.5) / nph
         out.append(d)
     return out
 
@@ -156,7 +197,7 @@ def fill_nearest(table) -> tuple[np.ndarray, np.ndarray]:
     filled values are a separate, flagged layer, never measured ones."""
     from scipy import ndimage
 
-    up = above_horizon(table.shape)
+    up = _up(table.shape)
     vals = np.zeros_like(table.mean)
     mask = np.zeros(table.mean.shape, dtype=bool)
     for c in range(table.channels):

@@ -57,6 +57,9 @@ import numpy as np
 from gonio.base.errors import InputError
 from gonio.base.files import atomic_write
 from gonio.physics.table.aniso import AnisoTable
+from gonio.physics.table.anisocsv import is_aniso_csv_line, read_aniso_csv, write_aniso_csv, write_rows
+from gonio.physics.table.bins import MIN_TABLE_WEIGHT
+from gonio.physics.table.bins import check_magnitude as _check_magnitude
 from gonio.physics.table.core import MERL_SHAPE, BRDFTable, FilledLayer, bin_angles
 
 __all__ = [
@@ -65,6 +68,8 @@ __all__ = [
     "filled_side_file",
     "npz_format",
     "read_csv",
+    "read_any_table",
+    "is_anisotropic_file",
     "read_aniso_npz",
     "read_merl",
     "read_npz",
@@ -149,20 +154,6 @@ def _read_side(path, stored: np.ndarray, data: bytes) -> np.ndarray | None:
         raise InputError(name, f"marks bins as filled that {Path(path).name} holds as unmeasured: it belongs to "
                          "another file; delete it or export the table again")
     return mask
-
-
-#: The largest magnitude a table's value (a mean, a standard error, a weight or one of its sums) may have.
-#: The brightest real BRDF peaks are about 1e6 1/sr; the limit keeps every later product of two of them (a
-#: variance, Σw², a median's midpoint) a finite float64, where a stored 1e308 overflowed `table info`.
-MAX_TABLE_VALUE = 1e100
-#: and the smallest non-zero weight: a standard error divides by the weight squared
-MIN_TABLE_WEIGHT = 1e-100
-
-
-def _check_magnitude(name, a, what: str, field: str | None = None) -> None:
-    if a.size and float(np.max(np.abs(a))) > MAX_TABLE_VALUE:
-        raise InputError(name, f"{what} beyond ±{MAX_TABLE_VALUE:g}: not a BRDF table's values (real peaks are "
-                         "about 1e6 1/sr)", field=field)
 
 
 def read_merl(path) -> BRDFTable:
@@ -439,27 +430,10 @@ _CSV_SHAPE_RE = re.compile(r"#\s*gonio-brdf-table\s+shape\s+(\d+)\s*x\s*(\d+)\s*
 _CSV_MAX_BINS = 10**8
 
 
-def write_csv(table: BRDFTable, path) -> int:
-    meas = table.measured
-    rows = np.nonzero(np.any(meas, axis=-1))
-    th, td, pd = (np.degrees(a) for a in bin_angles(table.shape))  # the bins' centres, degrees
-    i, j, k = rows
-    m = meas[rows]
-    # repr of a float is the shortest string that reads back to the same float.
-    mean = np.where(m, table.mean[rows], np.nan).T.tolist()
-    se = np.where(m, table.std_error()[rows], np.nan).T.tolist()
-
-    def floats(xs):
-        return ["" if x != x else repr(x) for x in xs]  # x != x: an unmeasured channel
-
-    cols = [list(map(str, i.tolist())), list(map(str, j.tolist())), list(map(str, k.tolist()))]
-    cols += [list(map(repr, th[i].tolist())), list(map(repr, td[j].tolist())), list(map(repr, pd[k].tolist()))]
-    cols += [floats(c) for c in mean] + [floats(c) for c in se]
-    cols += [list(map(str, c)) for c in table.count[rows].T.tolist()]
-    lines = [CSV_SHAPE_LINE.format(*table.shape), CSV_HEADER] + [",".join(r) for r in zip(*cols)]
-    text = "\n".join(lines) + "\n"
-    atomic_write(path, lambda f: f.write(text.encode("ascii")))
-    return 0
+def write_csv(table: BRDFTable | AnisoTable, path) -> int:
+    if isinstance(table, AnisoTable):  # its own rows and resolution line (gonio.physics.table.anisocsv)
+        return write_aniso_csv(table, path)
+    return write_rows(table, path, bin_angles(table.shape), CSV_SHAPE_LINE.format(*table.shape), CSV_HEADER)
 
 
 def _csv_angles(idx: np.ndarray, shape, v1: bool) -> np.ndarray:
@@ -513,6 +487,9 @@ def read_csv(path, shape=None) -> BRDFTable:
     name = str(path)
     text = _read_bytes(path).decode("ascii", errors="replace")
     head, _, body = text.partition("\n")
+    if is_aniso_csv_line(head):  # refused by name, as an anisotropic NPZ is
+        raise InputError(name, "an anisotropic table (four bin axes): this command reads isotropic tables (gonio "
+                         "table info and gonio compare read it)")
     lineno = 1  # the file's line number of ``head``
     declared = None
     if head.lstrip().startswith("#"):
@@ -640,6 +617,29 @@ _WRITERS = {"merl": write_merl, "npz": write_npz, "csv": write_csv, "rgl-bsdf": 
 def read_table(path) -> BRDFTable:
     """Read a table file, format by extension (.binary, .npz, .csv; .bsdf sampled at the bins' centres)."""
     return _READERS[format_of(path)](path)
+
+
+def is_anisotropic_file(path) -> bool:
+    """Whether a table file holds an anisotropic table (an NPZ of :data:`ANISO_NPZ_FORMAT`, a CSV whose first line
+    is an anisotropic resolution line); False for every other file, readable or not (its reader says why)."""
+    fmt = format_of(path)
+    if fmt == "npz":
+        return npz_format(path) == ANISO_NPZ_FORMAT
+    if fmt == "csv":
+        try:
+            with open(path, "rb") as f:
+                return is_aniso_csv_line(f.readline(200).decode("ascii", errors="replace"))
+        except OSError:
+            return False
+    return False
+
+
+def read_any_table(path) -> BRDFTable | AnisoTable:
+    """Read a table file of either kind: an anisotropic NPZ or CSV as an :class:`AnisoTable`, any other as
+    :func:`read_table` reads it (the commands that take both: ``table info``, ``compare``)."""
+    if is_anisotropic_file(path):
+        return read_aniso_npz(path) if format_of(path) == "npz" else read_aniso_csv(path)
+    return read_table(path)
 
 
 def write_table(table: BRDFTable, path) -> int:
