@@ -48,3 +48,25 @@ def test_the_same_material_made_isotropic_is_written(tmp_path, capsys):
     assert main(["export", str(doc), "--format", "rgl-bsdf", "--grid", "4,8", "-o", str(out)]) == 0, \
         capsys.readouterr().err
     assert out.stat().st_size > 0
+
+
+def test_what_a_renderer_export_leaves_out_is_sized_and_its_tangent_frame_stated(tmp_path, capsys):
+    """Issue 31: brushed aluminium's Mitsuba and pbrt files carry both widths; the note states the frame their u
+    axis must follow and the size of the Kulla–Conty lobe left out. The issue's measurement in Mitsuba: a median
+    57 % from the material (and 1.7e-4 from it without the lobe), so the lobe's own gap is near that: fails where
+    the gap compares the material with itself (0) or sizes the lobe against the wrong model."""
+    from gonio.physics.brdf.models import eval_gap, single_scattering_gap
+
+    f = load_material("gold-ggx").eval
+    assert eval_gap(f, lambda wi, wo: 2.0 * f(wi, wo)) == {"median": 1.0, "p99": 1.0, "pairs": 5000}
+    gap = single_scattering_gap(load_material("brushed-aluminium"))
+    assert 0.45 < gap["median"] < 0.7
+    for fmt, widths in (("mitsuba", ('name="alpha_u" value="0.35"', 'name="alpha_v" value="0.08"')),
+                        ("pbrt", ('"float uroughness" [ 0.35 ]', '"float vroughness" [ 0.08 ]'))):
+        out = tmp_path / ("ba.xml" if fmt == "mitsuba" else "ba.pbrt")
+        assert main(["export", "brushed-aluminium", "--format", fmt, "-o", str(out)]) == 0
+        notes = capsys.readouterr().out
+        text = out.read_text()
+        assert all(w in text for w in widths)
+        assert "tangent frame:" in notes and "dp/du" in notes
+        assert f"a median {gap['median']:.0%} (p99 {gap['p99']:.0%})" in notes

@@ -36,6 +36,7 @@ import numpy as np
 
 from gonio.physics.brdf.fresnel import fresnel_dielectric, fresnel_schlick
 from gonio.physics.brdf.microfacet import GGX, Beckmann
+from gonio.physics.brdf.material import anisotropic_lobe
 from gonio.physics.brdf.models import Lambert, Microfacet
 
 __all__ = ["NoEquivalent", "mitsuba_dict", "mitsuba_xml", "MITSUBA_VERSION"]
@@ -148,8 +149,12 @@ def mitsuba_dict(model) -> tuple[dict, list[str]]:
     if fr.kind == "dielectric" and np.any(model.diffuse > 0):
         notes.append("diffuse: roughplastic's is the albedo seen through the coating (its transmission in and out, "
                      "its internal reflections), not ρ/π added to the specular as here; the specular part matches")
+    if anisotropic_lobe(model) is not None:
+        notes.append("tangent frame: alpha_u is the width along the material's x axis (the tangent φh is measured "
+                     "from), alpha_v along y; Mitsuba takes alpha_u along the shape's shading tangent (dp/du), so "
+                     "the shape's u direction must follow the sample's tangent")
     if model.multiple_scattering:
-        notes.append("multiple scattering: Kulla–Conty's lobe is left out; Mitsuba's rough BSDFs scatter once")
+        notes.append(_ms_note("Mitsuba's rough BSDFs scatter once", model))
     return out, notes
 
 
@@ -191,3 +196,12 @@ def mitsuba_xml(model, name: str, comments=()) -> tuple[str, list[str]]:
         text.append("-->")
     text += _xml_plugin(d, "", root_id=name)
     return "\n".join(text) + "\n", notes
+
+
+def _ms_note(renderer: str, model) -> str:
+    """What leaving the Kulla–Conty lobe out costs, measured (models.single_scattering_gap)."""
+    from gonio.physics.brdf.models import single_scattering_gap
+
+    g = single_scattering_gap(model)
+    return (f"multiple scattering: Kulla–Conty's lobe is left out; {renderer}: without it this material differs "
+            f"from itself by a median {g['median']:.0%} (p99 {g['p99']:.0%}) over direction pairs with θi, θo ≤ 70°")

@@ -230,6 +230,25 @@ def isotropic_gap(model, pairs: int = 5_000, max_theta_deg: float = 70.0, seed: 
     luminance of f(ωi, ωo) and of f at the pair turned about the normal so that ωi has azimuth 0 — which is f
     itself for every pair exactly when the model is isotropic. Returns {"median", "p99"} (fractions) and
     ``pairs``. Pairs whose value is 0 (below the horizon: none here) are left out, so no 0/0 is taken."""
+
+    def turned(wi, wo):  # about z by −φi: ωi onto the x–z plane, ωo with it (their relative azimuth kept)
+        phi = np.arctan2(wi[:, 1], wi[:, 0])
+        c, s = np.cos(-phi), np.sin(-phi)
+
+        def turn(w):
+            return np.stack([c * w[:, 0] - s * w[:, 1], s * w[:, 0] + c * w[:, 1], w[:, 2]], axis=-1)
+
+        return model.eval(turn(wi), turn(wo))
+
+    return eval_gap(model.eval, turned, pairs, max_theta_deg, seed)
+
+
+def eval_gap(f_eval, g_eval, pairs: int = 5_000, max_theta_deg: float = 70.0, seed: int = 0) -> dict:
+    """How far ``g_eval`` is from ``f_eval`` (two BRDFs' eval functions): at ``pairs`` direction pairs drawn
+    uniformly in solid angle with θi, θo ≤ ``max_theta_deg`` (seeded), the relative difference |g − f| / f of
+    their luminances. Returns {"median", "p99"} (fractions) and ``pairs``; pairs where f is 0 are left out (no
+    0/0). What an export that leaves part of a material out says of it (:func:`isotropic_gap`, the
+    multiple-scattering lobe of :mod:`gonio.physics.brdf.mitsuba` and :mod:`~gonio.physics.brdf.pbrt`)."""
     rng = np.random.default_rng(seed)
     cmax = math.cos(math.radians(max_theta_deg))
 
@@ -237,19 +256,22 @@ def isotropic_gap(model, pairs: int = 5_000, max_theta_deg: float = 70.0, seed: 
         z = rng.uniform(cmax, 1.0, pairs)  # uniform in solid angle on the cap: z uniform (Archimedes)
         phi = rng.uniform(0.0, 2.0 * math.pi, pairs)
         s = np.sqrt(1.0 - z * z)
-        return np.stack([s * np.cos(phi), s * np.sin(phi), z], axis=-1), phi
+        return np.stack([s * np.cos(phi), s * np.sin(phi), z], axis=-1)
 
-    wi, phi_i = directions()
-    wo, _ = directions()
-    c, s = np.cos(-phi_i), np.sin(-phi_i)
-
-    def turn(w):  # about z by −φi: ωi onto the x–z plane, ωo with it (their relative azimuth kept)
-        return np.stack([c * w[:, 0] - s * w[:, 1], s * w[:, 0] + c * w[:, 1], w[:, 2]], axis=-1)
-
-    f = np.asarray(model.eval(wi, wo), dtype=np.float64) @ _LUMA
-    g = np.asarray(model.eval(turn(wi), turn(wo)), dtype=np.float64) @ _LUMA
+    wi = directions()
+    wo = directions()
+    f = np.asarray(f_eval(wi, wo), dtype=np.float64) @ _LUMA
+    g = np.asarray(g_eval(wi, wo), dtype=np.float64) @ _LUMA
     ok = f > 0
     rel = np.abs(g[ok] - f[ok]) / f[ok]
     if not rel.size:
         return {"median": 0.0, "p99": 0.0, "pairs": 0}
     return {"median": float(np.median(rel)), "p99": float(np.quantile(rel, 0.99)), "pairs": int(rel.size)}
+
+
+def single_scattering_gap(model) -> dict:
+    """How far a material with the Kulla–Conty lobe is from it without (what an export to a renderer whose rough
+    BSDFs scatter once leaves out): :func:`eval_gap` of the model and the model without the lobe."""
+    from dataclasses import replace
+
+    return eval_gap(model.eval, replace(model, multiple_scattering=False).eval)

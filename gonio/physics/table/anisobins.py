@@ -32,7 +32,7 @@ __all__ = ["ANISO_SHAPE", "above_horizon4", "bin_angles4", "bin_edges4", "bin_in
 _TWO_PI = 2.0 * math.pi
 
 #: the default anisotropic table, (n_θh, n_φh, n_θd, n_φd): why these counts, decision 0042
-ANISO_SHAPE = (16, 16, 16, 16)
+ANISO_SHAPE = (8, 12, 6, 6)
 
 
 def check_shape4(shape) -> tuple[int, int, int, int]:
