@@ -12,7 +12,7 @@ from gonio import __version__
 from gonio.base.errors import InputError
 from gonio.base.files import atomic_write, sha256_file
 from gonio.base.outputs import input_file, output_file, output_folder
-from gonio.physics.table import read_table
+from gonio.physics.table.formats import read_any_table
 from gonio.studies.fit import (
     CUTOFF_DEG,
     FAMILIES,
@@ -83,7 +83,7 @@ def cmd_fit(args) -> int:
         input_file(args.table, "TABLE", "table")
         if args.out:
             output_folder(args.out, "--out", inputs=(args.table,))
-        table = read_table(args.table)
+        table = read_any_table(args.table)
         rows = compare_families(table, args.metric, args.channels, args.lobes, cutoff_deg=args.cutoff_deg,
                                 source=args.table)
         for line in compare_lines(rows, args.metric):
@@ -100,11 +100,16 @@ def cmd_fit(args) -> int:
     if args.out:  # every output checked before the fit, so that a refusal of the second leaves no first
         output_folder(args.out, "--out", inputs=(args.table,))
     family = parse_model(args.model, args.lobes, args.masking)
+    if family.anisotropic and args.run:  # the run's tangent calibration is written there (TANGENT_FILE)
+        output_file(str(Path(args.run) / TANGENT_FILE), "--run", inputs=(args.table,), suffixes=(".json",))
     if args.truth:
         from gonio.physics.brdf import load_material
 
         load_material(args.truth)  # a bad --truth is refused before the fit runs
-    table = read_table(args.table)
+    table = read_any_table(args.table)  # an anisotropic table too (issue 31): its bins carry φh
+    if args.out and len(table.shape) == 4:
+        raise InputError("--out", "draws an isotropic table's slices and residuals; an anisotropic table's fit "
+                         "writes its material and report only in this version")
     if args.run:
         from gonio.cli.measure import _reduce_inputs
         from gonio.reduction.hdr import NoiseModel
@@ -132,9 +137,34 @@ def cmd_fit(args) -> int:
     for line in lines:
         print(line)
     print(f"wrote {args.output}")
+    if family.anisotropic and args.run:
+        print(record_tangent(Path(args.run), r, args.table))
     if args.out:
         _plots(table, r, args)
     return 0
+
+
+#: a run's tangent calibration (issue 31): the angle from the spin's zero (the sample's x) to the anisotropy's axis,
+#: fitted from the measured highlight by ``gonio fit TABLE --run RUN --model aniso-…``
+TANGENT_FILE = "tangent.json"
+TANGENT_FORMAT = "gonio-tangent-calibration"
+
+
+def record_tangent(run: Path, r, table: str) -> str:
+    """Write the fit's tangent into the run (:data:`TANGENT_FILE`, atomically) and return the line that says so.
+    The tangent is calibrated from the measured highlight, not from a board on the holder: it is the direction
+    the material's own lobe has (a board's edge need not follow the brushing), with the fit's standard error."""
+    import json
+
+    q = r.names.index("tangent")
+    doc = {"format": TANGENT_FORMAT, "version": 1, "tangent_deg": float(r.x[q]),
+           "stderr_deg": None if not math.isfinite(r.se[q]) else float(r.se[q]),
+           "method": "fitted from the measured highlight", "family": r.family.name, "metric": r.metric,
+           "table": str(table), "table_sha256": sha256_file(table), "gonio_version": __version__}
+    atomic_write(run / TANGENT_FILE, (json.dumps(doc, indent=1) + "\n").encode())
+    err = f" ± {doc['stderr_deg']:.2g}°" if doc["stderr_deg"] is not None else ""
+    return (f"tangent: the anisotropy's axis is {doc['tangent_deg']:.4f}°{err} from the spin's zero (fitted from the "
+            f"measured highlight); recorded in {run / TANGENT_FILE}")
 
 
 def _plots(table, result, args) -> None:
@@ -188,4 +218,4 @@ def compare_lines(rows, metric: str) -> list[str]:
     return out
 
 
-__all__ = ["register", "cmd_fit", "result_lines", "compare_lines"]
+__all__ = ["register", "cmd_fit", "result_lines", "compare_lines", "record_tangent", "TANGENT_FILE"]

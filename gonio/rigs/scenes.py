@@ -12,7 +12,23 @@ from gonio.base.errors import InputError
 from gonio.base.tomlfile import dumps_toml, read_toml
 from gonio.physics.brdf import load_material, resolve_material
 
-__all__ = ["scene_material", "scene_variant"]
+__all__ = ["resolve_scene", "scene_material", "scene_variant"]
+
+
+def resolve_scene(spec: str) -> Path:
+    """A scene file: ``sim:NAME`` for a bundled one (``gonio/data/rigs/NAME-scene.toml``: sim:gonio4-aniso,
+    sim:gonio4-misaligned, ...), else a path; InputError naming the bundled ones where neither exists."""
+    root = Path(__file__).resolve().parent.parent / "data" / "rigs"
+    if str(spec).startswith("sim:"):
+        path = root / f"{str(spec)[4:]}-scene.toml"
+        if not path.is_file():
+            known = sorted("sim:" + p.name[: -len("-scene.toml")] for p in root.glob("*-scene.toml"))
+            raise InputError(str(spec), f"no bundled scene of that name; bundled: {', '.join(known)}")
+        return path
+    path = Path(spec)
+    if not path.is_file():
+        raise InputError(str(spec), "no such scene file" if not path.exists() else "not a file")
+    return path
 
 
 def scene_material(scene_path: Path):

@@ -20,7 +20,7 @@ from gonio.base.files import atomic_write
 from gonio.base.progress import Phase
 from gonio.base.tomlfile import read_toml
 from gonio.calibration.white import measure_white_reference
-from gonio.physics.brdf.material import read_material_file, resolve_material
+from gonio.physics.brdf.material import anisotropic_lobe, read_material_file, resolve_material
 from gonio.physics.table import MERL_SHAPE, bin_index, write_table
 from gonio.reduction.hdr import NoiseModel
 from gonio.reduction.reducer import reduce_run
@@ -149,7 +149,7 @@ def _fit_lines(table, doc: dict, out: Path, rig, cal, noise, rounds: int = 4) ->
     from gonio.studies.fit import family_of, material_text, truth_of
     from gonio.studies.fitrun import fit_with_run
 
-    family = family_of(doc)
+    family = family_of(doc)  # an anisotropic scene's: aniso-… (αx, αy and the tangent)
     if family is None:
         return ["fit: the scene's material is Lambertian; gonio fit's families are microfacet models"]
     t0 = time.perf_counter()
@@ -189,7 +189,7 @@ def scene_prior(scene: Path) -> dict:
     return read_material_file(cand if cand.is_file() else resolve_material(spec))
 
 
-def run_demo(out: Path, rig: RigFile, quick: bool = False, quiet: bool = False) -> list[str]:
+def run_demo(out: Path, rig: RigFile, quick: bool = False, quiet: bool = False, scene: Path | None = None) -> list[str]:
     """The main job on a simulated rig (see the module docstring); returns the
     lines to print. Each phase shows a progress bar on a terminal and, when
     stderr is not one, prints one line as it ends (``plan: 81 poses in 0.9 s``);
@@ -200,15 +200,18 @@ def run_demo(out: Path, rig: RigFile, quick: bool = False, quiet: bool = False) 
     if rig.backend != "sim" or rig.scene is None:
         raise InputError(rig.spec, "gonio demo runs on a simulated rig with a scene (sim:sphere, sim:sphere-24mp, "
                          "sim:gonio4, or a rig file with backend = \"sim\" and a scene)")
-    truth, truth_name = scene_material(rig.scene)
-    prior = scene_prior(rig.scene)  # before anything is written: a scene without a material stops here
+    scene = rig.scene if scene is None else Path(scene)
+    truth, truth_name = scene_material(scene)
+    prior = scene_prior(scene)  # before anything is written: a scene without a material stops here
+    # an anisotropic sample on a rig that turns it: the 4D path (issue 31) — plan --anisotropic, a 4D table
+    aniso = anisotropic_lobe(truth) is not None and not isinstance(rig.model, Sphere)
     out.mkdir(parents=True, exist_ok=True)
-    lines = [f"gonio demo on {rig.spec}: {truth_name} ({rig.scene.name})"]
+    lines = [f"gonio demo on {rig.spec}: {truth_name} ({scene.name})"]
     times = {}
     show = not quiet
 
     with Phase("white reference", total=1, unit="step", enabled=show) as ph:
-        cal = measure_white_reference(rig, 0.98, out / "calibration.json")
+        cal = measure_white_reference(rig, 0.98, out / "calibration.json", scene=str(scene))
         ph.update()
         ph.done(f"K = {', '.join(f'{k:.4g}' for k in cal.k_rgb)} (R, G, B)")
     times["white reference"] = ph.elapsed
@@ -220,6 +223,9 @@ def run_demo(out: Path, rig: RigFile, quick: bool = False, quiet: bool = False) 
     # the scene's own material as the prior: the plan's estimate is then the run's (the generic prior predicts
     # 1,078 frames of a gonio4 run that takes 1,972)
     opt = PlanOptions("merl-grid", stride=stride, prior=prior)
+    if aniso:  # the default table at stride 1 (decision 0042); --quick a 4 × 6 × 4 × 4 one at every other θd, φd
+        opt = PlanOptions("merl-grid", stride=(1, 1, 2, 2) if quick else (1, 1, 1, 1), prior=prior, anisotropic=True,
+                          table=(4, 6, 4, 4) if quick else None)
     with Phase("plan", unit="pose", enabled=show) as ph:
         plan = make_plan(rig, opt, progress=ph.start)
         write_plan(plan, out / "plan.json")
@@ -229,7 +235,7 @@ def run_demo(out: Path, rig: RigFile, quick: bool = False, quiet: bool = False) 
     t0 = time.perf_counter()
     # the engine's own progress (a bar of poses; its line "acquire: …" off a terminal); the white reference is
     # recorded in the manifest and copied into the run, which is then self-contained
-    acquire(AcquireOptions(rig, str(out / "plan.json"), str(out / "run"), quiet=quiet,
+    acquire(AcquireOptions(rig, str(out / "plan.json"), str(out / "run"), scene=str(scene), quiet=quiet,
                            calibration=(str(out / "calibration.json"),)))
     times["acquire (simulation)"] = time.perf_counter() - t0
     manifest = read_manifest(out / "run" / "manifest.json")
@@ -248,16 +254,19 @@ def run_demo(out: Path, rig: RigFile, quick: bool = False, quiet: bool = False) 
 
     with Phase("report", total=3, unit="step", enabled=show) as ph:
         write_table(table, out / "table.npz")
-        write_table(table, out / "table.binary")
+        if not aniso:  # a MERL .binary holds isotropic tables
+            write_table(table, out / "table.binary")
         ph.update()
         truth_values = material_table(truth, table.shape)
         m = compare(table, truth_values)
         m_gt = compare(table, gt, gt_has)
         ph.update()
-        curves = slice_curves(table, truth_values, plan_theta_d_bins(plan, table.shape))
-        _slices_png(curves, out / "slices.png", f"{truth_name} on {rig.spec}: measured vs truth")
+        if not aniso:  # the slices are the isotropic table's (θh at fixed θd, φd)
+            curves = slice_curves(table, truth_values, plan_theta_d_bins(plan, table.shape))
+            _slices_png(curves, out / "slices.png", f"{truth_name} on {rig.spec}: measured vs truth")
         ph.update()
-        ph.done("table.npz, table.binary, the comparisons, slices.png")
+        ph.done("table.npz" + ("" if aniso else ", table.binary") + ", the comparisons"
+                + ("" if aniso else ", slices.png"))
     times["report"] = ph.elapsed
     # strict JSON: a metric with nothing to compute is null, never NaN (which is not JSON)
     atomic_write(out / "report.json", metrics_json({"metrics": m, "metrics_vs_pixel_truth": m_gt,
@@ -272,8 +281,14 @@ def run_demo(out: Path, rig: RigFile, quick: bool = False, quiet: bool = False) 
     lines += ["  " + x for x in report_lines(m)]
     lines.append("against the truth averaged over each bin's own pixels (the measurement's accuracy):")
     lines += ["  " + x for x in report_lines(m_gt, coverage=False)]
+    if aniso:
+        iso = table.isotropy()
+        lines.append(f"anisotropic table: {' × '.join(map(str, table.shape))} bins (θh, φh, θd, φd); variation along "
+                     f"φh {100 * iso['relative_rms']:.3g} % (relative RMS), χ²/dof {iso['chi2_per_dof'] or 0:.3g} "
+                     "against the standard errors")
     lines += _fit_lines(table, prior, out, rig, cal, noise, rounds=1 if quick else 4)
-    lines.append(f"wrote {out}: plan.json, calibration.json, run/, table.npz, table.binary, report.json, slices.png"
+    lines.append(f"wrote {out}: plan.json, calibration.json, run/, table.npz"
+                 + ("" if aniso else ", table.binary") + ", report.json" + ("" if aniso else ", slices.png")
                  + (", fitted.toml" if (out / "fitted.toml").exists() else ""))
     (out / "report.md").write_text("# gonio demo\n\n" + "\n".join(f"- {x}" for x in lines) + "\n")
     return lines

@@ -68,6 +68,7 @@ from gonio.physics.brdf.microfacet import distribution
 from gonio.physics.brdf.models import Fresnel, Microfacet
 from gonio.physics.geometry import from_half_diff
 from gonio.physics.table import VARIANCE_KEY, VARIANCE_SHOT, BRDFTable, above_horizon, bin_angles, bin_measure
+from gonio.physics.table.anisobins import above_horizon4, bin_angles4, bin_measure4
 
 __all__ = ["FAMILIES", "Family", "FitResult", "fit_table", "fit_data", "parse_model", "parse_bounds", "METRICS",
            "model_of", "material_doc", "material_text", "compare_families", "LUMA", "family_of", "truth_of", "small_step"]
@@ -108,10 +109,12 @@ class Family:
     diffuse: bool = False
     lobes: int = 1
     masking: str = "height-correlated"
+    #: αx, αy and the tangent angle in place of one α (issue 31): ``aniso-NDF-FRESNEL[+diffuse]``
+    anisotropic: bool = False
 
     @property
     def name(self) -> str:
-        return f"{self.ndf}-{self.fresnel}" + ("+diffuse" if self.diffuse else "")
+        return ("aniso-" if self.anisotropic else "") + f"{self.ndf}-{self.fresnel}" + ("+diffuse" if self.diffuse else "")
 
     @property
     def label(self) -> str:
@@ -128,16 +131,21 @@ def parse_model(text: str, lobes: int = 1, masking: str = "height-correlated") -
     known = sorted({f.name for f in FAMILIES} | {f"{n}-{fr}" for n in NDFS for fr in FRESNELS}
                    | {f"{n}-{fr}+diffuse" for n in NDFS for fr in FRESNELS})
     s = str(text).strip().lower()
+    aniso = s.startswith("aniso-")
+    s = s[len("aniso-"):] if aniso else s
     diffuse = s.endswith("+diffuse")
     base = s[: -len("+diffuse")] if diffuse else s
     ndf, _, fres = base.partition("-")
     if ndf not in NDFS or fres not in FRESNELS:
-        raise InputError("--model", f"unknown model {text!r}; known: {', '.join(known)}")
+        raise InputError("--model", f"unknown model {text!r}; known: {', '.join(known)} (and each with aniso- "
+                         "before it: αx, αy and the tangent angle)")
+    if aniso and lobes != 1:
+        raise InputError("--lobes", "an anisotropic family has one lobe in this version")
     if lobes not in (1, 2):
         raise InputError("--lobes", f"one or two specular lobes, got {lobes!r}")
     if masking not in ("height-correlated", "separable"):
         raise InputError("--masking", f"height-correlated or separable, got {masking!r}")
-    return Family(ndf, fres, diffuse, lobes, masking)
+    return Family(ndf, fres, diffuse, lobes, masking, aniso)
 
 
 # ------------------------------------------------------------------ parameters
@@ -151,8 +159,14 @@ class _Param:
 
 
 def _params(family: Family) -> list[_Param]:
-    """The parameters of a family, their physical bounds and the coarse grid of starts."""
-    out = [_Param("alpha", 1e-3, 1.5, (0.03, 0.1, 0.3))]
+    """The parameters of a family, their physical bounds and the coarse grid of starts. An anisotropic family's
+    tangent is in degrees, bounded by ±180° (the model has period 180°; the fit reports it in (−90°, 90°] with
+    αx ≥ αy, the same model)."""
+    if family.anisotropic:
+        out = [_Param("alpha_x", 1e-3, 1.5, (0.05, 0.3)), _Param("alpha_y", 1e-3, 1.5, (0.05, 0.3)),
+               _Param("tangent", -180.0, 180.0, (-60.0, 0.0, 60.0))]
+    else:
+        out = [_Param("alpha", 1e-3, 1.5, (0.03, 0.1, 0.3))]
     if family.fresnel == "conductor":  # η, k: from silver-like (0.15, 3.6) to aluminium- and iron-like
         out += [_Param("eta", 0.02, 10.0, (0.2, 1.5, 2.8), True), _Param("k", 0.0, 15.0, (3.0, 6.0), True)]
     elif family.fresnel == "dielectric":
@@ -169,7 +183,7 @@ def _params(family: Family) -> list[_Param]:
 def parse_bounds(items) -> dict[str, tuple[float, float]]:
     """``NAME=LO:HI`` strings (``--bound``) as {name: (lo, hi)}; InputError for a malformed one."""
     out = {}
-    names = {"alpha", "eta", "k", "f0", "diffuse", "second_alpha", "second_weight"}
+    names = {"alpha", "eta", "k", "f0", "diffuse", "second_alpha", "second_weight", "alpha_x", "alpha_y", "tangent"}
     for it in items or ():
         name, eq, rng = str(it).partition("=")
         lo, colon, hi = rng.partition(":")
@@ -248,7 +262,11 @@ class _Layout:
 
 def model_of(family: Family, values: dict) -> Microfacet:
     """The model of a family at parameter values (per-channel ones as RGB arrays)."""
-    a = float(values["alpha"])
+    if family.anisotropic:
+        ax, ay, tangent = float(values["alpha_x"]), float(values["alpha_y"]), math.radians(float(values["tangent"]))
+    else:
+        ax = ay = float(values["alpha"])
+        tangent = 0.0
     if family.fresnel == "conductor":
         fres = Fresnel("conductor", eta=np.asarray(values["eta"], dtype=np.float64) * np.ones(3),
                        k=np.asarray(values["k"], dtype=np.float64) * np.ones(3))
@@ -261,9 +279,9 @@ def model_of(family: Family, values: dict) -> Microfacet:
     if family.lobes == 2:
         s = float(values["second_alpha"])
         second = distribution(family.ndf, s, s)
-    return Microfacet(distribution(family.ndf, a, a), fres, diffuse=diffuse,
+    return Microfacet(distribution(family.ndf, ax, ay), fres, diffuse=diffuse,
                       correlated=family.masking == "height-correlated", second=second,
-                      second_weight=float(values.get("second_weight", 0.0)))
+                      second_weight=float(values.get("second_weight", 0.0)), tangent=tangent)
 
 
 # ------------------------------------------------------------------ data
@@ -295,7 +313,7 @@ class FitData:
                        None if self.corr is None else self.corr[rows], self.shot)
 
 
-def fit_data(table: BRDFTable, channels: str = "rgb", cutoff_deg: float = CUTOFF_DEG, source: str = "TABLE",
+def fit_data(table, channels: str = "rgb", cutoff_deg: float = CUTOFF_DEG, source: str = "TABLE",
              correction: np.ndarray | None = None) -> FitData:
     """The measured bins of ``table`` a fit takes (see the module docstring); InputError when there are none.
     ``correction`` (shape table.shape + (3,)): per bin and channel, what the bin holds over the model's value at
@@ -304,40 +322,47 @@ def fit_data(table: BRDFTable, channels: str = "rgb", cutoff_deg: float = CUTOFF
         raise InputError("--channels", f"rgb or luminance, got {channels!r}")
     shape = tuple(table.shape)
     measured = table.measured  # (..., 3): counted samples in the channel (a filled layer is not in it)
-    up = above_horizon(shape)
-    th, td, pd = bin_angles(shape)
-    i, j, k = np.nonzero(up & measured.any(axis=-1))
-    wi, wo = from_half_diff(th[i], td[j], pd[k])
+    aniso = len(shape) == 4  # an anisotropic table (θh, φh, θd, φd): its bins' directions carry φh
+    up = above_horizon4(shape) if aniso else above_horizon(shape)
+    idx = np.nonzero(up & measured.any(axis=-1))
+    if aniso:
+        th, ph, td, pd = bin_angles4(shape)
+        wi, wo = from_half_diff(th[idx[0]], td[idx[2]], pd[idx[3]], ph[idx[1]])
+    else:
+        th, td, pd = bin_angles(shape)
+        wi, wo = from_half_diff(th[idx[0]], td[idx[1]], pd[idx[2]])
     wi, wo = np.asarray(wi), np.asarray(wo)
     centre_up = (wi[:, 2] > 0) & (wo[:, 2] > 0)  # a bin cut by the horizon whose centre is below it: left out
-    i, j, k, wi, wo = i[centre_up], j[centre_up], k[centre_up], wi[centre_up], wo[centre_up]
-    if i.size == 0:
+    idx, wi, wo = tuple(a[centre_up] for a in idx), wi[centre_up], wo[centre_up]
+    if idx[0].size == 0:
         raise InputError(source, "the table has no measured bins above the horizon: nothing to fit (a filled "
                          "layer is never fitted)")
-    f = table.mean[i, j, k]
-    valid = measured[i, j, k]
-    se = _std_errors(table, i, j, k, valid)
+    f = table.mean[idx]
+    valid = measured[idx]
+    se = _std_errors(table, idx, valid)
     if channels == "luminance":
         keep = valid.all(axis=1)
         f = (f[keep] @ LUMA)[:, None]
         se = np.sqrt((se[keep] ** 2) @ (LUMA**2))[:, None]
-        i, j, k, wi, wo = i[keep], j[keep], k[keep], wi[keep], wo[keep]
-        valid = np.ones((i.size, 1), dtype=bool)
-        if i.size == 0:
+        idx, wi, wo = tuple(a[keep] for a in idx), wi[keep], wo[keep]
+        valid = np.ones((idx[0].size, 1), dtype=bool)
+        if idx[0].size == 0:
             raise InputError(source, "no bin is measured in all three channels: fit --channels rgb")
     cut = math.cos(math.radians(cutoff_deg))
-    corr = None if correction is None else np.asarray(correction, dtype=np.float64)[i, j, k]
-    return FitData(wi, wo, f, se, bin_measure(shape)[i, j, k], np.clip(wi[:, 2], 0.0, 1.0),
-                   (wi[:, 2] < cut) | (wo[:, 2] < cut), valid, channels, np.ravel_multi_index((i, j, k), shape), corr,
+    corr = None if correction is None else np.asarray(correction, dtype=np.float64)[idx]
+    measure = bin_measure4(shape) if aniso else bin_measure(shape)
+    return FitData(wi, wo, f, se, measure[idx], np.clip(wi[:, 2], 0.0, 1.0),
+                   (wi[:, 2] < cut) | (wo[:, 2] < cut), valid, channels, np.ravel_multi_index(idx, shape), corr,
                    table.metadata.get(VARIANCE_KEY) == VARIANCE_SHOT)
 
 
-def _std_errors(table: BRDFTable, i, j, k, valid) -> np.ndarray:
-    """The table's standard error of each (bin, channel) taken, NaN where none is known. The rows are in the
-    table's C order (np.nonzero's), so valid's entries in C order are the mask's."""
+def _std_errors(table, idx, valid) -> np.ndarray:
+    """The table's standard error of each (bin, channel) taken, NaN where none is known. The rows (bin index
+    arrays ``idx``, one per axis) are in the table's C order (np.nonzero's), so valid's entries in C order are the
+    mask's."""
     se = np.full(valid.shape, np.nan)
     full = np.zeros(table.mean.shape, dtype=bool)
-    full[i[:, None], j[:, None], k[:, None], np.arange(3)[None, :]] = valid
+    full[tuple(a[:, None] for a in idx) + (np.arange(3)[None, :],)] = valid
     se[valid] = table.std_error(where=full)
     return se
 
@@ -466,6 +491,9 @@ def fit_table(table: BRDFTable, family: Family, metric: str = "log", channels: s
     reweighting rounds, unless ``reweight`` is False (a first fit whose caller reweights)."""
     if metric not in METRICS:
         raise InputError("--metric", f"unknown metric {metric!r}; expected one of: {', '.join(METRICS)}")
+    if family.anisotropic and len(tuple(table.shape)) != 4:
+        raise InputError("--model", f"{family.name} needs an anisotropic table, whose bins carry the half vector's "
+                         "azimuth φh: reduce a run planned with gonio plan --anisotropic")
     # one BLAS thread: the optimiser's small SVDs leave OpenBLAS's threads spinning, which starves the
     # model's parallel kernel — on two cores the fit ran 10 times slower (decision 0032)
     with threadpool_limits(1, user_api="blas"):
@@ -519,7 +547,7 @@ def _fit(table, family, metric, channels, bounds, cutoff_deg, source, data, x0=N
     coarse, medium = _Residuals(sub, metric, source), _Residuals(mid, metric, source)
     if family.lobes == 1 and any(k.startswith("second_") for k in (bounds or {})):
         raise InputError("--bound", "second_alpha and second_weight are the second lobe's: give --lobes 2")
-    one = Family(family.ndf, family.fresnel, family.diffuse, 1, family.masking)
+    one = replace(family, lobes=1)
     lay1 = _Layout(one, nc, {k: v for k, v in (bounds or {}).items() if not k.startswith("second_")})
     nfev = 0
 
@@ -578,6 +606,8 @@ def _fit(table, family, metric, channels, bounds, cutoff_deg, source, data, x0=N
             x[w] = 1.0 - x[w]
             J[:, [a, a2]] = J[:, [a2, a]]
             J[:, w] = -J[:, w]
+    if fam.anisotropic:
+        _one_way(x, J, lay)
     m, n = full.m, x.size
     dof = max(1, m - n)
     rss = float(np.sum(r.fun**2))
@@ -622,6 +652,18 @@ def _fit(table, family, metric, channels, bounds, cutoff_deg, source, data, x0=N
                      int(data.f.shape[0]), n_starts, int(nfev), time.perf_counter() - t0, at_bound, sens)
 
 
+def _one_way(x, J, lay) -> None:
+    """An anisotropic fit's (αx, αy, τ) in place, reported one way: (αx, αy, τ) is the model (αy, αx, τ + 90°), and
+    τ the model τ + 180°, so αx ≥ αy (where their bounds are alike) and τ in (−90°, 90°]. The columns of J follow
+    the swap; a shift of τ leaves its column as it is."""
+    a, b, t = lay.slices["alpha_x"].start, lay.slices["alpha_y"].start, lay.slices["tangent"].start
+    if x[a] < x[b] and lay.lo[a] == lay.lo[b] and lay.hi[a] == lay.hi[b]:
+        x[[a, b]] = x[[b, a]]
+        J[:, [a, b]] = J[:, [b, a]]
+        x[t] += 90.0
+    x[t] = 90.0 - (90.0 - x[t]) % 180.0
+
+
 def compare_families(table: BRDFTable, metric: str = "log", channels: str = "rgb", lobes: int = 1,
                      families=FAMILIES, cutoff_deg: float = CUTOFF_DEG, source: str = "TABLE") -> list[FitResult]:
     """Every family fitted (the same data), sorted by the chosen metric, best first."""
@@ -640,7 +682,12 @@ def material_doc(result: FitResult, name: str) -> dict:
     v, fam = result.values, result.family
     rgb = [round(float(x), 10) for x in np.asarray(v.get("diffuse", np.zeros(3))) * np.ones(3)]
     t = {"name": name, "description": f"fitted by gonio fit: {fam.label}, {result.metric} metric",
-         "model": "microfacet", "ndf": fam.ndf, "alpha": float(v["alpha"]), "fresnel": fam.fresnel}
+         "model": "microfacet", "ndf": fam.ndf}
+    if fam.anisotropic:
+        t.update(alpha_x=float(v["alpha_x"]), alpha_y=float(v["alpha_y"]), tangent_deg=float(v["tangent"]))
+    else:
+        t["alpha"] = float(v["alpha"])
+    t["fresnel"] = fam.fresnel
     if fam.fresnel == "conductor":
         t["eta"] = [float(x) for x in np.asarray(v["eta"]) * np.ones(3)]
         t["k"] = [float(x) for x in np.asarray(v["k"]) * np.ones(3)]
@@ -663,8 +710,9 @@ def family_of(doc: dict) -> Family | None:
         return None
     d = t.get("diffuse", 0.0)
     has_diffuse = bool(np.any(np.asarray(d, dtype=np.float64) > 0))
+    aniso = ("alpha_x" in t and t.get("alpha_x") != t.get("alpha_y")) or bool(t.get("tangent_deg", 0.0))
     return Family(t.get("ndf", "ggx"), t["fresnel"], has_diffuse, 2 if "second_alpha" in t else 1,
-                  t.get("masking", "height-correlated"))
+                  t.get("masking", "height-correlated"), aniso)
 
 
 def truth_of(doc: dict, names) -> dict:
@@ -674,7 +722,8 @@ def truth_of(doc: dict, names) -> dict:
     out = {}
     for name in names:
         base, _, ch = name.rpartition("_") if name[-2:] in ("_r", "_g", "_b") else (name, "", "")
-        v = t.get(base)
+        # an anisotropic fit's tangent is the file's tangent_deg (0 where it has none: the material's x)
+        v = t.get(base) if base != "tangent" else t.get("tangent_deg", 0.0 if "alpha_x" in t else None)
         if v is None:
             out[name] = None
             continue

@@ -15,6 +15,7 @@ A material file holds one table, ``[material]``::
     multiple_scattering = false    # Kulla–Conty compensation (default false)
     second_alpha = 0.05            # optional second specular lobe (same ndf, Fresnel, masking),
     second_weight = 0.3            #   mixed in as (1 − w) f_s(alpha) + w f_s(second_alpha)
+    tangent_deg = 0.0              # alpha_x's axis turned from the sample's x, degrees (default 0)
 
 For ``fresnel = "schlick"`` give either ``f0`` (normal-incidence reflectance
 per channel) or ``eta`` (and, for a metal, ``k``), from which F0 is computed.
@@ -26,6 +27,8 @@ parsed by :mod:`tomllib` and never evaluated.
 """
 
 from __future__ import annotations
+
+import math
 
 from collections.abc import Mapping
 from importlib import resources
@@ -50,7 +53,7 @@ _COMMON = {"name", "description", "model"}
 _KEYS = {
     "microfacet": _COMMON
     | {"ndf", "alpha", "alpha_x", "alpha_y", "fresnel", "eta", "k", "f0", "diffuse", "masking", "multiple_scattering",
-       "second_alpha", "second_weight"},
+       "second_alpha", "second_weight", "tangent_deg"},
     "lambert": _COMMON | {"diffuse"},
 }
 _FRESNEL_KINDS = ["conductor", "dielectric", "schlick"]
@@ -253,4 +256,6 @@ def load_material(source: str | Path | Mapping, name: str | None = None):
         multiple_scattering=ms,
         second=second,
         second_weight=weight,
+        # the anisotropy's axis turned from the sample's x (degrees, counter-clockwise about the normal)
+        tangent=math.radians(r.number("tangent_deg", -180.0, 180.0)) if "tangent_deg" in table else 0.0,
     )

@@ -153,6 +153,9 @@ def mitsuba_dict(model) -> tuple[dict, list[str]]:
         notes.append("tangent frame: alpha_u is the width along the material's x axis (the tangent φh is measured "
                      "from), alpha_v along y; Mitsuba takes alpha_u along the shape's shading tangent (dp/du), so "
                      "the shape's u direction must follow the sample's tangent")
+        if model.tangent:
+            notes[-1] += (f"; this material's x axis is turned {math.degrees(model.tangent):g}° from the sample's x "
+                          "(its tangent_deg): turn the shape's u by as much")
     if model.multiple_scattering:
         notes.append(_ms_note("Mitsuba's rough BSDFs scatter once", model))
     return out, notes

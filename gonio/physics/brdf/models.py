@@ -98,6 +98,10 @@ class Microfacet:
         computed here, once, and only when this is True.
     second : a second specular lobe's distribution (same kind), mixed in with
         weight ``second_weight`` w ∈ [0, 1]: (1 − w) f_s + w f_s,2.
+    tangent : the angle (radians) from the sample's x axis to the material's
+        (the direction of ``alpha_x``), about the normal, counter-clockwise: a
+        brushed sample mounted turned. The model is evaluated at the directions
+        turned by −tangent (the material's frame); 0 for an isotropic one.
     """
 
     distribution: MicrofacetDistribution
@@ -107,6 +111,7 @@ class Microfacet:
     multiple_scattering: bool = False
     second: MicrofacetDistribution | None = None
     second_weight: float = 0.0
+    tangent: float = 0.0
     _ms: KullaConty | None = field(default=None, init=False, repr=False, compare=False)
     _two: list | None = field(default=None, init=False, repr=False, compare=False)
 
@@ -115,6 +120,8 @@ class Microfacet:
         w = float(self.second_weight)
         if not (math.isfinite(w) and 0.0 <= w <= 1.0):
             raise ValueError(f"second_weight must be in [0, 1], got {self.second_weight!r}")
+        if not math.isfinite(float(self.tangent)):
+            raise ValueError(f"tangent must be a finite angle in radians, got {self.tangent!r}")
         if self.second is not None and type(self.second) is not type(self.distribution):
             raise ValueError("the second lobe's distribution is of the first one's kind")
         if self.second is not None and self.multiple_scattering:
@@ -161,6 +168,19 @@ class Microfacet:
         return _kernels.microfacet_specular(wi, wo, ndf, float(ax), float(ay), fr_.kind, fr_.eta, fr_.k, fr_.f0,
                                             self.correlated, dt, diffuse)
 
+    def _turned(self, wi, wo):
+        """(wi, wo) in the material's frame: turned by −tangent about the normal (the identity for 0)."""
+        if not self.tangent:
+            return wi, wo
+        c, s = math.cos(self.tangent), math.sin(self.tangent)
+
+        def turn(w):
+            w = np.asarray(w)
+            x, y = w[..., 0], w[..., 1]
+            return np.stack([c * x + s * y, c * y - s * x, w[..., 2]], axis=-1)
+
+        return turn(wi), turn(wo)
+
     def specular(self, wi, wo) -> np.ndarray:
         """The single-scattering term D F G2 / (4 cos θi cos θo), shape (..., 3).
 
@@ -168,13 +188,19 @@ class Microfacet:
         (gonio.physics.brdf.kernels) when numba is there; they compute the same
         formulas and guards as :meth:`specular_numpy`, 10–40 times faster.
         """
+        return self._specular(*self._turned(wi, wo))
+
+    def _specular(self, wi, wo) -> np.ndarray:
         ndf = self._kernel_ndf()
         if ndf is not None:
             return self._compiled(wi, wo, ndf)  # the kernel applies the non-finite rule (0028)
-        return self.specular_numpy(wi, wo)
+        return self._specular_numpy(wi, wo)
 
     def specular_numpy(self, wi, wo) -> np.ndarray:
         """:meth:`specular` in numpy array expressions (any distribution)."""
+        return self._specular_numpy(*self._turned(wi, wo))
+
+    def _specular_numpy(self, wi, wo) -> np.ndarray:
         if self.second is not None:
             return self._mixed(wi, wo, lambda lobe: lobe.specular_numpy(wi, wo))
         wi = np.asarray(wi)
@@ -195,6 +221,9 @@ class Microfacet:
 
     def eval(self, wi, wo) -> np.ndarray:
         """BRDF value in 1/sr, shape (..., 3); NaN for a pair with a non-finite component."""
+        return self._eval(*self._turned(wi, wo))
+
+    def _eval(self, wi, wo) -> np.ndarray:
         ndf = self._kernel_ndf()
         if ndf is not None and self._ms is None:
             # the kernel adds the diffuse term and applies the non-finite rule in its loop: no isfinite
@@ -205,8 +234,8 @@ class Microfacet:
         dt = float_dtype(wi, wo)
         wi, wo, bad = finite_directions(wi, wo, dt)
         if bad is not None:
-            return nan_where(self.eval(wi, wo), bad)
-        out = self.specular(wi, wo)
+            return nan_where(self._eval(wi, wo), bad)
+        out = self._specular(wi, wo)
         added = False
         if np.any(self.diffuse):
             up = (as_float(wi, dt)[..., 2] > 0) & (as_float(wo, dt)[..., 2] > 0)

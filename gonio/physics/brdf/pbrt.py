@@ -24,6 +24,8 @@ are checked against pbrt-v4's parameter names and the mixture's convention, read
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from gonio.physics.brdf.microfacet import GGX
@@ -102,6 +104,9 @@ def pbrt_material(model, name: str, comments=()) -> tuple[str, list[str]]:
             notes.append("tangent frame: uroughness is the width along the material's x axis (the tangent φh is "
                          "measured from), vroughness along y; pbrt takes u along the shape's dp/du, so the shape's u "
                          "direction must follow the sample's tangent")
+            if model.tangent:
+                notes[-1] += (f"; this material's x axis is turned {math.degrees(model.tangent):g}° from the "
+                              "sample's x (its tangent_deg): turn the shape's u by as much")
         if model.multiple_scattering:
             notes.append(_ms_note("pbrt's conductor scatters once", model))
     else:

@@ -46,9 +46,9 @@ def test_the_isotropic_readers_refuse_it_by_name_and_the_anisotropic_reader_refu
     for read in (read_npz, read_table):
         with pytest.raises(InputError, match="anisotropic table"):
             read(tmp_path / "a.npz")
-    # a command that reads isotropic tables says so in one line (fit, which has no anisotropic family yet)
+    # a command that reads isotropic tables says so in one line (the .bsdf export, isotropic in this version)
     write_npz(BRDFTable((6, 5, 10)), tmp_path / "i.npz")
-    assert main(["fit", str(tmp_path / "a.npz"), "--model", "ggx-conductor", "-o", str(tmp_path / "f.toml")]) == 2
+    assert main(["export", str(tmp_path / "a.npz"), "--format", "rgl-bsdf", "-o", str(tmp_path / "a.bsdf")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "anisotropic table" in err and "Traceback" not in err
     with pytest.raises(InputError, match="expected 'gonio-aniso-brdf-table'"):

@@ -2,6 +2,8 @@
 same pixels, the compiled and numpy paths alike, live reduction and Dask's chunks the same table, and an isotropic
 material measured anisotropically flat in φh within its errors."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -23,10 +25,19 @@ pytestmark = pytest.mark.slow
 
 CAL = Calibration((3.0e5, 3.5e5, 2.5e5))
 RUNS = {"brushed": ("brushed-aluminium", (4, 6, 4, 4), (1, 1, 2, 2)),
-        "plastic": ("plastic-beckmann", (4, 8, 4, 4), (2, 1, 2, 2))}
+        "plastic": ("plastic-beckmann", (4, 8, 4, 4), (1, 1, 2, 2))}
+#: the brushed sample is mounted turned: its anisotropy's axis 17° from the sample's x (what the fit recovers); one
+#: lobe (no Kulla–Conty), so that the fitted family holds the truth
+TANGENT_DEG = 17.0
+TURNED = {"name": "brushed-turned", "model": "microfacet", "ndf": "ggx", "alpha_x": 0.35, "alpha_y": 0.08,
+          "fresnel": "conductor", "eta": [1.66, 0.96, 0.62], "k": [8.1, 6.7, 5.4], "tangent_deg": TANGENT_DEG}
+SCENE = NOISY_SCENE.replace('material = "{material}"\n', "") + "[material]\n" + "".join(
+    f"{k} = {json.dumps(v)}\n" for k, v in TURNED.items())
 
 
 def _material(name):
+    if name == "brushed-aluminium":  # the scene's: turned, one lobe
+        return load_material({"material": TURNED})
     return load_material(read_toml(resolve_material(name), "material"), name=name)
 
 
@@ -37,7 +48,8 @@ def a_run(request, tmp_path_factory):
     rig = load_rig(GONIO4_320)
     opt = PlanOptions("merl-grid", stride=stride, prior=material, anisotropic=True, table=shape)
     write_plan(make_plan(rig, opt), tmp / "plan.json")
-    (tmp / "scene.toml").write_text(NOISY_SCENE.format(seed=5, material=material))
+    scene = SCENE.format(seed=5) if request.param == "brushed" else NOISY_SCENE.format(seed=5, material=material)
+    (tmp / "scene.toml").write_text(scene)
     acquire(AcquireOptions(rig, str(tmp / "plan.json"), str(tmp / "run"), scene=str(tmp / "scene.toml"), quiet=True))
     return request.param, rig, tmp / "run", shape
 
@@ -128,3 +140,60 @@ def test_an_isotropic_plan_and_reduction_of_an_anisotropic_sample_say_what_they_
         assert main(["reduce", str(d / "run"), *cal, "-o", str(d / "t.npz"), "--quiet"]) == 0
         out = capsys.readouterr().out
         assert ("warning: the run's scene renders an anisotropic material" in out) is warned
+
+
+def test_the_fit_with_the_run_recovers_the_sample_within_its_errors(a_run, request):
+    """`gonio fit TABLE --run RUN` of the 4D table (issue 31): the turned brushed metal's αx, αy, η, k within 3
+    standard errors and its tangent — the angle between its anisotropy's axis and the spin's zero, the tangent
+    calibration fitted from the measured highlight — within 0.2° of the scene's; the plastic's isotropic family
+    on its 4D table likewise. Fails with the tangent turned the wrong way in the model, the fit's bins without φh,
+    or the bins' pixel corrections left out (the centre values of these coarse bins put the tangent 0.3° and η
+    hundreds of errors away)."""
+    from gonio.studies.fit import parse_model
+    from gonio.studies.fitrun import fit_with_run
+
+    name, rig, run, _ = a_run
+    if name == "plastic":  # a known gap, kept in view: it passes once the fit models what these coarse bins hold
+        request.applymarker(pytest.mark.xfail(strict=True, reason="the isotropic family on this coarse 4D table "
+                                              "comes to α 0.10077 ± 1.8e-6 with --run (430 errors; issue 31's note)"))
+    table, _ = reducer.reduce_run(run, rig, CAL)
+    if name == "brushed":
+        family, truth = parse_model("aniso-ggx-conductor"), {"alpha_x": 0.35, "alpha_y": 0.08, "tangent": TANGENT_DEG,
+                                                            "eta_r": 1.66, "eta_g": 0.96, "eta_b": 0.62,
+                                                            "k_r": 8.1, "k_g": 6.7, "k_b": 5.4}
+    else:
+        family, truth = parse_model("beckmann-dielectric+diffuse"), {"alpha": 0.1, "eta": 1.5}
+    r, _ = fit_with_run(table, family, run, rig, CAL, NoiseModel(), metric="chi2")
+    got = dict(zip(r.names, zip(r.x, r.se)))
+    for k, v in truth.items():
+        x, se = got[k]
+        assert abs(x - v) < 3 * se, (k, x, se, v)
+    if name == "brushed":
+        assert abs(got["tangent"][0] - TANGENT_DEG) < 0.2
+    assert 0.8 < r.metrics["chi2_dof"] < 1.3
+
+
+def test_gonio_fit_with_the_run_records_the_tangent_in_the_run(a_run, tmp_path, capsys):
+    """The tangent calibration is written into the run (tangent.json, with its error and the table it came from)
+    and into the fitted material (tangent_deg); an isotropic family records none."""
+    from gonio.cli.main import main
+    from gonio.physics.table.formats import write_npz
+
+    name, rig, run, _ = a_run
+    if name == "plastic":
+        pytest.skip("the brushed run's: the plastic has no tangent")
+    table, _ = reducer.reduce_run(run, rig, CAL)
+    write_npz(table, tmp_path / "t.npz")
+    assert main(["calibrate", "white-reference", "--rig", GONIO4_320, "-o", str(tmp_path / "cal.json")]) == 0
+    args = ["fit", str(tmp_path / "t.npz"), "--run", str(run), "--calibration", str(tmp_path / "cal.json"),
+            "--metric", "chi2"]
+    (run / "tangent.json").unlink(missing_ok=True)
+    assert main([*args, "--model", "ggx-conductor", "-o", str(tmp_path / "iso.toml")]) == 0
+    assert not (run / "tangent.json").exists()
+    assert main([*args, "--model", "aniso-ggx-conductor", "-o", str(tmp_path / "f.toml")]) == 0
+    out = capsys.readouterr().out
+    rec = json.loads((run / "tangent.json").read_text())
+    assert rec["format"] == "gonio-tangent-calibration" and abs(rec["tangent_deg"] - TANGENT_DEG) < 0.2
+    assert 0 < rec["stderr_deg"] < 0.05 and rec["table"] == str(tmp_path / "t.npz")
+    assert f"{rec['tangent_deg']:.4f}°" in out and "recorded in" in out
+    assert read_toml(tmp_path / "f.toml", "material")["material"]["tangent_deg"] == pytest.approx(rec["tangent_deg"])

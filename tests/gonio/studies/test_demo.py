@@ -114,3 +114,37 @@ def test_gonio_fit_with_the_run_lists_the_calibrations_share(demo, tmp_path, cap
         total, cal = float(row[2]), float(row[3])
         assert 0 < cal <= total, row
     load_material(tmp_path / "f.toml")
+
+
+@pytest.mark.slow
+def test_the_demo_of_an_anisotropic_scene_measures_it_in_4d(tmp_path):
+    """gonio demo --scene sim:gonio4-aniso (issue 31), on the small gonio4 rig: an anisotropic plan, a 4D table
+    whose errors hold against the truth over its pixels, anisotropic beyond them, and the aniso- family's fit with
+    the tangent; no MERL .binary or isotropic slices. Fails where the demo takes the isotropic path for an
+    anisotropic scene (a MERL table, the tangent never fitted) or renders the rig's own scene instead."""
+    from gonio.physics.table.formats import read_aniso_npz
+    from gonio.rigs.scenes import resolve_scene
+    from tests.helpers import GONIO4_320
+
+    lines = run_demo(tmp_path / "d", load_rig(GONIO4_320), quick=True, quiet=True,
+                     scene=resolve_scene("sim:gonio4-aniso"))
+    text = "\n".join(lines)
+    assert "brushed-aluminium-turned" in lines[0] and "anisotropic table: 4 × 6 × 4 × 4 bins" in text
+    t = read_aniso_npz(tmp_path / "d" / "table.npz")
+    assert t.isotropy()["p_value"] < 1e-6
+    report = json.loads((tmp_path / "d" / "report.json").read_text())
+    assert abs(report["metrics_vs_pixel_truth"]["z"]["std"] - 1.0) < 0.15
+    tangent = next(ln for ln in lines if ln.strip().startswith("tangent"))
+    assert abs(float(tangent.split()[1]) - 17.0) < 0.5  # one round of the pixels' correction (--quick)
+    assert not (tmp_path / "d" / "table.binary").exists() and not (tmp_path / "d" / "slices.png").exists()
+
+
+def test_a_bundled_scene_is_found_by_name_and_an_unknown_one_named_with_the_bundled_ones(tmp_path):
+    from gonio.base.errors import InputError
+    from gonio.rigs.scenes import resolve_scene
+
+    assert resolve_scene("sim:gonio4-aniso").name == "gonio4-aniso-scene.toml"
+    with pytest.raises(InputError, match="bundled: .*sim:gonio4-aniso"):
+        resolve_scene("sim:gonio5")
+    with pytest.raises(InputError, match="no such scene file"):
+        resolve_scene(str(tmp_path / "none.toml"))
