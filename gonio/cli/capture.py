@@ -9,6 +9,7 @@ import numpy as np
 
 from drivers.errors import DeviceError
 from drivers.raw import write_dng
+from gonio.rigs.scenes import scene_arg
 from gonio.base.errors import InputError
 from gonio.base.outputs import output_file
 from gonio.rigs.kinematics import Unreachable
@@ -37,7 +38,7 @@ def register(sub) -> None:
         "and write it as DNG; print its statistics. Simulated rigs render their scene.",
     )
     p.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4 / sim:sphere")
-    p.add_argument("--scene", metavar="SCENE", help="scene file for a simulated rig (default: the rig's own)")
+    p.add_argument("--scene", type=scene_arg, metavar="SCENE", help="scene file for a simulated rig (default: the rig's own)")
     p.add_argument("--at", type=_pose, metavar="AXIS=DEG[,…]",
                    help="move these axes first (default: stay at the pose the rig is in after connecting)")
     p.add_argument("--exposure", type=float, required=True, metavar="S", help="exposure time in seconds")

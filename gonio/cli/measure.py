@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+from gonio.rigs.scenes import scene_arg
 from gonio.base.errors import GonioError, InputError
 from gonio.base.files import atomic_write
 from gonio.base.outputs import input_file, input_folder, output_file, output_folder
@@ -120,7 +121,7 @@ def register(sub) -> None:
                         "CAL.frames/ with their checksums (a simulated rig's scene in CAL-scene.toml).")
     w.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4 / sim:sphere")
     w.add_argument("--albedo", type=float, default=0.98, help="the target's albedo (default 0.98)")
-    w.add_argument("--scene", metavar="SCENE", help="simulated rigs: the scene whose sensor and light to use "
+    w.add_argument("--scene", type=scene_arg, metavar="SCENE", help="simulated rigs: the scene whose sensor and light to use "
                    "(default: the rig's own); its material is replaced by the target")
     w.add_argument("-o", "--output", required=True, metavar="CAL.json", help="the calibration file to write")
     w.set_defaults(func=cmd_white_reference)
@@ -149,7 +150,7 @@ def register(sub) -> None:
                     "it is refused and nothing is written")
     rd.add_argument("--camera", metavar="CAM.json", help="camera calibration for the reference's geometry")
     rd.add_argument("--pose", metavar="POSE.json", help="pose calibration for the reference's geometry")
-    rd.add_argument("--scene", metavar="SCENE", help="simulated rigs: the scene whose sensor and light to use "
+    rd.add_argument("--scene", type=scene_arg, metavar="SCENE", help="simulated rigs: the scene whose sensor and light to use "
                     "(default: the rig's own); its material is replaced by the target")
     rd.add_argument("-o", "--output", required=True, metavar="CAL.json", help="the calibration file to write")
     rd.set_defaults(func=cmd_radiometric)
@@ -167,7 +168,7 @@ def register(sub) -> None:
     _board_arguments(cc)
     cc.add_argument("--distance-tolerance-mm", type=float, default=1.0, metavar="MM",
                     help="uncertainty of the rig's camera-to-sample distance (default 1 mm)")
-    cc.add_argument("--scene", metavar="SCENE", help="simulated rigs: the scene whose camera and light to use "
+    cc.add_argument("--scene", type=scene_arg, metavar="SCENE", help="simulated rigs: the scene whose camera and light to use "
                     "(default: the rig's own); the board replaces its material")
     cc.add_argument("-o", "--output", required=True, metavar="CAM.json", help="the calibration file to write")
     cc.set_defaults(func=cmd_camera)
@@ -183,7 +184,7 @@ def register(sub) -> None:
     cp.add_argument("--camera", metavar="CAM.json", help="camera calibration (default: the nominal camera)")
     cp.add_argument("--images", metavar="FOLDER", help="board images captured by gonio at known stage poses")
     _board_arguments(cp)
-    cp.add_argument("--scene", metavar="SCENE", help="simulated rigs: the scene (default: the rig's own); the board "
+    cp.add_argument("--scene", type=scene_arg, metavar="SCENE", help="simulated rigs: the scene (default: the rig's own); the board "
                     "replaces its material")
     cp.add_argument("-o", "--output", required=True, metavar="POSE.json", help="the calibration file to write")
     cp.set_defaults(func=cmd_pose)
@@ -199,7 +200,7 @@ def register(sub) -> None:
     cl.add_argument("--pose", metavar="POSE.json", help="the stage's pose calibration (needed where there is a "
                     "sample stage; a sphere rig has none)")
     cl.add_argument("--camera", metavar="CAM.json", help="camera calibration (default: the nominal camera)")
-    cl.add_argument("--scene", metavar="SCENE", help="simulated rigs: the scene (default: the rig's own); the "
+    cl.add_argument("--scene", type=scene_arg, metavar="SCENE", help="simulated rigs: the scene (default: the rig's own); the "
                     "mirror replaces its material")
     cl.add_argument("-o", "--output", required=True, metavar="POSE.json", help="the pose calibration to write")
     cl.set_defaults(func=cmd_light)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from drivers.errors import DeviceError
+from gonio.rigs.scenes import scene_arg
 from gonio.base.errors import InputError
 from gonio.rigs.kinematics import Unreachable
 from gonio.rigs.rig import open_rig
@@ -22,7 +23,7 @@ def register(sub) -> None:
                                     "AXIS=DEG for every axis")):
         q = rs.add_parser(name, help=helptext, description=helptext[0].upper() + helptext[1:] + ".")
         q.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4 / sim:sphere")
-        q.add_argument("--scene", metavar="SCENE", help="scene file for a simulated rig (default: the rig's own)")
+        q.add_argument("--scene", type=scene_arg, metavar="SCENE", help="scene file for a simulated rig (default: the rig's own)")
         if name in ("move", "zero"):
             q.add_argument("targets", nargs="+", metavar="AXIS=DEG", help="e.g. yaw=10 light=45")
         q.set_defaults(func=cmd_rig)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from gonio.rigs.scenes import scene_arg
 from gonio.acquisition.engine import AcquireOptions, acquire, dry_run
 from gonio.acquisition.planfile import read_plan, summary, write_plan
 from gonio.acquisition.planner import SCHEMES, PlanOptions, make_plan
@@ -82,7 +83,7 @@ def register(sub) -> None:
     a.add_argument("--rig", required=True, metavar="RIG", help="a rig file, or sim:gonio4 / sim:sphere")
     a.add_argument("--plan", metavar="PLAN.json", help="the plan to run (not with --adaptive, which plans its rounds)")
     a.add_argument("--out", required=True, metavar="RUN", help="the run directory")
-    a.add_argument("--scene", metavar="SCENE", help="scene file for a simulated rig (default: the rig's own)")
+    a.add_argument("--scene", type=scene_arg, metavar="SCENE", help="scene file for a simulated rig (default: the rig's own)")
     a.add_argument("--calibration", action="append", metavar="FILE",
                    help="a calibration of this rig to record in the run's manifest (repeatable: radiometric, camera, "
                    "pose); gonio reduce uses them unless told otherwise")

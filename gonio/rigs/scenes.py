@@ -12,7 +12,21 @@ from gonio.base.errors import InputError
 from gonio.base.tomlfile import dumps_toml, read_toml
 from gonio.physics.brdf import load_material, resolve_material
 
-__all__ = ["resolve_scene", "scene_material", "scene_variant"]
+__all__ = ["resolve_scene", "scene_arg", "scene_material", "scene_variant"]
+
+
+def scene_arg(text: str) -> str:
+    """A ``--scene`` argument: a bundled scene's name (``sim:NAME``) as its file's path, any other text unchanged
+    (the command checks the file, as before). An unknown bundled name is refused by argparse with the bundled
+    ones named."""
+    import argparse
+
+    if not str(text).startswith("sim:"):
+        return text
+    try:
+        return str(resolve_scene(text))
+    except InputError as e:
+        raise argparse.ArgumentTypeError(e.message) from None
 
 
 def resolve_scene(spec: str) -> Path:
