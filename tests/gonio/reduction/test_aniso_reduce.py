@@ -197,3 +197,21 @@ def test_gonio_fit_with_the_run_records_the_tangent_in_the_run(a_run, tmp_path, 
     assert 0 < rec["stderr_deg"] < 0.05 and rec["table"] == str(tmp_path / "t.npz")
     assert f"{rec['tangent_deg']:.4f}°" in out and "recorded in" in out
     assert read_toml(tmp_path / "f.toml", "material")["material"]["tangent_deg"] == pytest.approx(rec["tangent_deg"])
+
+
+def test_acquire_reduce_writes_the_plan_s_4d_table_and_refuses_a_merl_one(tmp_path, capsys):
+    """acquire --reduce takes the table's shape from the plan (a MERL-shaped live table of a 4D run would be
+    silently isotropic), and a .binary output for a 4D run is refused before anything runs."""
+    from gonio.cli.main import main
+    from gonio.physics.table.formats import read_aniso_npz
+
+    assert main(["plan", "--rig", GONIO4_320, "--anisotropic", "--resolution", "2,3,2,2", "--prior",
+                 "brushed-aluminium", "-o", str(tmp_path / "p.json")]) == 0
+    assert main(["calibrate", "white-reference", "--rig", GONIO4_320, "-o", str(tmp_path / "cal.json")]) == 0
+    base = ["acquire", "--rig", GONIO4_320, "--plan", str(tmp_path / "p.json"), "--calibration",
+            str(tmp_path / "cal.json"), "--quiet"]
+    assert main([*base, "--out", str(tmp_path / "bad"), "--reduce", str(tmp_path / "t.binary")]) == 2
+    assert "a MERL .binary holds isotropic tables only" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
+    assert main([*base, "--out", str(tmp_path / "run"), "--reduce", str(tmp_path / "t.npz")]) == 0
+    assert read_aniso_npz(tmp_path / "t.npz").shape == (2, 3, 2, 2)
