@@ -372,11 +372,14 @@ def _warn_anisotropic_sample(run: Path) -> None:
     from gonio.physics.brdf import anisotropic_lobe
     from gonio.rigs.scenes import scene_material
 
-    scene = (read_manifest(run / "manifest.json").get("scene") or {}).get("path")
-    if not scene or not Path(scene).is_file():
+    scene = read_manifest(run / "manifest.json").get("scene")
+    # the manifest's reader checks what the reduction needs; the scene is a simulated run's aid only, so a
+    # missing or malformed one (a string, a path that is gone) means no warning, not an error
+    path = scene.get("path") if isinstance(scene, dict) else None
+    if not isinstance(path, str) or not Path(path).is_file():
         return
     try:
-        lobe = anisotropic_lobe(scene_material(Path(scene))[0])
+        lobe = anisotropic_lobe(scene_material(Path(path))[0])
     except InputError:  # a scene changed since: the run's own reduction is not the place to report it
         return
     if lobe is not None:
