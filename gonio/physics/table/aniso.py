@@ -11,9 +11,10 @@ at each (θh, θd, φd) and channel the bins along φh hold one value up to thei
 spread about its inverse-variance weighted mean, over every such row, is that of a χ² variable of Σ (n − 1)
 degrees of freedom for an isotropic sample.
 
-Files: NPZ (:func:`gonio.physics.table.formats.write_npz`, :func:`~gonio.physics.table.formats.read_aniso_npz`;
-the isotropic readers refuse it by name). Not here yet (issue 31): CSV, the default resolution and its decision
-note, the commands that read it.
+Files: NPZ (:func:`gonio.physics.table.formats.write_npz`, :func:`~gonio.physics.table.formats.read_aniso_npz`)
+and CSV (:mod:`gonio.physics.table.csvfiles`); the isotropic readers refuse both by name, and
+:func:`~gonio.physics.table.formats.read_any_table` reads either kind. The default resolution and why:
+:data:`gonio.physics.table.anisobins.ANISO_SHAPE`, decision 0042.
 """
 
 from __future__ import annotations

@@ -39,7 +39,9 @@ each fix the bin count of their axis; where a row cannot (an axis with only
 bin 0 in a first-version file, or rows that disagree) the file is refused
 rather than read at a guessed resolution. Files of the first version (angle
 columns ``theta_h, theta_d, phi_d`` in radians, the bins' start angles) are
-read too: the reader takes the indices.
+read too: the reader takes the indices. The CSV code of both kinds (the
+anisotropic one adds φh) lives in :mod:`gonio.physics.table.csvfiles`; its
+names are this module's too.
 """
 
 from __future__ import annotations
@@ -47,7 +49,6 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import re
 import zipfile
 import zlib
 from pathlib import Path
@@ -57,12 +58,17 @@ import numpy as np
 from gonio.base.errors import InputError
 from gonio.base.files import atomic_write
 from gonio.physics.table.aniso import AnisoTable
-from gonio.physics.table.anisocsv import is_aniso_csv_line, read_aniso_csv, write_aniso_csv, write_rows
+# the CSV files of both kinds, and the one reader of a file's bytes (gonio.physics.table.csvfiles)
+from gonio.physics.table.csvfiles import (CSV_HEADER, CSV_HEADER_V1, CSV_SHAPE_LINE, _read_bytes,
+                                          is_aniso_csv_line, read_aniso_csv, read_csv, write_csv)
 from gonio.physics.table.bins import MIN_TABLE_WEIGHT
 from gonio.physics.table.bins import check_magnitude as _check_magnitude
-from gonio.physics.table.core import MERL_SHAPE, BRDFTable, FilledLayer, bin_angles
+from gonio.physics.table.core import MERL_SHAPE, BRDFTable, FilledLayer
 
 __all__ = [
+    "CSV_HEADER",
+    "CSV_HEADER_V1",
+    "CSV_SHAPE_LINE",
     "FORMATS",
     "MERL_SCALE",
     "filled_side_file",
@@ -89,15 +95,6 @@ ANISO_NPZ_FORMAT = "gonio-aniso-brdf-table"
 NPZ_VERSION = 1
 _STAT_FIELDS = BRDFTable.STATISTICS
 FORMATS = {".binary": "merl", ".npz": "npz", ".csv": "csv", ".bsdf": "rgl-bsdf"}
-CSV_HEADER = (
-    "i_theta_h,i_theta_d,i_phi_d,theta_h_deg,theta_d_deg,phi_d_deg,"
-    "mean_r,mean_g,mean_b,stderr_r,stderr_g,stderr_b,count_r,count_g,count_b"
-)
-# The first version's header (angles in radians, the bins' start angles): still read.
-CSV_HEADER_V1 = (
-    "i_theta_h,i_theta_d,i_phi_d,theta_h,theta_d,phi_d,"
-    "mean_r,mean_g,mean_b,stderr_r,stderr_g,stderr_b,count_r,count_g,count_b"
-)
 SIDE_FORMAT = "gonio-filled-mask"
 
 
@@ -107,17 +104,6 @@ def format_of(path) -> str:
     if ext not in FORMATS:
         raise InputError(str(path), f"unknown table format {ext or '(no extension)'!r}; expected one of: {', '.join(FORMATS)}")
     return FORMATS[ext]
-
-
-def _read_bytes(path) -> bytes:
-    try:
-        return Path(path).read_bytes()
-    except FileNotFoundError:
-        raise InputError(str(path), "no such file") from None
-    except IsADirectoryError:
-        raise InputError(str(path), "is a directory, not a table file") from None
-    except OSError as e:
-        raise InputError(str(path), f"cannot be read ({e.strerror})") from None
 
 
 # ----------------------------------------------------------------------- MERL
@@ -418,176 +404,6 @@ def _read_npz(path, kind):
                              field="filled_mask")
         method = str(layer["filled_method"][()]) if "filled_method" in layer else "nearest"
         t.filled = FilledLayer(vals, mask, method)
-    return t
-
-
-# ------------------------------------------------------------------------ CSV
-CSV_SHAPE_LINE = "# gonio-brdf-table shape {}x{}x{}"
-_CSV_SHAPE_RE = re.compile(r"#\s*gonio-brdf-table\s+shape\s+(\d+)\s*x\s*(\d+)\s*x\s*(\d+)\s*$")
-# Bins per axis a CSV may declare: beyond this a table of float64 statistics
-# would not fit in memory (MERL's 90x90x180 is 1.5 M bins; 10^9 bins is 72 GB
-# per statistic), so a larger number is a damaged line, not a table.
-_CSV_MAX_BINS = 10**8
-
-
-def write_csv(table: BRDFTable | AnisoTable, path) -> int:
-    if isinstance(table, AnisoTable):  # its own rows and resolution line (gonio.physics.table.anisocsv)
-        return write_aniso_csv(table, path)
-    return write_rows(table, path, bin_angles(table.shape), CSV_SHAPE_LINE.format(*table.shape), CSV_HEADER)
-
-
-def _csv_angles(idx: np.ndarray, shape, v1: bool) -> np.ndarray:
-    """The angle columns (N, 3) a row of bin ``idx`` holds in a table of ``shape``:
-    the bin centres in degrees, or (first version) the bins' start angles in radians."""
-    n = np.asarray(shape, dtype=np.float64)
-    x = idx + (0.0 if v1 else 0.5)
-    th = (x[:, 0] / n[0]) ** 2 * 90.0
-    td = x[:, 1] * 90.0 / n[1]
-    pd = x[:, 2] * 180.0 / n[2]
-    out = np.stack([th, td, pd], axis=1)
-    return np.radians(out) if v1 else out
-
-
-def _csv_infer_shape(name: str, idx: np.ndarray, ang: np.ndarray, v1: bool) -> tuple[int, int, int]:
-    """The resolution of a CSV without a shape line, from its rows' angle columns.
-
-    Each row's angle and index fix its axis' bin count (θh = ((i + o)/n)²·90°,
-    θd = (j + o)·90°/n, φd = (k + o)·180°/n with o = ½ for centres, 0 for the
-    first version's start angles). An axis no row fixes, or rows that fix
-    different counts, leave the resolution ambiguous: refused, never guessed."""
-    deg = np.degrees(ang) if v1 else ang
-    off = 0.0 if v1 else 0.5
-    x = idx + off
-    with np.errstate(divide="ignore", invalid="ignore"):
-        est = np.stack([x[:, 0] * np.sqrt(90.0 / deg[:, 0]), x[:, 1] * 90.0 / deg[:, 1],
-                        x[:, 2] * 180.0 / deg[:, 2]], axis=1)
-    informative = (x > 0) & (deg > 0) & np.isfinite(est)
-    fix = "; add the line '" + CSV_SHAPE_LINE.format("NH", "ND", "NPHI") + "' before the header"
-    shape = []
-    for axis, label in enumerate(("theta_h", "theta_d", "phi_d")):
-        e = est[informative[:, axis], axis]
-        if e.size == 0:
-            raise InputError(name, f"no resolution line and the rows cannot tell how many {label} bins the "
-                             f"table has (every row is in bin 0 of that axis){fix}")
-        n = np.round(e)
-        if not np.all(np.abs(e - n) <= 1e-6 * n) or not np.all(n == n[0]) or n[0] < 1:
-            raise InputError(name, f"no resolution line and the rows' {label} angles fit no single bin "
-                             f"count{fix}")
-        shape.append(int(n[0]))
-    return tuple(shape)
-
-
-def read_csv(path, shape=None) -> BRDFTable:
-    """Read a gonio CSV table at the resolution its first line states.
-
-    A file without that line has its resolution inferred from the rows where
-    they fix it unambiguously, else it is refused (see the module docstring).
-    ``shape``, where given, must agree with the file's line; for a file
-    without one it is taken as the resolution."""
-    name = str(path)
-    text = _read_bytes(path).decode("ascii", errors="replace")
-    head, _, body = text.partition("\n")
-    if is_aniso_csv_line(head):  # refused by name, as an anisotropic NPZ is
-        raise InputError(name, "an anisotropic table (four bin axes): this command reads isotropic tables (gonio "
-                         "table info and gonio compare read it)")
-    lineno = 1  # the file's line number of ``head``
-    declared = None
-    if head.lstrip().startswith("#"):
-        mm = _CSV_SHAPE_RE.match(head.strip())
-        if mm is None:
-            raise InputError(name, "line 1: not a resolution line; expected '"
-                             + CSV_SHAPE_LINE.format("NH", "ND", "NPHI") + "' (bins of theta_h, theta_d, phi_d)")
-        declared = tuple(int(g) for g in mm.groups())
-        if min(declared) < 1 or max(declared) > _CSV_MAX_BINS:
-            raise InputError(name, f"line 1: resolution {declared} must be 1 to {_CSV_MAX_BINS:,} bins per axis")
-        if shape is not None and tuple(int(n) for n in shape) != declared:
-            raise InputError(name, f"line 1: the file holds a {declared} table, not the {tuple(shape)} asked for")
-        head, _, body = body.partition("\n")
-        lineno = 2
-    first_row = lineno + 1  # the file's line number of the first data row
-    if head.strip() not in (CSV_HEADER, CSV_HEADER_V1):
-        raise InputError(name, f"not a gonio table CSV: line {lineno} must be the header " + CSV_HEADER)
-    v1 = head.strip() == CSV_HEADER_V1
-    src = {"source": f"csv:{Path(path).name}", "uncertainty": "propagated"}
-    if not body.strip():
-        if declared is None and shape is None:
-            # a valid empty table (the header alone, as a table with no measured bin is written without a
-            # resolution line): no bin holds a value, so no resolution can be wrong; MERL's, the format's
-            # default, is taken and the metadata says so
-            src["resolution"] = "not recorded (no resolution line, no rows): MERL's 90x90x180 taken"
-            return BRDFTable(MERL_SHAPE, src)
-        return BRDFTable(declared or tuple(shape), src)
-    # An empty field (an unmeasured channel) becomes NaN for numpy's C parser;
-    # a NaN where a value is required is caught by the checks below.
-    while ",," in body:
-        body = body.replace(",,", ",nan,")
-    try:
-        a = np.loadtxt(io.StringIO(body), delimiter=",", dtype=np.float64, ndmin=2, comments=None)
-    except ValueError as e:
-        raise InputError(name, f"malformed CSV: {e} (rows count from 0 after the header)") from None
-    if a.shape[1] != 15:
-        raise InputError(name, f"{a.shape[1]} fields per line, expected 15")
-
-    def first_bad(mask):
-        return int(np.argmax(mask)) + first_row  # line number in the file
-
-    ints = a[:, [0, 1, 2, 12, 13, 14]]
-    # below 2**53 every integer is exact in float64 and fits an int64
-    bad = ~np.all(np.isfinite(ints) & (ints == np.round(ints)) & (np.abs(ints) < 2.0**53), axis=1)
-    if bad.any():
-        raise InputError(name, f"line {first_bad(bad)}: bin indices and counts must be integers")
-    idx = a[:, :3].astype(np.int64)
-    ang = a[:, 3:6]
-    bad = ~np.all(np.isfinite(ang), axis=1)
-    if bad.any():
-        raise InputError(name, f"line {first_bad(bad)}: the angle columns must be numbers")
-    if (idx < 0).any():
-        bad = (idx < 0).any(axis=1)
-        raise InputError(name, f"line {first_bad(bad)}: bin indices must be >= 0")
-    cnt = a[:, 12:15].astype(np.int64)
-    mean, se = a[:, 6:9], a[:, 9:12]
-    has = cnt > 0
-    ok = (cnt >= 0) & np.where(has, np.isfinite(mean) & np.isfinite(se) & (se >= 0), np.isnan(mean) & np.isnan(se))
-    bad = ~ok.all(axis=1)
-    if bad.any():
-        raise InputError(
-            name,
-            f"line {first_bad(bad)}: each channel needs a finite mean, a standard error >= 0 and a count > 0, "
-            "or none of them and count 0",
-        )
-    _check_magnitude(name, np.where(has, mean, 0.0), "line values (means)")
-    _check_magnitude(name, np.where(has, se, 0.0), "line values (standard errors)")
-    if len(np.unique(idx, axis=0)) != len(idx):
-        raise InputError(name, "a bin appears on more than one line")
-    if declared is not None:
-        res = declared
-    elif shape is not None:
-        res = tuple(int(n) for n in shape)
-    else:
-        res = _csv_infer_shape(name, idx, ang, v1)
-    nh, nd, nphi = res
-    bad = ~(idx < np.array([nh, nd, nphi])).all(axis=1)
-    if bad.any():
-        n = int(np.argmax(bad))
-        raise InputError(name, f"line {n + first_row}: bin {tuple(idx[n].tolist())} outside a {res} table")
-    # The angle columns must be the ones of the row's bin at this resolution:
-    # a row that fits the indices but not the angles belongs to another table.
-    # (A first-version file read at a resolution the caller gives is placed by
-    # its indices alone, as it always was.)
-    want = _csv_angles(idx, res, v1)
-    bad = (declared is not None or shape is None or not v1) & ~np.all(np.abs(ang - want) <= 1e-9 * np.maximum(np.abs(want), 1.0), axis=1)
-    if bad.any():
-        n = int(np.argmax(bad))
-        raise InputError(name, f"line {n + first_row}: angles {tuple(ang[n].tolist())} are not those of bin "
-                         f"{tuple(idx[n].tolist())} in a {res} table: the rows do not fit its resolution")
-    t = BRDFTable(res, src)
-    i, j, k = idx.T
-    w = cnt.astype(np.float64)
-    t.count[i, j, k] = cnt
-    t.sum_w[i, j, k] = w
-    t.sum_w2[i, j, k] = w
-    t.mean[i, j, k] = np.where(has, mean, 0.0)
-    t.var_num[i, j, k] = np.where(has, (se * w) ** 2, 0.0)
     return t
 
 

@@ -107,7 +107,7 @@ def test_table_info_describes_an_anisotropic_table_and_judges_its_isotropy(tmp_p
 def test_an_anisotropic_csv_keeps_what_a_table_reports_and_the_isotropic_reader_refuses_it(tmp_path, capsys):
     """Means, standard errors and counts back exactly (repr floats), the resolution from line 1; fails with the φh
     column dropped or swapped with θd (bins moved), or an aniso file read as three axes."""
-    from gonio.physics.table.anisocsv import read_aniso_csv
+    from gonio.physics.table.csvfiles import read_aniso_csv
     from gonio.physics.table.formats import read_any_table, write_csv
 
     t = _table(np.random.default_rng(4))
