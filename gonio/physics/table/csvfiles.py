@@ -121,8 +121,14 @@ def read_aniso_csv(path, text: str | None = None):
                          f"a {shape} table: the rows do not fit its resolution")
     if len(np.unique(idx, axis=0)) != len(idx):
         raise InputError(name, "a bin appears on more than one line")
-    cnt = a[:, 14:17].astype(np.int64)
-    mean, se = a[:, 8:11], a[:, 11:14]
+    cnt, mean, se, has = _channel_values(name, a[:, 14:17], a[:, 8:11], a[:, 11:14], line)
+    return _rows_into(t, idx, cnt, mean, se, has)
+
+
+def _channel_values(name, cnt, mean, se, line):
+    """A CSV's count, mean and standard error columns checked (``line``: mask → the first bad row's line number):
+    (counts, means, errors, measured) per row and channel."""
+    cnt = cnt.astype(np.int64)
     has = cnt > 0
     ok = (cnt >= 0) & np.where(has, np.isfinite(mean) & np.isfinite(se) & (se >= 0), np.isnan(mean) & np.isnan(se))
     bad = ~ok.all(axis=1)
@@ -131,6 +137,12 @@ def read_aniso_csv(path, text: str | None = None):
                          "count > 0, or none of them and count 0")
     check_magnitude(name, np.where(has, mean, 0.0), "line values (means)")
     check_magnitude(name, np.where(has, se, 0.0), "line values (standard errors)")
+    return cnt, mean, se, has
+
+
+def _rows_into(t, idx, cnt, mean, se, has):
+    """The rows' bins (``idx``: one row per bin, a column per axis) into table ``t``, each a table of its count
+    with the error written (weights 1 per sample: W = W2 = count, var_num = (se W)²). Returns ``t``."""
     ix = tuple(idx.T)
     w = cnt.astype(np.float64)
     t.count[ix] = cnt
@@ -285,19 +297,7 @@ def read_csv(path, shape=None) -> BRDFTable:
     if (idx < 0).any():
         bad = (idx < 0).any(axis=1)
         raise InputError(name, f"line {first_bad(bad)}: bin indices must be >= 0")
-    cnt = a[:, 12:15].astype(np.int64)
-    mean, se = a[:, 6:9], a[:, 9:12]
-    has = cnt > 0
-    ok = (cnt >= 0) & np.where(has, np.isfinite(mean) & np.isfinite(se) & (se >= 0), np.isnan(mean) & np.isnan(se))
-    bad = ~ok.all(axis=1)
-    if bad.any():
-        raise InputError(
-            name,
-            f"line {first_bad(bad)}: each channel needs a finite mean, a standard error >= 0 and a count > 0, "
-            "or none of them and count 0",
-        )
-    check_magnitude(name, np.where(has, mean, 0.0), "line values (means)")
-    check_magnitude(name, np.where(has, se, 0.0), "line values (standard errors)")
+    cnt, mean, se, has = _channel_values(name, a[:, 12:15], a[:, 6:9], a[:, 9:12], first_bad)
     if len(np.unique(idx, axis=0)) != len(idx):
         raise InputError(name, "a bin appears on more than one line")
     if declared is not None:
@@ -321,14 +321,6 @@ def read_csv(path, shape=None) -> BRDFTable:
         n = int(np.argmax(bad))
         raise InputError(name, f"line {n + first_row}: angles {tuple(ang[n].tolist())} are not those of bin "
                          f"{tuple(idx[n].tolist())} in a {res} table: the rows do not fit its resolution")
-    t = BRDFTable(res, src)
-    i, j, k = idx.T
-    w = cnt.astype(np.float64)
-    t.count[i, j, k] = cnt
-    t.sum_w[i, j, k] = w
-    t.sum_w2[i, j, k] = w
-    t.mean[i, j, k] = np.where(has, mean, 0.0)
-    t.var_num[i, j, k] = np.where(has, (se * w) ** 2, 0.0)
-    return t
+    return _rows_into(BRDFTable(res, src), idx, cnt, mean, se, has)
 
 
