@@ -20,8 +20,9 @@ from gonio.physics.brdf.material import anisotropic_lobe, load_material, read_ma
 from gonio.physics.brdf.mitsuba import NoEquivalent, mitsuba_dict, mitsuba_xml
 from gonio.physics.brdf.models import isotropic_gap
 from gonio.physics.brdf.pbrt import pbrt_material
-from gonio.physics.table import BRDFTable, above_horizon, fill_nearest, read_table
-from gonio.physics.table.formats import FORMATS
+from gonio.physics.table import BRDFTable, above_horizon, fill_nearest
+from gonio.physics.table.anisobins import above_horizon4
+from gonio.physics.table.formats import FORMATS, is_anisotropic_file, read_any_table
 from gonio.physics.table.rgl import write_bsdf
 
 #: format → the output's extension
@@ -32,6 +33,8 @@ SUFFIX = {"mitsuba": ".xml", "mitsuba-dict": ".json", "pbrt": ".pbrt", "rgl-bsdf
 FORMAT_OF_SUFFIX = {v: k for k, v in SUFFIX.items()}
 #: --grid's default: 16 incident elevations, a 32 × 32 warped grid each
 GRID = (16, 32)
+#: --anisotropic: incident azimuths over [−π, π], both ends (every 15°)
+N_PHI_I = 25
 #: the most samples (incident elevations × N²) a .bsdf is built with: 2²¹ makes a 50 MB spectral file in a few
 #: minutes and 1 GB of memory; beyond, the memory of two cores' machines runs out first
 MAX_SAMPLES = 1 << 21
@@ -55,7 +58,8 @@ def only_for_bsdf(args, fmt: str) -> None:
     """--grid and --rgb shape a .bsdf file only: refused, not ignored, for any other format (issue 30)."""
     if fmt == "rgl-bsdf":
         return
-    for flag, given in (("--grid", args.grid is not None), ("--rgb", args.rgb)):
+    for flag, given in (("--grid", args.grid is not None), ("--rgb", args.rgb),
+                        ("--anisotropic", getattr(args, "anisotropic", False))):
         if given:
             raise InputError(flag, f"applies to --format rgl-bsdf only; --format {fmt} has nothing it sets: leave "
                              "it out")
@@ -75,7 +79,7 @@ def complete_table(table: BRDFTable, fill: str | None, source: str) -> BRDFTable
     """``table`` with every bin above the horizon holding a value in every channel: measured, or from
     ``fill`` (``nearest``: :func:`fill_nearest`; ``layer``: the table's own filled layer). InputError naming
     the holes and the options where a bin is left without one."""
-    up = above_horizon(table.shape)[..., None] & np.ones(3, dtype=bool)
+    up = (above_horizon4 if len(table.shape) == 4 else above_horizon)(table.shape)[..., None] & np.ones(3, dtype=bool)
     holes = up & ~table.measured
     if not holes.any():
         return table
@@ -105,8 +109,10 @@ def complete_table(table: BRDFTable, fill: str | None, source: str) -> BRDFTable
 def table_evaluator(table: BRDFTable):
     """The table's BRDF at direction pairs, for a renderer: its trilinear lookup, negative values (noise about a
     zero BRDF, which a renderer's sampling weights must never see) as 0, as the MERL export writes them."""
+    method = "linear" if len(table.shape) == 4 else "trilinear"  # an anisotropic table's quadrilinear lookup
+
     def f_eval(wi, wo):
-        return np.maximum(table.lookup(wi, wo, "trilinear")[0], 0.0)
+        return np.maximum(table.lookup(wi, wo, method)[0], 0.0)
 
     return f_eval
 
@@ -115,7 +121,7 @@ def brdf_source(source: str, fill: str | None):
     """(the BRDF f(wi, wo), what it is in words, the material or None) of a table (filled by ``fill``,
     :func:`complete_table`) or a material (.toml or a bundled name): what a .bsdf export and gonio render take."""
     if is_table(source):
-        f_eval = table_evaluator(complete_table(read_table(source), fill, source))
+        f_eval = table_evaluator(complete_table(read_any_table(source), fill, source))
         return f_eval, f"table {Path(source).name}" + (f", unmeasured bins filled ({fill})" if fill else ""), None
     if fill:
         raise InputError("--fill", "is for a table; a material has a value everywhere")
@@ -130,10 +136,11 @@ def refuse_anisotropic(source: str, model) -> None:
     if d is None:
         return
     gap = isotropic_gap(model)
-    raise InputError(source, f"is anisotropic (alpha_x {d.alpha_x:g}, alpha_y {d.alpha_y:g}); gonio writes isotropic "
-                     f".bsdf files (one incident azimuth), which would differ from it by a median {gap['median']:.0%} "
-                     f"(p99 {gap['p99']:.0%}) over direction pairs with theta_i, theta_o <= 70 deg: export it with "
-                     "--format mitsuba or --format pbrt (alpha_u/alpha_v, uroughness/vroughness)")
+    raise InputError(source, f"is anisotropic (alpha_x {d.alpha_x:g}, alpha_y {d.alpha_y:g}); an isotropic .bsdf "
+                     f"(one incident azimuth) would differ from it by a median {gap['median']:.0%} "
+                     f"(p99 {gap['p99']:.0%}) over direction pairs with theta_i, theta_o <= 70 deg: give --anisotropic "
+                     "for an anisotropic .bsdf, or export it with --format mitsuba or --format pbrt "
+                     "(alpha_u/alpha_v, uroughness/vroughness)")
 
 
 def export_for_renderer(args, fmt: str) -> int:
@@ -170,14 +177,30 @@ def export_for_renderer(args, fmt: str) -> int:
         print(f"wrote {out}")
         return 0
     n_theta, n = args.grid or GRID
-    if n_theta * n * n > MAX_SAMPLES:
-        mb = n_theta * n * n * (8 if args.rgb else 11) * 4 / 1e6
-        raise InputError("--grid", f"{n_theta},{n} is {n_theta * n * n:,} samples (a file of about {mb:,.0f} MB); at "
-                         f"most {MAX_SAMPLES:,} (e.g. 32,256 or 128,128)")
+    n_phi = N_PHI_I if args.anisotropic else 1
+    if n_theta * n * n * n_phi > MAX_SAMPLES:
+        mb = n_theta * n * n * n_phi * (8 if args.rgb else 11) * 4 / 1e6
+        raise InputError("--grid", f"{n_theta},{n} is {n_theta * n * n * n_phi:,} samples (a file of about {mb:,.0f} "
+                         f"MB); at most {MAX_SAMPLES:,} (e.g. 32,256 or 128,128"
+                         + (f"; --anisotropic takes {n_phi} azimuths of it: e.g. 16,64)" if args.anisotropic else ")"))
+    if is_table(source) and not args.anisotropic and is_anisotropic_file(source):
+        raise InputError(source, "is an anisotropic table (four bin axes): an isotropic .bsdf stores one incident "
+                         "azimuth; give --anisotropic for an anisotropic .bsdf")
     t0 = time.perf_counter()
     f_eval, what, model = brdf_source(source, args.fill)
-    refuse_anisotropic(source, model)
+    if not args.anisotropic:
+        refuse_anisotropic(source, model)
     what += ", sampled" if model is not None else ""
+    if args.anisotropic:
+        from gonio.physics.table.rgl import write_tensor_file
+        from gonio.physics.table.rglaniso import build_bsdf_aniso
+
+        desc = (f"gonio {__version__} export: {what}; anisotropic: {n_phi} incident azimuths, {n_theta} incident "
+                f"elevations, {n}x{n} warped grid")
+        size = write_tensor_file(out, build_bsdf_aniso(f_eval, desc, n_theta_i=n_theta, n_phi_i=n_phi, n=n,
+                                                       rgb=args.rgb))
+        print(f"wrote {out}: {desc} ({size / 1e6:.2f} MB, {time.perf_counter() - t0:.1f} s)")
+        return 0
     desc = f"gonio {__version__} export: {what}; {n_theta} incident elevations, {n}x{n} warped grid"
     size = write_bsdf(out, f_eval, desc, n_theta_i=n_theta, n=n, rgb=args.rgb)
     print(f"wrote {out}: {desc} ({size / 1e6:.2f} MB, {time.perf_counter() - t0:.1f} s)")

@@ -87,6 +87,9 @@ def register(sub) -> None:
                    "error between nodes falls about 4 times each time N doubles, and the file grows 4 times)")
     e.add_argument("--rgb", action="store_true", help="rgl-bsdf: RGB values (the field Mitsuba's RGB variants read) "
                    "in place of spectra (which its spectral variants and pbrt-v4 read)")
+    e.add_argument("--anisotropic", action="store_true", help="rgl-bsdf: an anisotropic file, the incident azimuth "
+                   f"sampled at {export_cmd.N_PHI_I} nodes over the whole turn (an anisotropic material or 4D table "
+                   "needs it; issue 31)")
     e.set_defaults(func=cmd_export)
 
     c = sub.add_parser(

@@ -297,16 +297,24 @@ def build_bsdf(f_eval, description: str, n_theta_i: int = 16, n: int = 32, n_ndf
             f[up] = np.asarray(f_eval(np.broadcast_to(wi, (int(up.sum()), 3)), wo[up]), dtype=np.float64)
         val = f * (np.where(up, cos_o, 0.0) * 4.0 * sig_i / np.maximum(d_m, 1e-300))[:, None]
         values[0, t] = val.T.reshape(3, n, n)
+    return bsdf_fields(description, theta_i, np.zeros(1, dtype=np.float32), np.tile(D32, (2, 1)),
+                       np.tile(sig32, (2, 1)), vndf, values, rgb)
+
+
+def bsdf_fields(description: str, theta_i, phi_i, ndf, sigma, vndf, values, rgb: bool) -> dict:
+    """A ``.bsdf``'s fields from its grids and its values (φi, θi, channel, rows, columns): the luminance of the
+    values (floored: the reader normalises each slice, which must never be all 0), ``jacobian`` 1, and ``rgb`` or
+    the spectral upsampling's ``wavelengths`` and ``spectra``."""
     lum = np.einsum("c,ptcij->ptij", LUMA, values)
     peak = lum.max(axis=(2, 3), keepdims=True)
-    lum = np.maximum(lum, 1e-6 * np.where(peak > 0, peak, 1.0))  # the reader normalises each slice: never all 0
+    lum = np.maximum(lum, 1e-6 * np.where(peak > 0, peak, 1.0))
     fields = {
         "description": np.frombuffer(description.encode(), dtype=np.uint8),
         "jacobian": np.array([1], dtype=np.uint8),
         "theta_i": theta_i,
-        "phi_i": np.zeros(1, dtype=np.float32),
-        "ndf": np.tile(D32, (2, 1)),
-        "sigma": np.tile(sig32, (2, 1)),
+        "phi_i": phi_i,
+        "ndf": ndf,
+        "sigma": sigma,
         "vndf": vndf.astype(np.float32),
         "luminance": lum.astype(np.float32),
     }
