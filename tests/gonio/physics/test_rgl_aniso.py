@@ -18,11 +18,13 @@ TURNED = {"material": {"model": "microfacet", "ndf": "ggx", "alpha_x": 0.35, "al
                        "eta": [1.66, 0.96, 0.62], "k": [8.1, 6.7, 5.4], "tangent_deg": 17.0}}
 
 
-def _eval(bsdf, wi, wo):
+def _eval(bsdf, wi, wo, wavelengths=None):
     out = []
     for a, b in zip(wi, wo):
         si = mi.SurfaceInteraction3f()
         si.wi = mi.Vector3f(*a)
+        if wavelengths is not None:
+            si.wavelengths = mi.Spectrum(wavelengths)
         v = bsdf.eval(mi.BSDFContext(), si, mi.Vector3f(*b))
         out.append([v[0], v[1], v[2]])
     return np.array(out)
@@ -42,24 +44,48 @@ def brushed(tmp_path_factory):
     return m, fields, _load(fields, tmp_path_factory.mktemp("bsdf"))
 
 
+def _node_pairs(fields, a, t):
+    """The file's node pairs of slice (φi a, θi t): ωi, and ωo = reflect(ωi, ωm) at the warped grid's nodes."""
+    n = fields["vndf"].shape[-1]
+    g = np.linspace(0.0, 1.0, n)
+    U, V = np.meshgrid(g, g)
+    ti, pi_ = float(fields["theta_i"][t]), float(fields["phi_i"][a])
+    wi = np.array([math.sin(ti) * math.cos(pi_), math.sin(ti) * math.sin(pi_), math.cos(ti)])
+    um, vm = rgl.warp(fields["vndf"][a, t], U.reshape(-1), V.reshape(-1))
+    th, ph = um * um * 0.5 * math.pi, 2.0 * math.pi * vm - math.pi
+    mm = np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], axis=-1)
+    wo = 2.0 * (mm @ wi)[:, None] * mm - wi
+    up = wo[:, 2] > 0.02
+    return np.broadcast_to(wi, wo[up].shape), wo[up]
+
+
+def test_a_spectral_anisotropic_file_carries_each_channel_on_its_band(tmp_path):
+    """The spectral file (what pbrt-v4 and Mitsuba's spectral variants read): at a node, 650, 540 and 450 nm give the
+    R, G and B values. Fails with the spectra's channel and wavelength axes confused with φi's."""
+    mi.set_variant("scalar_spectral")
+    m = load_material(TURNED)
+    fields = build_bsdf_aniso(m.eval, "turned", n_theta_i=6, n_phi_i=5, n=12)
+    assert fields["spectra"].shape == (5, 6, 6, 12, 12) and "rgb" not in fields
+    path = tmp_path / "s.bsdf"
+    rgl.write_tensor_file(path, fields)
+    b = mi.load_dict({"type": "measured", "filename": str(path)})
+    wi, wo = _node_pairs(fields, 1, 3)
+    ref = m.eval(wi, wo) * wo[:, 2:3]
+    got = _eval(b, wi, wo, wavelengths=[650.0, 540.0, 450.0, 600.0])
+    big = ref > 1e-3 * ref.max()
+    np.testing.assert_allclose(got[big], ref[big], rtol=3e-4)
+
+
 def test_mitsuba_returns_the_source_at_the_file_s_nodes(brushed):
     """At a node (φi, θi) × the warped grid, Mitsuba's value is f cos θo to 3e-4 (float32). Fails with φm taken
     relative to φi (the isotropic convention), the slices in (θi, φi) order, σ at the wrong incident azimuth, or a
     missing 4σ/D factor."""
     m, fields, b = brushed
-    n = fields["vndf"].shape[-1]
-    g = np.linspace(0.0, 1.0, n)
-    U, V = np.meshgrid(g, g)
+    mi.set_variant("scalar_rgb")
     for a, t in ((3, 5), (10, 9), (20, 12)):
-        ti, pi_ = float(fields["theta_i"][t]), float(fields["phi_i"][a])
-        wi = np.array([math.sin(ti) * math.cos(pi_), math.sin(ti) * math.sin(pi_), math.cos(ti)])
-        um, vm = rgl.warp(fields["vndf"][a, t], U.reshape(-1), V.reshape(-1))
-        th, ph = um * um * 0.5 * math.pi, 2.0 * math.pi * vm - math.pi
-        mm = np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], axis=-1)
-        wo = 2.0 * (mm @ wi)[:, None] * mm - wi
-        up = wo[:, 2] > 0.02
-        ref = m.eval(np.broadcast_to(wi, wo[up].shape), wo[up]) * wo[up, 2:3]
-        got = _eval(b, np.broadcast_to(wi, wo[up].shape), wo[up])
+        wi, wo = _node_pairs(fields, a, t)
+        ref = m.eval(wi, wo) * wo[:, 2:3]
+        got = _eval(b, wi, wo)
         big = ref > 1e-3 * ref.max()
         np.testing.assert_allclose(got[big], ref[big], rtol=3e-4)
 
