@@ -40,7 +40,9 @@ def register(sub) -> None:
     )
     p.add_argument("table", metavar="TABLE", help="a table gonio reads: .npz, MERL .binary or .csv")
     p.add_argument("--model", metavar="MODEL",
-                   help=f"NDF-FRESNEL[+diffuse], e.g. {models}")
+                   help=f"NDF-FRESNEL[+diffuse], e.g. {models}; aniso- before it (e.g. aniso-ggx-conductor) fits αx, "
+                   "αy and the tangent angle to an anisotropic table (issue 31; with --run the tangent is recorded "
+                   "in the run's tangent.json)")
     p.add_argument("--lobes", type=int, choices=(1, 2), default=1, help="specular lobes (default 1)")
     p.add_argument("--metric", choices=METRICS, default="log",
                    help="cosine: Ngan 2005's cosine-weighted RMS (pairs beyond --cutoff-deg left out); log: Löw "
