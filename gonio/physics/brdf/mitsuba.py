@@ -150,14 +150,9 @@ def mitsuba_dict(model) -> tuple[dict, list[str]]:
         notes.append("diffuse: roughplastic's is the albedo seen through the coating (its transmission in and out, "
                      "its internal reflections), not ρ/π added to the specular as here; the specular part matches")
     if anisotropic_lobe(model) is not None:
-        notes.append("tangent frame: alpha_u is the width along the material's x axis (the tangent φh is measured "
-                     "from), alpha_v along y; Mitsuba takes alpha_u along the shape's shading tangent (dp/du), so "
-                     "the shape's u direction must follow the sample's tangent")
-        if model.tangent:
-            notes[-1] += (f"; this material's x axis is turned {math.degrees(model.tangent):g}° from the sample's x "
-                          "(its tangent_deg): turn the shape's u by as much")
+        notes.append(tangent_note(model, "alpha_u", "alpha_v", "Mitsuba"))
     if model.multiple_scattering:
-        notes.append(_ms_note("Mitsuba's rough BSDFs scatter once", model))
+        notes.append(ms_note("Mitsuba's rough BSDFs scatter once", model))
     return out, notes
 
 
@@ -201,7 +196,19 @@ def mitsuba_xml(model, name: str, comments=()) -> tuple[str, list[str]]:
     return "\n".join(text) + "\n", notes
 
 
-def _ms_note(renderer: str, model) -> str:
+def tangent_note(model, u: str, v: str, renderer: str) -> str:
+    """The frame an anisotropic material's widths ``u`` and ``v`` are written in, for a renderer that takes them
+    along the shape's dp/du, and how far a turned material's axis is from the sample's x."""
+    text = (f"tangent frame: {u} is the width along the material's x axis (the tangent φh is measured from), {v} "
+            f"along y; {renderer} takes {u} along the shape's dp/du, so the shape's u direction must follow the "
+            "sample's tangent")
+    if model.tangent:
+        text += (f"; this material's x axis is turned {math.degrees(model.tangent):g}° from the sample's x (its "
+                 "tangent_deg): turn the shape's u by as much")
+    return text
+
+
+def ms_note(renderer: str, model) -> str:
     """What leaving the Kulla–Conty lobe out costs, measured (models.single_scattering_gap)."""
     from gonio.physics.brdf.models import single_scattering_gap
 

@@ -24,12 +24,10 @@ are checked against pbrt-v4's parameter names and the mixture's convention, read
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from gonio.physics.brdf.microfacet import GGX
-from gonio.physics.brdf.mitsuba import NoEquivalent, masking_gap, schlick_eta
+from gonio.physics.brdf.mitsuba import NoEquivalent, masking_gap, ms_note, schlick_eta, tangent_note
 from gonio.physics.brdf.material import anisotropic_lobe
 from gonio.physics.brdf.models import Lambert, Microfacet
 
@@ -101,24 +99,11 @@ def pbrt_material(model, name: str, comments=()) -> tuple[str, list[str]]:
             notes.append("coateddiffuse: a stochastic layered coat over the diffuse base (its internal reflections "
                          "included), not ρ/π added to the specular as here")
         if anisotropic_lobe(model) is not None:
-            notes.append("tangent frame: uroughness is the width along the material's x axis (the tangent φh is "
-                         "measured from), vroughness along y; pbrt takes u along the shape's dp/du, so the shape's u "
-                         "direction must follow the sample's tangent")
-            if model.tangent:
-                notes[-1] += (f"; this material's x axis is turned {math.degrees(model.tangent):g}° from the "
-                              "sample's x (its tangent_deg): turn the shape's u by as much")
+            notes.append(tangent_note(model, "uroughness", "vroughness", "pbrt"))
         if model.multiple_scattering:
-            notes.append(_ms_note("pbrt's conductor scatters once", model))
+            notes.append(ms_note("pbrt's conductor scatters once", model))
     else:
         raise NoEquivalent(f"a {type(model).__name__} material: pbrt export takes microfacet and lambert ones")
     head = "".join(f"# {line}\n" for line in [*comments, *(f"note: {n}" for n in notes)])
     return head + body, notes
 
-
-def _ms_note(renderer: str, model) -> str:
-    """What leaving the Kulla–Conty lobe out costs, measured (models.single_scattering_gap)."""
-    from gonio.physics.brdf.models import single_scattering_gap
-
-    g = single_scattering_gap(model)
-    return (f"multiple scattering: Kulla–Conty's lobe is left out; {renderer}: without it this material differs "
-            f"from itself by a median {g['median']:.0%} (p99 {g['p99']:.0%}) over direction pairs with θi, θo ≤ 70°")

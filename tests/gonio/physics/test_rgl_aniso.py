@@ -12,22 +12,11 @@ from gonio.cli.main import main
 from gonio.physics.brdf import load_material
 from gonio.physics.table import rgl
 from gonio.physics.table.rglaniso import build_bsdf_aniso
+from tests.gonio.physics.test_renderer_exports import _eval  # Mitsuba's eval at pairs, one at a time
 
 LUMA = np.array([0.2126, 0.7152, 0.0722])
 TURNED = {"material": {"model": "microfacet", "ndf": "ggx", "alpha_x": 0.35, "alpha_y": 0.08, "fresnel": "conductor",
                        "eta": [1.66, 0.96, 0.62], "k": [8.1, 6.7, 5.4], "tangent_deg": 17.0}}
-
-
-def _eval(bsdf, wi, wo, wavelengths=None):
-    out = []
-    for a, b in zip(wi, wo):
-        si = mi.SurfaceInteraction3f()
-        si.wi = mi.Vector3f(*a)
-        if wavelengths is not None:
-            si.wavelengths = mi.Spectrum(wavelengths)
-        v = bsdf.eval(mi.BSDFContext(), si, mi.Vector3f(*b))
-        out.append([v[0], v[1], v[2]])
-    return np.array(out)
 
 
 def _load(fields, tmp_path):
